@@ -1,0 +1,585 @@
+//! The experiment config: every number of SPEC §1-§3 is a field here, with its default
+//! and one line on what it does. One TOML file with `[world]`, `[agent]`, `[social]`,
+//! `[affect]` and `[experiment]` sections tells a reader what runs and how.
+//!
+//! Two presets exist: `chapter-literal` (SPEC read literally) and `calibrated`, the
+//! default, which changes a few values for the reasons given in docs/calibration.md.
+//! Unknown keys and out-of-range values are errors naming the key.
+
+use crate::map::{Map, MapError, DEFAULT_MAP};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    #[error("config {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("config key {key}: {message}")]
+    Invalid { key: &'static str, message: String },
+    #[error("config key world.map: {0}")]
+    Map(#[from] MapError),
+    #[error("config {path}: {source}")]
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("unknown preset {0:?} (known: {known})", known = Preset::NAMES.join(", "))]
+    UnknownPreset(String),
+}
+
+/// The whole experiment config.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Which preset the defaults came from (informational; recorded in results).
+    #[serde(default = "default_preset_name")]
+    pub preset: String,
+    pub world: WorldConfig,
+    pub agent: AgentConfig,
+    pub social: SocialConfig,
+    pub affect: AffectConfig,
+    pub experiment: ExperimentConfig,
+}
+
+fn default_preset_name() -> String {
+    Preset::Calibrated.name().to_string()
+}
+
+/// SPEC §1: the world.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WorldConfig {
+    /// The map in the text format of SPEC §1 (the file's contents, so a results folder
+    /// carries the exact map).
+    pub map: String,
+    /// Side of a square cell, spatial units.
+    pub cell_size: f32,
+    /// Heading at the start of every trial (0 east, 4 north, 8 west, 12 south). (choice)
+    pub start_heading: u8,
+    /// Heading steps of 22.5° per turn action. (choice)
+    pub turn_step: u8,
+    /// Distance of one forward move, spatial units.
+    pub forward_distance: f32,
+    /// Radius of the agent's disc, for collisions. (choice)
+    pub body_radius: f32,
+    /// Distance of the 8 percept sample points from the agent's centre.
+    pub sample_distance: f32,
+    /// Distance at which a feature reads 1/e (the Gaussian kernel width). (choice)
+    pub kernel_width: f32,
+    /// Cells whose centres are farther than this from a sample point are not seen.
+    pub kernel_cutoff: f32,
+    /// Environment reward on the step that ends inside a food cell.
+    pub food_reward: f32,
+    /// Step cap of a trial; a trial reaching it is recorded as censored. (choice)
+    pub max_steps: u32,
+}
+
+/// What the negation network N_b of an action not taken is trained on. (choice, open)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NegationTarget {
+    /// −T: N_a is minus the value of not taking a.
+    Minus,
+    /// +T: the chapter's "simply added" read literally.
+    Plus,
+    /// −(T − V(s)): minus the advantage of what was done instead, so the sign of T no
+    /// longer drives the feedback (a named fix, see docs/calibration.md).
+    MinusAdvantage,
+    /// Negation networks are not used (score = Q_a).
+    Off,
+}
+
+/// When the forward-propagation compensation (SPEC §2 step 4) runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Compensation {
+    /// On every non-food step (SPEC literal).
+    Always,
+    /// Not when s' = s (a blocked move), where it would undo the step's own training
+    /// (a named fix, see docs/calibration.md).
+    SkipIfUnchanged,
+    /// Never.
+    Off,
+}
+
+/// SPEC §2: the learner.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    /// Hidden units of every MLP (logistic sigmoid). (choice) One of 8, 12, 16, 24, 32, 48.
+    pub hidden: usize,
+    /// Initial weights and biases are uniform in [−init_range, init_range]. (choice)
+    pub init_range: f32,
+    /// Initial output bias of the action networks Q_a (optimism: untried actions are
+    /// not scored below tried ones). 0 in the literal reading.
+    pub action_init_bias: f32,
+    /// Discount factor γ.
+    pub gamma: f32,
+    /// Boltzmann β at trial 1 …
+    pub beta_start: f32,
+    /// … rising linearly to this at trial `anneal_trials + 1`.
+    pub beta_end: f32,
+    /// MLP learning rate η at trial 1 …
+    pub learning_rate_start: f32,
+    /// … falling linearly to this at trial `anneal_trials + 1`.
+    pub learning_rate_end: f32,
+    /// x = (t − 1) / anneal_trials in the annealing schedules.
+    pub anneal_trials: u32,
+    /// Target of the negation networks of actions not taken. (choice, open)
+    pub negation_target: NegationTarget,
+    /// Forward-propagation compensation mode.
+    pub compensation: Compensation,
+}
+
+/// One social setting's critical period (SPEC §3 table).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SocialPeriod {
+    /// First trial of the critical period (inclusive).
+    pub first: u32,
+    /// Last trial of the critical period (inclusive).
+    pub last: u32,
+    /// r_human = ±magnitude for happy / fear.
+    pub magnitude: f32,
+    /// Learn R(s) during the period and use it after (setting c).
+    pub learned: bool,
+}
+
+/// Where the learned social reward R(s') is added after the critical period. (choice)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LearnedRewardWhere {
+    /// Only on the steps the source judges (SPEC default).
+    JudgedSteps,
+    /// On every step.
+    Everywhere,
+}
+
+/// SPEC §3: social settings a, b, c.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SocialConfig {
+    pub a: SocialPeriod,
+    pub b: SocialPeriod,
+    pub c: SocialPeriod,
+    pub learned_reward_where: LearnedRewardWhere,
+}
+
+/// Which rule the scripted oracle judges by. (choice)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum OracleRule {
+    /// SPEC §3: judge the steps crossing an `E` border.
+    Exit,
+}
+
+/// The affect source and the tutor's imperfections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AffectConfig {
+    /// `oracle`, `noisy-oracle`, `replay:FILE`, `camera[:INDEX]`, `video:FILE`,
+    /// `images:DIR`, `python:MODULE:FUNCTION`.
+    pub source: String,
+    /// The scripted oracle's rule. (choice)
+    pub oracle_rule: OracleRule,
+    /// Seconds per step while the agent is in a social cell during a critical period,
+    /// with a live source (the chapter: one action per second).
+    pub social_step_s: f64,
+    /// noisy-oracle: probability that a judgement is missed (no reaction).
+    pub miss_probability: f64,
+    /// noisy-oracle: probability that the opposite expression is shown.
+    pub error_probability: f64,
+    /// noisy-oracle: a judgement arrives this many steps late.
+    pub delay_steps: u32,
+}
+
+/// The social setting of an experiment (SPEC §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "lowercase")]
+pub enum Setting {
+    None,
+    A,
+    B,
+    C,
+}
+
+impl Setting {
+    pub const ALL: [Setting; 4] = [Setting::None, Setting::A, Setting::B, Setting::C];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Setting::None => "none",
+            Setting::A => "a",
+            Setting::B => "b",
+            Setting::C => "c",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Setting> {
+        Setting::ALL.into_iter().find(|x| x.name() == s)
+    }
+}
+
+impl std::fmt::Display for Setting {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// SPEC §1 "Trial and run", §4 "Seeds".
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    pub setting: Setting,
+    /// Trials per run.
+    pub trials: u32,
+    /// Runs in the experiment (run indices 0..runs).
+    pub runs: u32,
+    /// Base seed S; run k uses the generator seeded from (S, k).
+    pub seed: u64,
+}
+
+/// Named starting points for a config.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// SPEC §1-§3 read literally.
+    ChapterLiteral,
+    /// The default: the literal reading plus the changes of docs/calibration.md.
+    Calibrated,
+}
+
+impl Preset {
+    pub const NAMES: [&'static str; 2] = ["calibrated", "chapter-literal"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::ChapterLiteral => "chapter-literal",
+            Preset::Calibrated => "calibrated",
+        }
+    }
+
+    pub fn parse(name: &str) -> Result<Preset, ConfigError> {
+        match name {
+            "chapter-literal" => Ok(Preset::ChapterLiteral),
+            "calibrated" | "default" => Ok(Preset::Calibrated),
+            other => Err(ConfigError::UnknownPreset(other.to_string())),
+        }
+    }
+
+    pub fn config(self) -> Config {
+        let literal = Config::chapter_literal();
+        match self {
+            Preset::ChapterLiteral => literal,
+            Preset::Calibrated => Config::calibrated(literal),
+        }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Preset::Calibrated.config()
+    }
+}
+
+impl Config {
+    /// SPEC §1-§3 read literally.
+    pub fn chapter_literal() -> Config {
+        let period = |first, last, magnitude, learned| SocialPeriod {
+            first,
+            last,
+            magnitude,
+            learned,
+        };
+        Config {
+            preset: Preset::ChapterLiteral.name().to_string(),
+            world: WorldConfig {
+                map: DEFAULT_MAP.to_string(),
+                cell_size: 20.0,
+                start_heading: 8,
+                turn_step: 1,
+                forward_distance: 3.0,
+                body_radius: 5.0,
+                sample_distance: 20.0,
+                kernel_width: 10.0,
+                kernel_cutoff: 40.0,
+                food_reward: 10.0,
+                max_steps: 10_000,
+            },
+            agent: AgentConfig {
+                hidden: 24,
+                init_range: 0.1,
+                action_init_bias: 0.0,
+                gamma: 0.99,
+                beta_start: 3.0,
+                beta_end: 6.0,
+                learning_rate_start: 0.1,
+                learning_rate_end: 0.001,
+                anneal_trials: 200,
+                negation_target: NegationTarget::Minus,
+                compensation: Compensation::Always,
+            },
+            social: SocialConfig {
+                a: period(20, 30, 0.5, false),
+                b: period(20, 25, 2.0, false),
+                c: period(29, 45, 2.0, true),
+                learned_reward_where: LearnedRewardWhere::JudgedSteps,
+            },
+            affect: AffectConfig {
+                source: "oracle".to_string(),
+                oracle_rule: OracleRule::Exit,
+                social_step_s: 1.0,
+                miss_probability: 0.2,
+                error_probability: 0.1,
+                delay_steps: 0,
+            },
+            experiment: ExperimentConfig {
+                setting: Setting::None,
+                trials: 200,
+                runs: 1,
+                seed: 1,
+            },
+        }
+    }
+
+    /// The calibrated default: see docs/calibration.md for the evidence of each change.
+    fn calibrated(literal: Config) -> Config {
+        let mut c = literal;
+        c.preset = Preset::Calibrated.name().to_string();
+        c
+    }
+
+    /// Parse a TOML config. Missing sections or keys take their values from the preset
+    /// named by `preset` (default `calibrated`); unknown keys are errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Config, ConfigError> {
+        let parse_err = |e: toml::de::Error| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string().trim().replace('\n', " "),
+        };
+        let user: toml::Table = toml::from_str(text).map_err(parse_err)?;
+        let preset = match user.get("preset") {
+            Some(toml::Value::String(name)) => Preset::parse(name)?,
+            Some(_) => {
+                return Err(ConfigError::Invalid {
+                    key: "preset",
+                    message: "must be a string".into(),
+                })
+            }
+            None => Preset::Calibrated,
+        };
+        let mut merged = toml::Table::try_from(preset.config()).expect("config serialises");
+        merge(&mut merged, user);
+        let config: Config = merged.try_into().map_err(parse_err)?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    pub fn from_file(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Config::from_toml(&text, &path.display().to_string())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// The parsed map of `world.map`.
+    pub fn map(&self) -> Result<Map, ConfigError> {
+        Ok(Map::parse(&self.world.map)?)
+    }
+
+    /// The critical period of a setting (None for the non-social setting).
+    pub fn period(&self, setting: Setting) -> Option<&SocialPeriod> {
+        match setting {
+            Setting::None => None,
+            Setting::A => Some(&self.social.a),
+            Setting::B => Some(&self.social.b),
+            Setting::C => Some(&self.social.c),
+        }
+    }
+
+    /// Check every value's range; the error names the key.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        fn check(ok: bool, key: &'static str, message: impl FnOnce() -> String) -> Result<(), ConfigError> {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigError::Invalid {
+                    key,
+                    message: message(),
+                })
+            }
+        }
+        fn positive(v: f32, key: &'static str) -> Result<(), ConfigError> {
+            check(v.is_finite() && v > 0.0, key, || format!("{v} must be a finite number > 0"))
+        }
+        fn finite(v: f32, key: &'static str) -> Result<(), ConfigError> {
+            check(v.is_finite(), key, || format!("{v} must be a finite number"))
+        }
+        let w = &self.world;
+        self.map()?;
+        positive(w.cell_size, "world.cell_size")?;
+        check(w.start_heading < 16, "world.start_heading", || {
+            format!("{} must be in 0..=15", w.start_heading)
+        })?;
+        check((1..=8).contains(&w.turn_step), "world.turn_step", || {
+            format!("{} must be in 1..=8", w.turn_step)
+        })?;
+        positive(w.forward_distance, "world.forward_distance")?;
+        check(w.forward_distance < w.cell_size, "world.forward_distance", || {
+            format!("{} must be smaller than world.cell_size", w.forward_distance)
+        })?;
+        positive(w.body_radius, "world.body_radius")?;
+        check(w.body_radius < w.cell_size / 2.0, "world.body_radius", || {
+            format!("{} must be smaller than half of world.cell_size", w.body_radius)
+        })?;
+        positive(w.sample_distance, "world.sample_distance")?;
+        positive(w.kernel_width, "world.kernel_width")?;
+        positive(w.kernel_cutoff, "world.kernel_cutoff")?;
+        check(w.kernel_cutoff <= 2.0 * w.cell_size, "world.kernel_cutoff", || {
+            format!("{} must be at most 2 × world.cell_size", w.kernel_cutoff)
+        })?;
+        finite(w.food_reward, "world.food_reward")?;
+        check(w.max_steps >= 1, "world.max_steps", || "must be at least 1".into())?;
+
+        let a = &self.agent;
+        check([8, 12, 16, 24, 32, 48].contains(&a.hidden), "agent.hidden", || {
+            format!("{} must be one of 8, 12, 16, 24, 32, 48", a.hidden)
+        })?;
+        check(a.init_range.is_finite() && a.init_range >= 0.0, "agent.init_range", || {
+            format!("{} must be a finite number >= 0", a.init_range)
+        })?;
+        finite(a.action_init_bias, "agent.action_init_bias")?;
+        check((0.0..=1.0).contains(&a.gamma), "agent.gamma", || {
+            format!("{} must be in [0, 1]", a.gamma)
+        })?;
+        finite(a.beta_start, "agent.beta_start")?;
+        finite(a.beta_end, "agent.beta_end")?;
+        check(a.beta_start >= 0.0, "agent.beta_start", || "must be >= 0".into())?;
+        check(a.beta_end >= 0.0, "agent.beta_end", || "must be >= 0".into())?;
+        positive(a.learning_rate_start, "agent.learning_rate_start")?;
+        check(
+            a.learning_rate_end.is_finite() && a.learning_rate_end >= 0.0,
+            "agent.learning_rate_end",
+            || "must be a finite number >= 0".into(),
+        )?;
+        check(a.anneal_trials >= 1, "agent.anneal_trials", || "must be at least 1".into())?;
+
+        for (key, p) in [
+            ("social.a", &self.social.a),
+            ("social.b", &self.social.b),
+            ("social.c", &self.social.c),
+        ] {
+            check(p.first >= 1 && p.first <= p.last, key, || {
+                format!("critical period {}..={} must have 1 <= first <= last", p.first, p.last)
+            })?;
+            check(p.magnitude.is_finite() && p.magnitude >= 0.0, key, || {
+                format!("magnitude {} must be a finite number >= 0", p.magnitude)
+            })?;
+        }
+
+        let f = &self.affect;
+        check(!f.source.is_empty(), "affect.source", || "must not be empty".into())?;
+        check(
+            f.social_step_s.is_finite() && f.social_step_s >= 0.0,
+            "affect.social_step_s",
+            || format!("{} must be a finite number >= 0", f.social_step_s),
+        )?;
+        check((0.0..=1.0).contains(&f.miss_probability), "affect.miss_probability", || {
+            format!("{} must be in [0, 1]", f.miss_probability)
+        })?;
+        check((0.0..=1.0).contains(&f.error_probability), "affect.error_probability", || {
+            format!("{} must be in [0, 1]", f.error_probability)
+        })?;
+        check(f.delay_steps <= 1000, "affect.delay_steps", || {
+            format!("{} must be at most 1000", f.delay_steps)
+        })?;
+
+        let e = &self.experiment;
+        check(e.trials >= 1, "experiment.trials", || "must be at least 1".into())?;
+        check(e.runs >= 1, "experiment.runs", || "must be at least 1".into())?;
+        Ok(())
+    }
+}
+
+/// Overlay `user` onto `base`, table by table.
+fn merge(base: &mut toml::Table, user: toml::Table) {
+    for (key, value) in user {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(u)) => merge(b, u),
+            (_, v) => {
+                base.insert(key, v);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_round_trips_through_toml() {
+        let c = Config::default();
+        let back = Config::from_toml(&c.to_toml(), "test").unwrap();
+        assert_eq!(c, back);
+    }
+
+    #[test]
+    fn literal_preset_has_the_spec_numbers() {
+        let c = Preset::ChapterLiteral.config();
+        assert_eq!(c.world.max_steps, 10_000);
+        assert_eq!(c.agent.hidden, 24);
+        assert_eq!(c.agent.gamma, 0.99);
+        assert_eq!(c.social.c.first, 29);
+        assert_eq!(c.social.c.last, 45);
+        assert_eq!(c.agent.compensation, Compensation::Always);
+    }
+
+    #[test]
+    fn partial_file_takes_the_rest_from_the_preset() {
+        let c = Config::from_toml("preset = \"chapter-literal\"\n[agent]\ngamma = 0.95\n", "t").unwrap();
+        assert_eq!(c.agent.gamma, 0.95);
+        assert_eq!(c.agent.beta_start, 3.0);
+        assert_eq!(c.preset, "chapter-literal");
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_it() {
+        let e = Config::from_toml("[agent]\ngama = 0.9\n", "my.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("gama"), "{msg}");
+        assert!(msg.contains("my.toml"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_value_is_an_error_naming_the_key() {
+        let e = Config::from_toml("[agent]\ngamma = 1.5\n", "t").unwrap_err();
+        assert!(e.to_string().contains("agent.gamma"), "{e}");
+        let e = Config::from_toml("[agent]\nhidden = 7\n", "t").unwrap_err();
+        assert!(e.to_string().contains("agent.hidden"), "{e}");
+        let e = Config::from_toml("[social.b]\nfirst = 30\nlast = 20\n", "t").unwrap_err();
+        assert!(e.to_string().contains("social.b"), "{e}");
+    }
+
+    #[test]
+    fn bad_map_is_an_error_naming_line_and_column() {
+        let e = Config::from_toml("[world]\nmap = \"###\\n#SX\\n###\\n\"\n", "t").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("world.map") && msg.contains("line 2, column 3"), "{msg}");
+    }
+
+    #[test]
+    fn wrong_type_is_an_error_naming_the_key() {
+        let e = Config::from_toml("[world]\nmax_steps = \"many\"\n", "t").unwrap_err();
+        assert!(e.to_string().contains("max_steps"), "{e}");
+    }
+
+    #[test]
+    fn unknown_preset_is_an_error() {
+        assert!(Config::from_toml("preset = \"fast\"\n", "t").is_err());
+    }
+}

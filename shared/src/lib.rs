@@ -1,0 +1,16 @@
+//! What every affectrl process agrees on: the map format (SPEC §1 "Map"), poses and
+//! headings, the fixed-size messages exchanged over iceoryx2, the one experiment config
+//! (every number of SPEC §1-§3 as a field), and how run seeds are derived.
+//!
+//! This crate holds plain data and parsing only. Behaviour (dynamics, learning, judging)
+//! lives in the crate that owns it: `world-proc`, `agent-proc`, `affect-proc`.
+
+pub mod config;
+pub mod geometry;
+pub mod map;
+pub mod messages;
+pub mod seed;
+
+pub use config::{Config, ConfigError};
+pub use geometry::{Action, CellPos, Heading, Pose, ACTIONS};
+pub use map::{Cell, Feature, Map, MapError};
