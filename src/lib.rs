@@ -1,1 +1,11 @@
-//! affectrl
+//! The `affectrl` command's library: in-process experiments (`experiment`), sweeps over
+//! many runs on all cores (`sweep`), the results folder (`results`), and the text views
+//! of the world (`show`). The command-line shell in `main.rs` only parses and calls.
+//!
+//! Not here: the world, the learner or the affect sources themselves (their own crates).
+
+pub mod experiment;
+pub mod results;
+pub mod show;
+pub mod sources;
+pub mod sweep;

@@ -403,7 +403,11 @@ impl Config {
 
     /// Check every value's range; the error names the key.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        fn check(ok: bool, key: &'static str, message: impl FnOnce() -> String) -> Result<(), ConfigError> {
+        fn check(
+            ok: bool,
+            key: &'static str,
+            message: impl FnOnce() -> String,
+        ) -> Result<(), ConfigError> {
             if ok {
                 Ok(())
             } else {
@@ -414,10 +418,14 @@ impl Config {
             }
         }
         fn positive(v: f32, key: &'static str) -> Result<(), ConfigError> {
-            check(v.is_finite() && v > 0.0, key, || format!("{v} must be a finite number > 0"))
+            check(v.is_finite() && v > 0.0, key, || {
+                format!("{v} must be a finite number > 0")
+            })
         }
         fn finite(v: f32, key: &'static str) -> Result<(), ConfigError> {
-            check(v.is_finite(), key, || format!("{v} must be a finite number"))
+            check(v.is_finite(), key, || {
+                format!("{v} must be a finite number")
+            })
         }
         let w = &self.world;
         self.map()?;
@@ -429,44 +437,72 @@ impl Config {
             format!("{} must be in 1..=8", w.turn_step)
         })?;
         positive(w.forward_distance, "world.forward_distance")?;
-        check(w.forward_distance < w.cell_size, "world.forward_distance", || {
-            format!("{} must be smaller than world.cell_size", w.forward_distance)
-        })?;
+        check(
+            w.forward_distance < w.cell_size,
+            "world.forward_distance",
+            || {
+                format!(
+                    "{} must be smaller than world.cell_size",
+                    w.forward_distance
+                )
+            },
+        )?;
         positive(w.body_radius, "world.body_radius")?;
-        check(w.body_radius < w.cell_size / 2.0, "world.body_radius", || {
-            format!("{} must be smaller than half of world.cell_size", w.body_radius)
-        })?;
+        check(
+            w.body_radius < w.cell_size / 2.0,
+            "world.body_radius",
+            || {
+                format!(
+                    "{} must be smaller than half of world.cell_size",
+                    w.body_radius
+                )
+            },
+        )?;
         positive(w.sample_distance, "world.sample_distance")?;
         positive(w.kernel_width, "world.kernel_width")?;
         positive(w.kernel_cutoff, "world.kernel_cutoff")?;
-        check(w.kernel_cutoff <= 2.0 * w.cell_size, "world.kernel_cutoff", || {
-            format!("{} must be at most 2 × world.cell_size", w.kernel_cutoff)
-        })?;
+        check(
+            w.kernel_cutoff <= 2.0 * w.cell_size,
+            "world.kernel_cutoff",
+            || format!("{} must be at most 2 × world.cell_size", w.kernel_cutoff),
+        )?;
         finite(w.food_reward, "world.food_reward")?;
-        check(w.max_steps >= 1, "world.max_steps", || "must be at least 1".into())?;
+        check(w.max_steps >= 1, "world.max_steps", || {
+            "must be at least 1".into()
+        })?;
 
         let a = &self.agent;
-        check([8, 12, 16, 24, 32, 48].contains(&a.hidden), "agent.hidden", || {
-            format!("{} must be one of 8, 12, 16, 24, 32, 48", a.hidden)
-        })?;
-        check(a.init_range.is_finite() && a.init_range >= 0.0, "agent.init_range", || {
-            format!("{} must be a finite number >= 0", a.init_range)
-        })?;
+        check(
+            [8, 12, 16, 24, 32, 48].contains(&a.hidden),
+            "agent.hidden",
+            || format!("{} must be one of 8, 12, 16, 24, 32, 48", a.hidden),
+        )?;
+        check(
+            a.init_range.is_finite() && a.init_range >= 0.0,
+            "agent.init_range",
+            || format!("{} must be a finite number >= 0", a.init_range),
+        )?;
         finite(a.action_init_bias, "agent.action_init_bias")?;
         check((0.0..=1.0).contains(&a.gamma), "agent.gamma", || {
             format!("{} must be in [0, 1]", a.gamma)
         })?;
         finite(a.beta_start, "agent.beta_start")?;
         finite(a.beta_end, "agent.beta_end")?;
-        check(a.beta_start >= 0.0, "agent.beta_start", || "must be >= 0".into())?;
-        check(a.beta_end >= 0.0, "agent.beta_end", || "must be >= 0".into())?;
+        check(a.beta_start >= 0.0, "agent.beta_start", || {
+            "must be >= 0".into()
+        })?;
+        check(a.beta_end >= 0.0, "agent.beta_end", || {
+            "must be >= 0".into()
+        })?;
         positive(a.learning_rate_start, "agent.learning_rate_start")?;
         check(
             a.learning_rate_end.is_finite() && a.learning_rate_end >= 0.0,
             "agent.learning_rate_end",
             || "must be a finite number >= 0".into(),
         )?;
-        check(a.anneal_trials >= 1, "agent.anneal_trials", || "must be at least 1".into())?;
+        check(a.anneal_trials >= 1, "agent.anneal_trials", || {
+            "must be at least 1".into()
+        })?;
 
         for (key, p) in [
             ("social.a", &self.social.a),
@@ -474,7 +510,10 @@ impl Config {
             ("social.c", &self.social.c),
         ] {
             check(p.first >= 1 && p.first <= p.last, key, || {
-                format!("critical period {}..={} must have 1 <= first <= last", p.first, p.last)
+                format!(
+                    "critical period {}..={} must have 1 <= first <= last",
+                    p.first, p.last
+                )
             })?;
             check(p.magnitude.is_finite() && p.magnitude >= 0.0, key, || {
                 format!("magnitude {} must be a finite number >= 0", p.magnitude)
@@ -482,25 +521,35 @@ impl Config {
         }
 
         let f = &self.affect;
-        check(!f.source.is_empty(), "affect.source", || "must not be empty".into())?;
+        check(!f.source.is_empty(), "affect.source", || {
+            "must not be empty".into()
+        })?;
         check(
             f.social_step_s.is_finite() && f.social_step_s >= 0.0,
             "affect.social_step_s",
             || format!("{} must be a finite number >= 0", f.social_step_s),
         )?;
-        check((0.0..=1.0).contains(&f.miss_probability), "affect.miss_probability", || {
-            format!("{} must be in [0, 1]", f.miss_probability)
-        })?;
-        check((0.0..=1.0).contains(&f.error_probability), "affect.error_probability", || {
-            format!("{} must be in [0, 1]", f.error_probability)
-        })?;
+        check(
+            (0.0..=1.0).contains(&f.miss_probability),
+            "affect.miss_probability",
+            || format!("{} must be in [0, 1]", f.miss_probability),
+        )?;
+        check(
+            (0.0..=1.0).contains(&f.error_probability),
+            "affect.error_probability",
+            || format!("{} must be in [0, 1]", f.error_probability),
+        )?;
         check(f.delay_steps <= 1000, "affect.delay_steps", || {
             format!("{} must be at most 1000", f.delay_steps)
         })?;
 
         let e = &self.experiment;
-        check(e.trials >= 1, "experiment.trials", || "must be at least 1".into())?;
-        check(e.runs >= 1, "experiment.runs", || "must be at least 1".into())?;
+        check(e.trials >= 1, "experiment.trials", || {
+            "must be at least 1".into()
+        })?;
+        check(e.runs >= 1, "experiment.runs", || {
+            "must be at least 1".into()
+        })?;
         Ok(())
     }
 }
@@ -541,7 +590,8 @@ mod tests {
 
     #[test]
     fn partial_file_takes_the_rest_from_the_preset() {
-        let c = Config::from_toml("preset = \"chapter-literal\"\n[agent]\ngamma = 0.95\n", "t").unwrap();
+        let c = Config::from_toml("preset = \"chapter-literal\"\n[agent]\ngamma = 0.95\n", "t")
+            .unwrap();
         assert_eq!(c.agent.gamma, 0.95);
         assert_eq!(c.agent.beta_start, 3.0);
         assert_eq!(c.preset, "chapter-literal");
@@ -569,7 +619,10 @@ mod tests {
     fn bad_map_is_an_error_naming_line_and_column() {
         let e = Config::from_toml("[world]\nmap = \"###\\n#SX\\n###\\n\"\n", "t").unwrap_err();
         let msg = e.to_string();
-        assert!(msg.contains("world.map") && msg.contains("line 2, column 3"), "{msg}");
+        assert!(
+            msg.contains("world.map") && msg.contains("line 2, column 3"),
+            "{msg}"
+        );
     }
 
     #[test]

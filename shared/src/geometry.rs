@@ -75,7 +75,11 @@ const fn unit_table() -> [(f32, f32); 16] {
     while h < 16 {
         // cos(hπ/8) and sin(hπ/8) from the first-quadrant table by symmetry.
         let q = h % 8;
-        let (c, s) = if q <= 4 { (C[q], C[4 - q]) } else { (-C[8 - q], C[q - 4]) };
+        let (c, s) = if q <= 4 {
+            (C[q], C[4 - q])
+        } else {
+            (-C[8 - q], C[q - 4])
+        };
         let (cos, sin) = if h < 8 { (c, s) } else { (-c, -s) };
         out[h] = (cos, -sin);
         h += 1;
@@ -197,6 +201,9 @@ impl Action {
     }
 
     pub fn moves(self) -> bool {
-        matches!(self, Action::Forward | Action::LeftForward | Action::RightForward)
+        matches!(
+            self,
+            Action::Forward | Action::LeftForward | Action::RightForward
+        )
     }
 }

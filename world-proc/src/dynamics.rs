@@ -33,7 +33,9 @@ pub fn disc_hits_wall(grid: &FeatureGrid, cell_size: f32, radius: f32, x: f32, y
 
 /// The pose after `action`, and whether the move (if any) was carried out.
 pub fn apply(grid: &FeatureGrid, params: &WorldParams, pose: Pose, action: Action) -> (Pose, bool) {
-    let heading = pose.heading.turned(action.turn() * i32::from(params.turn_step));
+    let heading = pose
+        .heading
+        .turned(action.turn() * i32::from(params.turn_step));
     let mut next = Pose { heading, ..pose };
     if !action.moves() {
         return (next, false);
@@ -56,7 +58,10 @@ mod tests {
 
     fn setup() -> (FeatureGrid, WorldParams) {
         let c = Config::chapter_literal();
-        (FeatureGrid::new(&Map::default_map()), WorldParams::from_config(&c.world))
+        (
+            FeatureGrid::new(&Map::default_map()),
+            WorldParams::from_config(&c.world),
+        )
     }
 
     fn pose(x: f32, y: f32, h: u8) -> Pose {

@@ -100,7 +100,10 @@ mod tests {
 
     fn setup() -> (FeatureGrid, WorldParams) {
         let c = Config::chapter_literal();
-        (FeatureGrid::new(&Map::default_map()), WorldParams::from_config(&c.world))
+        (
+            FeatureGrid::new(&Map::default_map()),
+            WorldParams::from_config(&c.world),
+        )
     }
 
     fn at(x: f32, y: f32, h: u8) -> Pose {

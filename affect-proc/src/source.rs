@@ -1,0 +1,12 @@
+//! The one interface every affect source implements.
+
+use affectrl_shared::messages::{Affect, SourceKind, View};
+
+/// Something that watches the agent and, for some steps, reports a facial expression.
+pub trait AffectSource {
+    fn kind(&self) -> SourceKind;
+
+    /// Watch one step. Returns the sample a person (or the oracle standing in for one)
+    /// would give for it, or `None` if this source does not judge the step.
+    fn observe(&mut self, view: &View) -> Option<Affect>;
+}

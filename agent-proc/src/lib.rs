@@ -1,0 +1,14 @@
+//! The learning agent of SPEC §2-3: 24-H-1 MLPs on nalgebra static matrices (`mlp`), the
+//! adapted Q-learning with topped targets, forward-propagation compensation and negation
+//! networks (`agent`), and the annealing and social schedule (`schedule`). The
+//! `agent-proc` binary drives it over iceoryx2; the same `Learner` runs in-process.
+//!
+//! Not here: the world's dynamics or how affect is read; the agent sees percepts,
+//! rewards and judgements only.
+
+pub mod agent;
+pub mod mlp;
+pub mod schedule;
+
+pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
+pub use schedule::{Schedule, SocialPhase};

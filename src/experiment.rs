@@ -1,0 +1,225 @@
+//! In-process experiments: one world, one learner and one affect source per run, driven
+//! step by step exactly as the three processes drive them over iceoryx2 (select, act,
+//! observe, learn), so both give the same numbers.
+
+use affect_proc::{AffectSource, Oracle};
+use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::messages::{PoseMsg, View};
+use agent_proc::{new_learner, Experience, Judgement, Learner};
+use std::time::Instant;
+use world_proc::World;
+
+/// One trial's outcome (a row of trials.csv).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialRecord {
+    pub setting: Setting,
+    pub run: u32,
+    pub trial: u32,
+    pub steps: u32,
+    /// The trial hit the step cap without finding food.
+    pub censored: bool,
+    /// Steps on which a social reward (given or learned) was applied.
+    pub social_steps: u32,
+    /// Steps whose judgement never arrived (counted as neutral).
+    pub missing_affect: u32,
+    pub wall_s: f64,
+}
+
+impl TrialRecord {
+    pub const CSV_HEADER: &'static str =
+        "setting,run,trial,steps,censored,social_steps,missing_affect,wall_s";
+
+    pub fn to_csv(&self) -> String {
+        format!(
+            "{},{},{},{},{},{},{},{:.6}",
+            self.setting,
+            self.run,
+            self.trial,
+            self.steps,
+            u8::from(self.censored),
+            self.social_steps,
+            self.missing_affect,
+            self.wall_s
+        )
+    }
+
+    /// Parse a row written by `to_csv`; the error says which field is wrong.
+    pub fn from_csv(line: &str) -> Result<TrialRecord, String> {
+        let f: Vec<&str> = line.trim_end().split(',').collect();
+        if f.len() != 8 {
+            return Err(format!("expected 8 fields, found {}", f.len()));
+        }
+        fn num<T: std::str::FromStr>(s: &str, name: &str) -> Result<T, String> {
+            s.parse()
+                .map_err(|_| format!("field {name} = {s:?} is not a number"))
+        }
+        Ok(TrialRecord {
+            setting: Setting::parse(f[0]).ok_or_else(|| format!("unknown setting {:?}", f[0]))?,
+            run: num(f[1], "run")?,
+            trial: num(f[2], "trial")?,
+            steps: num(f[3], "steps")?,
+            censored: match f[4] {
+                "0" => false,
+                "1" => true,
+                other => return Err(format!("field censored = {other:?} is not 0 or 1")),
+            },
+            social_steps: num(f[5], "social_steps")?,
+            missing_affect: num(f[6], "missing_affect")?,
+            wall_s: num(f[7], "wall_s")?,
+        })
+    }
+}
+
+/// Everything one run needs, built from a config.
+pub struct RunState {
+    pub world: World,
+    pub learner: Box<dyn Learner>,
+    pub affect: Box<dyn AffectSource>,
+    pub setting: Setting,
+    pub run: u32,
+    pub agent_index: u32,
+    schedule: agent_proc::Schedule,
+    seq: u64,
+}
+
+/// Steps taken by a finished run (for throughput reports).
+pub struct RunSummary {
+    pub steps: u64,
+}
+
+impl RunState {
+    pub fn new(config: &Config, setting: Setting, run: u32) -> anyhow::Result<RunState> {
+        let world = World::new(&config.world)?;
+        let learner = new_learner(config, setting, config.experiment.seed, run);
+        let affect = crate::sources::in_process_source(config, run)?;
+        Ok(RunState {
+            world,
+            learner,
+            affect,
+            setting,
+            run,
+            agent_index: 0,
+            schedule: agent_proc::Schedule::new(config, setting),
+            seq: 0,
+        })
+    }
+
+    /// One trial: select, act, observe, learn until food or the cap.
+    pub fn run_trial(&mut self, trial: u32) -> TrialRecord {
+        let started = Instant::now();
+        self.learner.begin_trial(trial);
+        let social_on = u8::from(self.schedule.in_critical_period(trial));
+        let mut s = self.world.reset();
+        let mut social_steps = 0;
+        let mut missing_affect = 0;
+        loop {
+            let action = self.learner.select(&s);
+            let out = self.world.step(action);
+            self.seq += 1;
+            let view = View {
+                seq: self.seq,
+                agent: self.agent_index,
+                trial,
+                step: out.step,
+                action: action as u8,
+                food: u8::from(out.food),
+                social_on,
+                _pad: 0,
+                before: PoseMsg::from(out.before),
+                after: PoseMsg::from(out.after),
+            };
+            let judgement = match self.affect.observe(&view) {
+                Some(affect) => Judgement::Expressed(affect.dominant()),
+                None => Judgement::NotJudged,
+            };
+            let report = self.learner.learn(&Experience {
+                s: &s,
+                action,
+                env_reward: out.reward,
+                s_next: &out.percept,
+                food: out.food,
+                judgement,
+            });
+            social_steps += u32::from(report.social_given);
+            missing_affect += u32::from(report.missing);
+            s = out.percept;
+            if out.ends_trial() {
+                return TrialRecord {
+                    setting: self.setting,
+                    run: self.run,
+                    trial,
+                    steps: out.step,
+                    censored: out.capped,
+                    social_steps,
+                    missing_affect,
+                    wall_s: started.elapsed().as_secs_f64(),
+                };
+            }
+        }
+    }
+}
+
+/// Run all trials of one run, handing each record to `sink` as soon as it is done.
+pub fn run_one(
+    config: &Config,
+    setting: Setting,
+    run: u32,
+    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<RunSummary> {
+    let mut state = RunState::new(config, setting, run)?;
+    let mut steps = 0u64;
+    for trial in 1..=config.experiment.trials {
+        let record = state.run_trial(trial);
+        steps += u64::from(record.steps);
+        sink(&record)?;
+    }
+    Ok(RunSummary { steps })
+}
+
+/// The oracle for the in-process path (kept here so `sources` can grow).
+pub fn oracle_for(config: &Config) -> anyhow::Result<Oracle> {
+    Ok(Oracle::new(config.map()?, config.world.cell_size))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_round_trip() {
+        let r = TrialRecord {
+            setting: Setting::C,
+            run: 3,
+            trial: 17,
+            steps: 420,
+            censored: true,
+            social_steps: 5,
+            missing_affect: 1,
+            wall_s: 0.25,
+        };
+        assert_eq!(TrialRecord::from_csv(&r.to_csv()).unwrap(), r);
+        assert!(TrialRecord::from_csv("c,3,17,x,0,0,0,0.1")
+            .unwrap_err()
+            .contains("steps"));
+    }
+
+    #[test]
+    fn a_short_run_finishes_every_trial() {
+        let mut c = Config::default();
+        c.experiment.trials = 3;
+        c.world.max_steps = 300;
+        let mut records = Vec::new();
+        run_one(&c, Setting::B, 0, |r| {
+            records.push(*r);
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(
+            records.iter().map(|r| r.trial).collect::<Vec<_>>(),
+            vec![1, 2, 3]
+        );
+        assert!(records
+            .iter()
+            .all(|r| r.steps <= 300 && (r.censored == (r.steps == 300) || !r.censored)));
+    }
+}

@@ -1,0 +1,222 @@
+//! The results folder: `trials.csv` appended and flushed trial by trial, `config.toml`
+//! (the full config), `meta.json` (seed, version, git revision, host, command, times).
+//! A rerun with the same config resumes it: finished runs are kept, partial ones redone
+//! from their start (runs are deterministic, so the numbers are the same).
+
+use crate::experiment::TrialRecord;
+use affectrl_shared::config::{Config, Setting};
+use anyhow::{bail, Context};
+use serde::Serialize;
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::{self, File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::SystemTime;
+
+/// The git revision this binary was built from (`unknown` outside a checkout).
+pub const GIT_REVISION: &str = env!("AFFECTRL_GIT_REVISION");
+
+pub const TRIALS_FILE: &str = "trials.csv";
+pub const CONFIG_FILE: &str = "config.toml";
+pub const META_FILE: &str = "meta.json";
+
+#[derive(Debug, Serialize)]
+pub struct Meta {
+    pub seed: u64,
+    pub settings: Vec<String>,
+    pub runs: u32,
+    pub trials: u32,
+    pub version: String,
+    pub git_revision: String,
+    pub host: String,
+    pub command: Vec<String>,
+    pub started: String,
+    pub finished: Option<String>,
+    pub total_steps: Option<u64>,
+    pub steps_per_s: Option<f64>,
+    pub wall_s: Option<f64>,
+}
+
+pub fn hostname() -> String {
+    fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+pub fn now_rfc3339() -> String {
+    humantime::format_rfc3339_seconds(SystemTime::now()).to_string()
+}
+
+/// Read trials.csv rows; the error names the file and line.
+pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
+    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if i == 0 {
+            if line.trim_end() != TrialRecord::CSV_HEADER {
+                bail!(
+                    "{}: line 1 is not the header {:?}",
+                    path.display(),
+                    TrialRecord::CSV_HEADER
+                );
+            }
+            continue;
+        }
+        if line.trim().is_empty() {
+            continue;
+        }
+        match TrialRecord::from_csv(line) {
+            Ok(r) => out.push(r),
+            // A torn last line from a crash mid-write: drop it, the run is redone.
+            Err(_) if i + 1 == text.lines().count() && !text.ends_with('\n') => {}
+            Err(e) => bail!("{}: line {}: {e}", path.display(), i + 1),
+        }
+    }
+    Ok(out)
+}
+
+/// Runs of which all `trials` trials are present.
+pub fn complete_runs(records: &[TrialRecord], trials: u32) -> BTreeSet<(Setting, u32)> {
+    let mut seen: BTreeMap<(Setting, u32), BTreeSet<u32>> = BTreeMap::new();
+    for r in records {
+        seen.entry((r.setting, r.run)).or_default().insert(r.trial);
+    }
+    seen.into_iter()
+        .filter(|(_, t)| t.len() == trials as usize && t.iter().copied().eq(1..=trials))
+        .map(|(k, _)| k)
+        .collect()
+}
+
+/// Write rows sorted by (setting, run, trial) atomically (temp file + rename).
+pub fn write_trials_sorted(path: &Path, records: &mut [TrialRecord]) -> anyhow::Result<()> {
+    records.sort_by_key(|r| (r.setting, r.run, r.trial));
+    let tmp = path.with_extension("csv.tmp");
+    {
+        let mut w = BufWriter::new(
+            File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
+        );
+        writeln!(w, "{}", TrialRecord::CSV_HEADER)?;
+        for r in records.iter() {
+            writeln!(w, "{}", r.to_csv())?;
+        }
+        w.into_inner()?.sync_all()?;
+    }
+    fs::rename(&tmp, path)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    Ok(())
+}
+
+/// An open results folder.
+pub struct ResultsDir {
+    dir: PathBuf,
+    trials: BufWriter<File>,
+    meta: Meta,
+    /// Runs already complete on disk when the folder was opened.
+    pub done: BTreeSet<(Setting, u32)>,
+}
+
+impl ResultsDir {
+    /// Create `dir`, or resume it if it holds results of the same config.
+    pub fn open(dir: &Path, config: &Config, settings: &[Setting]) -> anyhow::Result<ResultsDir> {
+        fs::create_dir_all(dir)
+            .with_context(|| format!("creating results folder {}", dir.display()))?;
+        let config_path = dir.join(CONFIG_FILE);
+        let config_text = config.to_toml();
+        if config_path.exists() {
+            let existing = fs::read_to_string(&config_path)
+                .with_context(|| format!("reading {}", config_path.display()))?;
+            if existing != config_text {
+                bail!(
+                    "results folder {} holds results of a different config ({}); choose another --out or remove it",
+                    dir.display(),
+                    config_path.display()
+                );
+            }
+        } else {
+            fs::write(&config_path, &config_text)
+                .with_context(|| format!("writing {}", config_path.display()))?;
+        }
+        let trials_path = dir.join(TRIALS_FILE);
+        let mut done = BTreeSet::new();
+        if trials_path.exists() {
+            let mut records = read_trials(&trials_path)?;
+            done = complete_runs(&records, config.experiment.trials);
+            records.retain(|r| done.contains(&(r.setting, r.run)));
+            write_trials_sorted(&trials_path, &mut records)?;
+        } else {
+            write_trials_sorted(&trials_path, &mut [])?;
+        }
+        let trials = BufWriter::new(
+            OpenOptions::new()
+                .append(true)
+                .open(&trials_path)
+                .with_context(|| format!("opening {}", trials_path.display()))?,
+        );
+        let meta = Meta {
+            seed: config.experiment.seed,
+            settings: settings.iter().map(|s| s.name().to_string()).collect(),
+            runs: config.experiment.runs,
+            trials: config.experiment.trials,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            git_revision: GIT_REVISION.to_string(),
+            host: hostname(),
+            command: std::env::args().collect(),
+            started: now_rfc3339(),
+            finished: None,
+            total_steps: None,
+            steps_per_s: None,
+            wall_s: None,
+        };
+        let results = ResultsDir {
+            dir: dir.to_path_buf(),
+            trials,
+            meta,
+            done,
+        };
+        results.write_meta()?;
+        Ok(results)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.dir
+    }
+
+    fn write_meta(&self) -> anyhow::Result<()> {
+        let path = self.dir.join(META_FILE);
+        let tmp = self.dir.join("meta.json.tmp");
+        fs::write(&tmp, serde_json::to_string_pretty(&self.meta)? + "\n")
+            .with_context(|| format!("writing {}", tmp.display()))?;
+        fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
+    }
+
+    /// Append one trial and flush it to the OS before returning.
+    pub fn append(&mut self, record: &TrialRecord) -> anyhow::Result<()> {
+        writeln!(self.trials, "{}", record.to_csv())?;
+        self.trials.flush().context("writing trials.csv")?;
+        Ok(())
+    }
+
+    /// Make everything written so far durable (called when a run finishes).
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        self.trials.flush()?;
+        self.trials
+            .get_ref()
+            .sync_data()
+            .context("syncing trials.csv")?;
+        Ok(())
+    }
+
+    /// Sort trials.csv and record the end of the experiment in meta.json.
+    pub fn finish(mut self, total_steps: u64, wall_s: f64) -> anyhow::Result<()> {
+        self.sync()?;
+        let path = self.dir.join(TRIALS_FILE);
+        let mut records = read_trials(&path)?;
+        write_trials_sorted(&path, &mut records)?;
+        self.meta.finished = Some(now_rfc3339());
+        self.meta.total_steps = Some(total_steps);
+        self.meta.wall_s = Some(wall_s);
+        self.meta.steps_per_s = Some(total_steps as f64 / wall_s.max(1e-9));
+        self.write_meta()
+    }
+}
