@@ -1,13 +1,24 @@
 //! Affect sources behind one trait (`AffectSource`): the scripted oracle of SPEC §3
-//! (`oracle`), and later a noisy tutor, replay of a recorded session and live sources
-//! read by a face classifier. The `affect-proc` binary publishes what a source says over
-//! iceoryx2; the same sources run in-process.
+//! (`oracle`), the noisy tutor (`noisy-oracle`), replay of a recorded session
+//! (`replay:FILE`) and, with the `python` feature, live sources read by the face
+//! classifier of `affect-proc/python` (`camera[:INDEX]`, `video:FILE`, `images:DIR`,
+//! `python:MODULE:FUNCTION`). Any source can be recorded (`record::Recorder`). The
+//! `affect-proc` binary publishes what a source says over iceoryx2; the same sources
+//! run in-process.
 //!
 //! Not here: learning. A source reports expression intensities for the steps it judges;
 //! the agent's schedule decides what they are worth.
 
+pub mod noisy;
 pub mod oracle;
+pub mod record;
+pub mod replay;
 pub mod source;
+pub mod spec;
 
+pub use noisy::{NoiseParams, NoisyOracle};
 pub use oracle::Oracle;
+pub use record::{RecordWriter, Recorder};
+pub use replay::Replay;
 pub use source::AffectSource;
+pub use spec::{FrameSpec, SourceSpec};

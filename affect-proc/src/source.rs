@@ -10,3 +10,23 @@ pub trait AffectSource {
     /// would give for it, or `None` if this source does not judge the step.
     fn observe(&mut self, view: &View) -> Option<Affect>;
 }
+
+impl<S: AffectSource + ?Sized> AffectSource for Box<S> {
+    fn kind(&self) -> SourceKind {
+        (**self).kind()
+    }
+
+    fn observe(&mut self, view: &View) -> Option<Affect> {
+        (**self).observe(view)
+    }
+}
+
+impl<S: AffectSource + ?Sized> AffectSource for &mut S {
+    fn kind(&self) -> SourceKind {
+        (**self).kind()
+    }
+
+    fn observe(&mut self, view: &View) -> Option<Affect> {
+        (**self).observe(view)
+    }
+}
