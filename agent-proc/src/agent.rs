@@ -4,7 +4,7 @@
 
 use crate::mlp::{Activation, Input, Mlp};
 use crate::schedule::{Schedule, SocialPhase};
-use affectrl_shared::config::{Compensation, Config, LearnedRewardWhere, NegationTarget, Setting};
+use affectrl_shared::config::{ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting};
 use affectrl_shared::messages::{Expression, Percept};
 use affectrl_shared::seed::{run_seed, Stream};
 use affectrl_shared::{Action, ACTIONS};
@@ -71,8 +71,10 @@ pub struct NetValues {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Params {
     gamma: f32,
+    action_target: ActionTarget,
     negation: NegationTarget,
     compensation: Compensation,
+    compensate_food_step: bool,
 }
 
 /// The agent with H hidden units per network.
@@ -127,8 +129,10 @@ impl<const H: usize> Agent<H> {
             r,
             params: Params {
                 gamma: a.gamma,
+                action_target: a.action_target,
                 negation: a.negation_target,
                 compensation: a.compensation,
+                compensate_food_step: a.compensate_food_step,
             },
             schedule,
             rng,
@@ -246,11 +250,9 @@ impl<const H: usize> Learner for Agent<H> {
         let r = exp.env_reward + report.social_reward;
 
         // 1. V' = V(s') before any update; 0 at food.
-        let v_next = if exp.food {
-            0.0
-        } else {
-            self.v.output(&s_next)
-        };
+        // V(s') as it is, kept for the compensation (which may run on the food step).
+        let v_next_raw = self.v.output(&s_next);
+        let v_next = if exp.food { 0.0 } else { v_next_raw };
 
         // 2. Topped target T = clamp(r + γV', min(r, V'), max(r, V')); T = r at food.
         let target = if exp.food {
@@ -260,7 +262,7 @@ impl<const H: usize> Learner for Agent<H> {
         };
 
         // 4 (prepare). Outputs on s' before training, to be restored after it.
-        let compensate = !exp.food
+        let compensate = (!exp.food || self.params.compensate_food_step)
             && match self.params.compensation {
                 Compensation::Always => true,
                 Compensation::SkipIfUnchanged => exp.s != exp.s_next,
@@ -288,9 +290,13 @@ impl<const H: usize> Learner for Agent<H> {
             NegationTarget::MinusAdvantage => -(target - v_s.output),
             NegationTarget::Off => 0.0,
         };
+        let action_target = match self.params.action_target {
+            ActionTarget::Value => target,
+            ActionTarget::Advantage => target - v_s.output,
+        };
         let rate = self.rate;
         self.v.train_with(&s, &v_s, target, rate);
-        self.q[a].train_with(&s, &q_s[a], target, rate);
+        self.q[a].train_with(&s, &q_s[a], action_target, rate);
         if with_n {
             for b in (0..ACTIONS).filter(|&b| b != a) {
                 self.n[b].train_with(&s, &n_s[b], negation_target, rate);
@@ -299,7 +305,7 @@ impl<const H: usize> Learner for Agent<H> {
 
         // 4. Forward-propagation compensation: train each of them on (s', its old output).
         if compensate {
-            self.v.train(&s_next, v_next, rate);
+            self.v.train(&s_next, v_next_raw, rate);
             self.q[a].train(&s_next, q_next, rate);
             if with_n {
                 for b in (0..ACTIONS).filter(|&b| b != a) {

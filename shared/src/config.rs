@@ -71,6 +71,8 @@ pub struct WorldConfig {
     pub kernel_cutoff: f32,
     /// Environment reward on the step that ends inside a food cell.
     pub food_reward: f32,
+    /// Environment reward on every other step (0 in SPEC §1; a cost if negative).
+    pub step_reward: f32,
     /// Step cap of a trial; a trial reaching it is recorded as censored. (choice)
     pub max_steps: u32,
 }
@@ -88,6 +90,17 @@ pub enum NegationTarget {
     MinusAdvantage,
     /// Negation networks are not used (score = Q_a).
     Off,
+}
+
+/// What the action network Q_a of the action taken is trained on. (named fix)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionTarget {
+    /// T (SPEC literal).
+    Value,
+    /// T − V(s): the advantage of the action over the state's value, so a rewarded step
+    /// no longer lifts one action's network for every state (docs/calibration.md).
+    Advantage,
 }
 
 /// When the forward-propagation compensation (SPEC §2 step 4) runs.
@@ -126,10 +139,15 @@ pub struct AgentConfig {
     pub learning_rate_end: f32,
     /// x = (t − 1) / anneal_trials in the annealing schedules.
     pub anneal_trials: u32,
+    /// Target of the action network of the action taken.
+    pub action_target: ActionTarget,
     /// Target of the negation networks of actions not taken. (choice, open)
     pub negation_target: NegationTarget,
     /// Forward-propagation compensation mode.
     pub compensation: Compensation,
+    /// Also compensate on the food step (SPEC: skipped there). Without it the food step
+    /// is the one update whose global shift is never undone (docs/calibration.md).
+    pub compensate_food_step: bool,
 }
 
 /// One social setting's critical period (SPEC §3 table).
@@ -304,6 +322,7 @@ impl Config {
                 kernel_width: 10.0,
                 kernel_cutoff: 40.0,
                 food_reward: 10.0,
+                step_reward: 0.0,
                 max_steps: 10_000,
             },
             agent: AgentConfig {
@@ -316,8 +335,10 @@ impl Config {
                 learning_rate_start: 0.1,
                 learning_rate_end: 0.001,
                 anneal_trials: 200,
+                action_target: ActionTarget::Value,
                 negation_target: NegationTarget::Minus,
                 compensation: Compensation::Always,
+                compensate_food_step: false,
             },
             social: SocialConfig {
                 a: period(20, 30, 0.5, false),
@@ -467,6 +488,7 @@ impl Config {
             || format!("{} must be at most 2 × world.cell_size", w.kernel_cutoff),
         )?;
         finite(w.food_reward, "world.food_reward")?;
+        finite(w.step_reward, "world.step_reward")?;
         check(w.max_steps >= 1, "world.max_steps", || {
             "must be at least 1".into()
         })?;

@@ -19,6 +19,7 @@ pub struct WorldParams {
     pub kernel_width: f32,
     pub kernel_cutoff: f32,
     pub food_reward: f32,
+    pub step_reward: f32,
     pub max_steps: u32,
 }
 
@@ -35,6 +36,7 @@ impl WorldParams {
             kernel_width: c.kernel_width,
             kernel_cutoff: c.kernel_cutoff,
             food_reward: c.food_reward,
+            step_reward: c.step_reward,
             max_steps: c.max_steps,
         }
     }
@@ -47,7 +49,7 @@ pub struct StepOutcome {
     pub after: Pose,
     /// Percept at `after` (s').
     pub percept: Percept,
-    /// Environment reward (food reward on the food step, else 0).
+    /// Environment reward (food reward on the food step, else the step reward, 0 by default).
     pub reward: f32,
     /// The step ended inside a food cell: the trial is over.
     pub food: bool,
@@ -154,7 +156,11 @@ impl World {
             before,
             after,
             percept: self.percept(),
-            reward: if food { self.params.food_reward } else { 0.0 },
+            reward: if food {
+                self.params.food_reward
+            } else {
+                self.params.step_reward
+            },
             food,
             capped,
             moved,
