@@ -5,7 +5,13 @@
 //! Not here: the world, the learner or the affect sources themselves (their own crates).
 
 pub mod experiment;
+pub mod merge;
+pub mod plot;
+pub mod report;
+pub mod reproduce;
 pub mod results;
+pub mod shard;
 pub mod show;
 pub mod sources;
+pub mod stats;
 pub mod sweep;

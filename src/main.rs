@@ -34,6 +34,55 @@ enum Command {
         #[command(subcommand)]
         command: WorldCommand,
     },
+    /// Reproduce the chapter's Figure 6.2: settings none, a, b, c on all cores, then
+    /// figures and summary (resumable; Ctrl-C keeps finished runs).
+    Reproduce(ReproduceArgs),
+    /// Redraw the figures and summary of a results folder (reads config.toml, trials.csv).
+    Plot(PlotArgs),
+    /// Join the results folders of the shards of one sweep into OUT.
+    Merge(MergeArgs),
+}
+
+#[derive(Args)]
+struct ReproduceArgs {
+    #[command(flatten)]
+    source: ConfigSource,
+    /// Runs per setting (experiment.runs is ignored here).
+    #[arg(long, default_value_t = affectrl::reproduce::DEFAULT_RUNS)]
+    runs: u32,
+    /// Trials per run (overrides experiment.trials).
+    #[arg(long)]
+    trials: Option<u32>,
+    /// Base seed (overrides experiment.seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Results folder (resumed if it holds results of the same config).
+    #[arg(long, default_value = affectrl::reproduce::DEFAULT_OUT)]
+    out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
+    #[arg(long, value_parser = affectrl::shard::Shard::parse)]
+    shard: Option<affectrl::shard::Shard>,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// A results folder.
+    dir: PathBuf,
+    /// Write figures and summaries here instead of into DIR.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct MergeArgs {
+    /// The new merged results folder.
+    out: PathBuf,
+    /// The shard folders.
+    #[arg(required = true)]
+    dirs: Vec<PathBuf>,
 }
 
 #[derive(Args, Clone)]
@@ -256,11 +305,78 @@ fn print_summary(records: &[TrialRecord], trials: u32) {
     );
 }
 
+fn reproduce(args: ReproduceArgs) -> anyhow::Result<()> {
+    let mut config = args.source.load()?;
+    config.experiment.runs = args.runs;
+    if let Some(n) = args.trials {
+        config.experiment.trials = n;
+    }
+    if let Some(s) = args.seed {
+        config.experiment.seed = s;
+    }
+    let opts = affectrl::reproduce::Options {
+        config,
+        out: args.out,
+        threads: args
+            .threads
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+        shard: args.shard,
+        progress: true,
+    };
+    let stop = stop_flag()?;
+    let outcome = affectrl::reproduce::reproduce(&opts, &stop)?;
+    print!("{}", affectrl::reproduce::outcome_text(&opts, &outcome));
+    if let affectrl::reproduce::Outcome::Interrupted { .. } = outcome {
+        std::process::exit(130);
+    }
+    Ok(())
+}
+
+fn plot(args: PlotArgs) -> anyhow::Result<()> {
+    let out = args.out.unwrap_or_else(|| args.dir.clone());
+    let report = affectrl::report::write_report(&args.dir, &out)?;
+    for f in &report.files {
+        println!("{}", f.display());
+    }
+    Ok(())
+}
+
+fn merge(args: MergeArgs) -> anyhow::Result<()> {
+    let m = affectrl::merge::merge(&args.out, &args.dirs)?;
+    for (dir, setting, run) in &m.dropped_partial {
+        eprintln!(
+            "affectrl: left out partial run {run} of setting {setting} in {}",
+            dir.display()
+        );
+    }
+    let runs: Vec<String> = m.runs.iter().map(|(s, n)| format!("{s} {n}")).collect();
+    println!("merged runs: {} → {}", runs.join(", "), args.out.display());
+    if !m.missing.is_empty() {
+        eprintln!(
+            "affectrl: {} runs of the sweep are in no folder (e.g. run {} of setting {}); merge the missing shards too, or run `affectrl reproduce --out {}` with the same config to complete them",
+            m.missing.len(),
+            m.missing[0].1,
+            m.missing[0].0,
+            args.out.display()
+        );
+    }
+    let report = affectrl::report::write_report(&args.out, &args.out)?;
+    println!(
+        "report: {} files in {}",
+        report.files.len(),
+        args.out.display()
+    );
+    Ok(())
+}
+
 fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(args) => run(args),
         Command::Config(args) => args.source.load().map(|c| print!("{}", c.to_toml())),
+        Command::Reproduce(args) => reproduce(args),
+        Command::Plot(args) => plot(args),
+        Command::Merge(args) => merge(args),
         Command::World { command } => match command {
             WorldCommand::Percept {
                 x,

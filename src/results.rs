@@ -4,6 +4,7 @@
 //! from their start (runs are deterministic, so the numbers are the same).
 
 use crate::experiment::TrialRecord;
+use crate::shard::Shard;
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
 use serde::Serialize;
@@ -35,6 +36,9 @@ pub struct Meta {
     pub total_steps: Option<u64>,
     pub steps_per_s: Option<f64>,
     pub wall_s: Option<f64>,
+    /// The slice of the runs this folder holds (`--shard I/N`); absent when all.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shard: Option<Shard>,
 }
 
 pub fn hostname() -> String {
@@ -166,6 +170,7 @@ impl ResultsDir {
             total_steps: None,
             steps_per_s: None,
             wall_s: None,
+            shard: None,
         };
         let results = ResultsDir {
             dir: dir.to_path_buf(),
@@ -179,6 +184,12 @@ impl ResultsDir {
 
     pub fn path(&self) -> &Path {
         &self.dir
+    }
+
+    /// Record in meta.json that this folder holds one shard of the runs.
+    pub fn set_shard(&mut self, shard: Option<Shard>) -> anyhow::Result<()> {
+        self.meta.shard = shard;
+        self.write_meta()
     }
 
     fn write_meta(&self) -> anyhow::Result<()> {

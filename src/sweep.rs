@@ -39,6 +39,8 @@ impl SweepSummary {
 /// Progress callbacks (a progress bar, or nothing).
 pub trait Progress {
     fn run_done(&mut self, _runs_done: usize, _runs_total: usize, _steps: u64) {}
+    /// A trial was written (for trial-level rates and time left).
+    fn trial_done(&mut self, _record: &TrialRecord) {}
 }
 
 pub struct NoProgress;
@@ -106,6 +108,7 @@ pub fn run_sweep(
                         first_error.get_or_insert(format!("{e:#}"));
                         stop.store(true, Ordering::Relaxed);
                     }
+                    progress.trial_done(&r);
                 }
                 Event::RunDone { steps: s } => {
                     steps += s;

@@ -1,0 +1,285 @@
+//! `affectrl reproduce`: the chapter's experiment in one command. Runs of the settings
+//! none, a, b and c go into one pool of jobs (one run a job) on all cores, into one
+//! results folder; when every run is done the figures and the summary are written.
+//!
+//! Nothing is lost: every finished run is synced to disk before it counts, Ctrl-C stops
+//! after the trials in flight, and the same command run again resumes (finished runs
+//! are kept, partial ones redone from their start; runs are deterministic, and
+//! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
+//! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
+
+use crate::experiment::TrialRecord;
+use crate::report::{read_meta, write_atomic, write_report, Report};
+use crate::results::{ResultsDir, META_FILE};
+use crate::shard::Shard;
+use crate::stats::Verdict;
+use crate::sweep::{run_sweep, Job, Progress, SweepSummary};
+use affectrl_shared::config::{Config, Setting};
+use anyhow::bail;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+
+/// Runs per setting unless `--runs` says otherwise (the chapter's non-social count).
+pub const DEFAULT_RUNS: u32 = 200;
+/// Results folder unless `--out` says otherwise.
+pub const DEFAULT_OUT: &str = "results/reproduce";
+
+/// Everything `reproduce` needs; `config.experiment.runs` is the runs per setting.
+pub struct Options {
+    pub config: Config,
+    pub out: PathBuf,
+    pub threads: usize,
+    pub shard: Option<Shard>,
+    /// Draw a progress bar on stderr (it hides itself when stderr is not a terminal).
+    pub progress: bool,
+}
+
+/// How a reproduction ended.
+pub enum Outcome {
+    /// Every run of the shard (or of the whole sweep) is on disk.
+    Finished {
+        sweep: SweepSummary,
+        /// Runs found complete on disk when the folder was opened.
+        resumed: usize,
+        /// None for a shard: the report waits for `affectrl merge`.
+        report: Option<Box<Report>>,
+    },
+    /// Stopped by Ctrl-C; the finished runs are kept.
+    Interrupted { runs_done: usize, runs_left: usize },
+}
+
+/// The jobs of a reproduction, interleaved (run 0 of none, a, b, c, then run 1, …) so
+/// that an interrupted sweep has comparable numbers of runs of every setting.
+pub fn reproduction_jobs(runs: u32) -> Vec<Job> {
+    (0..runs)
+        .flat_map(|run| {
+            Setting::ALL
+                .into_iter()
+                .map(move |setting| Job { setting, run })
+        })
+        .collect()
+}
+
+struct Bar {
+    bar: ProgressBar,
+    started: Instant,
+    runs_total: usize,
+    runs_done: usize,
+    trials: u64,
+    steps: u64,
+}
+
+impl Bar {
+    fn new(show: bool, trials_total: u64, runs_total: usize, resumed: usize) -> Bar {
+        let bar = ProgressBar::with_draw_target(
+            Some(trials_total),
+            if show {
+                ProgressDrawTarget::stderr()
+            } else {
+                ProgressDrawTarget::hidden()
+            },
+        )
+        .with_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}, ~{eta} left")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        if resumed > 0 {
+            bar.println(format!("resuming: {resumed} runs already on disk"));
+        }
+        let mut b = Bar {
+            bar,
+            started: Instant::now(),
+            runs_total,
+            runs_done: 0,
+            trials: 0,
+            steps: 0,
+        };
+        b.update();
+        b
+    }
+
+    fn update(&mut self) {
+        let s = self.started.elapsed().as_secs_f64().max(1e-9);
+        self.bar.set_message(format!(
+            "{}/{} runs, {:.0} trials/s, {:.0} steps/s",
+            self.runs_done,
+            self.runs_total,
+            self.trials as f64 / s,
+            self.steps as f64 / s
+        ));
+    }
+}
+
+impl Progress for Bar {
+    fn trial_done(&mut self, record: &TrialRecord) {
+        self.trials += 1;
+        self.steps += u64::from(record.steps);
+        self.bar.inc(1);
+        if self.trials.is_multiple_of(16) {
+            self.update();
+        }
+    }
+
+    fn run_done(&mut self, done: usize, _total: usize, _steps: u64) {
+        self.runs_done = done;
+        self.update();
+    }
+}
+
+/// Run (or resume) a reproduction and, unless it is a shard, write its report.
+pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
+    let config = &opts.config;
+    config.validate()?;
+    let previous = read_meta(&opts.out).unwrap_or(None);
+    if let Some(meta) = &previous {
+        let had: Option<Shard> = meta
+            .get("shard")
+            .and_then(|s| serde_json::from_value(s.clone()).ok());
+        if had != opts.shard {
+            let show = |s: Option<Shard>| {
+                s.map_or("all runs (no --shard)".to_string(), |s| {
+                    format!("shard {s}")
+                })
+            };
+            bail!(
+                "results folder {} holds {}, not {}; rerun with the same --shard or choose another --out",
+                opts.out.display(),
+                show(had),
+                show(opts.shard)
+            );
+        }
+    }
+    let previous_text = std::fs::read_to_string(opts.out.join(META_FILE)).ok();
+    let mut results = ResultsDir::open(&opts.out, config, &Setting::ALL)?;
+    results.set_shard(opts.shard)?;
+    let mut jobs = reproduction_jobs(config.experiment.runs);
+    if let Some(shard) = opts.shard {
+        jobs = shard.jobs(&jobs);
+    }
+    let resumed = jobs
+        .iter()
+        .filter(|j| results.done.contains(&(j.setting, j.run)))
+        .count();
+    let todo = jobs.len() - resumed;
+    let mut bar = Bar::new(
+        opts.progress,
+        todo as u64 * u64::from(config.experiment.trials),
+        todo,
+        resumed,
+    );
+    let sweep = run_sweep(config, &jobs, opts.threads, &mut results, &mut bar, stop)?;
+    bar.bar.finish_and_clear();
+    if stop.load(Ordering::SeqCst) && sweep.runs < todo {
+        return Ok(Outcome::Interrupted {
+            runs_done: resumed + sweep.runs,
+            runs_left: todo - sweep.runs,
+        });
+    }
+    let dir = results.path().to_path_buf();
+    match previous_text.filter(|_| todo == 0) {
+        // Nothing was left to run: keep the record of the session that ran it.
+        Some(text) if previous.as_ref().is_some_and(|m| !m["finished"].is_null()) => {
+            drop(results);
+            write_atomic(&dir.join(META_FILE), &text)?;
+        }
+        _ => results.finish(sweep.steps, sweep.wall_s)?,
+    }
+    let report = match opts.shard {
+        Some(_) => None,
+        None => Some(Box::new(write_report(&dir, &dir)?)),
+    };
+    Ok(Outcome::Finished {
+        sweep,
+        resumed,
+        report,
+    })
+}
+
+/// A few lines for the terminal: the verdicts and where the files are.
+pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
+    let mut s = String::new();
+    match outcome {
+        Outcome::Interrupted {
+            runs_done,
+            runs_left,
+        } => {
+            let _ = writeln!(
+                s,
+                "interrupted: {runs_done} runs on disk, {runs_left} left; run the same command again to resume {}",
+                opts.out.display()
+            );
+        }
+        Outcome::Finished {
+            sweep,
+            resumed,
+            report,
+        } => {
+            let _ = writeln!(
+                s,
+                "{} runs ({} resumed from disk), {} steps in {:.1} s: {:.0} steps/s ({} threads)",
+                sweep.runs + resumed,
+                resumed,
+                sweep.steps,
+                sweep.wall_s,
+                sweep.steps_per_s(),
+                opts.threads
+            );
+            match report {
+                None => {
+                    let _ = writeln!(
+                        s,
+                        "shard {} done in {}; when every shard is done: affectrl merge OUT DIR...",
+                        opts.shard.map_or(String::new(), |x| x.to_string()),
+                        opts.out.display()
+                    );
+                }
+                Some(r) => {
+                    for c in &r.analysis.claims {
+                        let mark = match c.verdict {
+                            Verdict::Holds => "holds",
+                            Verdict::Inconclusive => "inconclusive",
+                            Verdict::DoesNotHold => "DOES NOT HOLD",
+                            Verdict::NotTestable => "not testable",
+                        };
+                        let _ = writeln!(s, "  {}: {} — {mark}", c.setting, c.claim);
+                    }
+                    let _ = writeln!(
+                        s,
+                        "report: {} ({} files)",
+                        opts.out.join(crate::report::SUMMARY_MD).display(),
+                        r.files.len()
+                    );
+                }
+            }
+        }
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jobs_interleave_the_settings_run_by_run() {
+        let jobs = reproduction_jobs(2);
+        let got: Vec<(Setting, u32)> = jobs.iter().map(|j| (j.setting, j.run)).collect();
+        assert_eq!(
+            got,
+            vec![
+                (Setting::None, 0),
+                (Setting::A, 0),
+                (Setting::B, 0),
+                (Setting::C, 0),
+                (Setting::None, 1),
+                (Setting::A, 1),
+                (Setting::B, 1),
+                (Setting::C, 1),
+            ]
+        );
+    }
+}
