@@ -9,14 +9,18 @@
 //! Not here: learning. A source reports expression intensities for the steps it judges;
 //! the agent's schedule decides what they are worth.
 
+pub mod live;
 pub mod noisy;
+pub mod open;
 pub mod oracle;
 pub mod record;
 pub mod replay;
 pub mod source;
 pub mod spec;
 
+pub use live::{LiveOptions, LiveSource};
 pub use noisy::{NoiseParams, NoisyOracle};
+pub use open::{open_source, open_spec};
 pub use oracle::Oracle;
 pub use record::{RecordWriter, Recorder};
 pub use replay::Replay;
