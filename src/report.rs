@@ -338,6 +338,13 @@ pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Value>) -> 
         w,
         "- **Censoring.** Censored trials count as the step cap, which understates the mean of a setting that hits the cap more often; the medians and censored counts show how much that matters."
     );
+    let _ = writeln!(w, "\n## Running it again\n");
+    let _ = writeln!(
+        w,
+        "The runs are deterministic: the command above, at the same revision, gives the same `trials.csv` (but for wall times), on any number of threads. \
+         Interrupted, it resumes where it stopped. Split over machines, run it with `--shard I/N` (I = 0..N−1) and the same arguments on each, then `affectrl merge OUT DIR...`; \
+         docs/slurm-reproduce.sh does this on a Slurm cluster."
+    );
     md
 }
 
