@@ -732,6 +732,16 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
                 Err(e) => return LiveEnd::Failed(self.read_error(&e)),
             };
             let read_ms = (monotonic_ns() - read_start) as f32 / 1e6;
+            if self.images {
+                if let Ok(n) = self
+                    .s
+                    .frames
+                    .getattr(intern!(py, "skipped"))
+                    .and_then(|n| n.extract::<u64>())
+                {
+                    self.shared.skipped_images.store(n, Ordering::Relaxed);
+                }
+            }
             if item.is_none() {
                 return LiveEnd::Finished;
             }
@@ -744,16 +754,6 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
                     shorten(&item.to_string(), 80)
                 ));
             };
-            if self.images {
-                if let Ok(n) = self
-                    .s
-                    .frames
-                    .getattr(intern!(py, "skipped"))
-                    .and_then(|n| n.extract::<u64>())
-                {
-                    self.shared.skipped_images.store(n, Ordering::Relaxed);
-                }
-            }
             if self.paced && !self.pace(timestamp_s) {
                 return LiveEnd::Stopped;
             }
