@@ -4,7 +4,9 @@
 //!
 //! Not here: the world, the learner or the affect sources themselves (their own crates).
 
+pub mod bench;
 pub mod experiment;
+pub mod launcher;
 pub mod merge;
 pub mod plot;
 pub mod report;

@@ -12,6 +12,10 @@ use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
+/// Counts heap allocations (one relaxed atomic add each) for `affectrl bench`.
+#[global_allocator]
+static ALLOCATOR: affectrl_shared::ipc::CountingAlloc = affectrl_shared::ipc::CountingAlloc;
+
 #[derive(Parser)]
 #[command(
     name = "affectrl",
@@ -41,6 +45,58 @@ enum Command {
     Plot(PlotArgs),
     /// Join the results folders of the shards of one sweep into OUT.
     Merge(MergeArgs),
+    /// Start a replacement affect process for a running session (IPC runs): it connects,
+    /// then the session's current affect process ends; the agents keep learning through
+    /// the gap (missing affect counts as neutral and is counted in trials.csv).
+    Affect(AffectArgs),
+    /// Measure: `bench latency` (step round trips over iceoryx2 per wait strategy, the
+    /// affect latency, the same step in-process, and a Unix-socket baseline).
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Args)]
+struct AffectArgs {
+    /// The session id (printed by `affectrl run` at the start).
+    #[arg(long)]
+    session: String,
+    /// The new source: oracle, noisy-oracle, replay:FILE, camera[:INDEX], video:FILE,
+    /// images:DIR or python:MODULE:FUNCTION (noisy-oracle takes its parameters from the
+    /// session's config).
+    #[arg(long, default_value = "oracle")]
+    source: String,
+    /// Record every published sample to this JSONL file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// For python:MODULE:FUNCTION: the frames (camera:0, video:FILE, images:DIR).
+    #[arg(long)]
+    frames: Option<String>,
+}
+
+#[derive(Subcommand)]
+enum BenchCommand {
+    /// World↔agent step round trip over iceoryx2 for each wait strategy, the affect
+    /// publish→receive latency, the same step in-process, and a Unix-domain-socket round
+    /// trip of the same bytes; prints one table (µs) and writes it as JSON.
+    Latency {
+        /// Measured round trips per row.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Round trips before measuring.
+        #[arg(long, default_value_t = 2_000)]
+        warmup: usize,
+        /// Wait strategies to measure (block, spin:N, poll).
+        #[arg(long, value_delimiter = ',', default_value = "block,spin:1000,poll")]
+        modes: Vec<affectrl_shared::ipc::WaitMode>,
+        /// Affect samples measured.
+        #[arg(long, default_value_t = 2_000)]
+        affect_samples: usize,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-latency.json")]
+        json: PathBuf,
+    },
 }
 
 #[derive(Args)]
@@ -134,6 +190,27 @@ struct RunArgs {
     /// Worker threads for in-process runs (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
+    /// IPC: world/agent pairs (one affect process serves all); the runs are split over
+    /// them (seeds are per run, so the numbers do not change).
+    #[arg(long, default_value_t = 1)]
+    agents: u32,
+    /// IPC: the session id (letters and digits, at most 12; default: a fresh one).
+    #[arg(long)]
+    session: Option<String>,
+    /// IPC: how world and agent wait for each other: block (default), spin, spin:N
+    /// (N polls, then block) or poll (busy; needs a core per process).
+    #[arg(long, default_value = "block")]
+    wait: affectrl_shared::ipc::WaitMode,
+    /// IPC: longest wait (ms) for the judgement of a step; then it counts as missing.
+    #[arg(long, default_value_t = 2000)]
+    affect_timeout_ms: u64,
+    /// IPC: longest wait (ms) for every process to connect.
+    #[arg(long, default_value_t = 30_000)]
+    connect_timeout_ms: u64,
+    /// IPC: when the affect process dies: stop (end the session) or continue (the
+    /// agents go on with missing affect until `affectrl affect --session ID` connects).
+    #[arg(long, default_value = "stop")]
+    on_affect_exit: affectrl::launcher::OnAffectExit,
 }
 
 #[derive(Args)]
@@ -233,7 +310,7 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     config.validate()?;
     if !args.in_process {
-        bail!("only --in-process runs are available in this build");
+        return run_ipc(args, config);
     }
     let setting = config.experiment.setting;
     let mut results = ResultsDir::open(&args.out, &config, &[setting])?;
@@ -303,6 +380,111 @@ fn print_summary(records: &[TrialRecord], trials: u32) {
         last.2,
         last.0 / first.0.max(1e-9)
     );
+}
+
+/// `affectrl run` without `--in-process`: the process trio over iceoryx2.
+fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<()> {
+    use affectrl::launcher::{launch, LaunchOptions};
+    use std::time::Duration;
+    let trials = config.experiment.trials;
+    let options = LaunchOptions {
+        config,
+        out: args.out.clone(),
+        agents: args.agents,
+        session: args.session,
+        wait: args.wait,
+        affect_timeout: Duration::from_millis(args.affect_timeout_ms),
+        connect_timeout: Duration::from_millis(args.connect_timeout_ms),
+        on_affect_exit: args.on_affect_exit,
+        bin_dir: None,
+    };
+    let summary = launch(&options)?;
+    let records = affectrl::results::read_trials(&args.out.join(affectrl::results::TRIALS_FILE))?;
+    print_summary(&records, trials);
+    println!(
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} world/agent pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
+        summary.runs,
+        summary.steps,
+        summary.wall_s,
+        summary.steps_per_s(),
+        summary.agents,
+        summary.session,
+        summary.startup_s * 1e3,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// `affectrl affect --session ID --source S`: a replacement affect process.
+fn affect(args: AffectArgs) -> anyhow::Result<()> {
+    use affect_proc::publish::{publish, PublishEnd, PublishOptions};
+    use affectrl_shared::ipc;
+    ipc::init_iox_logging();
+    ipc::install_stop_handler()?;
+    let session = ipc::Session::new(&args.session)?;
+    let info = session.read_info()?;
+    let config = ipc::load_config(&session, None)?;
+    let frames = args
+        .frames
+        .as_deref()
+        .map(affect_proc::FrameSpec::parse)
+        .transpose()?;
+    let options = PublishOptions {
+        source: args.source.clone(),
+        agents: info.agents,
+        record: args.record,
+        retire_others: true,
+        follow_launcher: true,
+        live: affect_proc::LiveOptions {
+            frames,
+            realtime: true,
+            ..Default::default()
+        },
+    };
+    eprintln!(
+        "affectrl: affect source {} takes over session {} ({} agents)",
+        args.source, args.session, info.agents
+    );
+    let (end, s) = publish(&session, &config, &options)?;
+    let how = match end {
+        PublishEnd::Stopped => "stopped",
+        PublishEnd::Retired => "retired by another replacement",
+        PublishEnd::SessionGone => "the session ended",
+    };
+    eprintln!(
+        "affectrl affect: {how}; {} views, {} judgements, {} abstentions; {}",
+        s.views, s.judgements, s.abstentions, s.rejections
+    );
+    Ok(())
+}
+
+fn bench(command: BenchCommand) -> anyhow::Result<()> {
+    match command {
+        BenchCommand::Latency {
+            steps,
+            warmup,
+            modes,
+            affect_samples,
+            json,
+        } => {
+            let opts = affectrl::bench::LatencyOptions {
+                steps,
+                warmup,
+                modes,
+                affect_samples,
+                bin_dir: None,
+            };
+            affectrl_shared::ipc::init_iox_logging();
+            let report = affectrl::bench::latency(&opts, |r| {
+                eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
+            })?;
+            print!("{}", affectrl::bench::table(&report));
+            std::fs::write(&json, serde_json::to_string_pretty(&report)? + "\n")
+                .with_context(|| format!("writing {}", json.display()))?;
+            println!("→ {}", json.display());
+            Ok(())
+        }
+    }
 }
 
 fn reproduce(args: ReproduceArgs) -> anyhow::Result<()> {
@@ -377,6 +559,8 @@ fn main() {
         Command::Reproduce(args) => reproduce(args),
         Command::Plot(args) => plot(args),
         Command::Merge(args) => merge(args),
+        Command::Affect(args) => affect(args),
+        Command::Bench { command } => bench(command),
         Command::World { command } => match command {
             WorldCommand::Percept {
                 x,

@@ -13,6 +13,7 @@ pub mod live;
 pub mod noisy;
 pub mod open;
 pub mod oracle;
+pub mod publish;
 pub mod record;
 pub mod replay;
 pub mod source;

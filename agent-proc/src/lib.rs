@@ -7,6 +7,7 @@
 //! rewards and judgements only.
 
 pub mod agent;
+pub mod drive;
 pub mod mlp;
 pub mod schedule;
 

@@ -7,6 +7,7 @@
 
 pub mod config;
 pub mod geometry;
+pub mod ipc;
 pub mod map;
 pub mod messages;
 pub mod seed;

@@ -232,6 +232,368 @@ pub struct View {
     pub after: PoseMsg,
 }
 
+// ---------------------------------------------------------------------------------------
+// Messages of the process trio (ARCHITECTURE "Processes and messages"). Service names and
+// limits are in `ipc`. Every flag is a `u8` (0 or 1), never a `bool` or an enum: any bit
+// pattern of these types is a valid value, so reading one another process wrote is never
+// undefined behaviour, and `validate()` decides what is acceptable.
+// ---------------------------------------------------------------------------------------
+
+/// What an [`Act`] asks the world to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ActKind {
+    /// Start a new trial at the start pose; the answer carries its percept (step 0).
+    Reset = 0,
+    /// Take `Act::action`.
+    Step = 1,
+    /// The agent is done: answer, then exit.
+    Quit = 2,
+}
+
+impl ActKind {
+    pub fn from_u8(v: u8) -> Option<ActKind> {
+        [ActKind::Reset, ActKind::Step, ActKind::Quit]
+            .into_iter()
+            .find(|k| *k as u8 == v)
+    }
+}
+
+/// Agent → world (request of the `step` request-response service).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::Act")]
+pub struct Act {
+    /// 1, 2, 3, … over the agent's session; the world accepts only the next one.
+    pub seq: u64,
+    /// Sender's CLOCK_MONOTONIC at send, ns (echoed in the answer; for latency).
+    pub t_send_ns: u64,
+    /// The agent index of the pair (must be the world's own).
+    pub agent: u32,
+    /// The run (informational for the world; copied into views).
+    pub run: u32,
+    /// The trial, from 1.
+    pub trial: u32,
+    /// The step this act makes (1, 2, …; 0 for a reset).
+    pub step: u32,
+    /// An [`ActKind`].
+    pub kind: u8,
+    /// The action index (0..5) for `Step`, else 0.
+    pub action: u8,
+    /// 1 if the agent's schedule has a critical period on (copied into `View::social_on`).
+    pub social_on: u8,
+    pub _pad: [u8; 5],
+}
+
+/// `Transition::status` of a served act.
+pub const STATUS_OK: u8 = 0;
+/// `Transition::status` of an act the world rejected (nothing was changed).
+pub const STATUS_REJECTED: u8 = 1;
+
+/// World → agent (response of the `step` service): what one act did.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::Transition")]
+pub struct Transition {
+    /// The `Act::seq` answered.
+    pub seq: u64,
+    /// `Act::t_send_ns` echoed.
+    pub t_send_ns: u64,
+    /// `View::seq` of the view published for this step (0 if none was published).
+    pub view_seq: u64,
+    pub agent: u32,
+    pub run: u32,
+    pub trial: u32,
+    /// Steps taken in this trial, this one included (0 after a reset).
+    pub step: u32,
+    /// The percept at the pose after the step (s').
+    pub percept: Percept,
+    /// The environment reward.
+    pub reward: f32,
+    /// The pose after the step.
+    pub pose: PoseMsg,
+    /// [`STATUS_OK`] or [`STATUS_REJECTED`].
+    pub status: u8,
+    /// 1 if the step ended inside a food cell (the trial is over).
+    pub food: u8,
+    /// 1 if the step cap was reached without food (the trial is over, censored).
+    pub capped: u8,
+    /// 1 if the step crossed the border of a social (`E`) cell: the only steps an affect
+    /// source judges, and the steps for which the world published a view.
+    pub crossing: u8,
+    /// 1 if the step ended inside a social cell.
+    pub in_social: u8,
+    /// 1 if a move was attempted and carried out.
+    pub moved: u8,
+    pub _pad: [u8; 2],
+}
+
+/// World → affect process (`view` pub-sub service): a view the affect source is asked
+/// to judge, with the run it belongs to.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::ViewMsg")]
+pub struct ViewMsg {
+    pub view: View,
+    /// The run of the agent's schedule (sources seeded per run, e.g. the noisy tutor,
+    /// start afresh when it changes).
+    pub run: u32,
+    /// 1 if the step crossed a social cell's border (always 1 for views the world
+    /// publishes in this version).
+    pub crossing: u8,
+    pub _pad: [u8; 3],
+}
+
+/// What an [`AffectMsg`] says.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum AffectKind {
+    /// The source judged the view: `affect` holds the sample (its dominant expression
+    /// decides). In-process this is `observe()` returning `Some`.
+    Judgement = 1,
+    /// The source was shown the view and gave no judgement (a noisy tutor's miss, a live
+    /// source with no new frame). In-process this is `observe()` returning `None`.
+    Abstain = 2,
+}
+
+impl AffectKind {
+    pub fn from_u8(v: u8) -> Option<AffectKind> {
+        [AffectKind::Judgement, AffectKind::Abstain]
+            .into_iter()
+            .find(|k| *k as u8 == v)
+    }
+}
+
+/// Affect process → agent (`affect` pub-sub service): the answer to one view.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::AffectMsg")]
+pub struct AffectMsg {
+    /// The sample (all zero for `Abstain`). Its own `trial`/`step` are those of the step
+    /// it judges, which a delayed tutor may have seen earlier.
+    pub affect: Affect,
+    /// `View::seq` of the view answered.
+    pub view_seq: u64,
+    /// Affect process CLOCK_MONOTONIC at publish, ns (for latency).
+    pub t_publish_ns: u64,
+    /// The view answered: agent, run, trial, step.
+    pub agent: u32,
+    pub run: u32,
+    pub trial: u32,
+    pub step: u32,
+    /// An [`AffectKind`].
+    pub kind: u8,
+    pub _pad: [u8; 7],
+}
+
+/// `TrialRecordMsg::kind` of a finished trial.
+pub const RECORD_TRIAL: u8 = 0;
+/// `TrialRecordMsg::kind` sent once after the agent's last trial.
+pub const RECORD_DONE: u8 = 1;
+
+/// Agent → launcher (`results` pub-sub service): one row of trials.csv, or "done".
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::TrialRecordMsg")]
+pub struct TrialRecordMsg {
+    /// 1, 2, 3, … per agent: a gap means a lost record.
+    pub seq: u64,
+    /// Wall time of the trial, seconds.
+    pub wall_s: f64,
+    /// Steps of all trials this agent finished so far (for throughput).
+    pub total_steps: u64,
+    pub agent: u32,
+    pub run: u32,
+    pub trial: u32,
+    pub steps: u32,
+    pub social_steps: u32,
+    pub missing_affect: u32,
+    /// [`RECORD_TRIAL`] or [`RECORD_DONE`].
+    pub kind: u8,
+    /// Index of the setting in `Setting::ALL` (none, a, b, c).
+    pub setting: u8,
+    /// 1 if the trial hit the step cap.
+    pub censored: u8,
+    pub _pad: [u8; 5],
+}
+
+/// What a [`Control`] message asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ControlKind {
+    /// Every affect process of the session ends (the launcher at the end of a session).
+    Stop = 1,
+    /// Every affect process except the sender's ends: a replacement has taken over.
+    RetireAffect = 2,
+}
+
+impl ControlKind {
+    pub fn from_u8(v: u8) -> Option<ControlKind> {
+        [ControlKind::Stop, ControlKind::RetireAffect]
+            .into_iter()
+            .find(|k| *k as u8 == v)
+    }
+}
+
+/// Launcher / affect process → affect processes (`control` pub-sub service).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::Control")]
+pub struct Control {
+    pub seq: u64,
+    /// The sender's process id.
+    pub sender_pid: u32,
+    /// A [`ControlKind`].
+    pub kind: u8,
+    pub _pad: [u8; 3],
+}
+
+fn flag(v: u8, name: &str) -> Result<(), String> {
+    if v > 1 {
+        Err(format!("{name} flag is {v}, not 0 or 1"))
+    } else {
+        Ok(())
+    }
+}
+
+fn pose_ok(p: &PoseMsg, name: &str) -> Result<(), String> {
+    if !(p.x.is_finite() && p.y.is_finite()) {
+        return Err(format!("{name} position ({}, {}) is not finite", p.x, p.y));
+    }
+    if Heading::new(p.heading).is_none() {
+        return Err(format!("{name} heading {} is not in 0..=15", p.heading));
+    }
+    Ok(())
+}
+
+impl Act {
+    /// Field checks that need no context (the world also checks seq, agent and trial).
+    pub fn validate(&self) -> Result<ActKind, String> {
+        let kind = ActKind::from_u8(self.kind).ok_or(format!("unknown act kind {}", self.kind))?;
+        if kind == ActKind::Step && usize::from(self.action) >= crate::ACTIONS {
+            return Err(format!(
+                "action {} is out of range 0..{}",
+                self.action,
+                crate::ACTIONS
+            ));
+        }
+        flag(self.social_on, "social_on")?;
+        if kind != ActKind::Quit && self.trial == 0 {
+            return Err("trial 0 (trials count from 1)".into());
+        }
+        Ok(kind)
+    }
+}
+
+impl Transition {
+    /// Field checks that need no context (the agent also matches seq, trial and step).
+    pub fn validate(&self) -> Result<(), String> {
+        if let Some(i) = self
+            .percept
+            .iter()
+            .position(|v| !(v.is_finite() && (0.0..=1.0).contains(v)))
+        {
+            return Err(format!(
+                "percept value {i} is {}, not a number in [0, 1]",
+                self.percept[i]
+            ));
+        }
+        if !self.reward.is_finite() {
+            return Err(format!("reward {} is not finite", self.reward));
+        }
+        pose_ok(&self.pose, "pose")?;
+        if self.status > STATUS_REJECTED {
+            return Err(format!("unknown status {}", self.status));
+        }
+        for (v, name) in [
+            (self.food, "food"),
+            (self.capped, "capped"),
+            (self.crossing, "crossing"),
+            (self.in_social, "in_social"),
+            (self.moved, "moved"),
+        ] {
+            flag(v, name)?;
+        }
+        if self.food == 1 && self.capped == 1 {
+            return Err("food and capped both set".into());
+        }
+        Ok(())
+    }
+}
+
+impl ViewMsg {
+    pub fn validate(&self) -> Result<(), String> {
+        let v = &self.view;
+        pose_ok(&v.before, "before")?;
+        pose_ok(&v.after, "after")?;
+        if usize::from(v.action) >= crate::ACTIONS {
+            return Err(format!("action {} is out of range", v.action));
+        }
+        flag(v.food, "food")?;
+        flag(v.social_on, "social_on")?;
+        flag(self.crossing, "crossing")?;
+        if v.trial == 0 || v.step == 0 {
+            return Err(format!(
+                "trial {} step {}: both count from 1",
+                v.trial, v.step
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl AffectMsg {
+    pub fn validate(&self) -> Result<AffectKind, String> {
+        let kind =
+            AffectKind::from_u8(self.kind).ok_or(format!("unknown affect kind {}", self.kind))?;
+        if kind == AffectKind::Judgement {
+            self.affect.validate()?;
+        }
+        Ok(kind)
+    }
+}
+
+impl TrialRecordMsg {
+    /// Field checks that need no context (the launcher also checks agent, run and seq).
+    pub fn validate(&self, trials: u32, max_steps: u32) -> Result<(), String> {
+        if self.kind > RECORD_DONE {
+            return Err(format!("unknown record kind {}", self.kind));
+        }
+        if self.kind == RECORD_DONE {
+            return Ok(());
+        }
+        if usize::from(self.setting) >= 4 {
+            return Err(format!("setting index {} is not 0..=3", self.setting));
+        }
+        if !(1..=trials).contains(&self.trial) {
+            return Err(format!("trial {} is not in 1..={trials}", self.trial));
+        }
+        if !(1..=max_steps).contains(&self.steps) {
+            return Err(format!("steps {} is not in 1..={max_steps}", self.steps));
+        }
+        flag(self.censored, "censored")?;
+        if self.censored == 1 && self.steps != max_steps {
+            return Err(format!(
+                "censored with {} steps, not the cap {max_steps}",
+                self.steps
+            ));
+        }
+        if self.social_steps > self.steps || self.missing_affect > self.steps {
+            return Err(format!(
+                "social_steps {} / missing_affect {} exceed steps {}",
+                self.social_steps, self.missing_affect, self.steps
+            ));
+        }
+        if !(self.wall_s.is_finite() && self.wall_s >= 0.0) {
+            return Err(format!(
+                "wall_s {} is not a finite number >= 0",
+                self.wall_s
+            ));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

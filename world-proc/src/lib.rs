@@ -7,6 +7,7 @@
 
 pub mod dynamics;
 pub mod percept;
+pub mod serve;
 pub mod world;
 
 pub use world::{StepOutcome, World, WorldParams};

@@ -1,0 +1,113 @@
+//! `affect-proc`: the affect process of a session. A thin shell over
+//! `affect_proc::publish`.
+
+use affect_proc::publish::{self, PublishEnd, PublishOptions};
+use affect_proc::LiveOptions;
+use affectrl_shared::ipc::{self, Session};
+use clap::Parser;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// Judge the agents' steps that cross a social cell's border and publish the affect.
+///
+/// Reads each agent's views (`affectrl/ID/K/view`), shows them to the source and
+/// publishes one answer per view to that agent (`affectrl/ID/K/affect`). One affect
+/// process serves all agents of a session. Normally started by `affectrl run`; to swap
+/// the source of a running session use `affectrl affect --session ID --source …`
+/// (or this binary with `--retire-others`).
+///
+/// Sources: oracle, noisy-oracle (its parameters in the config's [affect]),
+/// replay:FILE, camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION.
+///
+/// Exit status: 0 when stopped (by the launcher, SIGTERM or SIGINT) or retired by a
+/// replacement, 2 on an error.
+#[derive(Parser)]
+#[command(name = "affect-proc", version)]
+struct Args {
+    /// Session id (letters and digits); the iceoryx2 domain of the session.
+    #[arg(long)]
+    session: String,
+    /// Agents of the session (default: from the session's session.json).
+    #[arg(long)]
+    agents: Option<u32>,
+    /// Experiment config (default: the session's config.toml, written by the launcher).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The affect source (default: the config's affect.source).
+    #[arg(long)]
+    source: Option<String>,
+    /// Record every published sample to this JSONL file (replay it with replay:FILE).
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Take over from the session's running affect process, which then ends.
+    #[arg(long)]
+    retire_others: bool,
+    /// For python:MODULE:FUNCTION: where the frames come from (camera:0, video:FILE, images:DIR).
+    #[arg(long)]
+    frames: Option<String>,
+}
+
+fn main() {
+    let args = Args::parse();
+    ipc::init_iox_logging();
+    let result = (|| -> Result<(PublishEnd, publish::PublishSummary), ipc::IpcError> {
+        ipc::install_stop_handler()?;
+        let session = Session::new(&args.session)?;
+        let config = ipc::load_config(&session, args.config.as_deref())?;
+        let info = session.read_info().ok();
+        let agents = match (args.agents, &info) {
+            (Some(n), _) => n,
+            (None, Some(i)) => i.agents,
+            (None, None) => {
+                return Err(ipc::IpcError(format!(
+                    "session {}: no session.json; give --agents N",
+                    args.session
+                )))
+            }
+        };
+        let stop = Arc::new(AtomicBool::new(false));
+        let frames = args
+            .frames
+            .as_deref()
+            .map(affect_proc::FrameSpec::parse)
+            .transpose()
+            .map_err(|e| ipc::IpcError(e.to_string()))?;
+        let options = PublishOptions {
+            source: args
+                .source
+                .clone()
+                .unwrap_or_else(|| config.affect.source.clone()),
+            agents,
+            record: args.record.clone(),
+            retire_others: args.retire_others,
+            follow_launcher: info.is_some(),
+            live: LiveOptions {
+                frames,
+                realtime: true,
+                stop: Some(stop.clone()),
+                ..LiveOptions::default()
+            },
+        };
+        let out = publish::publish(&session, &config, &options);
+        stop.store(true, Ordering::SeqCst);
+        out
+    })();
+    match result {
+        Ok((end, s)) => {
+            let how = match end {
+                PublishEnd::Stopped => "stopped",
+                PublishEnd::Retired => "retired by a replacement",
+                PublishEnd::SessionGone => "the session's launcher is gone",
+            };
+            eprintln!(
+                "affect-proc: {how}; {} views, {} judgements, {} abstentions; {}",
+                s.views, s.judgements, s.abstentions, s.rejections
+            );
+        }
+        Err(e) => {
+            eprintln!("affect-proc: {e}");
+            std::process::exit(2);
+        }
+    }
+}

@@ -1,0 +1,303 @@
+//! The affect process: show each crossing view of every agent of a session to an affect
+//! source and publish its answer (`AffectMsg`) to that agent.
+//!
+//! # What is published for a view
+//! The world publishes a `ViewMsg` on `affectrl/ID/K/view` for every step of agent K
+//! that crosses a social cell's border (and wakes this process through
+//! `affectrl/ID/affect/wake`). For each such view, in order, this process calls the
+//! source's `observe(view)` exactly once and publishes exactly one `AffectMsg` on
+//! `affectrl/ID/K/affect`, naming the view (`view_seq`, run, trial, step):
+//! - `kind = Judgement` with the sample if `observe` returned one (the oracle always
+//!   does for a crossing step; a delayed tutor may return an earlier step's sample,
+//!   whose own `affect.trial/step` say which),
+//! - `kind = Abstain` if it returned `None` (a noisy tutor's miss, a live source with no
+//!   new frame).
+//!
+//! The agent waits for that answer, so the in-process `Some`/`None` of `observe()`
+//! becomes `Expressed`/`NotJudged` over IPC, number for number.
+//!
+//! # Sources
+//! `oracle` and `noisy-oracle` get one instance per (agent, run), created when the
+//! first view of a run arrives (the tutor is seeded per run, as in-process); `replay:` and
+//! the live sources have one instance for all agents.
+//!
+//! # Swapping
+//! A new affect process of a running session connects its ports, then publishes
+//! `Control::RetireAffect`: every other affect process of the session ends. During the
+//! overlap both may answer a view; the agent takes the first answer and drops the second.
+//! `Control::Stop` (the launcher, at the end) ends every affect process.
+//!
+//! Every received view and control message is validated (poses, action, flags, the
+//! agent index of the service it came on, strictly increasing `seq` per agent): a bad one
+//! is counted, logged (rate-limited) and not shown to the source.
+
+use crate::live::LiveOptions;
+use crate::open::{open_spec, OpenError};
+use crate::record::RecordWriter;
+use crate::source::AffectSource;
+use crate::spec::SourceSpec;
+use affectrl_shared::config::Config;
+use affectrl_shared::ipc::{
+    self, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
+};
+use affectrl_shared::messages::{Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Options of the affect process.
+#[derive(Debug, Clone)]
+pub struct PublishOptions {
+    /// The source spec (`oracle`, `noisy-oracle`, `replay:FILE`, `camera`, …).
+    pub source: String,
+    /// Agents of the session (0..agents).
+    pub agents: u32,
+    /// Record every published sample to this file (JSONL, replayable).
+    pub record: Option<PathBuf>,
+    /// Retire the other affect processes of the session once connected (a swap).
+    pub retire_others: bool,
+    /// End when the session's launcher is gone (checked every second).
+    pub follow_launcher: bool,
+    pub live: LiveOptions,
+}
+
+/// How the affect process ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublishEnd {
+    /// `Control::Stop`, or a stop signal.
+    Stopped,
+    /// Another affect process took over (`Control::RetireAffect`).
+    Retired,
+    /// The session's launcher is gone.
+    SessionGone,
+}
+
+/// What the affect process did.
+#[derive(Debug, Clone, Default)]
+pub struct PublishSummary {
+    pub views: u64,
+    pub judgements: u64,
+    pub abstentions: u64,
+    pub rejections: String,
+    pub rejected: u64,
+}
+
+enum Sources {
+    /// One source per agent, rebuilt when its run changes.
+    PerRun(Vec<Option<(u32, Box<dyn AffectSource + Send>)>>),
+    /// One source for all agents.
+    Shared(Box<dyn AffectSource + Send>),
+}
+
+struct AgentPorts {
+    views: Subscriber<ViewMsg>,
+    affect: Publisher<AffectMsg>,
+    notify: Notifier,
+    /// Last accepted `View::seq`.
+    last_seq: u64,
+}
+
+/// Open the source for `agent`'s `run`.
+fn open(
+    spec: &SourceSpec,
+    config: &Config,
+    run: u32,
+    live: &LiveOptions,
+) -> Result<Box<dyn AffectSource + Send>, IpcError> {
+    open_spec(spec, config, run, live).map_err(|e: OpenError| IpcError(e.to_string()))
+}
+
+/// Serve the affect of `session` until stopped, retired, or the session ends.
+pub fn publish(
+    session: &Session,
+    config: &Config,
+    options: &PublishOptions,
+) -> Result<(PublishEnd, PublishSummary), IpcError> {
+    let spec = SourceSpec::parse(&options.source).map_err(|e| IpcError(e.to_string()))?;
+    let n = options.agents;
+    if n == 0 || n > ipc::MAX_AGENTS {
+        return Err(IpcError(format!(
+            "--agents {n} must be in 1..={}",
+            ipc::MAX_AGENTS
+        )));
+    }
+    let mut sources = if matches!(spec, SourceSpec::Oracle | SourceSpec::NoisyOracle) {
+        // Check the spec opens before connecting (a bad config fails here, not later).
+        open(&spec, config, 0, &options.live)?;
+        Sources::PerRun((0..n).map(|_| None).collect())
+    } else {
+        Sources::Shared(open(&spec, config, 0, &options.live)?)
+    };
+    let mut recorder = match &options.record {
+        Some(path) => Some(
+            RecordWriter::create(path, &options.source, &format!("session {}", session.id()))
+                .map_err(|e| IpcError(e.to_string()))?,
+        ),
+        None => None,
+    };
+
+    let me = std::process::id();
+    let node = session.node("affect")?;
+    let wake = ipc::wake_event(&node, session)?;
+    let wake_listener: Listener = wake
+        .listener_builder()
+        .create()
+        .map_err(ipc::err("creating the wake listener"))?;
+    let wake_notifier = wake
+        .notifier_builder()
+        .create()
+        .map_err(ipc::err("creating the wake notifier"))?;
+    let control: PubSub<Control> = ipc::control_service(&node, session)?;
+    let control_sub = control
+        .subscriber_builder()
+        .create()
+        .map_err(ipc::err("creating the control subscriber"))?;
+    let mut ports = Vec::with_capacity(n as usize);
+    for k in 0..n {
+        let views = ipc::view_service(&node, session, k)?
+            .subscriber_builder()
+            .buffer_size(64)
+            .create()
+            .map_err(ipc::err(format!("subscribing to the views of agent {k}")))?;
+        let affect = ipc::affect_service(&node, session, k)?
+            .publisher_builder()
+            .create()
+            .map_err(ipc::err(format!(
+                "creating the affect publisher of agent {k}"
+            )))?;
+        let notify = ipc::affect_event(&node, session, k)?
+            .notifier_builder()
+            .create()
+            .map_err(ipc::err(format!(
+                "creating the affect notifier of agent {k}"
+            )))?;
+        ports.push(AgentPorts {
+            views,
+            affect,
+            notify,
+            last_seq: 0,
+        });
+    }
+    // Kept to the end: a message stays readable while its publisher lives.
+    let control_pub = control
+        .publisher_builder()
+        .create()
+        .map_err(ipc::err("creating the control publisher"))?;
+    if options.retire_others {
+        control_pub
+            .send_copy(Control {
+                seq: 1,
+                sender_pid: me,
+                kind: ControlKind::RetireAffect as u8,
+                _pad: [0; 3],
+            })
+            .map_err(ipc::err("publishing the retire message"))?;
+        ipc::notify(&wake_notifier)?;
+    }
+
+    let mut rejections = Rejections::new("affect-proc");
+    let mut summary = PublishSummary::default();
+    let mut last_check = Instant::now();
+    let end = 'serve: loop {
+        if ipc::stop_requested() {
+            break PublishEnd::Stopped;
+        }
+        while let Some(sample) = control_sub
+            .receive()
+            .map_err(ipc::err("receiving control"))?
+        {
+            let c: Control = *sample;
+            match ControlKind::from_u8(c.kind) {
+                Some(ControlKind::Stop) => break 'serve PublishEnd::Stopped,
+                Some(ControlKind::RetireAffect) if c.sender_pid != me => {
+                    break 'serve PublishEnd::Retired
+                }
+                Some(ControlKind::RetireAffect) => {}
+                None => {
+                    let kind = c.kind;
+                    rejections.reject("control", || format!("unknown kind {kind}"));
+                }
+            }
+        }
+        for (k, port) in ports.iter_mut().enumerate() {
+            let k = k as u32;
+            while let Some(sample) = port.views.receive().map_err(ipc::err("receiving a view"))? {
+                let m: ViewMsg = *sample;
+                drop(sample);
+                if let Err(why) = m.validate() {
+                    let seq = m.view.seq;
+                    rejections.reject("view", || format!("agent {k} view seq {seq}: {why}"));
+                    continue;
+                }
+                if m.view.agent != k {
+                    let a = m.view.agent;
+                    rejections.reject("view", || {
+                        format!("view for agent {a} on the service of agent {k}")
+                    });
+                    continue;
+                }
+                if m.view.seq <= port.last_seq {
+                    let (seq, last) = (m.view.seq, port.last_seq);
+                    rejections.reject("view", || {
+                        format!("agent {k}: view seq {seq} after {last} (sequence numbers must increase)")
+                    });
+                    continue;
+                }
+                port.last_seq = m.view.seq;
+                summary.views += 1;
+                let source: &mut (dyn AffectSource + Send) = match &mut sources {
+                    Sources::Shared(s) => s.as_mut(),
+                    Sources::PerRun(per_agent) => {
+                        let slot = &mut per_agent[k as usize];
+                        if slot.as_ref().is_none_or(|(run, _)| *run != m.run) {
+                            *slot = Some((m.run, open(&spec, config, m.run, &options.live)?));
+                        }
+                        slot.as_mut().map(|(_, s)| s.as_mut()).expect("just set")
+                    }
+                };
+                let answer = source.observe(&m.view);
+                let (kind, affect) = match answer {
+                    Some(mut a) => {
+                        a.agent = k;
+                        summary.judgements += 1;
+                        (AffectKind::Judgement, a)
+                    }
+                    None => {
+                        summary.abstentions += 1;
+                        (AffectKind::Abstain, Affect::default())
+                    }
+                };
+                if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
+                    w.write(a, Some(&m.view))
+                        .map_err(|e| IpcError(e.to_string()))?;
+                }
+                port.affect
+                    .send_copy(AffectMsg {
+                        affect,
+                        view_seq: m.view.seq,
+                        t_publish_ns: ipc::monotonic_ns(),
+                        agent: k,
+                        run: m.run,
+                        trial: m.view.trial,
+                        step: m.view.step,
+                        kind: kind as u8,
+                        _pad: [0; 7],
+                    })
+                    .map_err(ipc::err("publishing affect"))?;
+                ipc::notify(&port.notify)?;
+            }
+        }
+        if options.follow_launcher && last_check.elapsed() >= Duration::from_secs(1) {
+            last_check = Instant::now();
+            if !ipc::node_alive(session.iox_config(), "launcher") {
+                break PublishEnd::SessionGone;
+            }
+        }
+        match wake_listener.timed_wait(|_| {}, Duration::from_millis(250)) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => return Err(IpcError(format!("waiting for views: {e:?}"))),
+        }
+    };
+    summary.rejected = rejections.total();
+    summary.rejections = rejections.summary();
+    Ok((end, summary))
+}

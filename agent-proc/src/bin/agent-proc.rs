@@ -1,0 +1,104 @@
+//! `agent-proc`: the learning agent of one world/agent pair, over iceoryx2. A thin shell
+//! over `agent_proc::drive`.
+
+use affectrl_shared::ipc::{self, Session, WaitMode};
+use agent_proc::drive::{self, DriveError, DriveOptions};
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
+
+/// Learn in the world of one pair of a session (SPEC §2-3).
+///
+/// Plays the given runs of the config's setting against `world-proc --agent K` of the
+/// same session (`affectrl/ID/K/step`), takes the affect process's judgements of the
+/// steps that cross a social cell's border (`affectrl/ID/K/affect`), and publishes one
+/// record per finished trial to the launcher (`affectrl/ID/results`). Normally started
+/// by `affectrl run`.
+///
+/// Exit status: 0 when all runs are done, 1 when stopped by a signal (SIGTERM, SIGINT)
+/// before that, 3 when the world's process died, 2 on an error.
+#[derive(Parser)]
+#[command(name = "agent-proc", version)]
+struct Args {
+    /// Session id (letters and digits); the iceoryx2 domain of the session.
+    #[arg(long)]
+    session: String,
+    /// Index of this agent's pair (0..N).
+    #[arg(long, default_value_t = 0)]
+    agent: u32,
+    /// Experiment config (default: the session's config.toml, written by the launcher).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The runs to play, e.g. `0,2,4` (default: all runs of the config).
+    #[arg(long, value_delimiter = ',')]
+    runs: Option<Vec<u32>>,
+    /// How to wait for the world's answer: block (default), spin, spin:N or poll.
+    #[arg(long, default_value = "block")]
+    wait: WaitMode,
+    /// Longest wait (ms) for the affect process's answer to a judged step; after it
+    /// the step counts as missing affect (neutral).
+    #[arg(long, default_value_t = 2000)]
+    affect_timeout_ms: u64,
+    /// Longest wait (ms) for the world, the launcher and the affect process at the start.
+    #[arg(long, default_value_t = 30_000)]
+    connect_timeout_ms: u64,
+    /// Start without a launcher subscribed to the results (the records are lost).
+    #[arg(long)]
+    without_results: bool,
+}
+
+fn main() {
+    let args = Args::parse();
+    ipc::init_iox_logging();
+    let name = format!("agent-proc {}", args.agent);
+    let result = (|| -> Result<drive::DriveSummary, DriveError> {
+        ipc::install_stop_handler()?;
+        let session = Session::new(&args.session)?;
+        let config = ipc::load_config(&session, args.config.as_deref())?;
+        let runs = args
+            .runs
+            .clone()
+            .unwrap_or_else(|| (0..config.experiment.runs).collect());
+        let options = DriveOptions {
+            agent: args.agent,
+            runs,
+            wait: args.wait,
+            affect_timeout: Duration::from_millis(args.affect_timeout_ms),
+            connect_timeout: Duration::from_millis(args.connect_timeout_ms),
+            without_results: args.without_results,
+        };
+        drive::drive(&session, &config, &options)
+    })();
+    match result {
+        Ok(s) => {
+            eprintln!(
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {}; {:.2} heap allocations per step",
+                s.runs,
+                s.trials,
+                s.steps,
+                s.wall_s,
+                s.steps as f64 / s.wall_s.max(1e-9),
+                s.crossings,
+                s.affect_timeouts,
+                s.affect_late,
+                s.rejections,
+                s.allocations_per_step
+            );
+        }
+        Err(DriveError::Stopped) => {
+            eprintln!("{name}: stopped by a signal");
+            std::process::exit(1);
+        }
+        Err(DriveError::WorldGone) => {
+            eprintln!("{name}: world-proc {} died; stopping", args.agent);
+            std::process::exit(3);
+        }
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            std::process::exit(2);
+        }
+    }
+}

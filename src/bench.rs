@@ -1,0 +1,479 @@
+//! `affectrl bench latency`: the world↔agent step round trip over iceoryx2 for each wait
+//! strategy, the affect process's publish→receive latency, the same step in-process, and
+//! a Unix-domain-socket round trip of the same bytes as the baseline, in one run on this
+//! machine. One table printed, the same numbers written as JSON.
+//!
+//! Every IPC number is measured against a real child process (`world-proc`,
+//! `affect-proc`) started from the directory of the current executable; this process
+//! plays the agent with the same `StepClient` the agent process uses. Heap allocations
+//! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
+
+use affectrl_shared::config::Config;
+use affectrl_shared::ipc::{self, Session, SessionInfo, WaitMode};
+use affectrl_shared::messages::{Act, ActKind, AffectMsg, PoseMsg, Transition, View, ViewMsg};
+use affectrl_shared::Action;
+use agent_proc::drive::StepClient;
+use anyhow::{bail, Context};
+use iceoryx2::prelude::PortFactory;
+use serde::Serialize;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Options of `affectrl bench latency`.
+#[derive(Debug, Clone)]
+pub struct LatencyOptions {
+    /// Measured round trips per row.
+    pub steps: usize,
+    /// Round trips before measuring.
+    pub warmup: usize,
+    /// The iceoryx2 wait strategies to measure (both sides use the same).
+    pub modes: Vec<WaitMode>,
+    /// Affect samples measured.
+    pub affect_samples: usize,
+    pub bin_dir: Option<PathBuf>,
+}
+
+impl Default for LatencyOptions {
+    fn default() -> Self {
+        LatencyOptions {
+            steps: 20_000,
+            warmup: 2_000,
+            modes: vec![WaitMode::Block, WaitMode::Spin(1000), WaitMode::Poll],
+            affect_samples: 2_000,
+            bin_dir: None,
+        }
+    }
+}
+
+/// One row of the table, microseconds.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    pub name: String,
+    pub n: usize,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+    pub mean_us: f64,
+    /// Heap allocations in this process per measured operation, where counted.
+    pub allocs_per_op: Option<f64>,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    pub host: String,
+    pub cpus: usize,
+    pub loadavg: String,
+    pub act_bytes: usize,
+    pub transition_bytes: usize,
+    pub rows: Vec<Row>,
+}
+
+fn row(name: impl Into<String>, mut ns: Vec<u64>, allocs: Option<f64>) -> Row {
+    ns.sort_unstable();
+    let n = ns.len();
+    let at = |q: f64| ns[(((n as f64) - 1.0) * q).round() as usize] as f64 / 1e3;
+    let mean = ns.iter().map(|&v| v as f64).sum::<f64>() / n.max(1) as f64 / 1e3;
+    Row {
+        name: name.into(),
+        n,
+        p50_us: at(0.5),
+        p99_us: at(0.99),
+        p999_us: at(0.999),
+        max_us: ns.last().map_or(0.0, |&v| v as f64 / 1e3),
+        mean_us: mean,
+        allocs_per_op: allocs,
+    }
+}
+
+/// The table as text.
+pub fn table(report: &Report) -> String {
+    let mut s = format!(
+        "latency on {} ({} CPUs, load {}), Act {} B → Transition {} B, µs\n",
+        report.host, report.cpus, report.loadavg, report.act_bytes, report.transition_bytes
+    );
+    s += &format!(
+        "{:<52} {:>7} {:>9} {:>9} {:>9} {:>10} {:>9} {:>11}\n",
+        "what", "n", "p50", "p99", "p99.9", "max", "mean", "allocs/op"
+    );
+    for r in &report.rows {
+        s += &format!(
+            "{:<52} {:>7} {:>9.2} {:>9.2} {:>9.2} {:>10.1} {:>9.2} {:>11}\n",
+            r.name,
+            r.n,
+            r.p50_us,
+            r.p99_us,
+            r.p999_us,
+            r.max_us,
+            r.mean_us,
+            r.allocs_per_op
+                .map_or("-".to_string(), |a| format!("{a:.2}"))
+        );
+    }
+    s
+}
+
+/// A reproducible action sequence (the world's work per step does not depend on it much).
+struct Actions(u64);
+impl Actions {
+    fn next(&mut self) -> Action {
+        self.0 = affectrl_shared::seed::splitmix64(self.0);
+        Action::ALL[(self.0 % 5) as usize]
+    }
+}
+
+struct Bench {
+    session: Session,
+    children: Vec<Child>,
+}
+
+impl Bench {
+    fn new(config: &Config, agents: u32) -> anyhow::Result<Bench> {
+        let session = Session::new(&format!("b{}", &ipc::new_session_id()[..7]))?;
+        session.create_dir()?;
+        std::fs::write(session.config_file(), config.to_toml())?;
+        std::fs::write(
+            session.info_file(),
+            SessionInfo {
+                agents,
+                launcher_pid: std::process::id(),
+            }
+            .to_json(),
+        )?;
+        Ok(Bench {
+            session,
+            children: Vec::new(),
+        })
+    }
+
+    fn spawn(&mut self, bin: &Path, args: &[&str]) -> anyhow::Result<()> {
+        let child = Command::new(bin)
+            .args(args)
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .with_context(|| format!("starting {}", bin.display()))?;
+        self.children.push(child);
+        Ok(())
+    }
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            // SAFETY: kill(2) on our own child.
+            unsafe {
+                libc::kill(c.id() as i32, libc::SIGTERM);
+            }
+        }
+        for c in &mut self.children {
+            let _ = c.wait();
+        }
+        let _ = ipc::remove_session(&self.session);
+    }
+}
+
+fn step_act(trial: u32, step: u32, action: Action) -> Act {
+    Act {
+        trial,
+        step,
+        kind: if step == 0 {
+            ActKind::Reset
+        } else {
+            ActKind::Step
+        } as u8,
+        action: action as u8,
+        ..Default::default()
+    }
+}
+
+/// Drive `n` steps through `do_step` (resetting at the end of each trial).
+fn drive_steps(
+    n: usize,
+    mut do_step: impl FnMut(Act) -> anyhow::Result<Transition>,
+) -> anyhow::Result<(Vec<u64>, u64)> {
+    let mut actions = Actions(7);
+    let mut lat = Vec::with_capacity(n);
+    let mut trial = 1;
+    let mut step = 0;
+    do_step(step_act(trial, 0, Action::Forward))?;
+    let allocs_before = ipc::allocations();
+    while lat.len() < n {
+        step += 1;
+        let act = step_act(trial, step, actions.next());
+        let t0 = Instant::now();
+        let t = do_step(act)?;
+        lat.push(t0.elapsed().as_nanos() as u64);
+        if t.food == 1 || t.capped == 1 {
+            trial += 1;
+            step = 0;
+            do_step(step_act(trial, 0, Action::Forward))?;
+        }
+    }
+    Ok((lat, ipc::allocations() - allocs_before))
+}
+
+fn iox_round_trip(
+    bins: &Path,
+    config: &Config,
+    mode: WaitMode,
+    opts: &LatencyOptions,
+) -> anyhow::Result<Row> {
+    let mut bench = Bench::new(config, 1)?;
+    let id = bench.session.id().to_string();
+    let mode_s = mode.to_string();
+    bench.spawn(
+        &bins.join("world-proc"),
+        &["--session", &id, "--agent", "0", "--wait", &mode_s],
+    )?;
+    let node = bench.session.node("agent0")?;
+    let mut client = StepClient::open(&node, &bench.session, 0, mode)?;
+    ipc::wait_until(Duration::from_secs(10), "world-proc to connect", || {
+        client.world_connected()
+    })?;
+    let mut request = |a: Act| client.request(a).map_err(|e| anyhow::anyhow!("{e}"));
+    drive_steps(opts.warmup, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    let _ = client.request(Act {
+        kind: ActKind::Quit as u8,
+        ..Default::default()
+    });
+    let n = lat.len();
+    Ok(row(
+        format!("step round trip, iceoryx2, wait {mode}"),
+        lat,
+        Some(allocs as f64 / n as f64),
+    ))
+}
+
+fn uds_round_trip(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow::Result<Row> {
+    use world_proc::serve::{act_bytes, transition_from_bytes, TRANSITION_BYTES};
+    let mut bench = Bench::new(config, 1)?;
+    let path = bench.session.dir().join("uds.sock");
+    let id = bench.session.id().to_string();
+    let path_s = path.display().to_string();
+    bench.spawn(
+        &bins.join("world-proc"),
+        &["--session", &id, "--uds", &path_s],
+    )?;
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let mut stream = loop {
+        match std::os::unix::net::UnixStream::connect(&path) {
+            Ok(s) => break s,
+            Err(_) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(5)),
+            Err(e) => bail!("connecting to {}: {e}", path.display()),
+        }
+    };
+    let mut seq = 0u64;
+    let mut buf = [0u8; TRANSITION_BYTES];
+    let mut request = |mut a: Act| -> anyhow::Result<Transition> {
+        seq += 1;
+        a.seq = seq;
+        stream.write_all(act_bytes(&a))?;
+        stream.read_exact(&mut buf)?;
+        let t = transition_from_bytes(&buf);
+        if t.status != 0 || t.seq != seq {
+            bail!("world-proc rejected act {seq} over the Unix socket");
+        }
+        Ok(t)
+    };
+    drive_steps(opts.warmup, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    let mut quit = Act {
+        kind: ActKind::Quit as u8,
+        ..Default::default()
+    };
+    seq += 1;
+    quit.seq = seq;
+    let _ = stream.write_all(act_bytes(&quit));
+    let n = lat.len();
+    Ok(row(
+        "step round trip, Unix-domain socket (baseline)",
+        lat,
+        Some(allocs as f64 / n as f64),
+    ))
+}
+
+fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>> {
+    use world_proc::serve::StepHandler;
+    let mut handler = StepHandler::new(config, 0)?;
+    let mut seq = 0u64;
+    let mut request = |mut a: Act| -> anyhow::Result<Transition> {
+        seq += 1;
+        a.seq = seq;
+        Ok(handler.handle(&a).answer)
+    };
+    drive_steps(opts.warmup, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    let n = lat.len();
+    let handled = row(
+        "same step in-process (StepHandler::handle)",
+        lat,
+        Some(allocs as f64 / n as f64),
+    );
+    // The whole in-process loop step: select + world step + learn.
+    let mut world = world_proc::World::new(&config.world)?;
+    let mut learner = agent_proc::new_learner(config, config.experiment.setting, 1, 0);
+    learner.begin_trial(1);
+    let mut s = world.reset();
+    let mut lat = Vec::with_capacity(opts.steps);
+    let allocs_before = ipc::allocations();
+    for i in 0..opts.warmup + opts.steps {
+        let t0 = Instant::now();
+        let a = learner.select(&s);
+        let out = world.step(a);
+        learner.learn(&agent_proc::Experience {
+            s: &s,
+            action: a,
+            env_reward: out.reward,
+            s_next: &out.percept,
+            food: out.food,
+            judgement: agent_proc::Judgement::NotJudged,
+        });
+        s = out.percept;
+        if out.ends_trial() {
+            s = world.reset();
+        }
+        if i >= opts.warmup {
+            lat.push(t0.elapsed().as_nanos() as u64);
+        }
+    }
+    let allocs = ipc::allocations() - allocs_before;
+    Ok(vec![
+        handled,
+        row(
+            "in-process loop step (select + step + learn)",
+            lat,
+            Some(allocs as f64 / (opts.warmup + opts.steps) as f64),
+        ),
+    ])
+}
+
+fn affect_latency(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>> {
+    let mut bench = Bench::new(config, 1)?;
+    let id = bench.session.id().to_string();
+    bench.spawn(
+        &bins.join("affect-proc"),
+        &["--session", &id, "--agents", "1", "--source", "oracle"],
+    )?;
+    let s = &bench.session;
+    let node = s.node("world0")?;
+    let views = ipc::view_service(&node, s, 0)?;
+    let view_pub = views
+        .publisher_builder()
+        .create()
+        .map_err(ipc::err("view publisher"))?;
+    let wake = ipc::wake_event(&node, s)?
+        .notifier_builder()
+        .create()
+        .map_err(ipc::err("wake notifier"))?;
+    let affect = ipc::affect_service(&node, s, 0)?;
+    let affect_sub = affect
+        .subscriber_builder()
+        .create()
+        .map_err(ipc::err("affect subscriber"))?;
+    let affect_listener = ipc::affect_event(&node, s, 0)?
+        .listener_builder()
+        .create()
+        .map_err(ipc::err("affect listener"))?;
+    ipc::wait_until(Duration::from_secs(10), "affect-proc to connect", || {
+        views.dynamic_config().number_of_subscribers() > 0
+            && affect.dynamic_config().number_of_publishers() > 0
+    })?;
+    let pose = |x: f32, y: f32| PoseMsg {
+        x,
+        y,
+        heading: 12,
+        _pad: [0; 3],
+    };
+    let mut round = Vec::with_capacity(opts.affect_samples);
+    let mut one_way = Vec::with_capacity(opts.affect_samples);
+    let warm = opts.affect_samples / 10;
+    for i in 0..(warm + opts.affect_samples) as u64 {
+        let t0 = Instant::now();
+        view_pub
+            .send_copy(ViewMsg {
+                view: View {
+                    seq: i + 1,
+                    agent: 0,
+                    trial: 1,
+                    step: i as u32 + 1,
+                    before: pose(90.0, 78.0),
+                    after: pose(90.0, 81.0),
+                    ..Default::default()
+                },
+                run: 0,
+                crossing: 1,
+                _pad: [0; 3],
+            })
+            .map_err(ipc::err("publishing a view"))?;
+        ipc::notify(&wake)?;
+        let got = ipc::wait_for(
+            WaitMode::Block,
+            &affect_listener,
+            Duration::from_secs(5),
+            || {
+                let now = ipc::monotonic_ns();
+                Ok(affect_sub
+                    .receive()
+                    .map_err(ipc::err("receiving affect"))?
+                    .map(|m| (*m, now)))
+            },
+        )?;
+        let (m, received_ns): (AffectMsg, u64) = match got {
+            Ok(v) => v,
+            Err(e) => bail!("no answer from affect-proc to view {}: {e:?}", i + 1),
+        };
+        if i >= warm as u64 {
+            round.push(t0.elapsed().as_nanos() as u64);
+            one_way.push(received_ns.saturating_sub(m.t_publish_ns));
+        }
+    }
+    Ok(vec![
+        row("affect publish → agent receive (one way)", one_way, None),
+        row(
+            "view → affect-proc (oracle) → answer (round trip)",
+            round,
+            None,
+        ),
+    ])
+}
+
+fn loadavg() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_default()
+}
+
+/// Run every measurement; `progress` gets each row as it is measured.
+pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow::Result<Report> {
+    let bins = crate::launcher::bin_dir(opts.bin_dir.as_deref())?;
+    ipc::install_stop_handler()?;
+    let config = Config::default();
+    let mut rows = Vec::new();
+    let mut push = |r: Row, rows: &mut Vec<Row>| {
+        progress(&r);
+        rows.push(r);
+    };
+    for r in in_process(&config, opts)? {
+        push(r, &mut rows);
+    }
+    push(uds_round_trip(&bins, &config, opts)?, &mut rows);
+    for &mode in &opts.modes {
+        push(iox_round_trip(&bins, &config, mode, opts)?, &mut rows);
+    }
+    for r in affect_latency(&bins, &config, opts)? {
+        push(r, &mut rows);
+    }
+    Ok(Report {
+        host: crate::results::hostname(),
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        loadavg: loadavg(),
+        act_bytes: std::mem::size_of::<Act>(),
+        transition_bytes: std::mem::size_of::<Transition>(),
+        rows,
+    })
+}

@@ -1,0 +1,746 @@
+//! `affectrl run` over IPC: start the process trio (`world-proc` and `agent-proc` per
+//! pair, one `affect-proc`), supervise it, and stream the trial records into the results
+//! folder.
+//!
+//! 1. Remove what killed sessions left behind (`ipc::sweep_stale_sessions`).
+//! 2. Open the results folder (finished runs are kept and skipped) and split the runs
+//!    still to do over the pairs: the i-th goes to pair i mod N (seeds are per run, so
+//!    any split gives the same numbers).
+//! 3. Create the session (its directory, `config.toml`, `session.json`, a lock), spawn
+//!    the children from the directory of the current executable (each dies with the
+//!    launcher: PR_SET_PDEATHSIG), and wait until every port is connected.
+//! 4. Receive `TrialRecordMsg`s (validated: agent, run, trial in order, sequence number)
+//!    and append each to trials.csv at once (flushed; synced when a run is complete).
+//! 5. End everything cleanly when all agents are done, on SIGINT/SIGTERM (forwarded to
+//!    the children as SIGTERM), or when a child dies, with one line naming the child and
+//!    its exit status. Then remove the session's shared memory and directory.
+
+use crate::experiment::TrialRecord;
+use crate::results::ResultsDir;
+use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo, WaitMode};
+use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
+use anyhow::{bail, Context};
+use iceoryx2::prelude::PortFactory;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// What the launcher does when the affect process ends before the agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OnAffectExit {
+    /// End the session (the default: a dead child ends the session).
+    Stop,
+    /// Keep the agents running: judged steps count as missing affect until a
+    /// replacement (`affectrl affect --session ID`) connects.
+    Continue,
+}
+
+impl std::str::FromStr for OnAffectExit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "stop" => Ok(OnAffectExit::Stop),
+            "continue" => Ok(OnAffectExit::Continue),
+            _ => Err(format!("{s:?}: expected stop or continue")),
+        }
+    }
+}
+
+/// Options of an IPC run.
+#[derive(Debug, Clone)]
+pub struct LaunchOptions {
+    pub config: Config,
+    pub out: PathBuf,
+    /// World/agent pairs.
+    pub agents: u32,
+    /// Session id (default: a fresh one).
+    pub session: Option<String>,
+    pub wait: WaitMode,
+    pub affect_timeout: Duration,
+    pub connect_timeout: Duration,
+    pub on_affect_exit: OnAffectExit,
+    /// Where the child binaries are (default: next to the current executable, or
+    /// `$AFFECTRL_BIN_DIR`).
+    pub bin_dir: Option<PathBuf>,
+}
+
+/// What a finished IPC run did.
+#[derive(Debug, Clone)]
+pub struct LaunchSummary {
+    pub session: String,
+    pub agents: u32,
+    pub runs: usize,
+    pub trials: u64,
+    pub steps: u64,
+    /// From "every port connected" to the last record.
+    pub wall_s: f64,
+    pub startup_s: f64,
+    pub rejected: u64,
+}
+
+impl LaunchSummary {
+    pub fn steps_per_s(&self) -> f64 {
+        self.steps as f64 / self.wall_s.max(1e-9)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Role {
+    World(u32),
+    Agent(u32),
+    Affect,
+}
+
+struct Proc {
+    role: Role,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    fn name(&self) -> String {
+        match self.role {
+            Role::World(k) => format!("world-proc {k}"),
+            Role::Agent(k) => format!("agent-proc {k}"),
+            Role::Affect => "affect-proc".to_string(),
+        }
+    }
+}
+
+/// "exited with status 2" / "was killed by signal 9 (SIGKILL)".
+pub fn describe_status(status: ExitStatus) -> String {
+    if let Some(code) = status.code() {
+        return format!("exited with status {code}");
+    }
+    let sig = status.signal().unwrap_or(0);
+    let name = match sig {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGHUP => "SIGHUP",
+        _ => "",
+    };
+    if name.is_empty() {
+        format!("was killed by signal {sig}")
+    } else {
+        format!("was killed by signal {sig} ({name})")
+    }
+}
+
+/// The directory of the child binaries.
+pub fn bin_dir(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
+    let dir = match explicit {
+        Some(d) => d.to_path_buf(),
+        None => match std::env::var_os("AFFECTRL_BIN_DIR") {
+            Some(d) => PathBuf::from(d),
+            None => std::env::current_exe()
+                .context("locating the current executable")?
+                .parent()
+                .map(Path::to_path_buf)
+                .context("the current executable has no directory")?,
+        },
+    };
+    for bin in ["world-proc", "agent-proc", "affect-proc"] {
+        if !dir.join(bin).is_file() {
+            bail!(
+                "{bin} not found in {} (the child binaries must sit next to affectrl; build them with `cargo build --release --bins`, or set AFFECTRL_BIN_DIR)",
+                dir.display()
+            );
+        }
+    }
+    Ok(dir)
+}
+
+fn spawn(bin: &Path, args: &[String]) -> std::io::Result<Child> {
+    let mut cmd = Command::new(bin);
+    cmd.args(args).stdin(Stdio::null());
+    // SAFETY: only async-signal-safe calls between fork and exec.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    cmd.spawn()
+}
+
+fn signal(child: &Child, sig: i32) {
+    // SAFETY: kill(2) on our own child's pid.
+    unsafe {
+        libc::kill(child.id() as i32, sig);
+    }
+}
+
+/// Expected next record of one agent.
+struct AgentTrack {
+    runs: Vec<u32>,
+    /// Index into `runs` and the next trial.
+    run_index: usize,
+    next_trial: u32,
+    next_seq: u64,
+    done: bool,
+    total_steps: u64,
+}
+
+/// How the session ended (before cleanup).
+enum Ending {
+    Finished,
+    Interrupted(i32),
+    Failed(String),
+}
+
+/// Run the experiment of `options.config` over IPC. Returns when the session is over
+/// and its shared memory removed.
+pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
+    let config = &options.config;
+    config.validate()?;
+    let setting = config.experiment.setting;
+    let bins = bin_dir(options.bin_dir.as_deref())?;
+    ipc::install_stop_handler()?;
+    for (id, removed) in ipc::sweep_stale_sessions() {
+        eprintln!(
+            "affectrl: removed stale session {id} ({} dead nodes, {} shared-memory files)",
+            removed.dead_nodes, removed.shm_files
+        );
+    }
+    let mut results = ResultsDir::open(&options.out, config, &[setting])?;
+    let todo: Vec<u32> = (0..config.experiment.runs)
+        .filter(|r| !results.done.contains(&(setting, *r)))
+        .collect();
+    let id = options.session.clone().unwrap_or_else(ipc::new_session_id);
+    let session = Session::new(&id)?;
+    if todo.is_empty() {
+        results.finish(0, 0.0)?;
+        return Ok(LaunchSummary {
+            session: id,
+            agents: 0,
+            runs: 0,
+            trials: 0,
+            steps: 0,
+            wall_s: 0.0,
+            startup_s: 0.0,
+            rejected: 0,
+        });
+    }
+    if options.agents == 0 || options.agents > ipc::MAX_AGENTS {
+        bail!(
+            "--agents {} must be in 1..={}",
+            options.agents,
+            ipc::MAX_AGENTS
+        );
+    }
+    let n = options.agents.min(todo.len() as u32);
+    let assigned: Vec<Vec<u32>> = (0..n)
+        .map(|k| {
+            todo.iter()
+                .copied()
+                .enumerate()
+                .filter(|(i, _)| *i as u32 % n == k)
+                .map(|(_, r)| r)
+                .collect()
+        })
+        .collect();
+
+    if session.dir().exists() {
+        ipc::remove_session(&session).with_context(|| format!("session {id} exists"))?;
+    }
+    session.create_dir()?;
+    let lock = ipc::lock_session(&session)?;
+    std::fs::write(session.config_file(), config.to_toml())
+        .with_context(|| format!("writing {}", session.config_file().display()))?;
+    std::fs::write(
+        session.info_file(),
+        SessionInfo {
+            agents: n,
+            launcher_pid: std::process::id(),
+        }
+        .to_json(),
+    )
+    .with_context(|| format!("writing {}", session.info_file().display()))?;
+
+    let started = Instant::now();
+    let mut procs: Vec<Proc> = Vec::new();
+    let outcome = run_session(
+        options,
+        &session,
+        &bins,
+        n,
+        &assigned,
+        &mut procs,
+        &mut results,
+    );
+    // Whatever happened: every child ends, then the session is removed.
+    stop_children(&mut procs, Duration::from_secs(3));
+    drop(lock);
+    let leftover = match ipc::remove_session(&session) {
+        Ok(_) => None,
+        Err(e) => Some(e.to_string()),
+    };
+    if let Some(e) = &leftover {
+        eprintln!("affectrl: could not remove session {id}: {e}");
+    }
+    let (ending, mut summary) = outcome?;
+    summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
+    match ending {
+        Ending::Finished => {
+            results.finish(summary.steps, summary.wall_s)?;
+            Ok(summary)
+        }
+        Ending::Interrupted(sig) => {
+            results.sync()?;
+            bail!(
+                "interrupted by signal {sig} after {} trials; the finished trials are in {}; rerun the same command to resume",
+                summary.trials,
+                options.out.display()
+            )
+        }
+        Ending::Failed(line) => {
+            results.sync()?;
+            bail!(
+                "{line}; {} trials finished in this session are in {}; rerun the same command to resume",
+                summary.trials,
+                options.out.display()
+            )
+        }
+    }
+}
+
+/// SIGTERM every live child, wait up to `grace`, then SIGKILL and reap.
+fn stop_children(procs: &mut [Proc], grace: Duration) {
+    for p in procs.iter_mut() {
+        if p.status.is_none() {
+            if let Ok(Some(s)) = p.child.try_wait() {
+                p.status = Some(s);
+            } else {
+                signal(&p.child, libc::SIGTERM);
+            }
+        }
+    }
+    let deadline = Instant::now() + grace;
+    loop {
+        let mut running = false;
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            match p.child.try_wait() {
+                Ok(Some(s)) => p.status = Some(s),
+                _ => running = true,
+            }
+        }
+        if !running {
+            return;
+        }
+        if Instant::now() >= deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        eprintln!(
+            "affectrl: {} (pid {}) did not end within {grace:?} of SIGTERM; killing it",
+            p.name(),
+            p.child.id()
+        );
+        let _ = p.child.kill();
+        p.status = p.child.wait().ok();
+    }
+}
+
+fn run_session(
+    options: &LaunchOptions,
+    session: &Session,
+    bins: &Path,
+    n: u32,
+    assigned: &[Vec<u32>],
+    procs: &mut Vec<Proc>,
+    results: &mut ResultsDir,
+) -> anyhow::Result<(Ending, LaunchSummary)> {
+    let config = &options.config;
+    let id = session.id().to_string();
+    let node: IoxNode = session.node("launcher")?;
+    let results_service = ipc::results_service(&node, session)?;
+    let results_event = ipc::results_event(&node, session)?;
+    let records = results_service
+        .subscriber_builder()
+        .buffer_size(ipc::RESULTS_BUFFER)
+        .create()
+        .map_err(ipc::err("subscribing to the results"))?;
+    let records_listener = results_event
+        .listener_builder()
+        .create()
+        .map_err(ipc::err("creating the results listener"))?;
+    let control = ipc::control_service(&node, session)?
+        .publisher_builder()
+        .create()
+        .map_err(ipc::err("creating the control publisher"))?;
+    let wake = ipc::wake_event(&node, session)?
+        .notifier_builder()
+        .create()
+        .map_err(ipc::err("creating the wake notifier"))?;
+
+    let common = |k: u32| {
+        vec![
+            "--session".to_string(),
+            id.clone(),
+            "--agent".to_string(),
+            k.to_string(),
+        ]
+    };
+    let spawned = Instant::now();
+    let mut spawn_one = |role: Role, bin: &str, args: Vec<String>| -> anyhow::Result<()> {
+        let child = spawn(&bins.join(bin), &args).with_context(|| format!("starting {bin}"))?;
+        procs.push(Proc {
+            role,
+            child,
+            status: None,
+        });
+        Ok(())
+    };
+    spawn_one(
+        Role::Affect,
+        "affect-proc",
+        vec![
+            "--session".into(),
+            id.clone(),
+            "--agents".into(),
+            n.to_string(),
+        ],
+    )?;
+    for k in 0..n {
+        let mut w = common(k);
+        w.extend(["--wait".to_string(), options.wait.to_string()]);
+        spawn_one(Role::World(k), "world-proc", w)?;
+        let mut a = common(k);
+        let runs: Vec<String> = assigned[k as usize].iter().map(|r| r.to_string()).collect();
+        a.extend([
+            "--runs".to_string(),
+            runs.join(","),
+            "--wait".to_string(),
+            options.wait.to_string(),
+            "--affect-timeout-ms".to_string(),
+            options.affect_timeout.as_millis().to_string(),
+            "--connect-timeout-ms".to_string(),
+            options.connect_timeout.as_millis().to_string(),
+        ]);
+        spawn_one(Role::Agent(k), "agent-proc", a)?;
+    }
+
+    let mut summary = LaunchSummary {
+        session: id.clone(),
+        agents: n,
+        runs: 0,
+        trials: 0,
+        steps: 0,
+        wall_s: 0.0,
+        startup_s: 0.0,
+        rejected: 0,
+    };
+
+    // Every port connected?
+    let mut services = Vec::new();
+    for k in 0..n {
+        services.push((
+            k,
+            ipc::step_service(&node, session, k)?,
+            ipc::view_service(&node, session, k)?,
+            ipc::affect_service(&node, session, k)?,
+        ));
+    }
+    let missing = || -> Option<String> {
+        for (k, step, view, affect) in &services {
+            let s = step.dynamic_config();
+            if s.number_of_servers() == 0 {
+                return Some(format!("world-proc {k}"));
+            }
+            if s.number_of_clients() == 0 {
+                return Some(format!("agent-proc {k}"));
+            }
+            if view.dynamic_config().number_of_subscribers() == 0
+                || affect.dynamic_config().number_of_publishers() == 0
+            {
+                return Some("affect-proc".to_string());
+            }
+            if affect.dynamic_config().number_of_subscribers() == 0 {
+                return Some(format!("agent-proc {k}"));
+            }
+        }
+        (results_service.dynamic_config().number_of_publishers() < n as usize)
+            .then(|| "an agent-proc's results port".to_string())
+    };
+    loop {
+        if ipc::stop_requested() {
+            return Ok((Ending::Interrupted(ipc::stop_signal()), summary));
+        }
+        if let Some(end) = check_children(procs, &[], options, &node, session) {
+            return Ok((end, summary));
+        }
+        match missing() {
+            None => break,
+            Some(who) if spawned.elapsed() >= options.connect_timeout => {
+                return Ok((
+                    Ending::Failed(format!(
+                        "{who} did not connect within {:?}",
+                        options.connect_timeout
+                    )),
+                    summary,
+                ));
+            }
+            Some(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+    summary.startup_s = spawned.elapsed().as_secs_f64();
+    eprintln!(
+        "affectrl: session {id}: {n} world/agent pairs and one affect process connected in {:.0} ms",
+        summary.startup_s * 1e3
+    );
+
+    let running = Instant::now();
+    let trials = config.experiment.trials;
+    let max_steps = config.world.max_steps;
+    let setting = config.experiment.setting;
+    let mut tracks: Vec<AgentTrack> = assigned
+        .iter()
+        .map(|runs| AgentTrack {
+            runs: runs.clone(),
+            run_index: 0,
+            next_trial: 1,
+            next_seq: 1,
+            done: false,
+            total_steps: 0,
+        })
+        .collect();
+    let mut rejections = ipc::Rejections::new("affectrl");
+    let ending = loop {
+        // Records first: a child that ended may have left its last ones.
+        while let Some(sample) = records.receive().map_err(ipc::err("receiving a record"))? {
+            let m: TrialRecordMsg = *sample;
+            drop(sample);
+            match accept(&m, &mut tracks, trials, max_steps, setting) {
+                Err(why) => rejections.reject("record", || why),
+                Ok(None) => {}
+                Ok(Some(record)) => {
+                    results.append(&record)?;
+                    summary.trials += 1;
+                    summary.steps += u64::from(record.steps);
+                    if record.trial == trials {
+                        results.sync()?;
+                        summary.runs += 1;
+                    }
+                }
+            }
+        }
+        if ipc::stop_requested() {
+            break Ending::Interrupted(ipc::stop_signal());
+        }
+        let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
+        if let Some(end) = check_children(procs, &done, options, &node, session) {
+            break end;
+        }
+        if done.len() == n as usize {
+            let pairs_ended = procs
+                .iter()
+                .filter(|p| p.role != Role::Affect)
+                .all(|p| p.status.is_some());
+            if pairs_ended {
+                break Ending::Finished;
+            }
+        }
+        match records_listener.timed_wait(|_| {}, Duration::from_millis(50)) {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => bail!("waiting for records: {e:?}"),
+        }
+    };
+    summary.wall_s = running.elapsed().as_secs_f64();
+    summary.rejected = rejections.total();
+    if rejections.total() > 0 {
+        eprintln!("affectrl: {}", rejections.summary());
+    }
+    // Tell every affect process (also a replacement that is not our child) to end.
+    let _ = control.send_copy(Control {
+        seq: 1,
+        sender_pid: std::process::id(),
+        kind: ControlKind::Stop as u8,
+        _pad: [0; 3],
+    });
+    let _ = ipc::notify(&wake);
+    if let Ending::Finished = ending {
+        // The affect process ends on Stop; give it a moment before SIGTERM.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                if let Ok(Some(s)) = p.child.try_wait() {
+                    p.status = Some(s);
+                }
+            }
+            if procs.iter().all(|p| p.status.is_some()) || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // Wait for replacement affect processes (not our children) to leave the session.
+        let _ = ipc::wait_until(
+            Duration::from_secs(2),
+            "the affect processes to end",
+            || {
+                ipc::list_nodes(session.iox_config())
+                    .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
+                    .unwrap_or(true)
+            },
+        );
+    } else {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            signal(&p.child, libc::SIGTERM);
+        }
+        let _ = ipc::wait_until(
+            Duration::from_secs(2),
+            "a replacement affect process to end",
+            || {
+                ipc::list_nodes(session.iox_config())
+                    .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
+                    .unwrap_or(true)
+            },
+        );
+    }
+    drop(control);
+    Ok((ending, summary))
+}
+
+/// Check a record against what this agent must send next; a trial record is returned
+/// for the results folder, `Ok(None)` for "done".
+fn accept(
+    m: &TrialRecordMsg,
+    tracks: &mut [AgentTrack],
+    trials: u32,
+    max_steps: u32,
+    setting: Setting,
+) -> Result<Option<TrialRecord>, String> {
+    m.validate(trials, max_steps)
+        .map_err(|why| format!("agent {} seq {}: {why}", m.agent, m.seq))?;
+    let Some(track) = tracks.get_mut(m.agent as usize) else {
+        return Err(format!("record from unknown agent {}", m.agent));
+    };
+    if m.seq != track.next_seq {
+        return Err(format!(
+            "agent {}: record seq {}, expected {} (a record was lost or forged)",
+            m.agent, m.seq, track.next_seq
+        ));
+    }
+    if track.done {
+        return Err(format!("agent {}: record after its last", m.agent));
+    }
+    if m.kind == RECORD_DONE {
+        if track.run_index != track.runs.len() {
+            return Err(format!(
+                "agent {}: done after {} of its {} runs",
+                m.agent,
+                track.run_index,
+                track.runs.len()
+            ));
+        }
+        track.next_seq += 1;
+        track.done = true;
+        return Ok(None);
+    }
+    let Some(&run) = track.runs.get(track.run_index) else {
+        return Err(format!("agent {}: a trial after all its runs", m.agent));
+    };
+    if Setting::ALL[usize::from(m.setting)] != setting {
+        return Err(format!(
+            "agent {}: setting {} is not the session's {setting}",
+            m.agent,
+            Setting::ALL[usize::from(m.setting)]
+        ));
+    }
+    if (m.run, m.trial) != (run, track.next_trial) {
+        return Err(format!(
+            "agent {}: run {} trial {}, expected run {run} trial {}",
+            m.agent, m.run, m.trial, track.next_trial
+        ));
+    }
+    track.next_seq += 1;
+    track.total_steps += u64::from(m.steps);
+    if m.trial == trials {
+        track.run_index += 1;
+        track.next_trial = 1;
+    } else {
+        track.next_trial += 1;
+    }
+    Ok(Some(TrialRecord {
+        setting,
+        run: m.run,
+        trial: m.trial,
+        steps: m.steps,
+        censored: m.censored == 1,
+        social_steps: m.social_steps,
+        missing_affect: m.missing_affect,
+        wall_s: m.wall_s,
+    }))
+}
+
+/// Reap children that ended; decide whether that ends the session.
+fn check_children(
+    procs: &mut [Proc],
+    done: &[u32],
+    options: &LaunchOptions,
+    node: &IoxNode,
+    session: &Session,
+) -> Option<Ending> {
+    let all_done = !procs.is_empty()
+        && procs
+            .iter()
+            .filter_map(|p| match p.role {
+                Role::Agent(k) => Some(done.contains(&k)),
+                _ => None,
+            })
+            .all(|d| d);
+    for p in procs.iter_mut() {
+        if p.status.is_some() {
+            continue;
+        }
+        let Ok(Some(status)) = p.child.try_wait() else {
+            continue;
+        };
+        p.status = Some(status);
+        let expected = match p.role {
+            Role::Agent(k) => status.success() && done.contains(&k),
+            Role::World(k) => status.success() && done.contains(&k),
+            Role::Affect => all_done,
+        };
+        if expected {
+            continue;
+        }
+        if p.role == Role::Affect {
+            // Retired by a replacement that is now serving?
+            node.try_cleanup_dead_nodes();
+            let replacement = ipc::list_nodes(session.iox_config())
+                .map(|v| v.iter().any(|x| x.alive && x.name == "affect"))
+                .unwrap_or(false);
+            if status.success() && replacement {
+                eprintln!(
+                    "affectrl: affect-proc (pid {}) was retired by a replacement",
+                    p.child.id()
+                );
+                continue;
+            }
+            if options.on_affect_exit == OnAffectExit::Continue {
+                eprintln!(
+                    "affectrl: affect-proc (pid {}) {}; the agents continue, judged steps count as missing affect until a replacement connects (affectrl affect --session {})",
+                    p.child.id(),
+                    describe_status(status),
+                    session.id()
+                );
+                continue;
+            }
+        }
+        return Some(Ending::Failed(format!(
+            "{} (pid {}) {}; stopping the session",
+            p.name(),
+            p.child.id(),
+            describe_status(status)
+        )));
+    }
+    None
+}

@@ -1,0 +1,88 @@
+//! `world-proc`: serve one agent's world over iceoryx2. A thin shell over
+//! `world_proc::serve`.
+
+use affectrl_shared::ipc::{self, Session, WaitMode};
+use clap::Parser;
+use std::path::PathBuf;
+use std::time::Duration;
+use world_proc::serve::{self, ServeEnd, ServeOptions};
+
+/// Serve the grid world of SPEC §1 to one agent of a session.
+///
+/// Answers the agent's acts on `affectrl/ID/K/step` (request-response) and publishes
+/// the steps that cross a social cell's border to the affect process
+/// (`affectrl/ID/K/view`). Normally started by `affectrl run`; run it by hand with the
+/// same `--session` and `--agent` as an `agent-proc` to debug one process.
+///
+/// Exit status: 0 when the agent quit or a signal (SIGTERM, SIGINT) stopped it, 3 when
+/// the agent's process died, 2 on an error.
+#[derive(Parser)]
+#[command(name = "world-proc", version)]
+struct Args {
+    /// Session id (letters and digits); the iceoryx2 domain of the session.
+    #[arg(long)]
+    session: String,
+    /// Index of the agent this world serves (0..N).
+    #[arg(long, default_value_t = 0)]
+    agent: u32,
+    /// Experiment config (default: the session's config.toml, written by the launcher).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// How to wait for the next act: block (default), spin, spin:N (N polls, then
+    /// block) or poll (busy; one core per process).
+    #[arg(long, default_value = "block")]
+    wait: WaitMode,
+    /// Check that the agent is alive after this many ms without an act.
+    #[arg(long, default_value_t = 1000)]
+    idle_check_ms: u64,
+    /// Serve one connection on this Unix-domain socket instead of iceoryx2 (the
+    /// latency baseline of `affectrl bench latency`).
+    #[arg(long)]
+    uds: Option<PathBuf>,
+}
+
+fn main() {
+    let args = Args::parse();
+    ipc::init_iox_logging();
+    let name = format!("world-proc {}", args.agent);
+    let result = (|| -> Result<i32, ipc::IpcError> {
+        ipc::install_stop_handler()?;
+        let session = Session::new(&args.session)?;
+        let config = ipc::load_config(&session, args.config.as_deref())?;
+        if let Some(path) = &args.uds {
+            let h = serve::serve_uds(&config, args.agent, path)?;
+            eprintln!(
+                "{name}: served {} steps over {}; {}",
+                h.steps,
+                path.display(),
+                h.rejections.summary()
+            );
+            return Ok(0);
+        }
+        let options = ServeOptions {
+            agent: args.agent,
+            wait: args.wait,
+            idle_check: Duration::from_millis(args.idle_check_ms.max(10)),
+        };
+        let (end, h) = serve::serve(&session, &config, &options)?;
+        let how = match end {
+            ServeEnd::Quit => "the agent quit",
+            ServeEnd::Stopped => "stopped by a signal",
+            ServeEnd::AgentGone => "the agent's process died",
+        };
+        eprintln!(
+            "{name}: {how}; served {} steps, published {} views; {}",
+            h.steps,
+            h.views,
+            h.rejections.summary()
+        );
+        Ok(if end == ServeEnd::AgentGone { 3 } else { 0 })
+    })();
+    match result {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            std::process::exit(2);
+        }
+    }
+}
