@@ -161,14 +161,18 @@ where
 
     let (first, last) = figure.period;
     let shade = RGBColor(255, 200, 90).mix(0.3);
-    chart
-        .draw_series(std::iter::once(Rectangle::new(
+    // A period beyond the last trial is named in the legend but not drawn.
+    let shaded = (f64::from(first) <= trials).then(|| {
+        Rectangle::new(
             [
                 (f64::from(first) - 0.5, 0.0),
                 ((f64::from(last) + 0.5).min(trials + 0.5), y_max),
             ],
             shade.filled(),
-        )))
+        )
+    });
+    chart
+        .draw_series(shaded)
         .map_err(e)?
         .label(format!("critical period (trials {first}-{last})"))
         .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], shade.filled()));

@@ -83,7 +83,7 @@ impl Bar {
             },
         )
         .with_style(
-            ProgressStyle::with_template("{elapsed_precise} [{bar:30}] {msg}, ~{eta} left")
+            ProgressStyle::with_template("{elapsed} [{wide_bar}] {msg}, ~{eta} left")
                 .expect("valid template")
                 .progress_chars("=> "),
         );
@@ -105,11 +105,11 @@ impl Bar {
     fn update(&mut self) {
         let s = self.started.elapsed().as_secs_f64().max(1e-9);
         self.bar.set_message(format!(
-            "{}/{} runs, {:.0} trials/s, {:.0} steps/s",
+            "{}/{} runs, {:.0} trials/s, {:.0}k steps/s",
             self.runs_done,
             self.runs_total,
             self.trials as f64 / s,
-            self.steps as f64 / s
+            self.steps as f64 / s / 1000.0
         ));
     }
 }
