@@ -222,3 +222,28 @@ fn no_venv_is_one_line_and_pythonhome_is_ignored() {
         "{lines:?}"
     );
 }
+
+#[test]
+fn a_venv_of_another_python_version_is_one_line() {
+    // A venv made by a Python other than the libpython this build links: refused before
+    // the interpreter starts (it would load the wrong standard library).
+    let fake = scratch("other-version-venv");
+    std::fs::create_dir_all(fake.join("bin")).unwrap();
+    std::fs::write(fake.join("bin").join("python"), "").unwrap();
+    std::fs::write(
+        fake.join("pyvenv.cfg"),
+        "home = /opt/python3.99/bin\nversion = 3.99.1\n",
+    )
+    .unwrap();
+    let (child, rx) = spawn(&["--check"], &[("AFFECTRL_VENV", fake.to_str().unwrap())]);
+    let (code, _) = wait(child, Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(50));
+    let lines = rest(&rx);
+    assert_eq!(code, Some(1), "{lines:?}");
+    assert_eq!(lines.len(), 1, "{lines:?}");
+    assert!(
+        lines[0].contains("is Python 3.99 but this affect-proc was built against libpython 3.")
+            && lines[0].contains("PYO3_PYTHON="),
+        "{lines:?}"
+    );
+}
