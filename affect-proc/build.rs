@@ -35,7 +35,10 @@ fn python() {
     let lib_dir = config.lib_dir().unwrap_or_default();
     println!("cargo:rustc-env=AFFECT_PROC_PYTHON_LIB_DIR={lib_dir}");
     // Metadata for the build scripts of dependents (DEP_AFFECT_PROC_PYTHON_LIB_DIR).
-    println!("cargo:lib_dir={}", if config.shared() { lib_dir } else { "" });
+    println!(
+        "cargo:lib_dir={}",
+        if config.shared() { lib_dir } else { "" }
+    );
     let executable = config.executable().unwrap_or_default();
     println!("cargo:rustc-env=AFFECT_PROC_PYTHON_EXECUTABLE={executable}");
     if !config.shared() {
