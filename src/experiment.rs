@@ -178,7 +178,11 @@ pub fn run_one(
 
 /// The oracle for the in-process path (kept here so `sources` can grow).
 pub fn oracle_for(config: &Config) -> anyhow::Result<Oracle> {
-    Ok(Oracle::new(config.map()?, config.world.cell_size))
+    Ok(Oracle::with_rule(
+        config.map()?,
+        config.world.cell_size,
+        config.affect.oracle_rule,
+    ))
 }
 
 #[cfg(test)]

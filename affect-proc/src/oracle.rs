@@ -5,6 +5,7 @@
 
 use crate::source::AffectSource;
 use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ALL_AGENTS};
+use affectrl_shared::config::OracleRule;
 use affectrl_shared::{Cell, CellPos, Map};
 use std::collections::HashMap;
 
@@ -15,11 +16,17 @@ pub struct Oracle {
     cell_size: f32,
     /// The good neighbour G of each social cell.
     good_exit: HashMap<CellPos, Option<CellPos>>,
+    rule: OracleRule,
     seq: u64,
 }
 
 impl Oracle {
+    /// The oracle of SPEC §3 (the exit rule).
     pub fn new(map: Map, cell_size: f32) -> Oracle {
+        Oracle::with_rule(map, cell_size, OracleRule::Exit)
+    }
+
+    pub fn with_rule(map: Map, cell_size: f32, rule: OracleRule) -> Oracle {
         let good_exit = map
             .social_cells()
             .into_iter()
@@ -29,6 +36,7 @@ impl Oracle {
             map,
             cell_size,
             good_exit,
+            rule,
             seq: 0,
         }
     }
@@ -54,7 +62,10 @@ impl Oracle {
             return Some(if Some(from) == self.good_exit(to) {
                 Expression::Fear
             } else {
-                Expression::Neutral
+                match self.rule {
+                    OracleRule::Exit => Expression::Neutral,
+                    OracleRule::Potential => Expression::Happy,
+                }
             });
         }
         None
@@ -132,6 +143,23 @@ mod tests {
     fn entering_e_from_g_is_fear_from_elsewhere_neutral() {
         assert_eq!(oracle().judge(SOUTH_OF_E, E), Some(Expression::Fear));
         assert_eq!(oracle().judge(EAST_OF_E, E), Some(Expression::Neutral));
+    }
+
+    #[test]
+    fn potential_rule_smiles_on_entering_e_the_right_way() {
+        let o = Oracle::with_rule(Map::default_map(), 20.0, OracleRule::Potential);
+        assert_eq!(o.judge(EAST_OF_E, E), Some(Expression::Happy));
+        assert_eq!(o.judge(SOUTH_OF_E, E), Some(Expression::Fear));
+        assert_eq!(o.judge(E, SOUTH_OF_E), Some(Expression::Happy));
+        assert_eq!(o.judge(E, NORTH_OF_E), Some(Expression::Fear));
+        // Every loop through E nets zero: in from the east, out north, and back.
+        let happy_minus_fear = |e: Option<Expression>| match e {
+            Some(Expression::Happy) => 1,
+            Some(Expression::Fear) => -1,
+            _ => 0,
+        };
+        let lap = [(EAST_OF_E, E), (E, NORTH_OF_E), (NORTH_OF_E, E), (E, EAST_OF_E)];
+        assert_eq!(lap.iter().map(|&(a, b)| happy_minus_fear(o.judge(a, b))).sum::<i32>(), 0);
     }
 
     #[test]

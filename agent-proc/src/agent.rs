@@ -4,7 +4,9 @@
 
 use crate::mlp::{Activation, Input, Mlp};
 use crate::schedule::{Schedule, SocialPhase};
-use affectrl_shared::config::{ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting};
+use affectrl_shared::config::{
+    ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting,
+};
 use affectrl_shared::messages::{Expression, Percept};
 use affectrl_shared::seed::{run_seed, Stream};
 use affectrl_shared::{Action, ACTIONS};
@@ -347,5 +349,239 @@ pub fn new_learner(config: &Config, setting: Setting, seed: u64, run: u32) -> Bo
         48 => Box::new(Agent::<48>::new(config, setting, seed, run)),
         // 24 is the spec's size; validation rejects anything outside the list.
         _ => Box::new(Agent::<24>::new(config, setting, seed, run)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use affectrl_shared::config::Preset;
+
+    fn literal() -> Config {
+        Preset::ChapterLiteral.config()
+    }
+
+    fn percept(seed: f32) -> Percept {
+        std::array::from_fn(|i| ((i as f32 * 0.37 + seed) % 1.0).abs())
+    }
+
+    fn agent(config: &Config, setting: Setting) -> Agent<24> {
+        let mut a = Agent::<24>::new(config, setting, 7, 0);
+        a.begin_trial(1);
+        a
+    }
+
+    fn step<'a>(
+        s: &'a Percept,
+        action: Action,
+        r: f32,
+        s2: &'a Percept,
+        food: bool,
+    ) -> Experience<'a> {
+        Experience {
+            s,
+            action,
+            env_reward: r,
+            s_next: s2,
+            food,
+            judgement: Judgement::NotJudged,
+        }
+    }
+
+    #[test]
+    fn boltzmann_probabilities_follow_the_formula() {
+        let p = Agent::<24>::boltzmann(2.0, &[0.0, 1.0, 0.0, -1.0, 0.5]);
+        let e: Vec<f64> = [0.0f64, 2.0, 0.0, -2.0, 1.0]
+            .iter()
+            .map(|x| x.exp())
+            .collect();
+        let sum: f64 = e.iter().sum();
+        for a in 0..ACTIONS {
+            assert!((f64::from(p[a]) - e[a] / sum).abs() < 1e-6);
+        }
+        // Stable for huge scores (the maximum is subtracted).
+        let p = Agent::<24>::boltzmann(6.0, &[1e6, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(p[0], 1.0);
+        assert!(p.iter().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn selection_frequencies_match_the_probabilities() {
+        let mut a = agent(&literal(), Setting::None);
+        let s = percept(0.3);
+        let p = a.probabilities(&s);
+        let mut counts = [0u32; ACTIONS];
+        for _ in 0..20_000 {
+            counts[a.select(&s).index()] += 1;
+        }
+        for k in 0..ACTIONS {
+            let f = f64::from(counts[k]) / 20_000.0;
+            assert!(
+                (f - f64::from(p[k])).abs() < 0.015,
+                "action {k}: {f} vs {}",
+                p[k]
+            );
+        }
+    }
+
+    #[test]
+    fn topped_target_stays_between_reward_and_next_value() {
+        // With γ = 1, r + V' = 12 exceeds max(r, V') = 10, so T must be clipped to 10:
+        // V(s) trained from its small initial value toward T moves up by less than that.
+        let mut c = literal();
+        c.agent.gamma = 1.0;
+        c.agent.compensation = Compensation::Off;
+        let mut a = agent(&c, Setting::None);
+        let (s, s2) = (percept(0.1), percept(0.6));
+        for _ in 0..400 {
+            // Keep V(s') pinned near 10 so the target is r + V' ≈ 12 before topping.
+            a.v.train(&input(&s2), 10.0, 0.1);
+            let _ = a.select(&s);
+            a.learn(&step(&s, Action::Forward, 2.0, &s2, false));
+        }
+        let v = a.values(&s).v;
+        assert!(v <= 10.05, "V(s) = {v} exceeds max(r, V')");
+        assert!(v > 9.0, "V(s) = {v} should approach the topped target 10");
+    }
+
+    #[test]
+    fn food_step_target_is_the_reward() {
+        let mut c = literal();
+        c.agent.compensation = Compensation::Off;
+        let mut a = agent(&c, Setting::None);
+        let (s, s2) = (percept(0.2), percept(0.9));
+        for _ in 0..300 {
+            let _ = a.select(&s);
+            a.learn(&step(&s, Action::Left, 10.0, &s2, true));
+        }
+        assert!((a.values(&s).v - 10.0).abs() < 0.05);
+        assert!((a.values(&s).q[Action::Left.index()] - 10.0).abs() < 0.05);
+    }
+
+    #[test]
+    fn only_the_taken_action_and_other_negation_nets_train() {
+        let mut a = agent(&literal(), Setting::None);
+        let (s, s2) = (percept(0.4), percept(0.8));
+        let before = a.values(&s);
+        let _ = a.select(&s);
+        a.learn(&step(&s, Action::Right, 10.0, &s2, true));
+        let after = a.values(&s);
+        let taken = Action::Right.index();
+        for b in 0..ACTIONS {
+            assert_eq!(b == taken, after.q[b] != before.q[b], "Q_{b}");
+            assert_eq!(b != taken, after.n[b] != before.n[b], "N_{b}");
+        }
+        assert!(after.v > before.v);
+        // Negation nets of the others move toward −T.
+        assert!(after.n[0] < before.n[0]);
+    }
+
+    #[test]
+    fn compensation_restores_outputs_on_the_next_state() {
+        // Two identical-but-for-one-input states: training on s moves s' too, and the
+        // compensation pulls s' back toward its old output.
+        let run = |mode| {
+            let mut c = literal();
+            c.agent.compensation = mode;
+            let mut a = agent(&c, Setting::None);
+            let s = percept(0.5);
+            let mut s2 = s;
+            s2[3] = (s2[3] + 0.3) % 1.0;
+            let before = a.values(&s2).q[0];
+            let _ = a.select(&s);
+            a.learn(&step(&s, Action::Forward, 5.0, &s2, false));
+            let v_next = a.values(&s2);
+            (before, v_next.q[0])
+        };
+        let (before, without) = run(Compensation::Off);
+        let (before2, with) = run(Compensation::Always);
+        assert_eq!(before, before2);
+        assert!(
+            (with - before).abs() < (without - before).abs() * 0.5,
+            "{before} {without} {with}"
+        );
+    }
+
+    #[test]
+    fn skip_if_unchanged_does_not_undo_a_blocked_move() {
+        let run = |mode| {
+            let mut c = literal();
+            c.agent.compensation = mode;
+            c.world.step_reward = 0.0;
+            let mut a = agent(&c, Setting::None);
+            let s = percept(0.5);
+            let before = a.values(&s).q[0];
+            let _ = a.select(&s);
+            // A blocked move: s' = s, and a negative reward to learn from.
+            a.learn(&step(&s, Action::Forward, -1.0, &s, false));
+            a.values(&s).q[0] - before
+        };
+        let always = run(Compensation::Always);
+        let skip = run(Compensation::SkipIfUnchanged);
+        assert!(skip < -0.1, "skip learns the penalty: {skip}");
+        assert!(
+            always.abs() < skip.abs() * 0.6,
+            "always mostly undoes it: {always}"
+        );
+    }
+
+    #[test]
+    fn social_reward_in_critical_period_only() {
+        let c = literal();
+        let mut a = agent(&c, Setting::B);
+        let (s, s2) = (percept(0.1), percept(0.2));
+        let judged = |e| Experience {
+            judgement: Judgement::Expressed(e),
+            ..step(&s, Action::Forward, 0.0, &s2, false)
+        };
+        a.begin_trial(19);
+        assert_eq!(a.learn(&judged(Expression::Happy)).social_reward, 0.0);
+        a.begin_trial(20);
+        let r = a.learn(&judged(Expression::Happy));
+        assert_eq!((r.social_reward, r.social_given), (2.0, true));
+        assert_eq!(a.learn(&judged(Expression::Fear)).social_reward, -2.0);
+        assert_eq!(a.learn(&judged(Expression::Neutral)).social_reward, 0.0);
+        let missing = a.learn(&Experience {
+            judgement: Judgement::Missing,
+            ..step(&s, Action::Forward, 0.0, &s2, false)
+        });
+        assert!(missing.missing && missing.social_reward == 0.0);
+        a.begin_trial(26);
+        assert_eq!(a.learn(&judged(Expression::Happy)).social_reward, 0.0);
+    }
+
+    #[test]
+    fn setting_c_learns_r_and_uses_it_after_the_period() {
+        let c = literal();
+        let mut a = agent(&c, Setting::C);
+        let (s, s2) = (percept(0.1), percept(0.2));
+        let judged = Experience {
+            judgement: Judgement::Expressed(Expression::Happy),
+            ..step(&s, Action::Forward, 0.0, &s2, false)
+        };
+        a.begin_trial(29);
+        for _ in 0..200 {
+            a.learn(&judged);
+        }
+        let r = a.values(&s2).r.unwrap();
+        assert!((r - 2.0).abs() < 0.05, "R(s') = {r}");
+        a.begin_trial(46);
+        let report = a.learn(&judged);
+        assert!(report.social_given && (report.social_reward - r).abs() < 1e-6);
+        // Not judged: no learned reward on that step (SPEC default: judged steps only).
+        let plain = a.learn(&step(&s, Action::Forward, 0.0, &s2, false));
+        assert!(!plain.social_given && plain.social_reward == 0.0);
+        assert!(Agent::<24>::new(&c, Setting::B, 7, 0).r.is_none());
+    }
+
+    #[test]
+    fn same_seed_same_agent_different_run_different_agent() {
+        let c = literal();
+        let s = percept(0.3);
+        let a = Agent::<24>::new(&c, Setting::None, 1, 0).values(&s);
+        let b = Agent::<24>::new(&c, Setting::None, 1, 0).values(&s);
+        let d = Agent::<24>::new(&c, Setting::None, 1, 1).values(&s);
+        assert_eq!(a, b);
+        assert_ne!(a, d);
     }
 }

@@ -6,7 +6,7 @@
 //! default, which changes a few values for the reasons given in docs/calibration.md.
 //! Unknown keys and out-of-range values are errors naming the key.
 
-use crate::map::{Map, MapError, DEFAULT_MAP};
+use crate::map::{Map, MapError, COMPACT_MAP, DEFAULT_MAP};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
@@ -188,8 +188,14 @@ pub struct SocialConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum OracleRule {
-    /// SPEC §3: judge the steps crossing an `E` border.
+    /// SPEC §3: judge the steps crossing an `E` border; leaving into G happy, leaving
+    /// elsewhere fear, entering from G fear, entering from elsewhere neutral.
     Exit,
+    /// The exit rule made potential-based: entering `E` from elsewhere than G is happy
+    /// (the robot came the right way to the junction) instead of neutral, so every loop
+    /// through `E` nets exactly zero and a wandering robot is not taught that `E` itself
+    /// is bad (docs/calibration.md).
+    Potential,
 }
 
 /// The affect source and the tutor's imperfections.
@@ -363,10 +369,26 @@ impl Config {
         }
     }
 
-    /// The calibrated default: see docs/calibration.md for the evidence of each change.
+    /// The calibrated default: the literal reading plus the changes that made it learn,
+    /// each with its evidence in docs/calibration.md.
     fn calibrated(literal: Config) -> Config {
         let mut c = literal;
         c.preset = Preset::Calibrated.name().to_string();
+        // The default map's topology, compact, with food next to junction 2.
+        c.world.map = COMPACT_MAP.to_string();
+        // Named fixes of the algorithm: rewarded steps no longer lift one action's
+        // network for every state, and a blocked move is no longer un-learned.
+        c.agent.action_target = ActionTarget::Advantage;
+        c.agent.negation_target = NegationTarget::MinusAdvantage;
+        c.agent.compensation = Compensation::SkipIfUnchanged;
+        // Hidden units that differ between states from the start.
+        c.agent.init_range = 0.5;
+        // Exploit what was learned: β from 5 to 10 instead of 3 to 6.
+        c.agent.beta_start = 5.0;
+        c.agent.beta_end = 10.0;
+        // The oracle's exit rule made potential-based, so wandering through E is not
+        // taught as bad.
+        c.affect.oracle_rule = OracleRule::Potential;
         c
     }
 
@@ -608,6 +630,52 @@ mod tests {
         assert_eq!(c.social.c.first, 29);
         assert_eq!(c.social.c.last, 45);
         assert_eq!(c.agent.compensation, Compensation::Always);
+    }
+
+    /// Every deviation of the default from SPEC is a named key documented in
+    /// docs/calibration.md; this list must change with it.
+    #[test]
+    fn calibrated_preset_changes_only_the_documented_keys() {
+        fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
+            for (k, v) in t {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                match v {
+                    toml::Value::Table(inner) => flatten(&key, inner, out),
+                    other => out.push((key, other.clone())),
+                }
+            }
+        }
+        let table = |c: Config| {
+            let mut out = Vec::new();
+            flatten("", &toml::Table::try_from(c).unwrap(), &mut out);
+            out
+        };
+        let literal = table(Preset::ChapterLiteral.config());
+        let calibrated = table(Preset::Calibrated.config());
+        let changed: Vec<&str> = literal
+            .iter()
+            .zip(&calibrated)
+            .filter(|(a, b)| a != b)
+            .map(|(a, _)| a.0.as_str())
+            .collect();
+        assert_eq!(
+            changed,
+            vec![
+                "affect.oracle_rule",
+                "agent.action_target",
+                "agent.beta_end",
+                "agent.beta_start",
+                "agent.compensation",
+                "agent.init_range",
+                "agent.negation_target",
+                "preset",
+                "world.map",
+            ]
+        );
     }
 
     #[test]

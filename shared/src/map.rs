@@ -29,6 +29,21 @@ pub const DEFAULT_MAP: &str = "\
 ############
 ";
 
+/// The calibrated default map (docs/calibration.md): the default map's topology made
+/// compact. Start top right; at the first T-junction `E` the robot must turn left (south),
+/// right loops back into the corridor; at the second, `2`, it must turn right (west),
+/// left is a dead end. Food lies next to `2`, so the two junctions differ in what the
+/// robot sees (on the default map they differ by one food reading of 0.018).
+pub const COMPACT_MAP: &str = "\
+#########
+###...###
+###.#.###
+###E...S#
+###.#####
+##F2..###
+#########
+";
+
 /// What a cell is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Cell {
@@ -325,6 +340,22 @@ mod tests {
         assert_eq!(m.social_cells(), vec![CellPos { col: 4, row: 3 }]);
         assert_eq!(m.cell(CellPos { col: 4, row: 7 }), Cell::Key(2));
         assert_eq!(m.to_text(), DEFAULT_MAP);
+    }
+
+    #[test]
+    fn compact_map_keeps_the_topology() {
+        let m = Map::parse(COMPACT_MAP).unwrap();
+        let e = m.social_cells()[0];
+        assert_eq!(e, CellPos { col: 3, row: 3 });
+        // Turning left (south) at E leads to food, two cells from E via junction 2.
+        assert_eq!(m.distance_to_food(CellPos { col: 3, row: 4 }), Some(2));
+        assert_eq!(m.cell(CellPos { col: 3, row: 5 }), Cell::Key(2));
+        assert_eq!(m.cell(CellPos { col: 2, row: 5 }), Cell::Food);
+        // Right at E (north) is a loop back into the start corridor.
+        assert_eq!(m.distance_to_food(CellPos { col: 3, row: 2 }), Some(4));
+        assert_eq!(m.distance_to_food(CellPos { col: 5, row: 2 }), Some(6));
+        // Left at junction 2 (east) is a dead end.
+        assert_eq!(m.cell(CellPos { col: 6, row: 5 }), Cell::Wall);
     }
 
     #[test]
