@@ -170,6 +170,13 @@ pub fn run_one(
     let mut steps = 0u64;
     for trial in 1..=config.experiment.trials {
         let record = state.run_trial(trial);
+        let start = state.world.reset();
+        if state.learner.diverged(&start) {
+            anyhow::bail!(
+                "the agent diverged in run {run}, trial {trial}: a network output is no longer \
+                 finite; lower agent.learning_rate_start or agent.init_range"
+            );
+        }
         steps += u64::from(record.steps);
         sink(&record)?;
     }

@@ -59,6 +59,15 @@ pub trait Learner: Send {
     fn probabilities(&self, s: &Percept) -> [f32; ACTIONS];
     /// (V(s), Q_a(s), N_a(s), R(s)) for inspection.
     fn values(&self, s: &Percept) -> NetValues;
+
+    /// Whether some network's output at s is no longer a finite number (the learning
+    /// rate was too high for the targets): checked once per trial, not per step.
+    fn diverged(&self, s: &Percept) -> bool {
+        let v = self.values(s);
+        !(v.v.is_finite()
+            && v.q.iter().chain(&v.n).all(|x| x.is_finite())
+            && v.r.is_none_or(f32::is_finite))
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -572,6 +581,21 @@ mod tests {
         let plain = a.learn(&step(&s, Action::Forward, 0.0, &s2, false));
         assert!(!plain.social_given && plain.social_reward == 0.0);
         assert!(Agent::<24>::new(&c, Setting::B, 7, 0).r.is_none());
+    }
+
+    #[test]
+    fn divergence_is_detected() {
+        let mut c = literal();
+        c.agent.learning_rate_start = 50.0;
+        c.agent.compensation = Compensation::Off;
+        let mut a = agent(&c, Setting::None);
+        let (s, s2) = (percept(0.1), percept(0.7));
+        assert!(!a.diverged(&s));
+        for _ in 0..50 {
+            let _ = a.select(&s);
+            a.learn(&step(&s, Action::Forward, 10.0, &s2, true));
+        }
+        assert!(a.diverged(&s));
     }
 
     #[test]
