@@ -21,12 +21,54 @@ fn main() -> anyhow::Result<()> {
     let e = map.social_cells()[0];
     let (ex, ey) = e.centre(cs);
     let probes = [
-        ("start west", Pose { x: sx, y: sy, heading: Heading::WEST }),
-        ("start east(wall)", Pose { x: sx, y: sy, heading: Heading::EAST }),
-        ("corr west", Pose { x: sx - 30.0, y: sy, heading: Heading::WEST }),
-        ("E west(wall)", Pose { x: ex, y: ey, heading: Heading::WEST }),
-        ("E south", Pose { x: ex, y: ey, heading: Heading::SOUTH }),
-        ("below E south", Pose { x: ex, y: ey + 20.0, heading: Heading::SOUTH }),
+        (
+            "start west",
+            Pose {
+                x: sx,
+                y: sy,
+                heading: Heading::WEST,
+            },
+        ),
+        (
+            "start east(wall)",
+            Pose {
+                x: sx,
+                y: sy,
+                heading: Heading::EAST,
+            },
+        ),
+        (
+            "corr west",
+            Pose {
+                x: sx - 30.0,
+                y: sy,
+                heading: Heading::WEST,
+            },
+        ),
+        (
+            "E west(wall)",
+            Pose {
+                x: ex,
+                y: ey,
+                heading: Heading::WEST,
+            },
+        ),
+        (
+            "E south",
+            Pose {
+                x: ex,
+                y: ey,
+                heading: Heading::SOUTH,
+            },
+        ),
+        (
+            "below E south",
+            Pose {
+                x: ex,
+                y: ey + 20.0,
+                heading: Heading::SOUTH,
+            },
+        ),
     ];
     let show_at = [1u32, 2, 3, 5, 10, 20, 50, 100, 150, 200];
     for trial in 1..=config.experiment.trials {
@@ -39,10 +81,19 @@ fn main() -> anyhow::Result<()> {
                 let v = state.learner.values(&s);
                 println!(
                     "  {name:>16}: P [{}] V {:.3} Q [{}] N [{}]",
-                    p.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" "),
+                    p.iter()
+                        .map(|x| format!("{x:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(" "),
                     v.v,
-                    v.q.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" "),
-                    v.n.iter().map(|x| format!("{x:.2}")).collect::<Vec<_>>().join(" "),
+                    v.q.iter()
+                        .map(|x| format!("{x:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(" "),
+                    v.n.iter()
+                        .map(|x| format!("{x:.2}"))
+                        .collect::<Vec<_>>()
+                        .join(" "),
                 );
             }
         }

@@ -4,8 +4,8 @@
 //! from G is fear; entering E from elsewhere is neutral. One-hot intensities.
 
 use crate::source::AffectSource;
-use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ALL_AGENTS};
 use affectrl_shared::config::OracleRule;
+use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ALL_AGENTS};
 use affectrl_shared::{Cell, CellPos, Map};
 use std::collections::HashMap;
 
@@ -158,8 +158,18 @@ mod tests {
             Some(Expression::Fear) => -1,
             _ => 0,
         };
-        let lap = [(EAST_OF_E, E), (E, NORTH_OF_E), (NORTH_OF_E, E), (E, EAST_OF_E)];
-        assert_eq!(lap.iter().map(|&(a, b)| happy_minus_fear(o.judge(a, b))).sum::<i32>(), 0);
+        let lap = [
+            (EAST_OF_E, E),
+            (E, NORTH_OF_E),
+            (NORTH_OF_E, E),
+            (E, EAST_OF_E),
+        ];
+        assert_eq!(
+            lap.iter()
+                .map(|&(a, b)| happy_minus_fear(o.judge(a, b)))
+                .sum::<i32>(),
+            0
+        );
     }
 
     #[test]
