@@ -64,9 +64,13 @@ pub fn open_spec(
     })
 }
 
-/// The scripted oracle for the config's map.
+/// The scripted oracle for the config's map, cell size and `affect.oracle_rule`.
 pub fn oracle(config: &Config) -> Result<Oracle, ConfigError> {
-    Ok(Oracle::new(config.map()?, config.world.cell_size))
+    Ok(Oracle::with_rule(
+        config.map()?,
+        config.world.cell_size,
+        config.affect.oracle_rule,
+    ))
 }
 
 #[cfg(test)]
@@ -94,6 +98,57 @@ mod tests {
             .unwrap()
             .to_string();
         assert!(e.contains("replay file /nonexistent/x.jsonl"), "{e}");
+    }
+
+    #[test]
+    fn the_oracle_follows_the_configured_rule() {
+        use affectrl_shared::config::OracleRule;
+        use affectrl_shared::messages::{PoseMsg, View};
+        // Entering a social cell from a cell that is not G: neutral under the exit rule,
+        // different under the potential rule; open_source must agree with Oracle::with_rule.
+        let mut c = Config::default();
+        let map = c.map().unwrap();
+        let e = map.social_cells()[0];
+        let size = c.world.cell_size;
+        let centre = |p: affectrl_shared::CellPos| PoseMsg {
+            x: (p.col as f32 + 0.5) * size,
+            y: (p.row as f32 + 0.5) * size,
+            heading: 0,
+            _pad: [0; 3],
+        };
+        let mut differ = 0;
+        for n in affectrl_shared::Map::neighbours4(e) {
+            let view = View {
+                before: centre(n),
+                after: centre(e),
+                ..Default::default()
+            };
+            let judge = |rule| Oracle::with_rule(map.clone(), size, rule).observe(&view);
+            differ += usize::from(judge(OracleRule::Exit) != judge(OracleRule::Potential));
+        }
+        assert!(
+            differ > 0,
+            "the two rules must differ on some step for this test"
+        );
+        for rule in [OracleRule::Exit, OracleRule::Potential] {
+            c.affect.oracle_rule = rule;
+            let mut opened = open_source(&c, 0, &LiveOptions::default()).unwrap();
+            let mut direct = Oracle::with_rule(map.clone(), size, rule);
+            for n in affectrl_shared::Map::neighbours4(e) {
+                for (from, to) in [(n, e), (e, n)] {
+                    let view = View {
+                        before: centre(from),
+                        after: centre(to),
+                        ..Default::default()
+                    };
+                    assert_eq!(
+                        opened.observe(&view).map(|a| a.intensities),
+                        direct.observe(&view).map(|a| a.intensities),
+                        "{rule:?} {from:?} -> {to:?}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
