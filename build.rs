@@ -17,6 +17,13 @@ fn main() {
         .is_some_and(|o| !o.stdout.is_empty());
     let rev = if dirty { format!("{rev}-dirty") } else { rev };
     println!("cargo:rustc-env=AFFECTRL_GIT_REVISION={rev}");
+    // When affect-proc is built with Python (a workspace build unifies its features),
+    // load the libpython it was linked against (see affect-proc/build.rs).
+    if let Ok(dir) = std::env::var("DEP_AFFECT_PROC_PYTHON_LIB_DIR") {
+        if !dir.is_empty() {
+            println!("cargo:rustc-link-arg=-Wl,-rpath,{dir}");
+        }
+    }
     for path in [".git/HEAD", ".git/index", ".git/refs/heads"] {
         println!("cargo:rerun-if-changed={path}");
     }
