@@ -50,8 +50,9 @@ def summarise(folder):
 def block_stats(rows, by_run, lo, hi):
     sel = [r for r in rows if lo <= int(r["trial"]) <= hi]
     steps = [int(r["steps"]) for r in sel]
-    per_run = [statistics.mean(int(r["steps"]) for r in rs if lo <= int(r["trial"]) <= hi)
-               for rs in by_run.values()]
+    per_run = [statistics.mean(v) for v in
+               ([int(r["steps"]) for r in rs if lo <= int(r["trial"]) <= hi] for rs in by_run.values())
+               if v]
     mean = statistics.mean(per_run)
     half = t95(len(per_run) - 1) * statistics.stdev(per_run) / math.sqrt(len(per_run)) \
         if len(per_run) > 1 else float("nan")
@@ -80,5 +81,36 @@ def main():
               f"**{mean_last / first:.2f}** | | |")
 
 
+def run_block_means(folder, lo, hi):
+    _, by_run, _ = summarise(folder)
+    return {run: statistics.mean(int(r["steps"]) for r in rs if lo <= int(r["trial"]) <= hi)
+            for run, rs in by_run.items()}
+
+
+def social_effects(out):
+    """Paired differences social − none (run k of both uses seed (S, k))."""
+    print()
+    print("| candidate | setting | block | social − none, mean [95 % CI] | runs |")
+    print("|---|---|---|---|---|")
+    for name in sorted(os.listdir(out)):
+        if not name.endswith("-none"):
+            continue
+        candidate = name[: -len("-none")]
+        for setting, (lo, hi) in PERIODS.items():
+            folder = os.path.join(out, f"{candidate}-{setting}")
+            if not os.path.isfile(os.path.join(folder, "trials.csv")):
+                continue
+            for label, a, b in [("period", lo, hi), ("20 after", hi + 1, hi + 20),
+                                ("181-200", 181, 200)]:
+                base = run_block_means(os.path.join(out, name), a, b)
+                soc = run_block_means(folder, a, b)
+                d = [soc[k] - base[k] for k in sorted(base) if k in soc]
+                mean = statistics.mean(d)
+                half = t95(len(d) - 1) * statistics.stdev(d) / math.sqrt(len(d))
+                print(f"| {candidate} | {setting} | {label} {a}-{b} | "
+                      f"{mean:+.0f} [{mean - half:+.0f}, {mean + half:+.0f}] | {len(d)} |")
+
+
 if __name__ == "__main__":
     main()
+    social_effects(sys.argv[1])
