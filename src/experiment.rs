@@ -2,7 +2,7 @@
 //! step by step exactly as the three processes drive them over iceoryx2 (select, act,
 //! observe, learn), so both give the same numbers.
 
-use affect_proc::{AffectSource, Oracle};
+use affect_proc::AffectSource;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{PoseMsg, View};
 use agent_proc::{new_learner, Experience, Judgement, Learner};
@@ -91,7 +91,9 @@ impl RunState {
     pub fn new(config: &Config, setting: Setting, run: u32) -> anyhow::Result<RunState> {
         let world = World::new(&config.world)?;
         let learner = new_learner(config, setting, config.experiment.seed, run);
-        let affect = crate::sources::in_process_source(config, run)?;
+        // Any source the config names: oracle, noisy-oracle, replay (and, in a build
+        // with Python, the live ones).
+        let affect = affect_proc::open_source(config, run, &affect_proc::LiveOptions::default())?;
         Ok(RunState {
             world,
             learner,
@@ -181,15 +183,6 @@ pub fn run_one(
         sink(&record)?;
     }
     Ok(RunSummary { steps })
-}
-
-/// The oracle for the in-process path (kept here so `sources` can grow).
-pub fn oracle_for(config: &Config) -> anyhow::Result<Oracle> {
-    Ok(Oracle::with_rule(
-        config.map()?,
-        config.world.cell_size,
-        config.affect.oracle_rule,
-    ))
 }
 
 #[cfg(test)]

@@ -14,6 +14,5 @@ pub mod reproduce;
 pub mod results;
 pub mod shard;
 pub mod show;
-pub mod sources;
 pub mod stats;
 pub mod sweep;
