@@ -276,14 +276,11 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
-    drop(lock);
-    let leftover = match ipc::remove_session(&session) {
-        Ok(_) => None,
-        Err(e) => Some(e.to_string()),
-    };
-    if let Some(e) = &leftover {
+    // Removed while the lock is held, so no other launcher's sweep races with it.
+    if let Err(e) = ipc::remove_session(&session) {
         eprintln!("affectrl: could not remove session {id}: {e}");
     }
+    drop(lock);
     let (ending, mut summary) = outcome?;
     summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
     match ending {
@@ -561,6 +558,7 @@ fn run_session(
     // Tell every affect process (also a replacement that is not our child) to end.
     let _ = control.send_copy(Control {
         seq: 1,
+        generation: ipc::monotonic_ns(),
         sender_pid: std::process::id(),
         kind: ControlKind::Stop as u8,
         _pad: [0; 3],

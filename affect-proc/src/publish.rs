@@ -23,8 +23,11 @@
 //!
 //! # Swapping
 //! A new affect process of a running session connects its ports, then publishes
-//! `Control::RetireAffect`: every other affect process of the session ends. During the
-//! overlap both may answer a view; the agent takes the first answer and drops the second.
+//! `Control::RetireAffect` with its start time: every affect process of the session
+//! started before it ends. One started later that connected earlier (a race of two
+//! replacements) ignores it and answers with its own `RetireAffect`, so the newest
+//! always wins. During an overlap both may answer a view; the agent takes the first
+//! answer and drops the second.
 //! `Control::Stop` (the launcher, at the end) ends every affect process.
 //!
 //! Every received view and control message is validated (poses, action, flags, the
@@ -136,6 +139,7 @@ pub fn publish(
     };
 
     let me = std::process::id();
+    let generation = ipc::monotonic_ns();
     let node = session.node("affect")?;
     let wake = ipc::wake_event(&node, session)?;
     let wake_listener: Listener = wake
@@ -182,17 +186,28 @@ pub fn publish(
         .publisher_builder()
         .create()
         .map_err(ipc::err("creating the control publisher"))?;
-    if options.retire_others {
+    let mut control_seq = 0u64;
+    let retire_others = |control_seq: &mut u64| -> Result<(), IpcError> {
+        *control_seq += 1;
         control_pub
             .send_copy(Control {
-                seq: 1,
+                seq: *control_seq,
+                generation,
                 sender_pid: me,
                 kind: ControlKind::RetireAffect as u8,
                 _pad: [0; 3],
             })
             .map_err(ipc::err("publishing the retire message"))?;
-        ipc::notify(&wake_notifier)?;
+        ipc::notify(&wake_notifier)
+    };
+    if options.retire_others {
+        retire_others(&mut control_seq)?;
     }
+    eprintln!(
+        "affect-proc {me}: serving session {} ({}, {n} agents)",
+        session.id(),
+        options.source
+    );
 
     let mut rejections = Rejections::new("affect-proc");
     let mut summary = PublishSummary::default();
@@ -208,10 +223,15 @@ pub fn publish(
             let c: Control = *sample;
             match ControlKind::from_u8(c.kind) {
                 Some(ControlKind::Stop) => break 'serve PublishEnd::Stopped,
-                Some(ControlKind::RetireAffect) if c.sender_pid != me => {
+                Some(ControlKind::RetireAffect) if c.sender_pid == me => {}
+                Some(ControlKind::RetireAffect)
+                    if (c.generation, c.sender_pid) > (generation, me) =>
+                {
                     break 'serve PublishEnd::Retired
                 }
-                Some(ControlKind::RetireAffect) => {}
+                // An older process connected after us and asked us to retire: it is the
+                // one to go; tell it again now that it listens.
+                Some(ControlKind::RetireAffect) => retire_others(&mut control_seq)?,
                 None => {
                     let kind = c.kind;
                     rejections.reject("control", || format!("unknown kind {kind}"));

@@ -242,15 +242,15 @@ impl InboxState {
                     .reject("affect", || format!("for agent {a}, this is agent {me}"));
                 continue;
             }
-            if m.view_seq < want.view_seq || found.is_some() {
-                self.late += 1;
-                continue;
-            }
             if m.view_seq > want.view_seq {
                 let (vs, w) = (m.view_seq, want.view_seq);
                 self.rejections.reject("affect", || {
                     format!("view_seq {vs} answers a view not yet published (latest {w})")
                 });
+                continue;
+            }
+            if m.view_seq < want.view_seq || found.is_some() {
+                self.late += 1;
                 continue;
             }
             if (m.run, m.trial, m.step) != (want.run, want.trial, want.step) {

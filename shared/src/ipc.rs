@@ -16,7 +16,8 @@
 //! |---|---|---|
 //! | `affectrl/ID/K/step` | request-response `Act` → `Transition`, and event "request ready" | agent → world |
 //! | `affectrl/ID/K/step/resp` | event "response ready" | world → agent |
-//! | `affectrl/ID/K/view` | pub-sub `ViewMsg` | world → affect |
+//! | `affectrl/ID/K/view` | pub-sub `ViewMsg`: the steps crossing a social cell's border | world → affect |
+//! | `affectrl/ID/K/watch` | pub-sub `ViewMsg`: every step, while someone subscribes | world → viewers |
 //! | `affectrl/ID/affect/wake` | event: a view or control message is waiting | worlds, launcher → affect |
 //! | `affectrl/ID/K/affect` | pub-sub `AffectMsg`, and event | affect → agent |
 //! | `affectrl/ID/results` | pub-sub `TrialRecordMsg`, and event | agents → launcher |
@@ -63,10 +64,10 @@ pub struct IpcError(pub String);
 
 pub type Result<T> = std::result::Result<T, IpcError>;
 
-/// `map_err` helper: "what: error".
-pub fn err<E: Debug>(what: impl Into<String>) -> impl FnOnce(E) -> IpcError {
-    let what = what.into();
-    move |e| IpcError(format!("{what}: {e:?}"))
+/// `map_err` helper: "what: error". Allocates only when there is an error (it is on
+/// the per-step path with a `&'static str`).
+pub fn err<E: Debug, W: Into<String>>(what: W) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError(format!("{}: {e:?}", what.into()))
 }
 
 /// One session: its id, its directory and its iceoryx2 config.
@@ -206,12 +207,16 @@ impl Session {
     /// Create the session directory (0700).
     pub fn create_dir(&self) -> Result<()> {
         use std::os::unix::fs::DirBuilderExt;
+        use std::os::unix::fs::PermissionsExt;
         let base = base_dir();
-        std::fs::DirBuilder::new()
-            .recursive(true)
-            .mode(0o1777)
-            .create(&base)
-            .map_err(err(format!("creating {}", base.display())))?;
+        if !base.exists() {
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .create(&base)
+                .map_err(err(format!("creating {}", base.display())))?;
+            // Like /tmp: every user may keep sessions here, each in its own 0700 directory.
+            let _ = std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o1777));
+        }
         std::fs::DirBuilder::new()
             .recursive(true)
             .mode(0o700)
@@ -256,6 +261,9 @@ impl Session {
     }
     pub fn view_name(&self, agent: u32) -> Result<ServiceName> {
         self.name(&format!("{agent}/view"))
+    }
+    pub fn watch_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/watch"))
     }
     pub fn affect_name(&self, agent: u32) -> Result<ServiceName> {
         self.name(&format!("{agent}/affect"))
@@ -343,6 +351,22 @@ pub fn view_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<Vi
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(err(format!("opening view service of agent {agent}")))
+}
+
+/// Every step of agent `k` for watchers (viewer, recorder): the world publishes only
+/// while someone subscribes; no event (watchers poll); a watcher that lags loses the
+/// oldest views.
+pub fn watch_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<ViewMsg>> {
+    node.service_builder(&s.watch_name(agent)?)
+        .publish_subscribe::<ViewMsg>()
+        .max_publishers(1)
+        .max_subscribers(4)
+        .max_nodes(PAIR_NODES)
+        .subscriber_max_buffer_size(256)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err(format!("opening watch service of agent {agent}")))
 }
 
 /// Wakes the affect process: a view or a control message is waiting.
@@ -433,7 +457,6 @@ pub enum WaitMode {
     Poll,
 }
 
-
 impl FromStr for WaitMode {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
@@ -504,8 +527,14 @@ pub fn wait_for<T>(
             }
         }
         WaitMode::Spin(tries) => {
-            for _ in 0..tries {
-                core::hint::spin_loop();
+            for i in 0..tries {
+                // Yield now and then: with more runnable processes than cores the peer
+                // may need this core to answer.
+                if i % 8 == 7 {
+                    std::thread::yield_now();
+                } else {
+                    core::hint::spin_loop();
+                }
                 if let Some(v) = poll()? {
                     return Ok(Ok(v));
                 }

@@ -423,7 +423,7 @@ pub struct TrialRecordMsg {
 pub enum ControlKind {
     /// Every affect process of the session ends (the launcher at the end of a session).
     Stop = 1,
-    /// Every affect process except the sender's ends: a replacement has taken over.
+    /// Every affect process started before the sender ends: a replacement has taken over.
     RetireAffect = 2,
 }
 
@@ -441,6 +441,9 @@ impl ControlKind {
 #[type_name("affectrl::Control")]
 pub struct Control {
     pub seq: u64,
+    /// When the sender started (CLOCK_MONOTONIC ns): of two affect processes the one
+    /// started later is the replacement, whatever order they connected in.
+    pub generation: u64,
     /// The sender's process id.
     pub sender_pid: u32,
     /// A [`ControlKind`].
@@ -469,7 +472,8 @@ fn pose_ok(p: &PoseMsg, name: &str) -> Result<(), String> {
 impl Act {
     /// Field checks that need no context (the world also checks seq, agent and trial).
     pub fn validate(&self) -> Result<ActKind, String> {
-        let kind = ActKind::from_u8(self.kind).ok_or(format!("unknown act kind {}", self.kind))?;
+        let kind =
+            ActKind::from_u8(self.kind).ok_or_else(|| format!("unknown act kind {}", self.kind))?;
         if kind == ActKind::Step && usize::from(self.action) >= crate::ACTIONS {
             return Err(format!(
                 "action {} is out of range 0..{}",
@@ -544,8 +548,8 @@ impl ViewMsg {
 
 impl AffectMsg {
     pub fn validate(&self) -> Result<AffectKind, String> {
-        let kind =
-            AffectKind::from_u8(self.kind).ok_or(format!("unknown affect kind {}", self.kind))?;
+        let kind = AffectKind::from_u8(self.kind)
+            .ok_or_else(|| format!("unknown affect kind {}", self.kind))?;
         if kind == AffectKind::Judgement {
             self.affect.validate()?;
         }
@@ -626,5 +630,133 @@ mod tests {
         assert!(a.validate().unwrap_err().contains("fear"));
         a.intensities[2] = -0.1;
         assert!(a.validate().is_err());
+    }
+
+    #[test]
+    fn trio_messages_have_fixed_layouts_without_implicit_padding() {
+        use std::mem::size_of;
+        assert_eq!(size_of::<Act>(), 40);
+        assert_eq!(size_of::<Transition>(), 160);
+        assert_eq!(size_of::<View>(), 48);
+        assert_eq!(size_of::<ViewMsg>(), 56);
+        assert_eq!(size_of::<Affect>(), 64);
+        assert_eq!(size_of::<AffectMsg>(), 104);
+        assert_eq!(size_of::<TrialRecordMsg>(), 56);
+        assert_eq!(size_of::<Control>(), 24);
+        // SAFETY: type_name only reads the derive's constant.
+        let name = unsafe { <Transition as iceoryx2::prelude::ZeroCopySend>::type_name() };
+        assert_eq!(name, "affectrl::Transition");
+    }
+
+    #[test]
+    fn trio_messages_reject_bad_fields() {
+        let act = Act {
+            seq: 1,
+            trial: 1,
+            step: 1,
+            kind: ActKind::Step as u8,
+            ..Default::default()
+        };
+        assert_eq!(act.validate(), Ok(ActKind::Step));
+        assert!(Act { action: 5, ..act }
+            .validate()
+            .unwrap_err()
+            .contains("action 5"));
+        assert!(Act { kind: 3, ..act }.validate().is_err());
+        assert!(Act { trial: 0, ..act }.validate().is_err());
+
+        let t = Transition::default();
+        assert!(t.validate().is_ok());
+        let mut bad = t;
+        bad.percept[3] = f32::NAN;
+        assert!(bad.validate().unwrap_err().contains("percept value 3"));
+        bad = t;
+        bad.percept[0] = 1.5;
+        assert!(bad.validate().is_err());
+        assert!(Transition {
+            reward: f32::INFINITY,
+            ..t
+        }
+        .validate()
+        .is_err());
+        assert!(Transition { food: 2, ..t }.validate().is_err());
+        assert!(Transition {
+            food: 1,
+            capped: 1,
+            ..t
+        }
+        .validate()
+        .is_err());
+        let mut p = t;
+        p.pose.heading = 16;
+        assert!(p.validate().unwrap_err().contains("heading"));
+
+        let v = ViewMsg {
+            view: View {
+                trial: 1,
+                step: 1,
+                ..Default::default()
+            },
+            crossing: 1,
+            ..Default::default()
+        };
+        assert!(v.validate().is_ok());
+        let mut w = v;
+        w.view.after.x = f32::NAN;
+        assert!(w.validate().is_err());
+        w = v;
+        w.view.action = 7;
+        assert!(w.validate().is_err());
+
+        let mut a = AffectMsg {
+            kind: AffectKind::Judgement as u8,
+            affect: Affect {
+                face: 1,
+                intensities: Expression::Happy.one_hot(),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert_eq!(a.validate(), Ok(AffectKind::Judgement));
+        a.affect.intensities[0] = -1.0;
+        assert!(a.validate().is_err());
+        a.kind = AffectKind::Abstain as u8;
+        assert_eq!(a.validate(), Ok(AffectKind::Abstain));
+        a.kind = 0;
+        assert!(a.validate().is_err());
+
+        let r = TrialRecordMsg {
+            seq: 1,
+            trial: 3,
+            steps: 100,
+            ..Default::default()
+        };
+        assert!(r.validate(10, 100).is_ok());
+        assert!(TrialRecordMsg { trial: 11, ..r }.validate(10, 100).is_err());
+        assert!(TrialRecordMsg { steps: 101, ..r }
+            .validate(10, 100)
+            .is_err());
+        assert!(TrialRecordMsg {
+            censored: 1,
+            steps: 99,
+            ..r
+        }
+        .validate(10, 100)
+        .is_err());
+        assert!(TrialRecordMsg {
+            social_steps: 101,
+            ..r
+        }
+        .validate(10, 100)
+        .is_err());
+        assert!(TrialRecordMsg {
+            wall_s: f64::NAN,
+            ..r
+        }
+        .validate(10, 100)
+        .is_err());
+        assert!(TrialRecordMsg { setting: 4, ..r }
+            .validate(10, 100)
+            .is_err());
     }
 }

@@ -1,7 +1,9 @@
 //! The world as a process: serve one agent's `Act`s over iceoryx2 (request-response
 //! `affectrl/ID/K/step` plus the two step events), and publish a `ViewMsg` to the affect
 //! process for every step that crosses a social cell's border (`affectrl/ID/K/view`,
-//! waking it through `affectrl/ID/affect/wake`).
+//! waking it through `affectrl/ID/affect/wake`). While a watcher (a viewer, a recorder)
+//! subscribes to `affectrl/ID/K/watch`, every step's `ViewMsg` goes there too (no
+//! event; the watcher polls, the newest few are kept).
 //!
 //! [`StepHandler`] is the transport-free part (validate an act, step the `World`, build
 //! the answer and the view); [`serve`] runs it over iceoryx2 and [`serve_uds`] over a
@@ -20,6 +22,7 @@ use affectrl_shared::messages::{
     Act, ActKind, PoseMsg, Transition, View, ViewMsg, STATUS_OK, STATUS_REJECTED,
 };
 use affectrl_shared::{Action, Cell, Map};
+use iceoryx2::prelude::PortFactory;
 use std::time::{Duration, Instant};
 
 /// Validates acts and steps the world; knows nothing of the transport.
@@ -44,6 +47,8 @@ pub struct Handled {
     pub answer: Transition,
     /// A view for the affect process (crossing steps only).
     pub view: Option<ViewMsg>,
+    /// A view of every step, for watchers (`View::seq` counts the world's steps).
+    pub watch: Option<ViewMsg>,
     pub quit: bool,
 }
 
@@ -85,6 +90,7 @@ impl StepHandler {
                 ..Default::default()
             },
             view: None,
+            watch: None,
             quit: false,
         }
     }
@@ -118,6 +124,7 @@ impl StepHandler {
                 Handled {
                     answer,
                     view: None,
+                    watch: None,
                     quit: true,
                 }
             }
@@ -138,6 +145,7 @@ impl StepHandler {
                 Handled {
                     answer,
                     view: None,
+                    watch: None,
                     quit: false,
                 }
             }
@@ -180,6 +188,23 @@ impl StepHandler {
                 if out.ends_trial() {
                     self.in_trial = false;
                 }
+                let watch = ViewMsg {
+                    view: View {
+                        seq: self.steps,
+                        agent: self.agent,
+                        trial: self.trial,
+                        step: out.step,
+                        action: act.action,
+                        food: u8::from(out.food),
+                        social_on: act.social_on,
+                        _pad: 0,
+                        before: PoseMsg::from(out.before),
+                        after: PoseMsg::from(out.after),
+                    },
+                    run: self.run,
+                    crossing: u8::from(crossing),
+                    _pad: [0; 3],
+                };
                 let view = crossing.then(|| {
                     self.view_seq += 1;
                     self.views += 1;
@@ -187,24 +212,15 @@ impl StepHandler {
                     ViewMsg {
                         view: View {
                             seq: self.view_seq,
-                            agent: self.agent,
-                            trial: self.trial,
-                            step: out.step,
-                            action: act.action,
-                            food: u8::from(out.food),
-                            social_on: act.social_on,
-                            _pad: 0,
-                            before: PoseMsg::from(out.before),
-                            after: PoseMsg::from(out.after),
+                            ..watch.view
                         },
-                        run: self.run,
-                        crossing: 1,
-                        _pad: [0; 3],
+                        ..watch
                     }
                 });
                 Handled {
                     answer,
                     view,
+                    watch: Some(watch),
                     quit: false,
                 }
             }
@@ -266,6 +282,11 @@ pub fn serve(
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the wake notifier"))?;
+    let watch = ipc::watch_service(&node, session, k)?;
+    let watch_pub = watch
+        .publisher_builder()
+        .create()
+        .map_err(ipc::err("creating the watch publisher"))?;
 
     let agent_name = format!("agent{k}");
     let slice = Duration::from_millis(100).min(options.idle_check);
@@ -291,6 +312,15 @@ pub fn serve(
                     .map_err(ipc::err("answering an act"))?;
                 drop(request);
                 ipc::notify(&responses)?;
+                // Every step for watchers, after the answer (off the agent's round trip),
+                // and only while one subscribes (a 10 ns check otherwise).
+                if let Some(w) = done.watch {
+                    if watch.dynamic_config().number_of_subscribers() > 0 {
+                        watch_pub
+                            .send_copy(w)
+                            .map_err(ipc::err("publishing a watch view"))?;
+                    }
+                }
                 idle_since = Instant::now();
                 if done.quit {
                     break ServeEnd::Quit;

@@ -1,0 +1,1035 @@
+//! The process trio over real iceoryx2 with real processes: identical numbers in-process
+//! and over IPC for 1, 2 and 4 pairs, SIGKILL of each child, a stale session cleaned at
+//! the next start, two sessions side by side, malformed messages, another OS user, and
+//! swapping the affect source while the agents run.
+//!
+//! The child binaries (`world-proc`, `agent-proc`, `affect-proc`) must sit next to
+//! `affectrl`; the first test that needs them builds them (`cargo build --profile test`,
+//! or `--release` when the tests run in release). After every run the test checks that
+//! the session left nothing in /dev/shm and in its directory.
+
+use affectrl_shared::ipc::{self, Session};
+use affectrl_shared::messages::{
+    Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, STATUS_REJECTED,
+};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+fn affectrl() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_affectrl"))
+}
+
+/// Build the child binaries once, with the profile of `affectrl`.
+fn ensure_children() {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    BUILT.get_or_init(|| {
+        let release = affectrl().components().any(|c| c.as_os_str() == "release");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(env!("CARGO_MANIFEST_DIR")).args([
+            "build",
+            "-p",
+            "world-proc",
+            "-p",
+            "agent-proc",
+            "-p",
+            "affect-proc",
+            "--bins",
+        ]);
+        if release {
+            cmd.arg("--release");
+        } else {
+            cmd.args(["--profile", "test"]);
+        }
+        let status = cmd
+            .status()
+            .expect("running cargo build for the child binaries");
+        assert!(status.success(), "building the child binaries failed");
+    });
+}
+
+/// A scratch directory, removed when the test passes.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(name: &str) -> Scratch {
+        let dir = std::env::temp_dir()
+            .join("affectrl-ipc-tests")
+            .join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Scratch(dir)
+    }
+
+    fn path(&self, p: &str) -> PathBuf {
+        self.0.join(p)
+    }
+
+    fn config(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A session id unique to this test and process (letters and digits, ≤ 12).
+fn session_id(tag: &str) -> String {
+    format!("t{tag}{}", std::process::id() % 100_000)
+}
+
+/// Nothing of the session is left in /dev/shm or its directory.
+fn assert_clean(id: &str) {
+    let left = ipc::leftovers(&Session::new(id).unwrap());
+    assert!(left.is_empty(), "session {id} left {left:?}");
+}
+
+/// trials.csv without the wall-time column.
+fn trials_without_wall(out: &Path) -> String {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    text.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string() + "\n")
+        .collect()
+}
+
+fn rows(out: &Path) -> usize {
+    std::fs::read_to_string(out.join("trials.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+fn run_in_process(config: &Path, out: &Path) {
+    let o = Command::new(affectrl())
+        .args(["run", "--in-process", "--threads", "1", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "in-process run failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A running `affectrl …` with its stderr collected.
+struct Running {
+    child: Child,
+    stderr: Arc<Mutex<String>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Running {
+    fn start(args: &[&str], own_group: bool) -> Running {
+        ensure_children();
+        let mut cmd = Command::new(affectrl());
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        if own_group {
+            use std::os::unix::process::CommandExt;
+            cmd.process_group(0);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let mut pipe = child.stderr.take().unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let sink = stderr.clone();
+        let reader = std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = pipe.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        Running {
+            child,
+            stderr,
+            reader: Some(reader),
+        }
+    }
+
+    fn stderr(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    /// Wait for the exit (at most `timeout`); returns (success, stderr).
+    fn finish(mut self, timeout: Duration) -> (bool, String) {
+        let deadline = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if Instant::now() >= deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "affectrl did not finish within {timeout:?}:\n{}",
+                    self.stderr()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        (
+            status.success(),
+            format!("{}[affectrl {status}]", self.stderr()),
+        )
+    }
+
+    /// The children of the launcher: (pid, command name).
+    fn children(&self) -> Vec<(i32, String)> {
+        let pid = self.child.id();
+        let list =
+            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
+        list.split_whitespace()
+            .filter_map(|p| p.parse::<i32>().ok())
+            .map(|p| {
+                let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+                (p, comm.trim().to_string())
+            })
+            .collect()
+    }
+}
+
+/// No agent waited in vain for a judgement.
+fn no_timeouts(stderr: &str) -> bool {
+    !stderr
+        .lines()
+        .any(|l| l.contains(" timed out") && !l.contains(" judged steps, 0 timed out"))
+}
+
+fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !ok() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn kill(pid: i32, sig: i32) {
+    // SAFETY: kill(2).
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+/// Setting b with a critical period in trials 2-6: judged steps matter.
+const CFG_B: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "b"
+trials = 8
+runs = 4
+seed = 11
+[social.b]
+first = 2
+last = 6
+magnitude = 2.0
+learned = false
+"#;
+
+/// Setting c: critical period 2-4, learned social reward from trial 5 on.
+const CFG_C: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "c"
+trials = 8
+runs = 4
+seed = 12
+[social.c]
+first = 2
+last = 4
+magnitude = 2.0
+learned = true
+"#;
+
+/// A longer run (for killing children mid-run).
+const CFG_LONG: &str = r#"
+[world]
+max_steps = 3000
+[experiment]
+setting = "a"
+trials = 12
+runs = 2
+seed = 21
+[social.a]
+first = 1
+last = 12
+magnitude = 0.5
+learned = false
+"#;
+
+/// Long enough to swap the affect source twice while it runs.
+const CFG_SWAP: &str = r#"
+[world]
+max_steps = 3000
+[experiment]
+setting = "a"
+trials = 40
+runs = 2
+seed = 23
+[social.a]
+first = 1
+last = 40
+magnitude = 0.5
+learned = false
+"#;
+
+fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String) {
+    let config = config.display().to_string();
+    let out = out.display().to_string();
+    let mut args = vec![
+        "run",
+        "--config",
+        &config,
+        "--out",
+        &out,
+        "--session",
+        id,
+        "--affect-timeout-ms",
+        "20000",
+    ];
+    args.extend_from_slice(extra);
+    Running::start(&args, false).finish(Duration::from_secs(120))
+}
+
+#[test]
+fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs() {
+    let t = Scratch::new("identical");
+    for (name, text) in [("b", CFG_B), ("c", CFG_C)] {
+        let config = t.config(&format!("{name}.toml"), text);
+        let reference = t.path(&format!("{name}-in-process"));
+        run_in_process(&config, &reference);
+        let want = trials_without_wall(&reference);
+        let social: u32 = want
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(5).unwrap().parse::<u32>().unwrap())
+            .sum();
+        assert!(
+            social > 0,
+            "setting {name}: the test config gives no judged steps"
+        );
+        for agents in ["1", "2", "4"] {
+            let id = session_id(&format!("i{name}{agents}"));
+            let out = t.path(&format!("{name}-ipc-{agents}"));
+            let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", agents]);
+            assert!(ok, "setting {name}, {agents} agents:\n{stderr}");
+            assert_eq!(
+                trials_without_wall(&out),
+                want,
+                "setting {name}, {agents} agents: trials.csv differs from in-process\n{stderr}"
+            );
+            assert!(no_timeouts(&stderr), "{stderr}");
+            assert_clean(&id);
+        }
+    }
+}
+
+/// SIGKILL one child mid-run: the launcher names it, keeps the finished trials, cleans
+/// up; a rerun resumes and ends with the in-process numbers.
+fn kill_child_and_resume(which: &str) {
+    let t = Scratch::new(&format!("kill-{which}"));
+    let config = t.config("long.toml", CFG_LONG);
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    let out = t.path("ipc");
+    let id = session_id(&format!("k{}", &which[..2]));
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &["run", "--config", &c, "--out", &o, "--session", &id],
+        false,
+    );
+    wait_for("two finished trials", Duration::from_secs(60), || {
+        rows(&out) >= 2
+    });
+    let (pid, _) = run
+        .children()
+        .into_iter()
+        .find(|(_, comm)| comm == which)
+        .unwrap_or_else(|| panic!("no {which} among {:?}", run.children()));
+    kill(pid, libc::SIGKILL);
+    let before = rows(&out);
+    let (ok, stderr) = run.finish(Duration::from_secs(30));
+    assert!(!ok, "the launcher must fail when {which} dies:\n{stderr}");
+    assert!(
+        stderr.contains(&format!("(pid {pid}) was killed by signal 9 (SIGKILL)")),
+        "no line naming the killed {which}:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("rerun the same command to resume"),
+        "{stderr}"
+    );
+    assert!(rows(&out) >= before, "finished trials were lost");
+    assert_clean(&id);
+    // The rerun resumes and ends with the reference numbers.
+    let (ok, stderr) = ipc_run(&config, &out, &id, &[]);
+    assert!(ok, "rerun after killing {which}:\n{stderr}");
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "{stderr}"
+    );
+    assert_clean(&id);
+}
+
+#[test]
+fn sigkill_of_the_world_is_reported_and_a_rerun_resumes() {
+    kill_child_and_resume("world-proc");
+}
+
+#[test]
+fn sigkill_of_the_agent_is_reported_and_a_rerun_resumes() {
+    kill_child_and_resume("agent-proc");
+}
+
+#[test]
+fn sigkill_of_the_affect_process_is_reported_and_a_rerun_resumes() {
+    kill_child_and_resume("affect-proc");
+}
+
+#[test]
+fn a_session_killed_whole_is_cleaned_at_the_next_start() {
+    let t = Scratch::new("stale");
+    let config = t.config("long.toml", CFG_LONG);
+    let out = t.path("ipc");
+    let id = session_id("st");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &["run", "--config", &c, "--out", &o, "--session", &id],
+        true,
+    );
+    wait_for("a finished trial", Duration::from_secs(60), || {
+        rows(&out) >= 1
+    });
+    // SIGKILL the launcher and all its children at once (their process group).
+    kill(-(run.child.id() as i32), libc::SIGKILL);
+    let _ = run.finish(Duration::from_secs(10));
+    let left = ipc::leftovers(&Session::new(&id).unwrap());
+    assert!(
+        left.iter().any(|p| p.starts_with("/dev/shm")),
+        "a SIGKILLed session should leave shared memory behind: {left:?}"
+    );
+    // The next start (another session) removes it.
+    let id2 = session_id("st2");
+    let (ok, stderr) = ipc_run(&config, &t.path("ipc2"), &id2, &[]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stderr.contains(&format!("removed stale session {id} ")),
+        "the stale session was not reported:\n{stderr}"
+    );
+    assert_clean(&id);
+    assert_clean(&id2);
+}
+
+#[test]
+fn two_sessions_side_by_side_do_not_see_each_other() {
+    let t = Scratch::new("side");
+    let cb = t.config("b.toml", CFG_B);
+    let cc = t.config("c.toml", CFG_C);
+    run_in_process(&cb, &t.path("b-ref"));
+    run_in_process(&cc, &t.path("c-ref"));
+    let (ib, ic) = (session_id("sb"), session_id("sc"));
+    let (cbs, ccs) = (cb.display().to_string(), cc.display().to_string());
+    let (ob, oc) = (
+        t.path("b-ipc").display().to_string(),
+        t.path("c-ipc").display().to_string(),
+    );
+    // The same agent indices and service names in both sessions, at the same time.
+    let rb = Running::start(
+        &[
+            "run",
+            "--config",
+            &cbs,
+            "--out",
+            &ob,
+            "--session",
+            &ib,
+            "--agents",
+            "2",
+            "--affect-timeout-ms",
+            "20000",
+        ],
+        false,
+    );
+    let rc = Running::start(
+        &[
+            "run",
+            "--config",
+            &ccs,
+            "--out",
+            &oc,
+            "--session",
+            &ic,
+            "--agents",
+            "2",
+            "--affect-timeout-ms",
+            "20000",
+        ],
+        false,
+    );
+    let (okb, eb) = rb.finish(Duration::from_secs(120));
+    let (okc, ec) = rc.finish(Duration::from_secs(120));
+    assert!(okb && okc, "{eb}\n{ec}");
+    assert_eq!(
+        trials_without_wall(Path::new(&ob)),
+        trials_without_wall(&t.path("b-ref"))
+    );
+    assert_eq!(
+        trials_without_wall(Path::new(&oc)),
+        trials_without_wall(&t.path("c-ref"))
+    );
+    for e in [&eb, &ec] {
+        assert!(!e.contains("rejected 1") && no_timeouts(e), "{e}");
+    }
+    assert_clean(&ib);
+    assert_clean(&ic);
+}
+
+fn pose(x: f32, y: f32) -> PoseMsg {
+    PoseMsg {
+        x,
+        y,
+        heading: 12,
+        _pad: [0; 3],
+    }
+}
+
+/// Publish malformed views, affect samples and trial records into a running session:
+/// each is rejected and counted, and the numbers stay those of the in-process run.
+#[test]
+fn malformed_messages_are_rejected_and_counted() {
+    let t = Scratch::new("malformed");
+    let config = t.config("long.toml", CFG_LONG);
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    let out = t.path("ipc");
+    let id = session_id("mf");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--affect-timeout-ms",
+            "20000",
+        ],
+        false,
+    );
+    wait_for("a finished trial", Duration::from_secs(60), || {
+        rows(&out) >= 1
+    });
+    let session = Session::new(&id).unwrap();
+    {
+        let node = session.node("intruder").unwrap();
+        // Views with a non-finite pose, an action out of range, another agent's index,
+        // and an old sequence number.
+        let views = ipc::view_service(&node, &session, 0).unwrap();
+        let vp = views.publisher_builder().create().unwrap();
+        let good = View {
+            seq: 1,
+            agent: 0,
+            trial: 1,
+            step: 1,
+            before: pose(90.0, 78.0),
+            after: pose(90.0, 81.0),
+            ..Default::default()
+        };
+        for v in [
+            View {
+                before: pose(f32::NAN, 78.0),
+                seq: u64::MAX - 3,
+                ..good
+            },
+            View {
+                action: 9,
+                seq: u64::MAX - 2,
+                ..good
+            },
+            View {
+                agent: 5,
+                seq: u64::MAX - 1,
+                ..good
+            },
+            View {
+                after: PoseMsg {
+                    heading: 40,
+                    ..pose(1.0, 1.0)
+                },
+                seq: u64::MAX,
+                ..good
+            },
+        ] {
+            vp.send_copy(ViewMsg {
+                view: v,
+                run: 0,
+                crossing: 1,
+                _pad: [0; 3],
+            })
+            .unwrap();
+        }
+        let wake = ipc::wake_event(&node, &session)
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
+        ipc::notify(&wake).unwrap();
+        // Affect samples for agent 0: a NaN intensity, an unknown kind, another agent,
+        // a view not yet published.
+        let ap = ipc::affect_service(&node, &session, 0)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let mut bad_intensity = Affect {
+            face: 1,
+            ..Default::default()
+        };
+        bad_intensity.intensities[3] = f32::NAN;
+        let base = AffectMsg {
+            kind: 1,
+            affect: Affect {
+                face: 1,
+                intensities: [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        for m in [
+            AffectMsg {
+                affect: bad_intensity,
+                view_seq: u64::MAX,
+                ..base
+            },
+            AffectMsg {
+                kind: 7,
+                view_seq: u64::MAX,
+                ..base
+            },
+            AffectMsg {
+                agent: 3,
+                view_seq: u64::MAX,
+                ..base
+            },
+            AffectMsg {
+                view_seq: u64::MAX,
+                ..base
+            },
+        ] {
+            ap.send_copy(m).unwrap();
+        }
+        let ae = ipc::affect_event(&node, &session, 0)
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
+        ipc::notify(&ae).unwrap();
+        // Trial records: an unknown agent, trial 0, steps above the cap.
+        let rp = ipc::results_service(&node, &session)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
+        for m in [
+            TrialRecordMsg {
+                seq: 1,
+                agent: 7,
+                trial: 1,
+                steps: 10,
+                setting: 1,
+                ..Default::default()
+            },
+            TrialRecordMsg {
+                seq: 1,
+                agent: 0,
+                trial: 0,
+                steps: 10,
+                setting: 1,
+                ..Default::default()
+            },
+            TrialRecordMsg {
+                seq: 1,
+                agent: 0,
+                trial: 1,
+                steps: 99_999,
+                setting: 1,
+                ..Default::default()
+            },
+        ] {
+            rp.send_copy(m).unwrap();
+        }
+        let re = ipc::results_event(&node, &session)
+            .unwrap()
+            .notifier_builder()
+            .create()
+            .unwrap();
+        ipc::notify(&re).unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (ok, stderr) = run.finish(Duration::from_secs(120));
+    assert!(ok, "{stderr}");
+    assert!(
+        stderr.contains("affect-proc: stopped;") && stderr.contains("rejected 4 messages (view 4)"),
+        "views:\n{stderr}"
+    );
+    assert!(
+        stderr.contains("rejected 3 messages (record 3)"),
+        "records:\n{stderr}"
+    );
+    // The agent sees the affect samples only while it waits for a judgement: they are
+    // rejected then (or dropped unseen if no judged step followed).
+    let agent_line = stderr
+        .lines()
+        .find(|l| l.starts_with("agent-proc 0: done"))
+        .unwrap_or("");
+    assert!(
+        agent_line.contains("rejected 4 messages (affect 4)")
+            || agent_line.contains("rejected 0 messages"),
+        "{agent_line}"
+    );
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "{stderr}"
+    );
+    assert_clean(&id);
+}
+
+/// Bad acts sent straight to a world process are answered "rejected" and change nothing.
+#[test]
+fn malformed_acts_are_rejected_by_the_world() {
+    ensure_children();
+    let t = Scratch::new("acts");
+    let id = session_id("wa");
+    let session = Session::new(&id).unwrap();
+    session.create_dir().unwrap();
+    let config = session.config_file();
+    std::fs::write(&config, affectrl_shared::Config::default().to_toml()).unwrap();
+    let bin = affectrl().parent().unwrap().join("world-proc");
+    let world = Command::new(bin)
+        .args(["--session", &id, "--agent", "0"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let node = session.node("agent0").unwrap();
+    let mut client =
+        agent_proc::drive::StepClient::open(&node, &session, 0, ipc::WaitMode::Block).unwrap();
+    wait_for("world-proc", Duration::from_secs(20), || {
+        client.world_connected()
+    });
+    let reset = Act {
+        seq: 1,
+        agent: 0,
+        trial: 1,
+        kind: ActKind::Reset as u8,
+        ..Default::default()
+    };
+    assert_eq!(client.round_trip(reset).unwrap().status, 0);
+    for bad in [
+        Act {
+            seq: 2,
+            trial: 1,
+            step: 1,
+            kind: ActKind::Step as u8,
+            action: 5,
+            ..Default::default()
+        },
+        Act {
+            seq: 9,
+            trial: 1,
+            step: 1,
+            kind: ActKind::Step as u8,
+            ..Default::default()
+        },
+        Act {
+            seq: 2,
+            agent: 3,
+            trial: 1,
+            step: 1,
+            kind: ActKind::Step as u8,
+            ..Default::default()
+        },
+        Act {
+            seq: 2,
+            trial: 1,
+            step: 4,
+            kind: ActKind::Step as u8,
+            ..Default::default()
+        },
+        Act {
+            seq: 2,
+            trial: 1,
+            step: 1,
+            kind: 200,
+            ..Default::default()
+        },
+    ] {
+        assert_eq!(
+            client.round_trip(bad).unwrap().status,
+            STATUS_REJECTED,
+            "{bad:?}"
+        );
+    }
+    let good = Act {
+        seq: 2,
+        trial: 1,
+        step: 1,
+        kind: ActKind::Step as u8,
+        ..Default::default()
+    };
+    let answer = client.round_trip(good).unwrap();
+    assert_eq!((answer.status, answer.step), (0, 1));
+    let quit = Act {
+        seq: 3,
+        kind: ActKind::Quit as u8,
+        ..Default::default()
+    };
+    client.round_trip(quit).unwrap();
+    drop(client);
+    drop(node);
+    let out = world.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("served 1 steps") && stderr.contains("rejected 5 messages (act 5)"),
+        "{stderr}"
+    );
+    ipc::remove_session(&session).unwrap();
+    assert_clean(&id);
+    drop(t);
+}
+
+const OTHER_USER: &str = "affectrl-other";
+
+/// Run as another OS user (by `a_session_of_another_user_cannot_publish_into_ours`):
+/// try to reach the session named by AFFECTRL_PROBE_SESSION and publish a trial record.
+#[test]
+fn probe_as_other_user() {
+    let Ok(id) = std::env::var("AFFECTRL_PROBE_SESSION") else {
+        return;
+    };
+    let session = Session::new(&id).unwrap();
+    let list = ipc::list_nodes(session.iox_config());
+    println!("PROBE list: {}", if list.is_ok() { "ok" } else { "denied" });
+    match session.node("intruder") {
+        Err(e) => println!("PROBE node: denied ({e})"),
+        Ok(node) => {
+            let published = ipc::results_service(&node, &session)
+                .ok()
+                .and_then(|s| s.publisher_builder().create().ok())
+                .map(|p| {
+                    p.send_copy(TrialRecordMsg {
+                        seq: 1,
+                        trial: 1,
+                        steps: 1,
+                        ..Default::default()
+                    })
+                    .is_ok()
+                })
+                .unwrap_or(false);
+            println!(
+                "PROBE node: created; publish: {}",
+                if published { "SENT" } else { "denied" }
+            );
+        }
+    }
+}
+
+#[test]
+fn a_session_of_another_user_cannot_publish_into_ours() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: needs root to create a second user");
+        return;
+    }
+    let exists = Command::new("id")
+        .arg(OTHER_USER)
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !exists {
+        let ok = Command::new("useradd")
+            .args([
+                "--system",
+                "--no-create-home",
+                "--shell",
+                "/usr/sbin/nologin",
+                OTHER_USER,
+            ])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        if !ok {
+            eprintln!("skipped: useradd failed");
+            return;
+        }
+    }
+    let t = Scratch::new("user");
+    let config = t.config("long.toml", CFG_LONG);
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    let out = t.path("ipc");
+    let id = session_id("ou");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &["run", "--config", &c, "--out", &o, "--session", &id],
+        false,
+    );
+    wait_for("a finished trial", Duration::from_secs(60), || {
+        rows(&out) >= 1
+    });
+    // The test binary itself is the probe, run as the other user. Copy it where that
+    // user can execute it.
+    let probe = std::env::temp_dir().join(format!("affectrl-probe-{}", std::process::id()));
+    std::fs::copy(std::env::current_exe().unwrap(), &probe).unwrap();
+    let o = Command::new("runuser")
+        .args(["-u", OTHER_USER, "--"])
+        .arg(&probe)
+        .args([
+            "--exact",
+            "probe_as_other_user",
+            "--nocapture",
+            "--test-threads",
+            "1",
+        ])
+        .env("AFFECTRL_PROBE_SESSION", &id)
+        .current_dir("/")
+        .output()
+        .unwrap();
+    let _ = std::fs::remove_file(&probe);
+    let said = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(
+        said.contains("PROBE node:"),
+        "the probe did not run:\n{said}"
+    );
+    assert!(
+        !said.contains("SENT"),
+        "another user published into the session:\n{said}"
+    );
+    let (ok, stderr) = run.finish(Duration::from_secs(120));
+    assert!(ok, "{stderr}");
+    assert!(!stderr.contains("rejected 1"), "{stderr}");
+    assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
+    assert_clean(&id);
+}
+
+/// Kill the affect process mid-run: the agents go on (missing affect counted); a
+/// replacement with another source takes over; a second replacement retires the first.
+#[test]
+fn the_affect_source_can_be_swapped_while_the_agents_run() {
+    let t = Scratch::new("swap");
+    let config = t.config("swap.toml", CFG_SWAP);
+    let out = t.path("ipc");
+    let id = session_id("sw");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--on-affect-exit",
+            "continue",
+            "--affect-timeout-ms",
+            "300",
+        ],
+        false,
+    );
+    wait_for("a finished trial", Duration::from_secs(60), || {
+        rows(&out) >= 1
+    });
+    let (pid, _) = run
+        .children()
+        .into_iter()
+        .find(|(_, c)| c == "affect-proc")
+        .unwrap();
+    kill(pid, libc::SIGKILL);
+    // A gap without affect, then a noisy tutor.
+    std::thread::sleep(Duration::from_millis(300));
+    let at_swap = rows(&out);
+    let first = Running::start(
+        &["affect", "--session", &id, "--source", "noisy-oracle"],
+        false,
+    );
+    wait_for(
+        "the replacement to connect",
+        Duration::from_secs(60),
+        || first.stderr().contains("serving session"),
+    );
+    wait_for(
+        "the replacement to serve two trials",
+        Duration::from_secs(60),
+        || rows(&out) >= at_swap + 2,
+    );
+    // A second replacement retires the first.
+    let second = Running::start(&["affect", "--session", &id, "--source", "oracle"], false);
+    let (ok1, e1) = first.finish(Duration::from_secs(30));
+    let at_end = rows(&out);
+    let (ok, stderr) = run.finish(Duration::from_secs(120));
+    let (ok2, e2) = second.finish(Duration::from_secs(30));
+    let all = format!("run:\n{stderr}\nfirst replacement:\n{e1}\nsecond replacement:\n{e2}");
+    assert!(
+        ok1 && e1.contains("retired by another replacement"),
+        "{all}"
+    );
+    let served = e1
+        .lines()
+        .find_map(|l| l.split("; ").nth(1)?.split(' ').next()?.parse::<u64>().ok())
+        .unwrap_or(0);
+    assert!(served > 0, "the first replacement judged nothing:\n{all}");
+    assert!(ok, "the run must finish despite the swap:\n{all}");
+    assert!(
+        at_end < 2 * 40,
+        "the run ended before the second swap; make CFG_SWAP longer"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "affect-proc (pid {pid}) was killed by signal 9 (SIGKILL); the agents continue"
+        )),
+        "{all}"
+    );
+    assert!(ok2 && e2.contains("affectrl affect: stopped"), "{all}");
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    assert_eq!(
+        text.lines().count() - 1,
+        2 * 40,
+        "every trial of both runs:\n{text}"
+    );
+    let missing: u32 = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(6).unwrap().parse::<u32>().unwrap())
+        .sum();
+    assert!(
+        missing > 0,
+        "the gap should leave missing affect in the records:\n{text}\n{stderr}"
+    );
+    assert_clean(&id);
+}
