@@ -16,3 +16,4 @@ pub mod shard;
 pub mod show;
 pub mod stats;
 pub mod sweep;
+pub mod view;

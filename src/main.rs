@@ -55,6 +55,33 @@ enum Command {
         #[command(subcommand)]
         command: BenchCommand,
     },
+    /// Watch a running session in the terminal (IPC runs): the maze and the agent, the
+    /// trial and step, the social period, the newest expression and its intensities.
+    /// Read-only; q or Ctrl-C quits.
+    View(ViewArgs),
+}
+
+#[derive(Args)]
+struct ViewArgs {
+    /// The session id (`affectrl run --session ID`, or the id `affectrl run` prints).
+    #[arg(long)]
+    session: String,
+    /// The agent (world/agent pair) to watch.
+    #[arg(long, default_value_t = 0)]
+    agent: u32,
+    /// Wait for the session to start instead of failing when it is not running.
+    #[arg(long)]
+    wait: bool,
+    /// Redraws per second.
+    #[arg(long, default_value_t = 20)]
+    fps: u32,
+    /// Print N frames as text to stdout instead of the terminal UI (ends early when the
+    /// session ends).
+    #[arg(long, value_name = "N")]
+    frames: Option<u64>,
+    /// Size of the text frames (--frames), COLSxROWS.
+    #[arg(long, default_value = "80x24", value_parser = affectrl::view::parse_size)]
+    size: (u16, u16),
 }
 
 #[derive(Args)]
@@ -561,6 +588,14 @@ fn main() {
         Command::Merge(args) => merge(args),
         Command::Affect(args) => affect(args),
         Command::Bench { command } => bench(command),
+        Command::View(a) => affectrl::view::run(&affectrl::view::Options {
+            session: a.session,
+            agent: a.agent,
+            wait: a.wait,
+            fps: a.fps,
+            frames: a.frames,
+            size: a.size,
+        }),
         Command::World { command } => match command {
             WorldCommand::Percept {
                 x,
