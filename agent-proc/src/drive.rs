@@ -31,7 +31,7 @@
 //! the run with an error (the world's state is unknown, so no update is made); a bad
 //! affect message is counted, logged (rate-limited) and ignored.
 
-use crate::agent::{new_learner, Experience, Judgement};
+use crate::agent::{new_learner, Experience, Judgement, Learner};
 use crate::schedule::Schedule;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::ipc::{
@@ -375,6 +375,179 @@ impl AffectInbox {
     }
 }
 
+/// What one step did, as the agent loop needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Outcome {
+    /// s'.
+    pub percept: Percept,
+    pub reward: f32,
+    /// The step ended at food (the trial is over).
+    pub food: bool,
+    /// The step cap was reached (the trial is over, censored).
+    pub capped: bool,
+    /// Steps of the trial so far, this one included.
+    pub step: u32,
+    /// What the affect source said of this step.
+    pub judgement: Judgement,
+}
+
+/// The agent's side of one trial: the world and whatever judges its steps. The IPC path
+/// implements it over iceoryx2 ([`IpcEnvironment`]); the in-process path can implement
+/// it over `World` and an `AffectSource`, so both run the very same [`play_trial`].
+pub trait Environment {
+    type Error;
+    /// Start `trial` (`social_on`: a critical period is on); returns s.
+    fn reset(&mut self, trial: u32, social_on: bool) -> Result<Percept, Self::Error>;
+    /// Take `action`.
+    fn step(&mut self, action: Action) -> Result<Outcome, Self::Error>;
+}
+
+/// One trial's row of trials.csv (without the wall time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrialOutcome {
+    pub steps: u32,
+    pub censored: bool,
+    pub social_steps: u32,
+    pub missing_affect: u32,
+}
+
+/// One trial of SPEC §2-3: `begin_trial`, reset, then select → step → learn until food
+/// or the cap. Allocates nothing.
+pub fn play_trial<E: Environment>(
+    learner: &mut dyn Learner,
+    schedule: &Schedule,
+    trial: u32,
+    env: &mut E,
+) -> Result<TrialOutcome, E::Error> {
+    learner.begin_trial(trial);
+    let mut s = env.reset(trial, schedule.in_critical_period(trial))?;
+    let mut social_steps = 0u32;
+    let mut missing_affect = 0u32;
+    loop {
+        let action = learner.select(&s);
+        let out = env.step(action)?;
+        let report = learner.learn(&Experience {
+            s: &s,
+            action,
+            env_reward: out.reward,
+            s_next: &out.percept,
+            food: out.food,
+            judgement: out.judgement,
+        });
+        social_steps += u32::from(report.social_given);
+        missing_affect += u32::from(report.missing);
+        s = out.percept;
+        if out.food || out.capped {
+            return Ok(TrialOutcome {
+                steps: out.step,
+                censored: out.capped,
+                social_steps,
+                missing_affect,
+            });
+        }
+    }
+}
+
+/// The world and the affect process of one pair, over iceoryx2, for one trial.
+pub struct IpcEnvironment<'a, 'n> {
+    pub client: &'a mut StepClient<'n>,
+    pub inbox: &'a mut AffectInbox,
+    pub node: &'n IoxNode,
+    pub run: u32,
+    pub trial: u32,
+    pub step: u32,
+    /// The setting is social: wait for the judgement of every crossing step.
+    pub social: bool,
+    pub social_on: u8,
+    pub affect_timeout: Duration,
+    /// Pace of a step in a social cell during a critical period with a live source.
+    pub social_step: Duration,
+    pub crossings: &'a mut u64,
+}
+
+impl Environment for IpcEnvironment<'_, '_> {
+    type Error = DriveError;
+
+    fn reset(&mut self, trial: u32, social_on: bool) -> Result<Percept, DriveError> {
+        let (run, step) = (self.run, 0);
+        self.trial = trial;
+        self.step = 0;
+        self.social_on = u8::from(social_on);
+        let reset = self.client.request(Act {
+            run,
+            trial,
+            step,
+            kind: ActKind::Reset as u8,
+            social_on: self.social_on,
+            ..Default::default()
+        })?;
+        if (reset.run, reset.trial, reset.step) != (run, trial, 0) {
+            return Err(DriveError::Failed(format!(
+                "world answered a reset of run {run} trial {trial} with run {} trial {} step {}",
+                reset.run, reset.trial, reset.step
+            )));
+        }
+        Ok(reset.percept)
+    }
+
+    fn step(&mut self, action: Action) -> Result<Outcome, DriveError> {
+        if ipc::stop_requested() {
+            return Err(DriveError::Stopped);
+        }
+        let started = Instant::now();
+        self.step += 1;
+        let (run, trial, step) = (self.run, self.trial, self.step);
+        let t = self.client.request(Act {
+            run,
+            trial,
+            step,
+            kind: ActKind::Step as u8,
+            action: action as u8,
+            social_on: self.social_on,
+            ..Default::default()
+        })?;
+        if (t.run, t.trial, t.step) != (run, trial, step) {
+            return Err(DriveError::Failed(format!(
+                "world answered step {step} of run {run} trial {trial} with run {} trial {} step {}",
+                t.run, t.trial, t.step
+            )));
+        }
+        let judgement = if self.social && t.crossing == 1 {
+            *self.crossings += 1;
+            if t.view_seq == 0 {
+                return Err(DriveError::Failed(format!(
+                    "world flagged step {step} as crossing but published no view"
+                )));
+            }
+            let want = ViewKey {
+                view_seq: t.view_seq,
+                run,
+                trial,
+                step,
+            };
+            self.inbox.judgement(self.node, want, self.affect_timeout)?
+        } else {
+            Judgement::NotJudged
+        };
+        // A live source: the world slows while the agent is in a social cell during a
+        // critical period, so a person can react (SPEC §3 "Live source").
+        if self.social_on == 1 && t.in_social == 1 && is_live(self.inbox.last_source) {
+            let left = self.social_step.saturating_sub(started.elapsed());
+            if !left.is_zero() {
+                std::thread::sleep(left);
+            }
+        }
+        Ok(Outcome {
+            percept: t.percept,
+            reward: t.reward,
+            food: t.food == 1,
+            capped: t.capped == 1,
+            step: t.step,
+            judgement,
+        })
+    }
+}
+
 /// Options of the agent process.
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
@@ -503,109 +676,38 @@ pub fn drive(
         let schedule = Schedule::new(config, setting);
         for trial in 1..=config.experiment.trials {
             let trial_started = Instant::now();
-            learner.begin_trial(trial);
-            let social_on = u8::from(schedule.in_critical_period(trial));
-            let reset = steps_client.request(Act {
+            let mut env = IpcEnvironment {
+                client: &mut steps_client,
+                inbox: &mut inbox,
+                node,
                 run,
                 trial,
                 step: 0,
-                kind: ActKind::Reset as u8,
-                social_on,
-                ..Default::default()
+                social,
+                social_on: 0,
+                affect_timeout: options.affect_timeout,
+                social_step,
+                crossings: &mut summary.crossings,
+            };
+            let outcome = play_trial(learner.as_mut(), &schedule, trial, &mut env)?;
+            total_steps += u64::from(outcome.steps);
+            record_seq += 1;
+            publish(TrialRecordMsg {
+                seq: record_seq,
+                wall_s: trial_started.elapsed().as_secs_f64(),
+                total_steps,
+                agent: k,
+                run,
+                trial,
+                steps: outcome.steps,
+                social_steps: outcome.social_steps,
+                missing_affect: outcome.missing_affect,
+                kind: RECORD_TRIAL,
+                setting: setting_index(setting),
+                censored: u8::from(outcome.censored),
+                _pad: [0; 5],
             })?;
-            if (reset.run, reset.trial, reset.step) != (run, trial, 0) {
-                return Err(DriveError::Failed(format!(
-                    "world answered a reset of run {run} trial {trial} with run {} trial {} step {}",
-                    reset.run, reset.trial, reset.step
-                )));
-            }
-            let mut s: Percept = reset.percept;
-            let mut social_steps = 0u32;
-            let mut missing_affect = 0u32;
-            let mut step = 0u32;
-            loop {
-                if ipc::stop_requested() {
-                    return Err(DriveError::Stopped);
-                }
-                let step_started = Instant::now();
-                let action: Action = learner.select(&s);
-                step += 1;
-                let t = steps_client.request(Act {
-                    run,
-                    trial,
-                    step,
-                    kind: ActKind::Step as u8,
-                    action: action as u8,
-                    social_on,
-                    ..Default::default()
-                })?;
-                if (t.run, t.trial, t.step) != (run, trial, step) {
-                    return Err(DriveError::Failed(format!(
-                        "world answered step {step} of run {run} trial {trial} with run {} trial {} step {}",
-                        t.run, t.trial, t.step
-                    )));
-                }
-                let judgement = if social && t.crossing == 1 {
-                    summary.crossings += 1;
-                    if t.view_seq == 0 {
-                        return Err(DriveError::Failed(format!(
-                            "world flagged step {step} as crossing but published no view"
-                        )));
-                    }
-                    inbox.judgement(
-                        node,
-                        ViewKey {
-                            view_seq: t.view_seq,
-                            run,
-                            trial,
-                            step,
-                        },
-                        options.affect_timeout,
-                    )?
-                } else {
-                    Judgement::NotJudged
-                };
-                let report = learner.learn(&Experience {
-                    s: &s,
-                    action,
-                    env_reward: t.reward,
-                    s_next: &t.percept,
-                    food: t.food == 1,
-                    judgement,
-                });
-                social_steps += u32::from(report.social_given);
-                missing_affect += u32::from(report.missing);
-                s = t.percept;
-                // A live source: the world slows while the agent is in a social cell
-                // during a critical period, so a person can react.
-                if social_on == 1 && t.in_social == 1 && is_live(inbox.last_source) {
-                    let left = social_step.saturating_sub(step_started.elapsed());
-                    if !left.is_zero() {
-                        std::thread::sleep(left);
-                    }
-                }
-                if t.food == 1 || t.capped == 1 {
-                    total_steps += u64::from(t.step);
-                    record_seq += 1;
-                    publish(TrialRecordMsg {
-                        seq: record_seq,
-                        wall_s: trial_started.elapsed().as_secs_f64(),
-                        total_steps,
-                        agent: k,
-                        run,
-                        trial,
-                        steps: t.step,
-                        social_steps,
-                        missing_affect,
-                        kind: RECORD_TRIAL,
-                        setting: setting_index(setting),
-                        censored: t.capped,
-                        _pad: [0; 5],
-                    })?;
-                    summary.trials += 1;
-                    break;
-                }
-            }
+            summary.trials += 1;
         }
         summary.runs += 1;
     }

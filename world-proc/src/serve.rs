@@ -249,11 +249,13 @@ pub enum ServeEnd {
 }
 
 /// Serve agent `options.agent` of `session` until it quits, dies, or a signal arrives.
+/// Returns how it ended, the handler (counts, rejections) and the heap allocations
+/// made while serving (0 unless the binary counts them).
 pub fn serve(
     session: &Session,
     config: &Config,
     options: &ServeOptions,
-) -> Result<(ServeEnd, StepHandler), IpcError> {
+) -> Result<(ServeEnd, StepHandler, u64), IpcError> {
     let k = options.agent;
     let mut handler = StepHandler::new(config, k)?;
     let node = session.node(&format!("world{k}"))?;
@@ -292,6 +294,7 @@ pub fn serve(
     let slice = Duration::from_millis(100).min(options.idle_check);
     let mut idle_since = Instant::now();
     let mut served_any = false;
+    let mut allocations_at_first = None;
     let end = loop {
         let got = ipc::wait_for(options.wait, &requests, slice, || {
             server.receive().map_err(ipc::err("receiving an act"))
@@ -299,6 +302,7 @@ pub fn serve(
         match got {
             Ok(request) => {
                 served_any = true;
+                allocations_at_first.get_or_insert_with(ipc::allocations);
                 let act: Act = *request.payload();
                 let done = handler.handle(&act);
                 if let Some(v) = done.view {
@@ -341,7 +345,8 @@ pub fn serve(
             }
         }
     };
-    Ok((end, handler))
+    let allocations = ipc::allocations() - allocations_at_first.unwrap_or_else(ipc::allocations);
+    Ok((end, handler, allocations))
 }
 
 /// `size_of::<Act>()`: the request on the Unix-socket baseline.

@@ -7,6 +7,9 @@ use std::path::PathBuf;
 use std::time::Duration;
 use world_proc::serve::{self, ServeEnd, ServeOptions};
 
+#[global_allocator]
+static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
+
 /// Serve the grid world of SPEC §1 to one agent of a session.
 ///
 /// Answers the agent's acts on `affectrl/ID/K/step` (request-response) and publishes
@@ -64,17 +67,18 @@ fn main() {
             wait: args.wait,
             idle_check: Duration::from_millis(args.idle_check_ms.max(10)),
         };
-        let (end, h) = serve::serve(&session, &config, &options)?;
+        let (end, h, allocations) = serve::serve(&session, &config, &options)?;
         let how = match end {
             ServeEnd::Quit => "the agent quit",
             ServeEnd::Stopped => "stopped by a signal",
             ServeEnd::AgentGone => "the agent's process died",
         };
         eprintln!(
-            "{name}: {how}; served {} steps, published {} views; {}",
+            "{name}: {how}; served {} steps, published {} views; {}; {:.2} heap allocations per step",
             h.steps,
             h.views,
-            h.rejections.summary()
+            h.rejections.summary(),
+            allocations as f64 / h.steps.max(1) as f64
         );
         Ok(if end == ServeEnd::AgentGone { 3 } else { 0 })
     })();
