@@ -29,7 +29,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Run an experiment: runs of one social setting, written to a results folder.
+    /// Run an experiment: runs of one social setting, written to a results folder. By
+    /// default world, agent and affect run as separate processes over iceoryx2 (see
+    /// docs/ipc.md); `--in-process` runs them in this process (same numbers).
     Run(RunArgs),
     /// Print a config (the default, a preset, or a file merged onto its preset) as TOML.
     Config(ConfigArgs),
