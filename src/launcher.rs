@@ -97,6 +97,9 @@ struct Proc {
     role: Role,
     child: Child,
     status: Option<ExitStatus>,
+    exited_at: Option<Instant>,
+    /// Its exit was judged (expected, or reported).
+    settled: bool,
 }
 
 impl Proc {
@@ -393,6 +396,8 @@ fn run_session(
             role,
             child,
             status: None,
+            exited_at: None,
+            settled: false,
         });
         Ok(())
     };
@@ -695,21 +700,37 @@ fn check_children(
             })
             .all(|d| d);
     for p in procs.iter_mut() {
-        if p.status.is_some() {
+        if p.status.is_none() {
+            let Ok(Some(status)) = p.child.try_wait() else {
+                continue;
+            };
+            p.status = Some(status);
+            p.exited_at = Some(Instant::now());
+        }
+        if p.settled {
             continue;
         }
-        let Ok(Some(status)) = p.child.try_wait() else {
+        let Some(status) = p.status else {
             continue;
         };
-        p.status = Some(status);
         let expected = match p.role {
             Role::Agent(k) => status.success() && done.contains(&k),
             Role::World(k) => status.success() && done.contains(&k),
             Role::Affect => all_done,
         };
         if expected {
+            p.settled = true;
             continue;
         }
+        // A pair that ended well just before its agent's last records were read: give
+        // the records a moment to arrive.
+        let recent = p
+            .exited_at
+            .is_some_and(|t| t.elapsed() < Duration::from_secs(3));
+        if status.success() && p.role != Role::Affect && recent {
+            continue;
+        }
+        p.settled = true;
         if p.role == Role::Affect {
             // Retired by a replacement that is now serving?
             node.try_cleanup_dead_nodes();
@@ -733,8 +754,15 @@ fn check_children(
                 continue;
             }
         }
+        let why = match p.role {
+            // It ended well but its last record never arrived (lost or rejected).
+            Role::Agent(_) if status.success() => {
+                " before all its trial records arrived (see the rejections above)"
+            }
+            _ => "",
+        };
         return Some(Ending::Failed(format!(
-            "{} (pid {}) {}; stopping the session",
+            "{} (pid {}) {}{why}; stopping the session",
             p.name(),
             p.child.id(),
             describe_status(status)
