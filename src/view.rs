@@ -183,6 +183,9 @@ fn terminal_loop(feed: &mut Feed, screen: &mut Screen, period: Duration) -> anyh
     let mut term =
         Terminal::new(CrosstermBackend::new(std::io::stdout())).context("opening the terminal")?;
     term.clear()?;
+    // Test hook (tests/view.rs): panic after the first frame, to check that the panic
+    // hook gives the terminal back.
+    let test_panic = std::env::var_os("AFFECTRL_VIEW_TEST_PANIC").is_some();
     let mut next = Instant::now();
     loop {
         let now = Instant::now();
@@ -190,6 +193,9 @@ fn terminal_loop(feed: &mut Feed, screen: &mut Screen, period: Duration) -> anyh
         if now >= next {
             term.draw(|f| screen::render(screen, now, f.area(), f.buffer_mut()))
                 .context("drawing")?;
+            if test_panic {
+                panic!("AFFECTRL_VIEW_TEST_PANIC is set: a forced panic after the first frame");
+            }
             next += period;
             if next < now {
                 next = now + period;

@@ -446,7 +446,7 @@ impl Feed {
                 None => self.rate_mark = Some((now, m.view.seq)),
                 Some((t, seq)) if now.duration_since(t) >= Duration::from_secs(1) => {
                     let dt = now.duration_since(t).as_secs_f64();
-                    screen.step_rate = m.view.seq.saturating_sub(seq) as f64 / dt;
+                    screen.step_rate = Some(m.view.seq.saturating_sub(seq) as f64 / dt);
                     self.rate_mark = Some((now, m.view.seq));
                 }
                 Some(_) => {}

@@ -81,8 +81,9 @@ pub struct Screen {
     pub abstained: bool,
     /// Views received by this viewer.
     pub views: u64,
-    /// Steps per second of the world (from the views' sequence numbers).
-    pub step_rate: f64,
+    /// Steps per second of the world (from the views' sequence numbers), once
+    /// measured over a second.
+    pub step_rate: Option<f64>,
     pub judgements: u64,
     pub abstentions: u64,
     pub last_trial: Option<TrialDone>,
@@ -101,7 +102,7 @@ impl Screen {
             affect: None,
             abstained: false,
             views: 0,
-            step_rate: 0.0,
+            step_rate: None,
             judgements: 0,
             abstentions: 0,
             last_trial: None,
@@ -490,13 +491,11 @@ fn experiment_lines(screen: &Screen, now: Instant) -> Vec<Line<'static>> {
                 "action {}{crossing}{food}",
                 action_name(v.action)
             )));
+            let per_s = screen
+                .step_rate
+                .map_or(String::new(), |r| format!(" · {}/s", rate(r)));
             lines.push(Line::styled(
-                format!(
-                    "{} steps · {}/s · {}",
-                    v.seq,
-                    rate(screen.step_rate),
-                    ago(*at, now)
-                ),
+                format!("{} steps{per_s} · {}", v.seq, ago(*at, now)),
                 dim(),
             ));
         }
@@ -775,6 +774,10 @@ mod tests {
         assert!(t.contains("run 3  trial 12 / 200  step 345"), "{t}");
         assert!(t.contains("social period  ON"), "{t}");
         assert!(t.contains("agent ← W (8)  x 70 y 70  cell 3,3 E"), "{t}");
+        assert!(t.contains("41 steps · 0.0 s ago"), "{t}");
+        s.step_rate = Some(63_400.0);
+        let t = text(&s, now, 80, 24);
+        assert!(t.contains("41 steps · 63.4k/s · 0.0 s ago"), "{t}");
         // Off: the E cell is drawn unlit.
         s.view = Some((view(70.0, 70.0, 4, 0), now));
         let t = text(&s, now, 80, 24);
