@@ -263,6 +263,28 @@ magnitude = 2.0
 learned = true
 "#;
 
+/// The noisy tutor without delay: its misses become `Abstain` answers, which must give
+/// `NotJudged` exactly where the in-process `observe()` gives `None`.
+const CFG_NOISY: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "b"
+trials = 8
+runs = 4
+seed = 11
+[social.b]
+first = 2
+last = 6
+magnitude = 2.0
+learned = false
+[affect]
+source = "noisy-oracle"
+miss_probability = 0.3
+error_probability = 0.2
+delay_steps = 0
+"#;
+
 /// A longer run (for killing children mid-run).
 const CFG_LONG: &str = r#"
 [world]
@@ -314,9 +336,14 @@ fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String
 }
 
 #[test]
-fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs() {
+fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs_and_the_noisy_tutor() {
     let t = Scratch::new("identical");
-    for (name, text) in [("b", CFG_B), ("c", CFG_C)] {
+    let all: &[&str] = &["1", "2", "4"];
+    for (name, text, pairs) in [
+        ("b", CFG_B, all),
+        ("c", CFG_C, all),
+        ("n", CFG_NOISY, &["2"][..]),
+    ] {
         let config = t.config(&format!("{name}.toml"), text);
         let reference = t.path(&format!("{name}-in-process"));
         run_in_process(&config, &reference);
@@ -330,7 +357,7 @@ fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs() {
             social > 0,
             "setting {name}: the test config gives no judged steps"
         );
-        for agents in ["1", "2", "4"] {
+        for &agents in pairs {
             let id = session_id(&format!("i{name}{agents}"));
             let out = t.path(&format!("{name}-ipc-{agents}"));
             let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", agents]);
