@@ -1010,10 +1010,17 @@ fn the_affect_source_can_be_swapped_while_the_agents_run() {
         Duration::from_secs(60),
         || first.stderr().contains("serving session"),
     );
+    // A trial after the swap with a social reward: the replacement judged.
     wait_for(
-        "the replacement to serve two trials",
+        "a trial judged by the replacement",
         Duration::from_secs(60),
-        || rows(&out) >= at_swap + 2,
+        || {
+            std::fs::read_to_string(out.join("trials.csv"))
+                .unwrap_or_default()
+                .lines()
+                .skip(1 + at_swap)
+                .any(|l| l.split(',').nth(5).is_some_and(|v| v != "0"))
+        },
     );
     // A second replacement retires the first.
     let second = Running::start(&["affect", "--session", &id, "--source", "oracle"], false);
