@@ -45,7 +45,8 @@ struct Services {
 /// The viewer's ports once it is live.
 struct Ports {
     view: Subscriber<ViewMsg>,
-    affect: Subscriber<AffectMsg>,
+    /// `None` if the affect service had no free subscriber slot (another viewer).
+    affect: Option<Subscriber<AffectMsg>>,
     /// `None` if the control service had no free subscriber slot.
     control: Option<Subscriber<Control>>,
     /// `None` if the results service had no free subscriber slot (another viewer).
@@ -306,16 +307,21 @@ impl Feed {
                 }
                 e => format!("subscribing to the steps of agent {agent}: {e:?}"),
             })?;
-        let affect = affect_service
-            .subscriber_builder()
-            .buffer_size(8)
-            .create()
-            .map_err(|e| match e {
-                iceoryx2::port::subscriber::SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
-                    full("affect", affect_service.static_config().max_subscribers())
-                }
-                e => format!("subscribing to the affect of agent {agent}: {e:?}"),
-            })?;
+        // Without a free slot (another viewer holds it) the viewer goes on without the
+        // expression and says why.
+        let affect = match affect_service.subscriber_builder().buffer_size(8).create() {
+            Ok(s) => Some(s),
+            Err(
+                iceoryx2::port::subscriber::SubscriberCreateError::ExceedsMaxSupportedSubscribers,
+            ) => {
+                screen.affect_unavailable = Some(full(
+                    "affect",
+                    affect_service.static_config().max_subscribers(),
+                ));
+                None
+            }
+            Err(e) => return Err(format!("subscribing to the affect of agent {agent}: {e:?}")),
+        };
         // Optional: the end of the session and the finished trials.
         let control = services
             .control
@@ -417,8 +423,10 @@ impl Feed {
             screen.view = Some((m, now));
         }
         for _ in 0..DRAIN_MAX {
-            let Some(s) = ports
-                .affect
+            let Some(affect) = &ports.affect else {
+                break;
+            };
+            let Some(s) = affect
                 .receive()
                 .map_err(|e| format!("receiving affect: {e:?}"))?
             else {

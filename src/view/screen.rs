@@ -89,6 +89,8 @@ pub struct Screen {
     pub last_trial: Option<TrialDone>,
     /// Malformed messages ignored.
     pub rejected: u64,
+    /// Why the viewer gets no affect (no free subscriber slot), if it gets none.
+    pub affect_unavailable: Option<String>,
 }
 
 impl Screen {
@@ -107,6 +109,7 @@ impl Screen {
             abstentions: 0,
             last_trial: None,
             rejected: 0,
+            affect_unavailable: None,
         }
     }
 
@@ -408,6 +411,7 @@ fn render_info(screen: &Screen, now: Instant, area: Rect, buf: &mut Buffer) {
         .render(exp_area, buf);
     let inner_width = affect_area.width.saturating_sub(2);
     Paragraph::new(affect_lines(screen, now, inner_width))
+        .wrap(Wrap { trim: false })
         .block(Block::bordered().title(" affect "))
         .render(affect_area, buf);
 }
@@ -539,6 +543,13 @@ fn period_desc(w: &WorldInfo) -> String {
 fn affect_lines(screen: &Screen, now: Instant, width: u16) -> Vec<Line<'static>> {
     let mut lines = Vec::with_capacity(11);
     let Some((m, at)) = &screen.affect else {
+        if let Some(why) = &screen.affect_unavailable {
+            lines.push(Line::styled(
+                format!("no expression: {why}"),
+                Style::new().fg(Color::Yellow),
+            ));
+            return lines;
+        }
         lines.push(Line::styled("no expression yet", dim()));
         if screen.abstentions > 0 {
             lines.push(Line::styled(
@@ -862,6 +873,17 @@ mod tests {
         assert!(t.contains("last trial: 11 of run 3 in 87 steps"), "{t}");
         // The last frame still shows the agent and the expression.
         assert!(t.contains('←') && t.contains("HAPPY"), "{t}");
+    }
+
+    #[test]
+    fn no_affect_slot_says_why() {
+        let now = Instant::now();
+        let mut s = live(now);
+        s.affect = None;
+        s.affect_unavailable = Some("no free subscriber slot".into());
+        let t = text(&s, now, 80, 24);
+        assert!(t.contains("no expression: no free subscriber slot"), "{t}");
+        assert!(t.contains('←'), "{t}");
     }
 
     #[test]
