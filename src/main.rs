@@ -210,6 +210,11 @@ struct RunArgs {
     /// Base seed (overrides experiment.seed).
     #[arg(long)]
     seed: Option<u64>,
+    /// The affect source (overrides affect.source): oracle, noisy-oracle, replay:FILE,
+    /// camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION. Live sources
+    /// need a build with Python (`cargo build --release --workspace`).
+    #[arg(long)]
+    affect: Option<String>,
     /// A map file in the text format (overrides world.map).
     #[arg(long)]
     map: Option<PathBuf>,
@@ -336,6 +341,9 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.map {
         config.world.map = read_map(path)?;
+    }
+    if let Some(source) = &args.affect {
+        config.affect.source = source.clone();
     }
     config.validate()?;
     if !args.in_process {
