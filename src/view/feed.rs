@@ -97,6 +97,18 @@ pub fn process_alive(pid: u32) -> bool {
     rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
+/// Does a launcher hold the session's `launcher.lock`? (It holds it exclusively for its
+/// whole life; probing with a non-blocking shared lock never makes it wait.)
+fn launcher_holds_lock(session: &Session) -> bool {
+    use std::os::unix::io::AsRawFd;
+    let Ok(file) = std::fs::File::open(session.lock_file()) else {
+        return false;
+    };
+    // SAFETY: flock on a file descriptor we own; released when `file` closes.
+    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
+    rc != 0
+}
+
 /// Open an existing pub-sub service without changing or checking its limits; `None` if
 /// it does not exist (yet).
 fn open<T: Debug + ZeroCopySend + IceoryxSend + 'static>(
@@ -162,7 +174,8 @@ impl Feed {
             ));
         }
         let info = self.session.read_info().map_err(|e| e.0)?;
-        if !process_alive(info.launcher_pid) {
+        // A live pid alone could be a reused one: the launcher also holds its lock.
+        if !process_alive(info.launcher_pid) || !launcher_holds_lock(&self.session) {
             return Err(format!(
                 "session {id} is not running (its launcher, pid {}, is gone)",
                 info.launcher_pid
@@ -221,7 +234,7 @@ impl Feed {
         if !self.session.info_file().exists() {
             return Some("the session was removed".into());
         }
-        (!process_alive(info.launcher_pid))
+        (!process_alive(info.launcher_pid) || !launcher_holds_lock(&self.session))
             .then(|| format!("the launcher (pid {}) is gone", info.launcher_pid))
     }
 
