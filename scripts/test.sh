@@ -10,6 +10,22 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 
+# System tools the integration tests drive: tmux (the viewer as a person sees it),
+# kill (procps), useradd (the other-user test). Installed when missing and root.
+missing=()
+command -v tmux >/dev/null 2>&1 || missing+=(tmux)
+command -v kill >/dev/null 2>&1 || missing+=(procps)
+command -v useradd >/dev/null 2>&1 || missing+=(passwd)
+if [ "${#missing[@]}" -gt 0 ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "== installing ${missing[*]}"
+        apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+    else
+        echo "test.sh: error: missing ${missing[*]}; install them (Debian: apt-get install ${missing[*]})" >&2
+        exit 1
+    fi
+fi
+
 bash scripts/setup-python.sh
 export AFFECTRL_VENV="${AFFECTRL_VENV:-$root/.venv}"
 # PyO3 builds against the venv's interpreter (and so links its libpython).
