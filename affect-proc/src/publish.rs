@@ -34,7 +34,7 @@
 //! agent index of the service it came on, strictly increasing `seq` per agent): a bad one
 //! is counted, logged (rate-limited) and not shown to the source.
 
-use crate::live::LiveOptions;
+use crate::live::{LiveOptions, LiveSource};
 use crate::open::{open_spec, OpenError};
 use crate::record::RecordWriter;
 use crate::source::AffectSource;
@@ -89,6 +89,47 @@ enum Sources {
     PerRun(Vec<Option<(u32, Box<dyn AffectSource + Send>)>>),
     /// One source for all agents.
     Shared(Box<dyn AffectSource + Send>),
+    /// A live source (camera, video, images, python) for all agents: every view is
+    /// answered with its newest sample (SPEC §3 "Live source"), see [`live_answer`].
+    Live(LiveSource),
+}
+
+/// The answer of a live source to a view: the newest sample that arrived before the
+/// step ended. During a critical period (`social_on`) the step of a live session lasts
+/// `social_step` (the agent paces it), so the answer waits that long after the view
+/// arrived and then takes the newest sample; outside it the newest sample at once.
+/// `None` only before the first frame was classified.
+fn live_answer(
+    source: &LiveSource,
+    view: &ViewMsg,
+    received: Instant,
+    social_step: Duration,
+) -> Option<Affect> {
+    if view.view.social_on == 1 {
+        let until = received + social_step;
+        loop {
+            let now = Instant::now();
+            if now >= until || ipc::stop_requested() {
+                break;
+            }
+            std::thread::sleep((until - now).min(Duration::from_millis(50)));
+        }
+    }
+    source.latest().map(|s| s.affect)
+}
+
+/// Wait (up to `limit`) until a live source has classified its first frame, so the
+/// first judged step has a sample. A source that ends or fails before that is served
+/// anyway (its views are answered `Abstain`).
+fn wait_first_sample(source: &LiveSource, limit: Duration) -> Option<Duration> {
+    let started = Instant::now();
+    while source.latest().is_none() {
+        if started.elapsed() >= limit || ipc::stop_requested() {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Some(started.elapsed())
 }
 
 struct AgentPorts {
@@ -127,9 +168,24 @@ pub fn publish(
         // Check the spec opens before connecting (a bad config fails here, not later).
         open(&spec, config, 0, &options.live)?;
         Sources::PerRun((0..n).map(|_| None).collect())
+    } else if spec.is_live() {
+        let live = LiveSource::start(&spec, &options.live).map_err(|e| IpcError(e.to_string()))?;
+        match wait_first_sample(&live, Duration::from_secs(20)) {
+            Some(took) => eprintln!(
+                "affect-proc: {}: first frame classified after {:.0} ms",
+                options.source,
+                took.as_secs_f64() * 1e3
+            ),
+            None => eprintln!(
+                "affect-proc: {}: no frame classified within 20 s; judged steps are answered as not judged until one is",
+                options.source
+            ),
+        }
+        Sources::Live(live)
     } else {
         Sources::Shared(open(&spec, config, 0, &options.live)?)
     };
+    let social_step = Duration::from_secs_f64(config.affect.social_step_s);
     let mut recorder = match &options.record {
         Some(path) => Some(
             RecordWriter::create(path, &options.source, &format!("session {}", session.id()))
@@ -262,10 +318,17 @@ pub fn publish(
                     });
                     continue;
                 }
+                let received = Instant::now();
                 port.last_seq = m.view.seq;
                 summary.views += 1;
+                if let Sources::Live(live) = &sources {
+                    let answer = live_answer(live, &m, received, social_step);
+                    answer_view(port, k, &m, answer, &mut recorder, &mut summary)?;
+                    continue;
+                }
                 let source: &mut (dyn AffectSource + Send) = match &mut sources {
                     Sources::Shared(s) => s.as_mut(),
+                    Sources::Live(_) => unreachable!("answered above"),
                     Sources::PerRun(per_agent) => {
                         let slot = &mut per_agent[k as usize];
                         if slot.as_ref().is_none_or(|(run, _)| *run != m.run) {
@@ -275,35 +338,7 @@ pub fn publish(
                     }
                 };
                 let answer = source.observe(&m.view);
-                let (kind, affect) = match answer {
-                    Some(mut a) => {
-                        a.agent = k;
-                        summary.judgements += 1;
-                        (AffectKind::Judgement, a)
-                    }
-                    None => {
-                        summary.abstentions += 1;
-                        (AffectKind::Abstain, Affect::default())
-                    }
-                };
-                if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
-                    w.write(a, Some(&m.view))
-                        .map_err(|e| IpcError(e.to_string()))?;
-                }
-                port.affect
-                    .send_copy(AffectMsg {
-                        affect,
-                        view_seq: m.view.seq,
-                        t_publish_ns: ipc::monotonic_ns(),
-                        agent: k,
-                        run: m.run,
-                        trial: m.view.trial,
-                        step: m.view.step,
-                        kind: kind as u8,
-                        _pad: [0; 7],
-                    })
-                    .map_err(ipc::err("publishing affect"))?;
-                ipc::notify(&port.notify)?;
+                answer_view(port, k, &m, answer, &mut recorder, &mut summary)?;
             }
         }
         if options.follow_launcher && last_check.elapsed() >= Duration::from_secs(1) {
@@ -320,4 +355,47 @@ pub fn publish(
     summary.rejected = rejections.total();
     summary.rejections = rejections.summary();
     Ok((end, summary))
+}
+
+/// Publish the answer to view `m` of agent `k` (and record it).
+fn answer_view(
+    port: &mut AgentPorts,
+    k: u32,
+    m: &ViewMsg,
+    answer: Option<Affect>,
+    recorder: &mut Option<RecordWriter>,
+    summary: &mut PublishSummary,
+) -> Result<(), IpcError> {
+    let answer = answer.map(|mut a| {
+        a.agent = k;
+        a
+    });
+    let (kind, affect) = match answer {
+        Some(a) => {
+            summary.judgements += 1;
+            (AffectKind::Judgement, a)
+        }
+        None => {
+            summary.abstentions += 1;
+            (AffectKind::Abstain, Affect::default())
+        }
+    };
+    if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
+        w.write(a, Some(&m.view))
+            .map_err(|e| IpcError(e.to_string()))?;
+    }
+    port.affect
+        .send_copy(AffectMsg {
+            affect,
+            view_seq: m.view.seq,
+            t_publish_ns: ipc::monotonic_ns(),
+            agent: k,
+            run: m.run,
+            trial: m.view.trial,
+            step: m.view.step,
+            kind: kind as u8,
+            _pad: [0; 7],
+        })
+        .map_err(ipc::err("publishing affect"))?;
+    ipc::notify(&port.notify)
 }

@@ -462,6 +462,9 @@ pub struct IpcEnvironment<'a, 'n> {
     pub affect_timeout: Duration,
     /// Pace of a step in a social cell during a critical period with a live source.
     pub social_step: Duration,
+    /// The configured source (`affect.source`) is live: pace from the first step on,
+    /// not only once a live sample has arrived.
+    pub live_configured: bool,
     pub crossings: &'a mut u64,
 }
 
@@ -531,7 +534,10 @@ impl Environment for IpcEnvironment<'_, '_> {
         };
         // A live source: the world slows while the agent is in a social cell during a
         // critical period, so a person can react (SPEC §3 "Live source").
-        if self.social_on == 1 && t.in_social == 1 && is_live(self.inbox.last_source) {
+        if self.social_on == 1
+            && t.in_social == 1
+            && (self.live_configured || is_live(self.inbox.last_source))
+        {
             let left = self.social_step.saturating_sub(started.elapsed());
             if !left.is_zero() {
                 std::thread::sleep(left);
@@ -589,6 +595,12 @@ fn is_live(kind: Option<SourceKind>) -> bool {
         kind,
         Some(SourceKind::Camera | SourceKind::Video | SourceKind::Images | SourceKind::Python)
     )
+}
+
+/// Is this `affect.source` spec a live one (camera, video, images, python)?
+pub fn is_live_spec(spec: &str) -> bool {
+    let kind = spec.split(':').next().unwrap_or("");
+    matches!(kind, "camera" | "video" | "images" | "python")
 }
 
 /// Play `options.runs` of `config`'s setting against world `options.agent` of `session`.
@@ -663,6 +675,7 @@ pub fn drive(
     let mut record_seq = 0u64;
     let mut total_steps = 0u64;
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
+    let live_configured = is_live_spec(&config.affect.source);
     let allocations_at_start = ipc::allocations();
     let publish = |m: TrialRecordMsg| -> Result<(), DriveError> {
         records
@@ -687,6 +700,7 @@ pub fn drive(
                 social_on: 0,
                 affect_timeout: options.affect_timeout,
                 social_step,
+                live_configured,
                 crossings: &mut summary.crossings,
             };
             let outcome = play_trial(learner.as_mut(), &schedule, trial, &mut env)?;

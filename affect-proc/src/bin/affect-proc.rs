@@ -38,6 +38,7 @@ struct Args {
     #[arg(long)]
     source: Option<String>,
     /// Record every published sample to this JSONL file (replay it with replay:FILE).
+    /// Default: `$AFFECTRL_AFFECT_RECORD` (so `affectrl run` can record its affect process).
     #[arg(long)]
     record: Option<PathBuf>,
     /// Take over from the session's running affect process, which then ends.
@@ -79,7 +80,10 @@ fn main() {
                 .clone()
                 .unwrap_or_else(|| config.affect.source.clone()),
             agents,
-            record: args.record.clone(),
+            record: args
+                .record
+                .clone()
+                .or_else(|| std::env::var_os("AFFECTRL_AFFECT_RECORD").map(PathBuf::from)),
             retire_others: args.retire_others,
             follow_launcher: info.is_some(),
             live: LiveOptions {

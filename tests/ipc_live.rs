@@ -1,0 +1,277 @@
+//! The process trio with a LIVE affect source (SPEC §3 "Live source"): `affectrl run
+//! --affect images:DIR` on happy stills and `--affect video:FILE` on a face-free video,
+//! with the real classifier in the venv (`bash scripts/setup-python.sh`; these tests
+//! fail, saying so, without it). Test images come from the installed packages
+//! (`affectrl_face.testdata`), linked into a scratch folder, never copied into the repo.
+//!
+//! The affect process records what it answered (`AFFECTRL_AFFECT_RECORD`), so the test
+//! sees the expression behind every judged step: happy (+magnitude) or no face (0).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn affectrl() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_affectrl"))
+}
+
+fn venv_python() -> PathBuf {
+    let py = Path::new(ROOT).join(".venv/bin/python");
+    assert!(
+        py.exists(),
+        "no venv at {}/.venv: the live trio tests need it; run `bash scripts/setup-python.sh`",
+        ROOT
+    );
+    py
+}
+
+/// Build the child binaries once (affect-proc with Python, linked against the venv's).
+fn ensure_children() {
+    static BUILT: OnceLock<()> = OnceLock::new();
+    BUILT.get_or_init(|| {
+        let release = affectrl().components().any(|c| c.as_os_str() == "release");
+        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+        let mut cmd = Command::new(cargo);
+        cmd.current_dir(ROOT).args([
+            "build",
+            "-p",
+            "world-proc",
+            "-p",
+            "agent-proc",
+            "-p",
+            "affect-proc",
+            "--bins",
+        ]);
+        if std::env::var_os("PYO3_PYTHON").is_none() {
+            cmd.env("PYO3_PYTHON", venv_python());
+        }
+        if release {
+            cmd.arg("--release");
+        } else {
+            cmd.args(["--profile", "test"]);
+        }
+        let status = cmd.status().expect("running cargo build for the children");
+        assert!(status.success(), "building the child binaries failed");
+    });
+}
+
+/// The path of a test file shipped in an installed package.
+fn testdata(name: &str) -> PathBuf {
+    let o = Command::new(venv_python())
+        .env("PYTHONPATH", Path::new(ROOT).join("affect-proc/python"))
+        .args([
+            "-c",
+            &format!("from affectrl_face import testdata; print(testdata.path({name:?}))"),
+        ])
+        .output()
+        .expect("running the venv's python");
+    assert!(
+        o.status.success(),
+        "test file {name} not found in the venv (run `bash scripts/setup-python.sh`): {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    PathBuf::from(String::from_utf8(o.stdout).unwrap().trim())
+}
+
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(name: &str) -> Scratch {
+        let dir = std::env::temp_dir()
+            .join("affectrl-ipc-live-tests")
+            .join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Scratch(dir)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// Setting b, the critical period over all three trials, fast live steps.
+const CFG: &str = r#"
+[world]
+max_steps = 300
+[experiment]
+setting = "b"
+trials = 3
+runs = 1
+seed = 11
+[social.b]
+first = 1
+last = 3
+magnitude = 2.0
+learned = false
+[affect]
+social_step_s = 0.05
+"#;
+
+struct LiveRun {
+    stderr: String,
+    /// (trial, social_steps, missing_affect) per row of trials.csv.
+    trials: Vec<(u32, u32, u32)>,
+    /// The samples the affect process answered judged views with.
+    samples: Vec<serde_json::Value>,
+    took: Duration,
+}
+
+fn run_live(dir: &Path, affect: &str, session: &str) -> LiveRun {
+    ensure_children();
+    let config = dir.join("cfg.toml");
+    std::fs::write(&config, CFG).unwrap();
+    let out = dir.join("out");
+    let record = dir.join("affect.jsonl");
+    let started = Instant::now();
+    let o = Command::new(affectrl())
+        .args(["run", "--setting", "b", "--runs", "1", "--affect", affect])
+        .arg("--config")
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .args(["--session", session])
+        .env("AFFECTRL_VENV", Path::new(ROOT).join(".venv"))
+        .env("AFFECTRL_AFFECT_RECORD", &record)
+        .output()
+        .unwrap();
+    let took = started.elapsed();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(
+        o.status.success(),
+        "affectrl run --affect {affect} failed:\n{stderr}"
+    );
+    let csv = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    let mut lines = csv.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (ct, cs, cm) = (col("trial"), col("social_steps"), col("missing_affect"));
+    let trials = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (
+                f[ct].parse().unwrap(),
+                f[cs].parse().unwrap(),
+                f[cm].parse().unwrap(),
+            )
+        })
+        .collect();
+    let samples = std::fs::read_to_string(&record)
+        .unwrap_or_default()
+        .lines()
+        .skip(1)
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    LiveRun {
+        stderr,
+        trials,
+        samples,
+        took,
+    }
+}
+
+fn agent_line(stderr: &str) -> &str {
+    stderr
+        .lines()
+        .find(|l| l.starts_with("agent-proc 0: done:"))
+        .unwrap_or_else(|| panic!("no agent-proc summary line:\n{stderr}"))
+}
+
+fn check_common(r: &LiveRun, what: &str) -> u32 {
+    assert_eq!(
+        r.trials.len(),
+        3,
+        "{what}: 3 trials expected:\n{}",
+        r.stderr
+    );
+    let agent = agent_line(&r.stderr);
+    assert!(
+        agent.contains(" 0 timed out, 0 late"),
+        "{what}: judged steps timed out: {agent}"
+    );
+    let missing: u32 = r.trials.iter().map(|t| t.2).sum();
+    assert_eq!(missing, 0, "{what}: missing affect: {:?}", r.trials);
+    let social: u32 = r.trials.iter().map(|t| t.1).sum();
+    assert!(
+        social > 0,
+        "{what}: no social reward on judged steps in the critical period: {:?}\n{}",
+        r.trials,
+        r.stderr
+    );
+    assert_eq!(
+        r.samples.len() as u32,
+        social,
+        "{what}: every judged step of the critical period was answered by a sample"
+    );
+    assert!(
+        r.stderr.contains("first frame classified after"),
+        "{what}: {}",
+        r.stderr
+    );
+    eprintln!(
+        "{what}: {:?} (trial, social_steps, missing) in {:.1} s; {agent}",
+        r.trials,
+        r.took.as_secs_f64()
+    );
+    social
+}
+
+#[test]
+fn happy_stills_give_the_positive_social_reward_over_the_trio() {
+    let t = Scratch::new("happy");
+    let images = t.0.join("happy");
+    std::fs::create_dir_all(&images).unwrap();
+    for name in ["single_face.jpg", "astronaut.png"] {
+        std::os::unix::fs::symlink(testdata(name), images.join(name)).unwrap();
+    }
+    let spec = format!("images:{}", images.display());
+    let r = run_live(&t.0, &spec, &format!("lh{}", std::process::id() % 100_000));
+    check_common(&r, "happy stills");
+    for s in &r.samples {
+        let v: Vec<f64> = s["intensities"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        // Order: angry, disgust, fear, happy, sad, surprise, neutral.
+        let happy = v[3];
+        assert!(
+            s["face"] == 1 && v.iter().all(|x| *x <= happy) && happy > 0.5,
+            "a judged step did not read happy (so no +2): {s}"
+        );
+    }
+    // Paced: the agent spent social_step_s on its steps in the social cell.
+    let agent = agent_line(&r.stderr);
+    assert!(
+        r.took < Duration::from_secs(60),
+        "took {:?}: {agent}",
+        r.took
+    );
+}
+
+#[test]
+fn a_face_free_video_gives_neutral_judgements_over_the_trio() {
+    let t = Scratch::new("noface");
+    let spec = format!("video:{}", testdata("no_face.mp4").display());
+    let r = run_live(&t.0, &spec, &format!("ln{}", std::process::id() % 100_000));
+    check_common(&r, "no-face video");
+    for s in &r.samples {
+        assert!(
+            s["face"] == 0
+                && s["intensities"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .all(|x| x.as_f64() == Some(0.0)),
+            "a judged step of the face-free video saw a face (not neutral, reward != 0): {s}"
+        );
+    }
+}
