@@ -91,7 +91,7 @@ enum Sources {
     Shared(Box<dyn AffectSource + Send>),
     /// A live source (camera, video, images, python) for all agents: every view is
     /// answered with its newest sample (SPEC §3 "Live source"), see [`live_answer`].
-    Live(LiveSource),
+    Live(Box<LiveSource>),
 }
 
 /// The answer of a live source to a view: the newest sample that arrived before the
@@ -181,7 +181,7 @@ pub fn publish(
                 options.source
             ),
         }
-        Sources::Live(live)
+        Sources::Live(Box::new(live))
     } else {
         Sources::Shared(open(&spec, config, 0, &options.live)?)
     };
