@@ -535,7 +535,7 @@ fn under_tmux_ctrl_c_sigterm_and_a_panic_give_the_terminal_back() {
     let script = format!(
         "{bin} view --session {a} --wait; {}; \
          sh -c 'echo $$ > {pid}; exec {bin} view --session {b} --wait'; {}; \
-         AFFECTRL_VIEW_TEST_PANIC=1 {bin} view --session {c} --wait; {}; sleep 120",
+         RUST_BACKTRACE=0 AFFECTRL_VIEW_TEST_PANIC=1 {bin} view --session {c} --wait; {}; sleep 120",
         after("CTRL-C-EXIT"),
         after("SIGTERM-EXIT"),
         after("PANIC-EXIT"),
@@ -556,8 +556,11 @@ fn under_tmux_ctrl_c_sigterm_and_a_panic_give_the_terminal_back() {
         .unwrap();
     // SAFETY: kill(2) on the viewer this test started.
     assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
+    // Wait for the mode line printed after the exit code, not just the exit code.
     let panicked = tmux.wait_for("the panic", Duration::from_secs(10), |s| {
-        s.contains("PANIC-EXIT=")
+        s.lines()
+            .skip_while(|l| !l.contains("PANIC-EXIT="))
+            .any(|l| l.contains("MODE:"))
     });
     // Each viewer left its screen, so the pane now shows the shell's lines only.
     for (marker, code) in [("CTRL-C-EXIT", 0), ("SIGTERM-EXIT", 0), ("PANIC-EXIT", 101)] {
