@@ -171,12 +171,12 @@ pub fn publish(
     } else if spec.is_live() {
         let live = LiveSource::start(&spec, &options.live).map_err(|e| IpcError(e.to_string()))?;
         match wait_first_sample(&live, Duration::from_secs(20)) {
-            Some(took) => eprintln!(
+            Some(took) => affectrl_shared::say!(
                 "affect-proc: {}: first frame classified after {:.0} ms",
                 options.source,
                 took.as_secs_f64() * 1e3
             ),
-            None => eprintln!(
+            None => affectrl_shared::say!(
                 "affect-proc: {}: no frame classified within 20 s; judged steps are answered as not judged until one is",
                 options.source
             ),
@@ -259,7 +259,7 @@ pub fn publish(
     if options.retire_others {
         retire_others(&mut control_seq)?;
     }
-    eprintln!(
+    affectrl_shared::say!(
         "affect-proc {me}: serving session {} ({}, {n} agents)",
         session.id(),
         options.source

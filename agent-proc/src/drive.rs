@@ -663,7 +663,7 @@ pub fn drive(
             return Err(DriveError::Stopped);
         }
         if ok.is_err() {
-            eprintln!(
+            affectrl_shared::say!(
                 "agent-proc {k}: no affect process connected within {:?}; judged steps count as missing until one does",
                 options.connect_timeout
             );

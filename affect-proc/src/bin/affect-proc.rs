@@ -104,13 +104,16 @@ fn main() {
                 PublishEnd::Retired => "retired by a replacement",
                 PublishEnd::SessionGone => "the session's launcher is gone",
             };
-            eprintln!(
+            affectrl_shared::say!(
                 "affect-proc: {how}; {} views, {} judgements, {} abstentions; {}",
-                s.views, s.judgements, s.abstentions, s.rejections
+                s.views,
+                s.judgements,
+                s.abstentions,
+                s.rejections
             );
         }
         Err(e) => {
-            eprintln!("affect-proc: {e}");
+            affectrl_shared::say!("affect-proc: {e}");
             std::process::exit(2);
         }
     }

@@ -74,7 +74,7 @@ fn main() {
     })();
     match result {
         Ok(s) => {
-            eprintln!(
+            affectrl_shared::say!(
                 "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {}; {:.2} heap allocations per step",
                 s.runs,
                 s.trials,
@@ -89,15 +89,15 @@ fn main() {
             );
         }
         Err(DriveError::Stopped) => {
-            eprintln!("{name}: stopped by a signal");
+            affectrl_shared::say!("{name}: stopped by a signal");
             std::process::exit(1);
         }
         Err(DriveError::WorldGone) => {
-            eprintln!("{name}: world-proc {} died; stopping", args.agent);
+            affectrl_shared::say!("{name}: world-proc {} died; stopping", args.agent);
             std::process::exit(3);
         }
         Err(e) => {
-            eprintln!("{name}: {e}");
+            affectrl_shared::say!("{name}: {e}");
             std::process::exit(2);
         }
     }

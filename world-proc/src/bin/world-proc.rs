@@ -54,7 +54,7 @@ fn main() {
         let config = ipc::load_config(&session, args.config.as_deref())?;
         if let Some(path) = &args.uds {
             let h = serve::serve_uds(&config, args.agent, path)?;
-            eprintln!(
+            affectrl_shared::say!(
                 "{name}: served {} steps over {}; {}",
                 h.steps,
                 path.display(),
@@ -73,7 +73,7 @@ fn main() {
             ServeEnd::Stopped => "stopped by a signal",
             ServeEnd::AgentGone => "the agent's process died",
         };
-        eprintln!(
+        affectrl_shared::say!(
             "{name}: {how}; served {} steps, published {} views; {}; {:.2} heap allocations per step",
             h.steps,
             h.views,
@@ -85,7 +85,7 @@ fn main() {
     match result {
         Ok(code) => std::process::exit(code),
         Err(e) => {
-            eprintln!("{name}: {e}");
+            affectrl_shared::say!("{name}: {e}");
             std::process::exit(2);
         }
     }
