@@ -7,16 +7,13 @@
 //! The affect process records what it answered (`AFFECTRL_AFFECT_RECORD`), so the test
 //! sees the expression behind every judged step: happy (+magnitude) or no face (0).
 
+mod common;
+use common::{affectrl, ensure_children};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
-
-fn affectrl() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_affectrl"))
-}
 
 fn venv_python() -> PathBuf {
     let py = Path::new(ROOT).join(".venv/bin/python");
@@ -26,36 +23,6 @@ fn venv_python() -> PathBuf {
         ROOT
     );
     py
-}
-
-/// Build the child binaries once (affect-proc with Python, linked against the venv's).
-fn ensure_children() {
-    static BUILT: OnceLock<()> = OnceLock::new();
-    BUILT.get_or_init(|| {
-        let release = affectrl().components().any(|c| c.as_os_str() == "release");
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(ROOT).args([
-            "build",
-            "-p",
-            "world-proc",
-            "-p",
-            "agent-proc",
-            "-p",
-            "affect-proc",
-            "--bins",
-        ]);
-        if std::env::var_os("PYO3_PYTHON").is_none() {
-            cmd.env("PYO3_PYTHON", venv_python());
-        }
-        if release {
-            cmd.arg("--release");
-        } else {
-            cmd.args(["--profile", "test"]);
-        }
-        let status = cmd.status().expect("running cargo build for the children");
-        assert!(status.success(), "building the child binaries failed");
-    });
 }
 
 /// The path of a test file shipped in an installed package.

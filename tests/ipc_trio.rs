@@ -8,48 +8,17 @@
 //! or `--release` when the tests run in release). After every run the test checks that
 //! the session left nothing in /dev/shm and in its directory.
 
+mod common;
 use affectrl_shared::ipc::{self, Session};
 use affectrl_shared::messages::{
     Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, STATUS_REJECTED,
 };
+use common::{affectrl, ensure_children};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-fn affectrl() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_affectrl"))
-}
-
-/// Build the child binaries once, with the profile of `affectrl`.
-fn ensure_children() {
-    static BUILT: OnceLock<()> = OnceLock::new();
-    BUILT.get_or_init(|| {
-        let release = affectrl().components().any(|c| c.as_os_str() == "release");
-        let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-        let mut cmd = Command::new(cargo);
-        cmd.current_dir(env!("CARGO_MANIFEST_DIR")).args([
-            "build",
-            "-p",
-            "world-proc",
-            "-p",
-            "agent-proc",
-            "-p",
-            "affect-proc",
-            "--bins",
-        ]);
-        if release {
-            cmd.arg("--release");
-        } else {
-            cmd.args(["--profile", "test"]);
-        }
-        let status = cmd
-            .status()
-            .expect("running cargo build for the child binaries");
-        assert!(status.success(), "building the child binaries failed");
-    });
-}
 
 /// A scratch directory, removed when the test passes.
 struct Scratch(PathBuf);
