@@ -13,192 +13,13 @@ use affectrl_shared::ipc::{self, Session};
 use affectrl_shared::messages::{
     Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, STATUS_REJECTED,
 };
-use common::{affectrl, ensure_children};
-use std::io::Read;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-
-/// A scratch directory, removed when the test passes.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Scratch {
-        let dir = std::env::temp_dir()
-            .join("affectrl-ipc-tests")
-            .join(format!("{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-
-    fn path(&self, p: &str) -> PathBuf {
-        self.0.join(p)
-    }
-
-    fn config(&self, name: &str, text: &str) -> PathBuf {
-        let p = self.path(name);
-        std::fs::write(&p, text).unwrap();
-        p
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-/// A session id unique to this test and process (letters and digits, ≤ 12).
-fn session_id(tag: &str) -> String {
-    format!("t{tag}{}", std::process::id() % 100_000)
-}
-
-/// Nothing of the session is left in /dev/shm or its directory.
-fn assert_clean(id: &str) {
-    let left = ipc::leftovers(&Session::new(id).unwrap());
-    assert!(left.is_empty(), "session {id} left {left:?}");
-}
-
-/// trials.csv without the wall-time column.
-fn trials_without_wall(out: &Path) -> String {
-    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
-    text.lines()
-        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string() + "\n")
-        .collect()
-}
-
-fn rows(out: &Path) -> usize {
-    std::fs::read_to_string(out.join("trials.csv"))
-        .map(|t| t.lines().count().saturating_sub(1))
-        .unwrap_or(0)
-}
-
-fn run_in_process(config: &Path, out: &Path) {
-    let o = Command::new(affectrl())
-        .args(["run", "--in-process", "--threads", "1", "--config"])
-        .arg(config)
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "in-process run failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
-/// A running `affectrl …` with its stderr collected.
-struct Running {
-    child: Child,
-    stderr: Arc<Mutex<String>>,
-    reader: Option<std::thread::JoinHandle<()>>,
-}
-
-impl Running {
-    fn start(args: &[&str], own_group: bool) -> Running {
-        ensure_children();
-        let mut cmd = Command::new(affectrl());
-        cmd.args(args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        if own_group {
-            use std::os::unix::process::CommandExt;
-            cmd.process_group(0);
-        }
-        let mut child = cmd.spawn().unwrap();
-        let mut pipe = child.stderr.take().unwrap();
-        let stderr = Arc::new(Mutex::new(String::new()));
-        let sink = stderr.clone();
-        let reader = std::thread::spawn(move || {
-            let mut buf = [0u8; 4096];
-            while let Ok(n) = pipe.read(&mut buf) {
-                if n == 0 {
-                    break;
-                }
-                sink.lock()
-                    .unwrap()
-                    .push_str(&String::from_utf8_lossy(&buf[..n]));
-            }
-        });
-        Running {
-            child,
-            stderr,
-            reader: Some(reader),
-        }
-    }
-
-    fn stderr(&self) -> String {
-        self.stderr.lock().unwrap().clone()
-    }
-
-    /// Wait for the exit (at most `timeout`); returns (success, stderr).
-    fn finish(mut self, timeout: Duration) -> (bool, String) {
-        let deadline = Instant::now() + timeout;
-        let status = loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                break s;
-            }
-            if Instant::now() >= deadline {
-                let _ = self.child.kill();
-                let _ = self.child.wait();
-                panic!(
-                    "affectrl did not finish within {timeout:?}:\n{}",
-                    self.stderr()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        if let Some(r) = self.reader.take() {
-            let _ = r.join();
-        }
-        (
-            status.success(),
-            format!("{}[affectrl {status}]", self.stderr()),
-        )
-    }
-
-    /// The children of the launcher: (pid, command name).
-    fn children(&self) -> Vec<(i32, String)> {
-        let pid = self.child.id();
-        let list =
-            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
-        list.split_whitespace()
-            .filter_map(|p| p.parse::<i32>().ok())
-            .map(|p| {
-                let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
-                (p, comm.trim().to_string())
-            })
-            .collect()
-    }
-}
-
-/// No agent waited in vain for a judgement.
-fn no_timeouts(stderr: &str) -> bool {
-    !stderr
-        .lines()
-        .any(|l| l.contains(" timed out") && !l.contains(" judged steps, 0 timed out"))
-}
-
-fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
-    let deadline = Instant::now() + timeout;
-    while !ok() {
-        assert!(Instant::now() < deadline, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
-fn kill(pid: i32, sig: i32) {
-    // SAFETY: kill(2).
-    unsafe {
-        libc::kill(pid, sig);
-    }
-}
+use common::{
+    affectrl, assert_clean, ensure_children, kill, no_timeouts, rows, run_in_process, session_id,
+    trials_without_wall, wait_for, Running, Scratch,
+};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 /// Setting b with a critical period in trials 2-6: judged steps matter.
 const CFG_B: &str = r#"
@@ -819,8 +640,6 @@ fn malformed_acts_are_rejected_by_the_world() {
     drop(t);
 }
 
-const OTHER_USER: &str = "affectrl-other";
-
 /// Run as another OS user (by `a_session_of_another_user_cannot_publish_into_ours`):
 /// try to reach the session named by AFFECTRL_PROBE_SESSION and publish a trial record.
 #[test]
@@ -857,33 +676,7 @@ fn probe_as_other_user() {
 
 #[test]
 fn a_session_of_another_user_cannot_publish_into_ours() {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: needs root to create a second user");
-        return;
-    }
-    let exists = Command::new("id")
-        .arg(OTHER_USER)
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !exists {
-        let ok = Command::new("useradd")
-            .args([
-                "--system",
-                "--no-create-home",
-                "--shell",
-                "/usr/sbin/nologin",
-                OTHER_USER,
-            ])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        if !ok {
-            eprintln!("skipped: useradd failed");
-            return;
-        }
-    }
+    common::other_user_uid();
     let t = Scratch::new("user");
     let config = t.config("long.toml", CFG_LONG);
     let reference = t.path("in-process");
@@ -903,7 +696,7 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
     let probe = std::env::temp_dir().join(format!("affectrl-probe-{}", std::process::id()));
     std::fs::copy(std::env::current_exe().unwrap(), &probe).unwrap();
     let o = Command::new("runuser")
-        .args(["-u", OTHER_USER, "--"])
+        .args(["-u", common::OTHER_USER, "--"])
         .arg(&probe)
         .args([
             "--exact",
@@ -913,6 +706,8 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
             "1",
         ])
         .env("AFFECTRL_PROBE_SESSION", &id)
+        // The probe looks for the session where ours lives, not in its own base.
+        .env("AFFECTRL_IPC_DIR", ipc::base_dir())
         .current_dir("/")
         .output()
         .unwrap();

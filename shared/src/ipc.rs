@@ -5,11 +5,17 @@
 //! leave behind.
 //!
 //! # Layout of a session `ID` (letters and digits, at most 12)
-//! - `/tmp/affectrl-iox/ID/` (the base can be moved with `AFFECTRL_IPC_DIR`): the session
-//!   directory, mode 0700, holding `config.toml` (the experiment config every process
-//!   reads), `session.json` ([`SessionInfo`]), `launcher.lock` (held by a running
-//!   launcher) and `iox/`, the iceoryx2 root.
-//! - `/dev/shm/arID_*`: iceoryx2's shared-memory segments (prefix `arID_`).
+//! - `BASE/ID/`: the session directory, mode 0700, holding `config.toml` (the experiment
+//!   config every process reads), `session.json` ([`SessionInfo`]), `launcher.lock` (held
+//!   by a running launcher) and `iox/`, the iceoryx2 root. `BASE` ([`base_dir`]) is the
+//!   user's own: `AFFECTRL_IPC_DIR`, else `$XDG_RUNTIME_DIR/affectrl`, else
+//!   `/tmp/affectrl-UID`; it must be owned by the current user and not writable by
+//!   others, or nothing starts ([`ensure_base_dir`]).
+//! - `/dev/shm/afrHHHHHH_ID_*`: iceoryx2's shared-memory segments. `HHHHHH` is a hash of
+//!   `BASE`, so the segments of sessions under another base (another user, another
+//!   `AFFECTRL_IPC_DIR`) are in another name space, and no other software names files
+//!   `afr` + six base-36 digits + `_` + id + `_`. Cleanup touches only this name space
+//!   ([`sweep_stale_sessions`]).
 //!
 //! # Services (`K` is the agent index 0..N)
 //! | name | pattern | from → to |
@@ -53,8 +59,8 @@ pub type Server = iceoryx2::port::server::Server<Ipc, Act, (), Transition, ()>;
 
 /// Most agents (world/agent pairs) one session can have.
 pub const MAX_AGENTS: u32 = 32;
-/// Longest session id: keeps root + prefix well under iceoryx2's 60-byte socket-path
-/// budget (see `check_path_budget`).
+/// Longest session id: keeps root + prefix within iceoryx2's socket-path budget
+/// ([`PATH_BUDGET`]).
 pub const MAX_SESSION_ID: usize = 12;
 
 /// An IPC failure, with what was being done.
@@ -75,6 +81,7 @@ pub fn err<E: Debug, W: Into<String>>(what: W) -> impl FnOnce(E) -> IpcError {
 pub struct Session {
     id: String,
     dir: PathBuf,
+    prefix: String,
     config: IoxConfig,
 }
 
@@ -139,11 +146,119 @@ pub fn new_session_id() -> String {
         .collect()
 }
 
-/// The directory holding all session directories.
+/// The directory holding this user's session directories: `AFFECTRL_IPC_DIR`, else
+/// `$XDG_RUNTIME_DIR/affectrl` (when that keeps the iceoryx2 paths short enough), else
+/// `/tmp/affectrl-UID`. Never a folder shared between users.
 pub fn base_dir() -> PathBuf {
-    std::env::var_os("AFFECTRL_IPC_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from("/tmp/affectrl-iox"))
+    if let Some(dir) = std::env::var_os("AFFECTRL_IPC_DIR") {
+        return PathBuf::from(dir);
+    }
+    if let Some(run) = std::env::var_os("XDG_RUNTIME_DIR").filter(|d| !d.is_empty()) {
+        let dir = PathBuf::from(run).join("affectrl");
+        if path_budget_ok(&dir) {
+            return dir;
+        }
+    }
+    // SAFETY: geteuid has no preconditions.
+    PathBuf::from(format!("/tmp/affectrl-{}", unsafe { libc::geteuid() }))
+}
+
+/// Does a session of the longest id fit iceoryx2's socket-path budget under `base`?
+fn path_budget_ok(base: &StdPath) -> bool {
+    let root = base.join("x".repeat(MAX_SESSION_ID)).join("iox/");
+    // The session prefix is the name space, the id and '_'.
+    let prefix = namespace_len() + MAX_SESSION_ID + 1;
+    root.as_os_str().len() + prefix <= PATH_BUDGET
+}
+
+/// root + prefix must stay at most this long: iceoryx2 0.10 appends a 30-digit id and
+/// `.event` to them for a socket path of at most 108 bytes (measured here: 72 works,
+/// 74 fails with `ResourceCreationFailed` when the first listener is created).
+pub const PATH_BUDGET: usize = 72;
+
+fn namespace_len() -> usize {
+    NAMESPACE_TAG.len() + NAMESPACE_HASH_DIGITS + 1
+}
+
+const NAMESPACE_TAG: &str = "afr";
+const NAMESPACE_HASH_DIGITS: usize = 6;
+
+/// `afrHHHHHH_`: the start of every shared-memory file of the sessions under `base`.
+/// `HHHHHH` are six base-36 digits of a hash (FNV-1a) of the base path, so two bases
+/// never share a name space (up to a 1 in 2·10⁹ collision).
+pub fn shm_namespace(base: &StdPath) -> String {
+    use std::os::unix::ffi::OsStrExt;
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in base.as_os_str().as_bytes() {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    const DIGITS: &[u8] = b"0123456789abcdefghijklmnopqrstuvwxyz";
+    let mut out = String::from(NAMESPACE_TAG);
+    for _ in 0..NAMESPACE_HASH_DIGITS {
+        out.push(DIGITS[(h % 36) as usize] as char);
+        h /= 36;
+    }
+    out.push('_');
+    out
+}
+
+/// Refuse a directory that another user could change: it must be a real directory (not
+/// a link) owned by the current user and writable by nobody else.
+pub fn check_private_dir(dir: &StdPath, what: &str) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = std::fs::symlink_metadata(dir)
+        .map_err(|e| IpcError(format!("{what} {}: {e}", dir.display())))?;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let fix = "remove it, or set AFFECTRL_IPC_DIR to a directory of your own (mode 0700)";
+    if !meta.file_type().is_dir() {
+        return Err(IpcError(format!(
+            "{what} {} is not a directory (a link or a file); {fix}",
+            dir.display()
+        )));
+    }
+    if meta.uid() != me {
+        return Err(IpcError(format!(
+            "{what} {} is owned by uid {}, not by you (uid {me}); {fix}",
+            dir.display(),
+            meta.uid()
+        )));
+    }
+    if meta.mode() & 0o022 != 0 {
+        return Err(IpcError(format!(
+            "{what} {} is writable by others (mode {:o}); {fix}",
+            dir.display(),
+            meta.mode() & 0o7777
+        )));
+    }
+    Ok(())
+}
+
+/// The base directory, created 0700 when missing, and refused when another user owns
+/// it or may write to it (they could replace what we put there).
+pub fn ensure_base_dir() -> Result<PathBuf> {
+    use std::os::unix::fs::DirBuilderExt;
+    let base = base_dir();
+    if std::fs::symlink_metadata(&base).is_err() {
+        if let Some(parent) = base.parent() {
+            std::fs::create_dir_all(parent)
+                .map_err(err(format!("creating {}", parent.display())))?;
+        }
+        match std::fs::DirBuilder::new().mode(0o700).create(&base) {
+            Ok(()) => {}
+            // Another process of ours may have created it meanwhile; checked below.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => {
+                return Err(IpcError(format!(
+                    "creating the IPC base directory {}: {e}",
+                    base.display()
+                )))
+            }
+        }
+    }
+    check_private_dir(&base, "the IPC base directory")?;
+    Ok(base)
 }
 
 /// Where iceoryx2 keeps its shared-memory segments.
@@ -153,12 +268,13 @@ impl Session {
     /// The session `id` (not created on disk until [`Session::create_dir`]).
     pub fn new(id: &str) -> Result<Session> {
         check_session_id(id)?;
-        let dir = base_dir().join(id);
+        let base = base_dir();
+        let dir = base.join(id);
         let root = format!("{}/iox/", dir.display());
-        let prefix = format!("ar{id}_");
-        if root.len() + prefix.len() > 60 {
+        let prefix = format!("{}{id}_", shm_namespace(&base));
+        if root.len() + prefix.len() > PATH_BUDGET {
             return Err(IpcError(format!(
-                "session root {root} is too long for iceoryx2's socket paths (root + prefix must be at most 60 bytes; set AFFECTRL_IPC_DIR to a shorter directory)"
+                "session root {root} is too long for iceoryx2's socket paths (root + prefix must be at most {PATH_BUDGET} bytes; set AFFECTRL_IPC_DIR to a shorter directory)"
             )));
         }
         let mut config = IoxConfig::default();
@@ -171,6 +287,7 @@ impl Session {
         Ok(Session {
             id: id.to_string(),
             dir,
+            prefix,
             config,
         })
     }
@@ -187,9 +304,9 @@ impl Session {
         &self.config
     }
 
-    /// `arID_`: every shared-memory file of the session starts with it.
-    pub fn prefix(&self) -> String {
-        format!("ar{}_", self.id)
+    /// `afrHHHHHH_ID_`: every shared-memory file of the session starts with it.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
     }
 
     pub fn config_file(&self) -> PathBuf {
@@ -204,24 +321,43 @@ impl Session {
         self.dir.join("launcher.lock")
     }
 
-    /// Create the session directory (0700).
+    /// Create the session directory (0700) in the checked base directory. An existing
+    /// one must be ours and private, and no shared-memory file of the session may belong
+    /// to another user (they could have prepared segments for our processes to open).
     pub fn create_dir(&self) -> Result<()> {
         use std::os::unix::fs::DirBuilderExt;
-        use std::os::unix::fs::PermissionsExt;
-        let base = base_dir();
-        if !base.exists() {
-            std::fs::DirBuilder::new()
-                .recursive(true)
-                .create(&base)
-                .map_err(err(format!("creating {}", base.display())))?;
-            // Like /tmp: every user may keep sessions here, each in its own 0700 directory.
-            let _ = std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o1777));
+        ensure_base_dir()?;
+        match std::fs::DirBuilder::new().mode(0o700).create(&self.dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(IpcError(format!("creating {}: {e}", self.dir.display()))),
         }
-        std::fs::DirBuilder::new()
-            .recursive(true)
-            .mode(0o700)
-            .create(&self.dir)
-            .map_err(err(format!("creating {}", self.dir.display())))
+        self.check_owned()
+    }
+
+    /// Refuse a session whose directory, base directory or shared-memory files another
+    /// user owns or may write to. Every process calls it before it opens a node.
+    pub fn check_owned(&self) -> Result<()> {
+        use std::os::unix::fs::MetadataExt;
+        check_private_dir(&base_dir(), "the IPC base directory")?;
+        if std::fs::symlink_metadata(&self.dir).is_ok() {
+            check_private_dir(&self.dir, &format!("session {} directory", self.id))?;
+        }
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        for f in shm_files(&self.prefix) {
+            if let Ok(meta) = std::fs::symlink_metadata(&f) {
+                if meta.uid() != me || !meta.file_type().is_file() {
+                    return Err(IpcError(format!(
+                        "session {}: shared-memory file {} is owned by uid {}, not by you (uid {me}); remove it or use another session id",
+                        self.id,
+                        f.display(),
+                        meta.uid()
+                    )));
+                }
+            }
+        }
+        Ok(())
     }
 
     pub fn read_info(&self) -> Result<SessionInfo> {
@@ -240,6 +376,7 @@ impl Session {
     /// A node of this session, named `name` (e.g. `world0`), with iceoryx2's own signal
     /// handling off: every process installs [`install_stop_handler`] instead.
     pub fn node(&self, name: &str) -> Result<IoxNode> {
+        self.check_owned()?;
         NodeBuilder::new()
             .name(&NodeName::new(name).map_err(err(format!("node name {name}")))?)
             .config(&self.config)
@@ -739,7 +876,7 @@ pub fn remove_dead_nodes(config: &IoxConfig) -> usize {
 
 /// The session's files in `/dev/shm` and in its directory (empty after a clean end).
 pub fn leftovers(session: &Session) -> Vec<PathBuf> {
-    let mut out = shm_files(&session.prefix());
+    let mut out = shm_files(session.prefix());
     if session.dir.exists() {
         out.push(session.dir.clone());
     }
@@ -765,9 +902,12 @@ pub struct Removed {
 }
 
 /// Remove a session that no process uses any more: the stale resources of its dead
-/// nodes, its `/dev/shm/arID_*` files (iceoryx2 never removes its `global_mgmt` file)
-/// and its directory. Refuses (and removes nothing) while a node is alive.
+/// nodes, its `/dev/shm` files ([`Session::prefix`]) (iceoryx2 never removes its `global_mgmt` file)
+/// and its directory. Refuses (and removes nothing) while a node is alive, or when
+/// another user owns the session's directory or files ([`Session::check_owned`]).
 pub fn remove_session(session: &Session) -> Result<Removed> {
+    // Never remove what another user owns or could have changed.
+    session.check_owned()?;
     let mut removed = Removed::default();
     if session.dir.join("iox").exists() {
         let nodes = list_nodes(&session.config).unwrap_or_default();
@@ -779,7 +919,7 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
         }
         removed.dead_nodes = remove_dead_nodes(&session.config);
     }
-    for f in shm_files(&session.prefix()) {
+    for f in shm_files(session.prefix()) {
         if std::fs::remove_file(&f).is_ok() {
             removed.shm_files += 1;
         }
@@ -823,19 +963,25 @@ fn lock_is_held(session: &Session) -> bool {
 }
 
 /// Remove every session under [`base_dir`] that no process uses (no live node, no
-/// launcher holding its lock): what a SIGKILL left behind. Also removes `/dev/shm`
-/// files of sessions whose directory is gone. Returns (session id, what was removed).
+/// launcher holding its lock): what a SIGKILL left behind. Also removes orphaned
+/// shared-memory files: those in this base's own name space ([`shm_namespace`]) whose
+/// session directory is gone, that the current user owns and that no process has
+/// mapped or open. Nothing else in `/dev/shm` is touched. Returns (session id, what was
+/// removed).
 pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
     let mut out = Vec::new();
-    let mut live_ids = std::collections::HashSet::new();
-    if let Ok(dir) = std::fs::read_dir(base_dir()) {
+    let base = base_dir();
+    // A base that is not ours is not swept (and nothing will start in it).
+    if check_private_dir(&base, "the IPC base directory").is_err() {
+        return out;
+    }
+    if let Ok(dir) = std::fs::read_dir(&base) {
         for entry in dir.filter_map(|e| e.ok()) {
             let id = entry.file_name().to_string_lossy().to_string();
             let Ok(session) = Session::new(&id) else {
                 continue;
             };
-            live_ids.insert(id.clone());
-            if lock_is_held(&session) {
+            if session.check_owned().is_err() || lock_is_held(&session) {
                 continue;
             }
             // A session younger than 10 s without a launcher may be starting up by hand.
@@ -850,27 +996,29 @@ pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
                 continue;
             }
             if let Ok(r) = remove_session(&session) {
-                live_ids.remove(&id);
                 out.push((id, r));
             }
         }
     }
-    // Orphaned segments: `arID_…` in /dev/shm whose session directory is gone.
+    let namespace = shm_namespace(&base);
+    let candidates: Vec<(String, PathBuf)> = shm_files(&namespace)
+        .into_iter()
+        .filter_map(|f| {
+            let id = orphan_session_id(&f, &namespace)?;
+            (!base.join(&id).exists() && owned_regular_file(&f)).then_some((id, f))
+        })
+        .collect();
+    if candidates.is_empty() {
+        return out;
+    }
+    let in_use = shm_files_in_use();
     let mut orphans: std::collections::BTreeMap<String, usize> = Default::default();
-    for f in shm_files("ar") {
-        let name = f
-            .file_name()
-            .unwrap_or_default()
-            .to_string_lossy()
-            .to_string();
-        let Some(id) = name[2..].split('_').next() else {
-            continue;
-        };
-        if check_session_id(id).is_err() || live_ids.contains(id) || base_dir().join(id).exists() {
+    for (id, f) in candidates {
+        if in_use.contains(&f) {
             continue;
         }
         if std::fs::remove_file(&f).is_ok() {
-            *orphans.entry(id.to_string()).or_default() += 1;
+            *orphans.entry(id).or_default() += 1;
         }
     }
     for (id, n) in orphans {
@@ -883,6 +1031,70 @@ pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
         ));
     }
     out
+}
+
+/// The session id of a file named `NAMESPACE` + id + `_` + iceoryx2's own name, or None
+/// when the name is not of that shape.
+fn orphan_session_id(file: &StdPath, namespace: &str) -> Option<String> {
+    let name = file.file_name()?.to_str()?;
+    let rest = name.strip_prefix(namespace)?;
+    let (id, tail) = rest.split_once('_')?;
+    check_session_id(id).ok()?;
+    // iceoryx2 0.10 names a segment `<prefix><40 hex digits>_<digits…>.<kind>`
+    // (`.data`, `.dynamic`, `.connection`, `.event_mgmt`, `.global_mgmt`, …).
+    let (hash, rest) = (tail.get(..40)?, tail.get(40..)?);
+    let hash_ok = hash.bytes().all(|b| b.is_ascii_hexdigit());
+    let rest_ok = rest.starts_with('_')
+        && rest.contains('.')
+        && rest
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'.');
+    (hash_ok && rest_ok).then(|| id.to_string())
+}
+
+fn owned_regular_file(file: &StdPath) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    std::fs::symlink_metadata(file).is_ok_and(|m| m.file_type().is_file() && m.uid() == me)
+}
+
+/// Every `/dev/shm` file some process has mapped or open, read from `/proc/*/maps` and
+/// `/proc/*/fd` (processes we may not inspect are other users': they cannot map our
+/// 0600 segments unless they are root).
+fn shm_files_in_use() -> std::collections::HashSet<PathBuf> {
+    let mut used = std::collections::HashSet::new();
+    let Ok(procs) = std::fs::read_dir("/proc") else {
+        return used;
+    };
+    for p in procs.filter_map(|e| e.ok()) {
+        if !p
+            .file_name()
+            .to_string_lossy()
+            .bytes()
+            .all(|b| b.is_ascii_digit())
+        {
+            continue;
+        }
+        if let Ok(maps) = std::fs::read_to_string(p.path().join("maps")) {
+            for line in maps.lines() {
+                if let Some(at) = line.find("/dev/shm/") {
+                    let path = line[at..].trim_end_matches(" (deleted)");
+                    used.insert(PathBuf::from(path));
+                }
+            }
+        }
+        if let Ok(fds) = std::fs::read_dir(p.path().join("fd")) {
+            for fd in fds.filter_map(|e| e.ok()) {
+                if let Ok(target) = std::fs::read_link(fd.path()) {
+                    if target.starts_with(SHM_DIR) {
+                        used.insert(target);
+                    }
+                }
+            }
+        }
+    }
+    used
 }
 
 // ----- allocation counting ---------------------------------------------------------------
@@ -1011,8 +1223,60 @@ mod tests {
         assert_eq!(id.len(), 8);
         assert!(check_session_id(&id).is_ok());
         let s = Session::new("t1").unwrap();
-        assert_eq!(s.prefix(), "art1_");
+        assert_eq!(s.prefix(), format!("{}t1_", shm_namespace(&base_dir())));
         assert_eq!(s.step_name(3).unwrap().as_str(), "affectrl/t1/3/step");
+    }
+
+    #[test]
+    fn only_our_name_space_and_iceoryx2_names_are_orphan_candidates() {
+        let ns = shm_namespace(StdPath::new("/tmp/affectrl-0"));
+        assert_eq!(ns.len(), namespace_len());
+        assert!(ns.starts_with("afr") && ns.ends_with('_'));
+        assert_ne!(ns, shm_namespace(StdPath::new("/tmp/affectrl-1")));
+        let id = |name: &str| orphan_session_id(StdPath::new(&format!("/dev/shm/{name}")), &ns);
+        // What the old sweep took for sessions: other programs' files.
+        assert_eq!(id("arfoo"), None);
+        assert_eq!(id("aria2_x"), None);
+        assert_eq!(id("arabc_1234.data"), None);
+        // Our name space, but not the shape of a session's segment.
+        assert_eq!(id(&format!("{ns}abc")), None);
+        assert_eq!(id(&format!("{ns}abc_")), None);
+        assert_eq!(id(&format!("{ns}a-b_x")), None);
+        assert_eq!(id(&format!("{ns}abc_x y")), None);
+        assert_eq!(id(&format!("{ns}abcdefghijklm_x")), None);
+        assert_eq!(id(&format!("{ns}abc12_1ab3.dynamic")), None);
+        let hash = "112437a14a36c452eeea7e2aefc2af954fc5a3f2";
+        assert_eq!(
+            id(&format!("{ns}abc12_{hash}_1584.dynamic")),
+            Some("abc12".into())
+        );
+        assert_eq!(
+            id(&format!("{ns}abc12_{hash}_node.0_10_0.global_mgmt")),
+            Some("abc12".into())
+        );
+        assert_eq!(id(&format!("{ns}abc12_{hash}_1584")), None);
+    }
+
+    #[test]
+    fn a_base_directory_others_may_change_is_refused() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("affectrl-private-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir(&dir).unwrap();
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        assert!(check_private_dir(&dir, "base").is_ok());
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+        let e = check_private_dir(&dir, "base").unwrap_err().to_string();
+        assert!(e.contains("writable by others (mode 777)"), "{e}");
+        assert!(e.contains("AFFECTRL_IPC_DIR"), "{e}");
+        std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700)).unwrap();
+        let link = dir.with_extension("link");
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(&dir, &link).unwrap();
+        let e = check_private_dir(&link, "base").unwrap_err().to_string();
+        assert!(e.contains("not a directory"), "{e}");
+        std::fs::remove_file(&link).unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -2,9 +2,12 @@
 // Each test file uses only some of these.
 #![allow(dead_code)]
 
+use affectrl_shared::ipc::{self, Session};
+use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::sync::OnceLock;
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
 
 /// The repository root (the root package's manifest directory).
 pub const ROOT: &str = env!("CARGO_MANIFEST_DIR");
@@ -54,4 +57,245 @@ pub fn ensure_children() {
             .expect("running cargo build for the child binaries");
         assert!(status.success(), "building the child binaries failed");
     });
+}
+
+/// A scratch directory, removed when the test passes.
+pub struct Scratch(PathBuf);
+
+impl Scratch {
+    pub fn new(name: &str) -> Scratch {
+        let dir = std::env::temp_dir()
+            .join("affectrl-ipc-tests")
+            .join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Scratch(dir)
+    }
+
+    pub fn path(&self, p: &str) -> PathBuf {
+        self.0.join(p)
+    }
+
+    pub fn config(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// A session id unique to this test and process (letters and digits, ≤ 12).
+pub fn session_id(tag: &str) -> String {
+    format!("t{tag}{}", std::process::id() % 100_000)
+}
+
+/// Nothing of the session is left in /dev/shm or its directory.
+pub fn assert_clean(id: &str) {
+    let left = ipc::leftovers(&Session::new(id).unwrap());
+    assert!(left.is_empty(), "session {id} left {left:?}");
+}
+
+/// trials.csv without the wall-time column.
+pub fn trials_without_wall(out: &Path) -> String {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    text.lines()
+        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string() + "\n")
+        .collect()
+}
+
+pub fn rows(out: &Path) -> usize {
+    std::fs::read_to_string(out.join("trials.csv"))
+        .map(|t| t.lines().count().saturating_sub(1))
+        .unwrap_or(0)
+}
+
+pub fn run_in_process(config: &Path, out: &Path) {
+    let o = Command::new(affectrl())
+        .args(["run", "--in-process", "--threads", "1", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "in-process run failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// A running `affectrl …` with its stderr collected.
+pub struct Running {
+    pub child: Child,
+    stderr: Arc<Mutex<String>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Running {
+    pub fn start(args: &[&str], own_group: bool) -> Running {
+        Running::start_with_env(args, own_group, &[])
+    }
+
+    /// [`Running::start`] with extra environment variables.
+    pub fn start_with_env(args: &[&str], own_group: bool, env: &[(&str, &Path)]) -> Running {
+        ensure_children();
+        let mut cmd = Command::new(affectrl());
+        cmd.envs(env.iter().map(|(k, v)| (*k, *v)));
+        cmd.args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        if own_group {
+            use std::os::unix::process::CommandExt;
+            cmd.process_group(0);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let mut pipe = child.stderr.take().unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let sink = stderr.clone();
+        let reader = std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = pipe.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        Running {
+            child,
+            stderr,
+            reader: Some(reader),
+        }
+    }
+
+    pub fn stderr(&self) -> String {
+        self.stderr.lock().unwrap().clone()
+    }
+
+    /// Wait for the exit (at most `timeout`); returns (success, stderr).
+    pub fn finish(mut self, timeout: Duration) -> (bool, String) {
+        let deadline = Instant::now() + timeout;
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if Instant::now() >= deadline {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                panic!(
+                    "affectrl did not finish within {timeout:?}:\n{}",
+                    self.stderr()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        (
+            status.success(),
+            format!("{}[affectrl {status}]", self.stderr()),
+        )
+    }
+
+    /// The children of the launcher: (pid, command name).
+    pub fn children(&self) -> Vec<(i32, String)> {
+        let pid = self.child.id();
+        let list =
+            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
+        list.split_whitespace()
+            .filter_map(|p| p.parse::<i32>().ok())
+            .map(|p| {
+                let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+                (p, comm.trim().to_string())
+            })
+            .collect()
+    }
+}
+
+/// No agent waited in vain for a judgement.
+pub fn no_timeouts(stderr: &str) -> bool {
+    !stderr
+        .lines()
+        .any(|l| l.contains(" timed out") && !l.contains(" judged steps, 0 timed out"))
+}
+
+pub fn wait_for(what: &str, timeout: Duration, mut ok: impl FnMut() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !ok() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+pub fn kill(pid: i32, sig: i32) {
+    // SAFETY: kill(2).
+    unsafe {
+        libc::kill(pid, sig);
+    }
+}
+
+/// The second OS user of the isolation tests.
+pub const OTHER_USER: &str = "affectrl-other";
+
+/// The uid of [`OTHER_USER`], created (a system user without a home) when missing.
+/// These tests need root and `useradd` (scripts/test.sh installs `passwd`): without
+/// them they fail with a line saying so rather than pass without testing anything.
+pub fn other_user_uid() -> u32 {
+    // SAFETY: geteuid has no preconditions.
+    assert_eq!(
+        unsafe { libc::geteuid() },
+        0,
+        "this test needs root (it creates and acts as a second OS user); run it as root"
+    );
+    let id = |flag: &str| {
+        Command::new("id")
+            .args([flag, OTHER_USER])
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .and_then(|o| {
+                String::from_utf8_lossy(&o.stdout)
+                    .trim()
+                    .parse::<u32>()
+                    .ok()
+            })
+    };
+    if id("-u").is_none() {
+        let status = Command::new("useradd")
+            .args([
+                "--system",
+                "--no-create-home",
+                "--shell",
+                "/usr/sbin/nologin",
+                OTHER_USER,
+            ])
+            .status();
+        assert!(
+            status.is_ok_and(|s| s.success()),
+            "useradd {OTHER_USER} failed (Debian: apt-get install passwd)"
+        );
+    }
+    id("-u").expect("the other user exists")
+}
+
+/// Run `cmd` as [`OTHER_USER`] (through runuser).
+pub fn as_other_user(args: &[&str]) -> std::process::Output {
+    other_user_uid();
+    Command::new("runuser")
+        .args(["-u", OTHER_USER, "--"])
+        .args(args)
+        .current_dir("/")
+        .output()
+        .expect("running runuser")
 }
