@@ -1,12 +1,12 @@
 //! Criterion benchmarks of the per-step hot path (issue 2): one world step (dynamics +
 //! percept), one agent step (select + learn), and one whole in-process step (world +
-//! agent + oracle), all with the calibrated default config.
+//! agent + oracle) through the one experiment loop, all with the calibrated default
+//! config.
 
-use affect_proc::{AffectSource, Oracle};
+use affectrl::experiment::LocalEnvironment;
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::messages::{PoseMsg, View};
 use affectrl_shared::Action;
-use agent_proc::{new_learner, Experience, Judgement};
+use agent_proc::{new_learner, Experience, ExperimentLoop, Judgement, TrialDone};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use world_proc::World;
@@ -57,42 +57,16 @@ fn agent_step(c: &mut Criterion) {
 }
 
 fn full_step(c: &mut Criterion) {
-    let config = Config::default();
-    let mut world = World::new(&config.world).expect("default world");
-    let mut learner = new_learner(&config, Setting::C, 1, 0);
-    let mut oracle = Oracle::with_rule(
-        config.map().expect("default map"),
-        config.world.cell_size,
-        config.affect.oracle_rule,
-    );
-    learner.begin_trial(30);
-    let mut s = world.reset();
+    // The one experiment loop, in-process: world + agent + oracle (setting c, trial
+    // numbers from 1 on, runs following each other).
+    let mut config = Config::default();
+    config.experiment.setting = Setting::C;
+    let mut env = LocalEnvironment::new(&config, 1).expect("default environment");
+    let runs: Vec<u32> = (0..1_000_000).collect();
+    let mut lp = ExperimentLoop::new(&config, Setting::C, &runs, 1);
+    let mut sink = |_: &TrialDone| Ok(());
     c.bench_function("in-process step (world + agent + oracle)", |b| {
-        b.iter(|| {
-            let action = learner.select(&s);
-            let out = world.step(action);
-            let view = View {
-                before: PoseMsg::from(out.before),
-                after: PoseMsg::from(out.after),
-                ..Default::default()
-            };
-            let judgement = oracle
-                .observe(&view)
-                .map_or(Judgement::NotJudged, |a| Judgement::Expressed(a.dominant()));
-            learner.learn(&Experience {
-                s: &s,
-                action,
-                env_reward: out.reward,
-                s_next: &out.percept,
-                food: out.food,
-                judgement,
-            });
-            s = if out.ends_trial() {
-                world.reset()
-            } else {
-                out.percept
-            };
-        })
+        b.iter(|| black_box(lp.step(&mut env, &mut sink).expect("a step")))
     });
 }
 

@@ -2,9 +2,10 @@
 //! probabilities and network values at a few hand-picked poses of the map.
 //! `cargo run --release --example probe -- CONFIG.toml [MAPFILE] [RUN]`
 
-use affectrl::experiment::RunState;
+use affectrl::experiment::LocalEnvironment;
 use affectrl_shared::config::Config;
 use affectrl_shared::{Heading, Pose};
+use agent_proc::ExperimentLoop;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -14,7 +15,8 @@ fn main() -> anyhow::Result<()> {
     }
     let run: u32 = args.get(3).map_or(0, |r| r.parse().unwrap());
     let setting = config.experiment.setting;
-    let mut state = RunState::new(&config, setting, run)?;
+    let mut env = LocalEnvironment::new(&config, 1)?;
+    let mut experiment = ExperimentLoop::new(&config, setting, &[run], 1);
     let map = config.map()?;
     let cs = config.world.cell_size;
     let (sx, sy) = map.start().centre(cs);
@@ -71,14 +73,28 @@ fn main() -> anyhow::Result<()> {
         ),
     ];
     let show_at = [1u32, 2, 3, 5, 10, 20, 50, 100, 150, 200];
-    for trial in 1..=config.experiment.trials {
-        let rec = state.run_trial(trial);
+    // Step the one experiment loop; after a shown trial ends, inspect the learner (the
+    // next trial has begun: probabilities use its β).
+    let mut ended = None;
+    while experiment
+        .step(&mut env, &mut |d: &agent_proc::TrialDone| {
+            ended = Some((d.trial, d.outcome.steps));
+            Ok(())
+        })
+        .map_err(|e| anyhow::anyhow!("{e}"))?
+    {
+        let Some((trial, steps)) = ended.take() else {
+            continue;
+        };
         if show_at.contains(&trial) {
-            println!("trial {trial}: {} steps", rec.steps);
+            println!("trial {trial}: {steps} steps");
+            let Some(learner) = experiment.learner(0) else {
+                break;
+            };
             for (name, pose) in probes {
-                let s = state.world.percept_at(pose);
-                let p = state.learner.probabilities(&s);
-                let v = state.learner.values(&s);
+                let s = env.world(0).percept_at(pose);
+                let p = learner.probabilities(&s);
+                let v = learner.values(&s);
                 println!(
                     "  {name:>16}: P [{}] V {:.3} Q [{}] N [{}]",
                     p.iter()

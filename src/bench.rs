@@ -314,29 +314,18 @@ fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>
         lat,
         Some(allocs as f64 / n as f64),
     );
-    // The whole in-process loop step: select + world step + learn.
-    let mut world = world_proc::World::new(&config.world)?;
-    let mut learner = agent_proc::new_learner(config, config.experiment.setting, 1, 0);
-    learner.begin_trial(1);
-    let mut s = world.reset();
+    // The whole in-process loop step (select + world step + judge + learn), through
+    // the one experiment loop; runs follow each other until the steps are done.
+    let mut env = crate::experiment::LocalEnvironment::new(config, 1)?;
+    let runs: Vec<u32> = (0..10_000).collect();
+    let mut lp = agent_proc::ExperimentLoop::new(config, config.experiment.setting, &runs, 1);
     let mut lat = Vec::with_capacity(opts.steps);
     let allocs_before = ipc::allocations();
+    let mut sink = |_: &agent_proc::TrialDone| Ok(());
     for i in 0..opts.warmup + opts.steps {
         let t0 = Instant::now();
-        let a = learner.select(&s);
-        let out = world.step(a);
-        learner.learn(&agent_proc::Experience {
-            s: &s,
-            action: a,
-            env_reward: out.reward,
-            s_next: &out.percept,
-            food: out.food,
-            judgement: agent_proc::Judgement::NotJudged,
-        });
-        s = out.percept;
-        if out.ends_trial() {
-            s = world.reset();
-        }
+        lp.step(&mut env, &mut sink)
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
         if i >= opts.warmup {
             lat.push(t0.elapsed().as_nanos() as u64);
         }
@@ -345,7 +334,7 @@ fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>
     Ok(vec![
         handled,
         row(
-            "in-process loop step (select + step + learn)",
+            "in-process loop step (select + step + judge + learn)",
             lat,
             Some(allocs as f64 / (opts.warmup + opts.steps) as f64),
         ),

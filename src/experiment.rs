@@ -1,12 +1,15 @@
-//! In-process experiments: one world, one learner and one affect source per run, driven
-//! step by step exactly as the three processes drive them over iceoryx2 (select, act,
-//! observe, learn), so both give the same numbers.
+//! In-process experiments: the world library and an affect source as the environment of
+//! the one experiment loop (`agent_proc::experiment_loop`), the same loop the agent
+//! process runs over iceoryx2, so both give the same numbers.
 
+use affect_proc::spec::SourceSpec;
 use affect_proc::AffectSource;
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::messages::{PoseMsg, View};
-use agent_proc::{new_learner, Experience, Judgement, Learner};
-use std::time::Instant;
+use affectrl_shared::messages::{PoseMsg, ViewMsg};
+use affectrl_shared::Action;
+use agent_proc::{
+    Environment, ExperimentLoop, Judgement, LoopError, Start, StepOutcome, TrialStart,
+};
 use world_proc::World;
 
 /// One trial's outcome (a row of trials.csv).
@@ -70,119 +73,156 @@ impl TrialRecord {
     }
 }
 
-/// Everything one run needs, built from a config.
-pub struct RunState {
-    pub world: World,
-    pub learner: Box<dyn Learner>,
-    pub affect: Box<dyn AffectSource>,
-    pub setting: Setting,
-    pub run: u32,
-    pub agent_index: u32,
-    schedule: agent_proc::Schedule,
-    seq: u64,
+/// The in-process environment of the experiment loop: one world and, per run, one
+/// affect source per slot (the source a config names, opened for that run: the noisy
+/// tutor seeded per run, one replay per run). Live sources are refused: they need a
+/// person's pace, which only the process trio gives.
+pub struct LocalEnvironment {
+    config: Config,
+    spec: SourceSpec,
+    worlds: Vec<World>,
+    sources: Vec<Option<(u32, Box<dyn AffectSource + Send>)>>,
+    view_seq: Vec<u64>,
 }
 
-/// Steps taken by a finished run (for throughput reports).
+impl LocalEnvironment {
+    /// `slots` worlds of `config`, and the source `config.affect.source` names.
+    pub fn new(config: &Config, slots: usize) -> anyhow::Result<LocalEnvironment> {
+        let spec = SourceSpec::parse(&config.affect.source)?;
+        if spec.is_live() {
+            anyhow::bail!(
+                "affect.source = {:?} is a live source: in-process runs cannot pace it for a \
+                 person; run it over the process trio (`affectrl run` without --in-process)",
+                config.affect.source
+            );
+        }
+        let world = World::new(&config.world)?;
+        let slots = slots.max(1);
+        Ok(LocalEnvironment {
+            config: config.clone(),
+            spec,
+            worlds: vec![world; slots],
+            sources: (0..slots).map(|_| None).collect(),
+            view_seq: vec![0; slots],
+        })
+    }
+
+    /// The world of `slot`.
+    pub fn world(&self, slot: usize) -> &World {
+        &self.worlds[slot]
+    }
+}
+
+impl Environment for LocalEnvironment {
+    type Error = anyhow::Error;
+
+    fn reset(&mut self, slot: usize, start: TrialStart) -> anyhow::Result<Start> {
+        if self.sources[slot]
+            .as_ref()
+            .is_none_or(|(run, _)| *run != start.run)
+        {
+            let source = affect_proc::open_spec(
+                &self.spec,
+                &self.config,
+                start.run,
+                &affect_proc::LiveOptions::default(),
+            )?;
+            self.sources[slot] = Some((start.run, source));
+        }
+        let world = &mut self.worlds[slot];
+        let percept = world.reset();
+        Ok(Start {
+            percept,
+            pose: PoseMsg::from(world.pose()),
+        })
+    }
+
+    fn step(
+        &mut self,
+        actions: &[Option<Action>],
+        outcomes: &mut [StepOutcome],
+    ) -> anyhow::Result<()> {
+        for (k, action) in actions.iter().enumerate() {
+            let Some(action) = *action else { continue };
+            let out = self.worlds[k].step(action);
+            let view_seq = if out.crossing {
+                self.view_seq[k] += 1;
+                self.view_seq[k]
+            } else {
+                0
+            };
+            outcomes[k] = StepOutcome {
+                percept: out.percept,
+                pose: PoseMsg::from(out.after),
+                reward: out.reward,
+                food: out.food,
+                capped: out.capped,
+                step: out.step,
+                crossing: out.crossing,
+                in_social: out.in_social,
+                view_seq,
+            };
+        }
+        Ok(())
+    }
+
+    fn judge(&mut self, slot: usize, view: &ViewMsg) -> anyhow::Result<Judgement> {
+        let (_, source) = self.sources[slot]
+            .as_mut()
+            .expect("a source is opened at every reset");
+        Ok(match source.observe(&view.view) {
+            Some(affect) => Judgement::Expressed(affect.dominant()),
+            None => Judgement::NotJudged,
+        })
+    }
+}
+
+/// Steps taken by finished runs (for throughput reports).
 pub struct RunSummary {
     pub steps: u64,
 }
 
-impl RunState {
-    pub fn new(config: &Config, setting: Setting, run: u32) -> anyhow::Result<RunState> {
-        let world = World::new(&config.world)?;
-        let learner = new_learner(config, setting, config.experiment.seed, run);
-        // Any source the config names: oracle, noisy-oracle, replay (and, in a build
-        // with Python, the live ones).
-        let affect = affect_proc::open_source(config, run, &affect_proc::LiveOptions::default())?;
-        Ok(RunState {
-            world,
-            learner,
-            affect,
-            setting,
-            run,
-            agent_index: 0,
-            schedule: agent_proc::Schedule::new(config, setting),
-            seq: 0,
+/// Run `runs` of `setting` in-process on `slots` slots of the one experiment loop,
+/// handing each trial's record to `sink` as soon as it is done.
+pub fn run_many(
+    config: &Config,
+    setting: Setting,
+    runs: &[u32],
+    slots: usize,
+    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<RunSummary> {
+    let mut env = LocalEnvironment::new(config, slots)?;
+    let mut experiment = ExperimentLoop::new(config, setting, runs, slots);
+    experiment
+        .run(&mut env, |done| {
+            sink(&TrialRecord {
+                setting,
+                run: done.run,
+                trial: done.trial,
+                steps: done.outcome.steps,
+                censored: done.outcome.censored,
+                social_steps: done.outcome.social_steps,
+                missing_affect: done.outcome.missing_affect,
+                wall_s: done.wall_s,
+            })
         })
-    }
-
-    /// One trial: select, act, observe, learn until food or the cap.
-    pub fn run_trial(&mut self, trial: u32) -> TrialRecord {
-        let started = Instant::now();
-        self.learner.begin_trial(trial);
-        let social_on = u8::from(self.schedule.in_critical_period(trial));
-        let mut s = self.world.reset();
-        let mut social_steps = 0;
-        let mut missing_affect = 0;
-        loop {
-            let action = self.learner.select(&s);
-            let out = self.world.step(action);
-            self.seq += 1;
-            let view = View {
-                seq: self.seq,
-                agent: self.agent_index,
-                trial,
-                step: out.step,
-                action: action as u8,
-                food: u8::from(out.food),
-                social_on,
-                _pad: 0,
-                before: PoseMsg::from(out.before),
-                after: PoseMsg::from(out.after),
-            };
-            let judgement = match self.affect.observe(&view) {
-                Some(affect) => Judgement::Expressed(affect.dominant()),
-                None => Judgement::NotJudged,
-            };
-            let report = self.learner.learn(&Experience {
-                s: &s,
-                action,
-                env_reward: out.reward,
-                s_next: &out.percept,
-                food: out.food,
-                judgement,
-            });
-            social_steps += u32::from(report.social_given);
-            missing_affect += u32::from(report.missing);
-            s = out.percept;
-            if out.ends_trial() {
-                return TrialRecord {
-                    setting: self.setting,
-                    run: self.run,
-                    trial,
-                    steps: out.step,
-                    censored: out.capped,
-                    social_steps,
-                    missing_affect,
-                    wall_s: started.elapsed().as_secs_f64(),
-                };
-            }
-        }
-    }
+        .map_err(|e| match e {
+            LoopError::Env(e) => e,
+            diverged => anyhow::anyhow!("{diverged}"),
+        })?;
+    Ok(RunSummary {
+        steps: experiment.steps(),
+    })
 }
 
-/// Run all trials of one run, handing each record to `sink` as soon as it is done.
+/// Run all trials of one run (see [`run_many`]).
 pub fn run_one(
     config: &Config,
     setting: Setting,
     run: u32,
-    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+    sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
 ) -> anyhow::Result<RunSummary> {
-    let mut state = RunState::new(config, setting, run)?;
-    let mut steps = 0u64;
-    for trial in 1..=config.experiment.trials {
-        let record = state.run_trial(trial);
-        let start = state.world.reset();
-        if state.learner.diverged(&start) {
-            anyhow::bail!(
-                "the agent diverged in run {run}, trial {trial}: a network output is no longer \
-                 finite; lower agent.learning_rate_start or agent.init_range"
-            );
-        }
-        steps += u64::from(record.steps);
-        sink(&record)?;
-    }
-    Ok(RunSummary { steps })
+    run_many(config, setting, &[run], 1, sink)
 }
 
 #[cfg(test)]
@@ -225,5 +265,54 @@ mod tests {
         assert!(records
             .iter()
             .all(|r| r.steps <= 300 && (r.censored == (r.steps == 300) || !r.censored)));
+    }
+
+    fn trials(config: &Config, setting: Setting, runs: &[u32], slots: usize) -> Vec<TrialRecord> {
+        let mut records = Vec::new();
+        run_many(config, setting, runs, slots, |r| {
+            records.push(TrialRecord { wall_s: 0.0, ..*r });
+            Ok(())
+        })
+        .unwrap();
+        records.sort_by_key(|r| (r.run, r.trial));
+        records
+    }
+
+    #[test]
+    fn many_slots_give_the_numbers_of_one_slot_for_every_source() {
+        for source in ["oracle", "noisy-oracle"] {
+            let mut c = Config::default();
+            c.experiment.trials = 6;
+            c.world.max_steps = 800;
+            c.affect.source = source.into();
+            c.affect.delay_steps = 3;
+            c.affect.miss_probability = 0.2;
+            c.affect.error_probability = 0.2;
+            c.social.b.first = 2;
+            c.social.b.last = 5;
+            let one = trials(&c, Setting::B, &[0, 1, 2, 3, 4], 1);
+            let many = trials(&c, Setting::B, &[0, 1, 2, 3, 4], 3);
+            assert_eq!(one.len(), 30);
+            assert_eq!(one, many, "{source}");
+            assert!(
+                one.iter().any(|r| r.social_steps > 0),
+                "{source}: no social reward"
+            );
+        }
+    }
+
+    #[test]
+    fn a_live_source_in_process_is_one_line_saying_to_use_the_trio() {
+        let mut c = Config::default();
+        c.affect.source = "camera:0".into();
+        let e = run_one(&c, Setting::B, 0, |_| Ok(()))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("live source") && e.contains("without --in-process"),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
     }
 }

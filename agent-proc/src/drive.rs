@@ -1,27 +1,21 @@
-//! The agent as a process: drive one world over iceoryx2, read the affect process's
-//! answers, learn, and publish one `TrialRecordMsg` per trial to the launcher.
-//!
-//! # The loop (the in-process loop of `affectrl::experiment::RunState::run_trial`, step
-//! for step)
-//! For each run assigned to this agent: a fresh learner seeded from (seed, run); for each
-//! trial t: `begin_trial(t)`, reset the world, then until food or the cap: `select(s)`,
-//! send the act, receive the transition, obtain the judgement, `learn`, count.
+//! The agent as a process: the world process and the affect process's answers as the
+//! [`Environment`] of the one experiment loop ([`crate::experiment_loop`]), and one
+//! `TrialRecordMsg` per trial published to the launcher.
 //!
 //! # Judged steps
-//! The world flags the steps that cross a social cell's border (`Transition::crossing`),
-//! the only steps an affect source is shown, and publishes their view. In a social
-//! setting (a, b, c) the agent waits at *every* such step for the affect process's
-//! `AffectMsg` answering that view (matched by `view_seq`, run, trial and step), up to
-//! `affect_timeout`, whatever the phase of its schedule, so the affect process sees
-//! every crossing view in order (the noisy tutor's generator draws per crossing):
+//! The world flags the steps that cross a social cell's border (`Transition::crossing`)
+//! and publishes their view; the loop asks for the judgement of exactly those steps in a
+//! social setting (a, b, c), as it does in-process. The agent then waits for the affect
+//! process's `AffectMsg` answering that view (matched by `view_seq`, run, trial and
+//! step), up to `affect_timeout`, whatever the phase of its schedule, so the affect
+//! process sees every crossing view in order (the noisy tutor's generator draws per
+//! crossing):
 //! - `Judgement` → `Judgement::Expressed(dominant)` (in-process: `observe()` gave `Some`),
 //! - `Abstain` → `Judgement::NotJudged` (in-process: `observe()` gave `None`),
 //! - nothing in time, or no affect process connected → `Judgement::Missing`
 //!   (the learner counts it in a critical period: `TrialRecord::missing_affect`).
 //!
-//! Steps that do not cross are `NotJudged` without waiting. In setting `none` the
-//! agent never waits (the learner ignores judgements there).
-//!
+//! In setting `none` the agent never waits (the learner ignores judgements there).
 //! Crossings are rare (≈0.5 % of the steps on the default map), so the wait costs
 //! little. Answers arriving after their step (a timeout, or two affect processes during
 //! a swap) are dropped as late when they are seen.
@@ -31,15 +25,17 @@
 //! the run with an error (the world's state is unknown, so no update is made); a bad
 //! affect message is counted, logged (rate-limited) and ignored.
 
-use crate::agent::{new_learner, Experience, Judgement, Learner};
-use crate::schedule::Schedule;
+use crate::agent::Judgement;
+use crate::experiment_loop::{
+    Environment, ExperimentLoop, LoopError, Start, StepOutcome, TrialDone, TrialStart,
+};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::ipc::{
     self, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
     Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode,
 };
 use affectrl_shared::messages::{
-    Act, ActKind, AffectKind, AffectMsg, Percept, SourceKind, Transition, TrialRecordMsg,
+    Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg, ViewMsg,
     RECORD_DONE, RECORD_TRIAL, STATUS_OK,
 };
 use affectrl_shared::Action;
@@ -375,80 +371,8 @@ impl AffectInbox {
     }
 }
 
-/// What one step did, as the agent loop needs it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Outcome {
-    /// s'.
-    pub percept: Percept,
-    pub reward: f32,
-    /// The step ended at food (the trial is over).
-    pub food: bool,
-    /// The step cap was reached (the trial is over, censored).
-    pub capped: bool,
-    /// Steps of the trial so far, this one included.
-    pub step: u32,
-    /// What the affect source said of this step.
-    pub judgement: Judgement,
-}
-
-/// The agent's side of one trial: the world and whatever judges its steps. The IPC path
-/// implements it over iceoryx2 ([`IpcEnvironment`]); the in-process path can implement
-/// it over `World` and an `AffectSource`, so both run the very same [`play_trial`].
-pub trait Environment {
-    type Error;
-    /// Start `trial` (`social_on`: a critical period is on); returns s.
-    fn reset(&mut self, trial: u32, social_on: bool) -> Result<Percept, Self::Error>;
-    /// Take `action`.
-    fn step(&mut self, action: Action) -> Result<Outcome, Self::Error>;
-}
-
-/// One trial's row of trials.csv (without the wall time).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct TrialOutcome {
-    pub steps: u32,
-    pub censored: bool,
-    pub social_steps: u32,
-    pub missing_affect: u32,
-}
-
-/// One trial of SPEC §2-3: `begin_trial`, reset, then select → step → learn until food
-/// or the cap. Allocates nothing.
-pub fn play_trial<E: Environment>(
-    learner: &mut dyn Learner,
-    schedule: &Schedule,
-    trial: u32,
-    env: &mut E,
-) -> Result<TrialOutcome, E::Error> {
-    learner.begin_trial(trial);
-    let mut s = env.reset(trial, schedule.in_critical_period(trial))?;
-    let mut social_steps = 0u32;
-    let mut missing_affect = 0u32;
-    loop {
-        let action = learner.select(&s);
-        let out = env.step(action)?;
-        let report = learner.learn(&Experience {
-            s: &s,
-            action,
-            env_reward: out.reward,
-            s_next: &out.percept,
-            food: out.food,
-            judgement: out.judgement,
-        });
-        social_steps += u32::from(report.social_given);
-        missing_affect += u32::from(report.missing);
-        s = out.percept;
-        if out.food || out.capped {
-            return Ok(TrialOutcome {
-                steps: out.step,
-                censored: out.capped,
-                social_steps,
-                missing_affect,
-            });
-        }
-    }
-}
-
-/// The world and the affect process of one pair, over iceoryx2, for one trial.
+/// The world and the affect process of one pair, over iceoryx2: the environment of the
+/// experiment loop (one slot).
 pub struct IpcEnvironment<'a, 'n> {
     pub client: &'a mut StepClient<'n>,
     pub inbox: &'a mut AffectInbox,
@@ -456,8 +380,6 @@ pub struct IpcEnvironment<'a, 'n> {
     pub run: u32,
     pub trial: u32,
     pub step: u32,
-    /// The setting is social: wait for the judgement of every crossing step.
-    pub social: bool,
     pub social_on: u8,
     pub affect_timeout: Duration,
     /// Pace of a step in a social cell during a critical period with a live source.
@@ -465,21 +387,22 @@ pub struct IpcEnvironment<'a, 'n> {
     /// The configured source (`affect.source`) is live: pace from the first step on,
     /// not only once a live sample has arrived.
     pub live_configured: bool,
-    pub crossings: &'a mut u64,
+    pub crossings: u64,
 }
 
 impl Environment for IpcEnvironment<'_, '_> {
     type Error = DriveError;
 
-    fn reset(&mut self, trial: u32, social_on: bool) -> Result<Percept, DriveError> {
-        let (run, step) = (self.run, 0);
+    fn reset(&mut self, _slot: usize, start: TrialStart) -> Result<Start, DriveError> {
+        let TrialStart { run, trial, .. } = start;
+        self.run = run;
         self.trial = trial;
         self.step = 0;
-        self.social_on = u8::from(social_on);
+        self.social_on = u8::from(start.social_on);
         let reset = self.client.request(Act {
             run,
             trial,
-            step,
+            step: 0,
             kind: ActKind::Reset as u8,
             social_on: self.social_on,
             ..Default::default()
@@ -490,10 +413,20 @@ impl Environment for IpcEnvironment<'_, '_> {
                 reset.run, reset.trial, reset.step
             )));
         }
-        Ok(reset.percept)
+        Ok(Start {
+            percept: reset.percept,
+            pose: reset.pose,
+        })
     }
 
-    fn step(&mut self, action: Action) -> Result<Outcome, DriveError> {
+    fn step(
+        &mut self,
+        actions: &[Option<Action>],
+        outcomes: &mut [StepOutcome],
+    ) -> Result<(), DriveError> {
+        let Some(action) = actions.first().copied().flatten() else {
+            return Ok(());
+        };
         if ipc::stop_requested() {
             return Err(DriveError::Stopped);
         }
@@ -515,23 +448,11 @@ impl Environment for IpcEnvironment<'_, '_> {
                 t.run, t.trial, t.step
             )));
         }
-        let judgement = if self.social && t.crossing == 1 {
-            *self.crossings += 1;
-            if t.view_seq == 0 {
-                return Err(DriveError::Failed(format!(
-                    "world flagged step {step} as crossing but published no view"
-                )));
-            }
-            let want = ViewKey {
-                view_seq: t.view_seq,
-                run,
-                trial,
-                step,
-            };
-            self.inbox.judgement(self.node, want, self.affect_timeout)?
-        } else {
-            Judgement::NotJudged
-        };
+        if t.crossing == 1 && t.view_seq == 0 {
+            return Err(DriveError::Failed(format!(
+                "world flagged step {step} as crossing but published no view"
+            )));
+        }
         // A live source: the world slows while the agent is in a social cell during a
         // critical period, so a person can react (SPEC §3 "Live source").
         if self.social_on == 1
@@ -543,14 +464,29 @@ impl Environment for IpcEnvironment<'_, '_> {
                 std::thread::sleep(left);
             }
         }
-        Ok(Outcome {
+        outcomes[0] = StepOutcome {
             percept: t.percept,
+            pose: t.pose,
             reward: t.reward,
             food: t.food == 1,
             capped: t.capped == 1,
             step: t.step,
-            judgement,
-        })
+            crossing: t.crossing == 1,
+            in_social: t.in_social == 1,
+            view_seq: t.view_seq,
+        };
+        Ok(())
+    }
+
+    fn judge(&mut self, _slot: usize, view: &ViewMsg) -> Result<Judgement, DriveError> {
+        self.crossings += 1;
+        let want = ViewKey {
+            view_seq: view.view.seq,
+            run: view.run,
+            trial: view.view.trial,
+            step: view.view.step,
+        };
+        self.inbox.judgement(self.node, want, self.affect_timeout)
     }
 }
 
@@ -684,47 +620,50 @@ pub fn drive(
         ipc::notify(&records_notifier)?;
         Ok(())
     };
-    for &run in &options.runs {
-        let mut learner = new_learner(config, setting, config.experiment.seed, run);
-        let schedule = Schedule::new(config, setting);
-        for trial in 1..=config.experiment.trials {
-            let trial_started = Instant::now();
-            let mut env = IpcEnvironment {
-                client: &mut steps_client,
-                inbox: &mut inbox,
-                node,
-                run,
-                trial,
-                step: 0,
-                social,
-                social_on: 0,
-                affect_timeout: options.affect_timeout,
-                social_step,
-                live_configured,
-                crossings: &mut summary.crossings,
-            };
-            let outcome = play_trial(learner.as_mut(), &schedule, trial, &mut env)?;
-            total_steps += u64::from(outcome.steps);
-            record_seq += 1;
-            publish(TrialRecordMsg {
-                seq: record_seq,
-                wall_s: trial_started.elapsed().as_secs_f64(),
-                total_steps,
-                agent: k,
-                run,
-                trial,
-                steps: outcome.steps,
-                social_steps: outcome.social_steps,
-                missing_affect: outcome.missing_affect,
-                kind: RECORD_TRIAL,
-                setting: setting_index(setting),
-                censored: u8::from(outcome.censored),
-                _pad: [0; 5],
-            })?;
-            summary.trials += 1;
-        }
-        summary.runs += 1;
+    let mut env = IpcEnvironment {
+        client: &mut steps_client,
+        inbox: &mut inbox,
+        node,
+        run: 0,
+        trial: 0,
+        step: 0,
+        social_on: 0,
+        affect_timeout: options.affect_timeout,
+        social_step,
+        live_configured,
+        crossings: 0,
+    };
+    let mut experiment = ExperimentLoop::new(config, setting, &options.runs, 1).with_first_agent(k);
+    let mut runs_done = 0u32;
+    let result = experiment.run(&mut env, |done: &TrialDone| {
+        total_steps += u64::from(done.outcome.steps);
+        record_seq += 1;
+        publish(TrialRecordMsg {
+            seq: record_seq,
+            wall_s: done.wall_s,
+            total_steps,
+            agent: k,
+            run: done.run,
+            trial: done.trial,
+            steps: done.outcome.steps,
+            social_steps: done.outcome.social_steps,
+            missing_affect: done.outcome.missing_affect,
+            kind: RECORD_TRIAL,
+            setting: setting_index(setting),
+            censored: u8::from(done.outcome.censored),
+            _pad: [0; 5],
+        })?;
+        summary.trials += 1;
+        runs_done += u32::from(done.trial == config.experiment.trials);
+        Ok(())
+    });
+    summary.crossings = env.crossings;
+    match result {
+        Ok(()) => {}
+        Err(LoopError::Env(e)) => return Err(e),
+        Err(e @ LoopError::Diverged { .. }) => return Err(DriveError::Failed(e.to_string())),
     }
+    summary.runs = runs_done;
     summary.steps = total_steps;
     summary.wall_s = started.elapsed().as_secs_f64();
     let allocations = ipc::allocations() - allocations_at_start;

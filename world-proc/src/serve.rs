@@ -21,14 +21,13 @@ use affectrl_shared::ipc::{self, IpcError, Rejections, Session, WaitEnd, WaitMod
 use affectrl_shared::messages::{
     Act, ActKind, PoseMsg, Transition, View, ViewMsg, STATUS_OK, STATUS_REJECTED,
 };
-use affectrl_shared::{Action, Cell, Map};
+use affectrl_shared::Action;
 use iceoryx2::prelude::PortFactory;
 use std::time::{Duration, Instant};
 
 /// Validates acts and steps the world; knows nothing of the transport.
 pub struct StepHandler {
     world: World,
-    map: Map,
     agent: u32,
     /// The next accepted `Act::seq`.
     next_seq: u64,
@@ -55,10 +54,8 @@ pub struct Handled {
 impl StepHandler {
     pub fn new(config: &Config, agent: u32) -> Result<StepHandler, IpcError> {
         let world = World::new(&config.world).map_err(|e| IpcError(e.to_string()))?;
-        let map = world.map().clone();
         Ok(StepHandler {
             world,
-            map,
             agent,
             next_seq: 1,
             run: 0,
@@ -140,8 +137,7 @@ impl StepHandler {
                 answer.run = self.run;
                 answer.trial = self.trial;
                 answer.pose = PoseMsg::from(self.world.pose());
-                answer.in_social =
-                    u8::from(self.map.cell(self.world.cell_of(self.world.pose())) == Cell::Social);
+                answer.in_social = u8::from(self.world.in_social());
                 Handled {
                     answer,
                     view: None,
@@ -170,10 +166,7 @@ impl StepHandler {
                 let action = Action::ALL[usize::from(act.action)];
                 let out = self.world.step(action);
                 self.steps += 1;
-                let from = self.world.cell_of(out.before);
-                let to = self.world.cell_of(out.after);
-                let crossing = from != to
-                    && (self.map.cell(from) == Cell::Social || self.map.cell(to) == Cell::Social);
+                let crossing = out.crossing;
                 answer.run = self.run;
                 answer.trial = self.trial;
                 answer.step = out.step;
@@ -183,7 +176,7 @@ impl StepHandler {
                 answer.food = u8::from(out.food);
                 answer.capped = u8::from(out.capped);
                 answer.crossing = u8::from(crossing);
-                answer.in_social = u8::from(self.map.cell(to) == Cell::Social);
+                answer.in_social = u8::from(out.in_social);
                 answer.moved = u8::from(out.moved);
                 if out.ends_trial() {
                     self.in_trial = false;

@@ -59,6 +59,11 @@ pub struct StepOutcome {
     pub moved: bool,
     /// Steps taken in this trial so far, this one included.
     pub step: u32,
+    /// The step crossed the border of a social cell `E` (left or entered one): the
+    /// steps an affect source is shown (SPEC §3), on every path.
+    pub crossing: bool,
+    /// The step ended inside a social cell (where a live source paces the world).
+    pub in_social: bool,
 }
 
 impl StepOutcome {
@@ -150,7 +155,9 @@ impl World {
         let (after, moved) = dynamics::apply(&self.grid, &self.params, before, action);
         self.pose = after;
         self.steps += 1;
-        let food = self.map.cell(self.cell_of(after)) == Cell::Food;
+        let (from, to) = (self.cell_of(before), self.cell_of(after));
+        let (from_cell, to_cell) = (self.map.cell(from), self.map.cell(to));
+        let food = to_cell == Cell::Food;
         let capped = !food && self.steps >= self.params.max_steps;
         StepOutcome {
             before,
@@ -165,7 +172,14 @@ impl World {
             capped,
             moved,
             step: self.steps,
+            crossing: from != to && (from_cell == Cell::Social || to_cell == Cell::Social),
+            in_social: to_cell == Cell::Social,
         }
+    }
+
+    /// Is the current pose inside a social cell?
+    pub fn in_social(&self) -> bool {
+        self.map.cell(self.cell_of(self.pose)) == Cell::Social
     }
 }
 
@@ -210,6 +224,46 @@ mod tests {
         assert_eq!(out.reward, 0.0);
         assert!(!out.ends_trial());
         assert_eq!(out.step, 1);
+    }
+
+    #[test]
+    fn crossing_a_social_border_is_flagged_both_ways() {
+        let c = Config::chapter_literal();
+        let mut w = World::new(&c.world).unwrap();
+        let map = w.map().clone();
+        let e = *map
+            .social_cells()
+            .first()
+            .expect("the spec map has a social cell");
+        let (ex, ey) = e.centre(c.world.cell_size);
+        // Walk out of E's centre and back, one forward step at a time, in each heading
+        // that leaves it into a free cell; count the flagged steps.
+        let mut crossings = 0;
+        for heading in [Heading::NORTH, Heading::EAST, Heading::SOUTH, Heading::WEST] {
+            w.set_pose(Pose {
+                x: ex,
+                y: ey,
+                heading,
+            });
+            let mut inside = true;
+            for _ in 0..10 {
+                let out = w.step(Action::Forward);
+                let now_inside = w.in_social();
+                assert_eq!(out.in_social, now_inside);
+                assert_eq!(out.crossing, inside != now_inside, "{heading:?}");
+                crossings += u32::from(out.crossing);
+                inside = now_inside;
+            }
+        }
+        assert!(crossings >= 1, "no step left the social cell");
+        // A step inside one cell never crosses.
+        w.set_pose(Pose {
+            x: ex,
+            y: ey,
+            heading: Heading::WEST,
+        });
+        let out = w.step(Action::Left);
+        assert!(!out.crossing && out.in_social);
     }
 
     #[test]

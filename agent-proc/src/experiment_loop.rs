@@ -1,0 +1,577 @@
+//! The one experiment loop (SPEC §2-3), for every path: in-process runs, sweeps and
+//! `reproduce`, the agent process over iceoryx2, `affectrl bench` and the criterion
+//! bench all step through [`ExperimentLoop`]; nothing else selects, steps and learns.
+//!
+//! It is a vectorised loop (the Gymnasium `VectorEnv` / EnvPool shape): it advances
+//! K slots in lock step, each playing its own run (a learner seeded from (seed, run)),
+//! each resetting on its own when its trial ends and taking the next queued run when
+//! its run ends. K = 1 is one run after the other. A step of the loop is, per active
+//! slot: `select(s)`; then one [`Environment::step`] for all slots; then, per slot,
+//! the judgement of the step (asked of the environment only for the steps an affect
+//! source judges: those that cross the border of a social cell, in a social setting),
+//! `learn`, the counts, and at the end of a trial the divergence check, the record,
+//! and the next trial's `begin_trial` and reset.
+//!
+//! The loop knows no transport: in-process the environment is the world library and
+//! an affect source, over IPC it is the world process and the affect process's
+//! answers. Because this loop is the same, both paths give the same numbers.
+//! The per-step path allocates nothing (the slot buffers are made once).
+
+use crate::agent::{new_learner, Experience, Judgement, Learner};
+use crate::schedule::Schedule;
+use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::messages::{Percept, PoseMsg, View, ViewMsg};
+use affectrl_shared::Action;
+use std::collections::VecDeque;
+use std::time::Instant;
+
+/// A trial about to start in a slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrialStart {
+    pub run: u32,
+    /// From 1.
+    pub trial: u32,
+    /// The critical period of the setting is on in this trial.
+    pub social_on: bool,
+}
+
+/// The state a reset puts a slot in.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Start {
+    /// s of the first step.
+    pub percept: Percept,
+    pub pose: PoseMsg,
+}
+
+/// What one step did in one slot.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepOutcome {
+    /// s'.
+    pub percept: Percept,
+    /// The pose after the step.
+    pub pose: PoseMsg,
+    pub reward: f32,
+    /// The step ended at food (the trial is over).
+    pub food: bool,
+    /// The step cap was reached (the trial is over, censored).
+    pub capped: bool,
+    /// Steps of the trial so far, this one included.
+    pub step: u32,
+    /// The step crossed the border of a social cell: the steps a source judges.
+    pub crossing: bool,
+    /// The step ended in a social cell.
+    pub in_social: bool,
+    /// The environment's number of this crossing's view (0 when not crossing).
+    pub view_seq: u64,
+}
+
+/// K worlds and whatever judges their steps, stepped together.
+pub trait Environment {
+    type Error;
+    /// Start `start.trial` of `start.run` in `slot`.
+    fn reset(&mut self, slot: usize, start: TrialStart) -> Result<Start, Self::Error>;
+    /// Take `actions[k]` in every slot `k` that has one and write its outcome to
+    /// `outcomes[k]` (slots without an action are left alone).
+    fn step(
+        &mut self,
+        actions: &[Option<Action>],
+        outcomes: &mut [StepOutcome],
+    ) -> Result<(), Self::Error>;
+    /// The judgement of a step that crossed a social border (`view.crossing == 1`)
+    /// in a social setting, in step order per slot.
+    fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, Self::Error>;
+}
+
+/// One trial's row of trials.csv (without the setting and the wall time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrialOutcome {
+    pub steps: u32,
+    pub censored: bool,
+    /// Steps on which a social reward (given or learned) was applied.
+    pub social_steps: u32,
+    /// Judged steps whose judgement never arrived (counted as neutral).
+    pub missing_affect: u32,
+}
+
+/// A finished trial.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrialDone {
+    pub slot: usize,
+    pub run: u32,
+    pub trial: u32,
+    pub outcome: TrialOutcome,
+    /// Wall time from the trial's reset to its last step.
+    pub wall_s: f64,
+}
+
+/// Why the loop stopped early.
+#[derive(Debug)]
+pub enum LoopError<E> {
+    /// The environment (or the trial sink) failed.
+    Env(E),
+    /// A network output is no longer finite after `trial` of `run`.
+    Diverged { run: u32, trial: u32 },
+}
+
+impl<E: std::fmt::Display> std::fmt::Display for LoopError<E> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LoopError::Env(e) => e.fmt(f),
+            LoopError::Diverged { run, trial } => write!(
+                f,
+                "the agent diverged in run {run}, trial {trial}: a network output is no longer \
+                 finite; lower agent.learning_rate_start or agent.init_range"
+            ),
+        }
+    }
+}
+
+impl<E: std::fmt::Debug + std::fmt::Display> std::error::Error for LoopError<E> {}
+
+/// One slot's run in progress.
+struct Slot {
+    run: u32,
+    learner: Box<dyn Learner>,
+    trial: u32,
+    s: Percept,
+    pose: PoseMsg,
+    social_on: bool,
+    social_steps: u32,
+    missing_affect: u32,
+    started: Instant,
+}
+
+/// The experiment loop over K slots (see the module doc).
+pub struct ExperimentLoop {
+    config: Config,
+    setting: Setting,
+    /// Judgements are asked for (a, b, c); setting none ignores them.
+    social: bool,
+    schedule: Schedule,
+    trials: u32,
+    /// `View::agent` of slot k is `first_agent + k`.
+    first_agent: u32,
+    queue: VecDeque<u32>,
+    slots: Vec<Option<Slot>>,
+    actions: Vec<Option<Action>>,
+    outcomes: Vec<StepOutcome>,
+    steps: u64,
+}
+
+impl ExperimentLoop {
+    /// Play `runs` (in this order, each in the first free slot) of `config`'s setting
+    /// (`setting` overrides it) on `slots` slots.
+    pub fn new(config: &Config, setting: Setting, runs: &[u32], slots: usize) -> ExperimentLoop {
+        let slots = slots.max(1);
+        ExperimentLoop {
+            config: config.clone(),
+            setting,
+            social: setting != Setting::None,
+            schedule: Schedule::new(config, setting),
+            trials: config.experiment.trials,
+            first_agent: 0,
+            queue: runs.iter().copied().collect(),
+            slots: (0..slots).map(|_| None).collect(),
+            actions: vec![None; slots],
+            outcomes: vec![StepOutcome::default(); slots],
+            steps: 0,
+        }
+    }
+
+    /// Number `View::agent` from `first` (the agent process's index).
+    pub fn with_first_agent(mut self, first: u32) -> ExperimentLoop {
+        self.first_agent = first;
+        self
+    }
+
+    pub fn setting(&self) -> Setting {
+        self.setting
+    }
+
+    /// Steps taken so far, over all slots.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// The learner of the run in `slot` (for inspection between steps).
+    pub fn learner(&self, slot: usize) -> Option<&dyn Learner> {
+        self.slots.get(slot)?.as_ref().map(|s| s.learner.as_ref())
+    }
+
+    /// Is every run done?
+    pub fn finished(&self) -> bool {
+        self.queue.is_empty() && self.slots.iter().all(Option::is_none)
+    }
+
+    /// Run until every run is done; each finished trial goes to `sink` at once.
+    pub fn run<E: Environment>(
+        &mut self,
+        env: &mut E,
+        mut sink: impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<(), LoopError<E::Error>> {
+        while self.step(env, &mut sink)? {}
+        Ok(())
+    }
+
+    /// Start the next trial (or the next run) in `k`. Allocates only when a run starts.
+    fn start_trial<E: Environment>(
+        &mut self,
+        env: &mut E,
+        k: usize,
+    ) -> Result<(), LoopError<E::Error>> {
+        if self.slots[k]
+            .as_ref()
+            .is_some_and(|s| s.trial >= self.trials)
+        {
+            self.slots[k] = None;
+        }
+        if self.slots[k].is_none() {
+            let Some(run) = self.queue.pop_front() else {
+                return Ok(());
+            };
+            let learner = new_learner(&self.config, self.setting, self.config.experiment.seed, run);
+            self.slots[k] = Some(Slot {
+                run,
+                learner,
+                trial: 0,
+                s: Percept::default(),
+                pose: PoseMsg::default(),
+                social_on: false,
+                social_steps: 0,
+                missing_affect: 0,
+                started: Instant::now(),
+            });
+        }
+        let slot = self.slots[k].as_mut().expect("a run is in the slot");
+        slot.trial += 1;
+        slot.learner.begin_trial(slot.trial);
+        slot.social_on = self.schedule.in_critical_period(slot.trial);
+        let start = env
+            .reset(
+                k,
+                TrialStart {
+                    run: slot.run,
+                    trial: slot.trial,
+                    social_on: slot.social_on,
+                },
+            )
+            .map_err(LoopError::Env)?;
+        slot.s = start.percept;
+        slot.pose = start.pose;
+        slot.social_steps = 0;
+        slot.missing_affect = 0;
+        slot.started = Instant::now();
+        Ok(())
+    }
+
+    /// One step of every active slot (starting runs in free slots first). Returns
+    /// false, having done nothing, when every run is done.
+    pub fn step<E: Environment>(
+        &mut self,
+        env: &mut E,
+        sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<bool, LoopError<E::Error>> {
+        for k in 0..self.slots.len() {
+            if self.slots[k].is_none() {
+                self.start_trial(env, k)?;
+            }
+        }
+        let mut any = false;
+        for (action, slot) in self.actions.iter_mut().zip(&mut self.slots) {
+            *action = slot.as_mut().map(|s| s.learner.select(&s.s));
+            any |= action.is_some();
+        }
+        if !any {
+            return Ok(false);
+        }
+        env.step(&self.actions, &mut self.outcomes)
+            .map_err(LoopError::Env)?;
+        for k in 0..self.slots.len() {
+            let (Some(action), Some(slot)) = (self.actions[k], self.slots[k].as_mut()) else {
+                continue;
+            };
+            let out = self.outcomes[k];
+            self.steps += 1;
+            let judgement = if self.social && out.crossing {
+                let view = ViewMsg {
+                    view: View {
+                        seq: out.view_seq,
+                        agent: self.first_agent + k as u32,
+                        trial: slot.trial,
+                        step: out.step,
+                        action: action as u8,
+                        food: u8::from(out.food),
+                        social_on: u8::from(slot.social_on),
+                        _pad: 0,
+                        before: slot.pose,
+                        after: out.pose,
+                    },
+                    run: slot.run,
+                    crossing: 1,
+                    _pad: [0; 3],
+                };
+                env.judge(k, &view).map_err(LoopError::Env)?
+            } else {
+                Judgement::NotJudged
+            };
+            let report = slot.learner.learn(&Experience {
+                s: &slot.s,
+                action,
+                env_reward: out.reward,
+                s_next: &out.percept,
+                food: out.food,
+                judgement,
+            });
+            slot.social_steps += u32::from(report.social_given);
+            slot.missing_affect += u32::from(report.missing);
+            slot.s = out.percept;
+            slot.pose = out.pose;
+            if out.food || out.capped {
+                let (run, trial) = (slot.run, slot.trial);
+                if slot.learner.diverged(&out.percept) {
+                    return Err(LoopError::Diverged { run, trial });
+                }
+                let done = TrialDone {
+                    slot: k,
+                    run,
+                    trial,
+                    outcome: TrialOutcome {
+                        steps: out.step,
+                        censored: out.capped,
+                        social_steps: slot.social_steps,
+                        missing_affect: slot.missing_affect,
+                    },
+                    wall_s: slot.started.elapsed().as_secs_f64(),
+                };
+                sink(&done).map_err(LoopError::Env)?;
+                self.start_trial(env, k)?;
+            }
+        }
+        Ok(true)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use affectrl_shared::messages::Expression;
+
+    /// A scripted environment: slot k's trial t lasts `len(k, t)` steps; every third
+    /// step crosses a social border. It records every call, like dora's injected
+    /// events, so the tests see exactly what the loop asked.
+    struct Fake {
+        len: fn(usize, u32) -> u32,
+        step_in_trial: Vec<u32>,
+        view_seq: Vec<u64>,
+        calls: Vec<String>,
+        judged: Vec<(usize, u32, u32, u32, u64)>,
+        judgement: Judgement,
+        fail_at_step: Option<u64>,
+        steps: u64,
+    }
+
+    impl Fake {
+        fn new(slots: usize, len: fn(usize, u32) -> u32) -> Fake {
+            Fake {
+                len,
+                step_in_trial: vec![0; slots],
+                view_seq: vec![0; slots],
+                calls: Vec::new(),
+                judged: Vec::new(),
+                judgement: Judgement::Expressed(Expression::Happy),
+                fail_at_step: None,
+                steps: 0,
+            }
+        }
+    }
+
+    impl Environment for Fake {
+        type Error = String;
+
+        fn reset(&mut self, slot: usize, start: TrialStart) -> Result<Start, String> {
+            self.calls.push(format!(
+                "reset {slot} run {} trial {} social {}",
+                start.run, start.trial, start.social_on
+            ));
+            self.step_in_trial[slot] = 0;
+            Ok(Start {
+                percept: [0.5; 24],
+                pose: PoseMsg::default(),
+            })
+        }
+
+        fn step(
+            &mut self,
+            actions: &[Option<Action>],
+            outcomes: &mut [StepOutcome],
+        ) -> Result<(), String> {
+            self.steps += 1;
+            if self.fail_at_step == Some(self.steps) {
+                return Err("the world died".into());
+            }
+            let active: Vec<usize> = (0..actions.len())
+                .filter(|k| actions[*k].is_some())
+                .collect();
+            self.calls.push(format!("step {active:?}"));
+            for k in active {
+                self.step_in_trial[k] += 1;
+                let step = self.step_in_trial[k];
+                let crossing = step.is_multiple_of(3);
+                if crossing {
+                    self.view_seq[k] += 1;
+                }
+                let trial_len = (self.len)(k, 0);
+                outcomes[k] = StepOutcome {
+                    percept: [0.25; 24],
+                    step,
+                    food: step >= trial_len,
+                    crossing,
+                    view_seq: if crossing { self.view_seq[k] } else { 0 },
+                    ..Default::default()
+                };
+            }
+            Ok(())
+        }
+
+        fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, String> {
+            self.judged.push((
+                slot,
+                view.run,
+                view.view.trial,
+                view.view.step,
+                view.view.seq,
+            ));
+            Ok(self.judgement)
+        }
+    }
+
+    fn config(trials: u32) -> Config {
+        let mut c = Config::default();
+        c.experiment.trials = trials;
+        c
+    }
+
+    fn collect(
+        lp: &mut ExperimentLoop,
+        env: &mut Fake,
+    ) -> Result<Vec<TrialDone>, LoopError<String>> {
+        let mut done = Vec::new();
+        lp.run(env, |d| {
+            done.push(*d);
+            Ok(())
+        })?;
+        Ok(done)
+    }
+
+    #[test]
+    fn every_run_plays_every_trial_in_order_and_resets_on_its_own() {
+        let mut lp = ExperimentLoop::new(&config(3), Setting::B, &[4, 5, 6], 2);
+        // Slot 0's trials last 4 steps, slot 1's 7: the slots drift apart.
+        let mut env = Fake::new(2, |k, _| if k == 0 { 4 } else { 7 });
+        let done = collect(&mut lp, &mut env).unwrap();
+        assert_eq!(done.len(), 9);
+        for run in [4, 5, 6] {
+            let trials: Vec<u32> = done
+                .iter()
+                .filter(|d| d.run == run)
+                .map(|d| d.trial)
+                .collect();
+            assert_eq!(trials, vec![1, 2, 3], "run {run}");
+        }
+        // Slot 0 is free first and takes run 6.
+        assert!(done.iter().filter(|d| d.run == 6).all(|d| d.slot == 0));
+        assert!(done
+            .iter()
+            .all(|d| d.outcome.steps == if d.slot == 0 { 4 } else { 7 }));
+        assert_eq!(lp.steps(), 4 * 3 * 2 + 7 * 3);
+        assert!(lp.finished());
+        // One step call advances all active slots together: both while slot 1 plays
+        // run 5 (21 steps), then slot 0 alone for the rest of run 6.
+        assert_eq!(env.calls.iter().filter(|c| *c == "step [0, 1]").count(), 21);
+        assert_eq!(env.calls.iter().filter(|c| *c == "step [0]").count(), 3);
+        assert!(env
+            .calls
+            .contains(&"reset 1 run 5 trial 3 social false".to_string()));
+    }
+
+    #[test]
+    fn only_crossing_steps_are_judged_and_only_in_a_social_setting() {
+        let mut lp = ExperimentLoop::new(&config(2), Setting::B, &[0], 1);
+        let mut env = Fake::new(1, |_, _| 7);
+        collect(&mut lp, &mut env).unwrap();
+        // Steps 3 and 6 of each trial cross; the views are numbered by the world.
+        assert_eq!(
+            env.judged,
+            vec![
+                (0, 0, 1, 3, 1),
+                (0, 0, 1, 6, 2),
+                (0, 0, 2, 3, 3),
+                (0, 0, 2, 6, 4)
+            ]
+        );
+        let mut lp = ExperimentLoop::new(&config(2), Setting::None, &[0], 1);
+        let mut env = Fake::new(1, |_, _| 7);
+        collect(&mut lp, &mut env).unwrap();
+        assert!(env.judged.is_empty(), "setting none asks for no judgement");
+    }
+
+    #[test]
+    fn missing_judgements_in_the_critical_period_are_counted() {
+        let mut c = config(3);
+        c.social.b.first = 2;
+        c.social.b.last = 2;
+        let mut lp = ExperimentLoop::new(&c, Setting::B, &[0], 1);
+        let mut env = Fake::new(1, |_, _| 7);
+        env.judgement = Judgement::Missing;
+        let done = collect(&mut lp, &mut env).unwrap();
+        let missing: Vec<u32> = done.iter().map(|d| d.outcome.missing_affect).collect();
+        assert_eq!(missing, vec![0, 2, 0]);
+    }
+
+    #[test]
+    fn one_slot_and_many_slots_give_the_same_trials() {
+        let records = |slots: usize| {
+            let c = config(4);
+            let mut lp = ExperimentLoop::new(&c, Setting::C, &[0, 1, 2, 3, 4], slots);
+            let mut env = Fake::new(slots, |_, _| 9);
+            let mut done = collect(&mut lp, &mut env).unwrap();
+            done.sort_by_key(|d| (d.run, d.trial));
+            done.iter()
+                .map(|d| (d.run, d.trial, d.outcome))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(records(1), records(3));
+    }
+
+    #[test]
+    fn an_environment_error_stops_the_loop_with_that_error() {
+        let mut lp = ExperimentLoop::new(&config(2), Setting::A, &[0], 1);
+        let mut env = Fake::new(1, |_, _| 50);
+        env.fail_at_step = Some(10);
+        let e = collect(&mut lp, &mut env).unwrap_err();
+        assert_eq!(e.to_string(), "the world died");
+    }
+
+    #[test]
+    fn a_diverged_agent_stops_the_loop_with_one_line() {
+        let mut c = config(5);
+        // A learning rate this large sends the networks to infinity at once.
+        c.agent.learning_rate_start = 1e30;
+        c.agent.learning_rate_end = 1e30;
+        let mut lp = ExperimentLoop::new(&c, Setting::None, &[7], 1);
+        let mut env = Fake::new(1, |_, _| 5);
+        let mut seen = 0;
+        let e = lp
+            .run(&mut env, |_| {
+                seen += 1;
+                Ok(())
+            })
+            .unwrap_err();
+        assert!(matches!(e, LoopError::Diverged { run: 7, .. }), "{e}");
+        assert!(e
+            .to_string()
+            .starts_with("the agent diverged in run 7, trial "));
+        assert!(!e.to_string().contains('\n'));
+        assert!(seen < 5, "the loop went on after the divergence");
+    }
+}
