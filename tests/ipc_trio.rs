@@ -75,6 +75,55 @@ error_probability = 0.2
 delay_steps = 0
 "#;
 
+/// Setting none: nothing judged, nothing waited for.
+const CFG_NONE: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "none"
+trials = 8
+runs = 4
+seed = 13
+"#;
+
+/// Setting a: critical period 2-6 with a small magnitude.
+const CFG_A: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "a"
+trials = 8
+runs = 4
+seed = 14
+[social.a]
+first = 2
+last = 6
+magnitude = 0.5
+learned = false
+"#;
+
+/// The noisy tutor with a delay: its late samples land on the next judged step, on
+/// both paths (both show the source the crossing steps only).
+const CFG_NOISY_DELAY: &str = r#"
+[world]
+max_steps = 2000
+[experiment]
+setting = "b"
+trials = 8
+runs = 4
+seed = 15
+[social.b]
+first = 2
+last = 6
+magnitude = 2.0
+learned = false
+[affect]
+source = "noisy-oracle"
+miss_probability = 0.2
+error_probability = 0.2
+delay_steps = 4
+"#;
+
 /// A longer run (for killing children mid-run).
 const CFG_LONG: &str = r#"
 [world]
@@ -126,13 +175,16 @@ fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String
 }
 
 #[test]
-fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs_and_the_noisy_tutor() {
+fn same_numbers_in_process_and_over_ipc_for_every_setting_1_2_and_4_pairs_and_the_noisy_tutor() {
     let t = Scratch::new("identical");
     let all: &[&str] = &["1", "2", "4"];
     for (name, text, pairs) in [
+        ("none", CFG_NONE, &["1", "2"][..]),
+        ("a", CFG_A, &["2"][..]),
         ("b", CFG_B, all),
         ("c", CFG_C, all),
         ("n", CFG_NOISY, &["2"][..]),
+        ("nd", CFG_NOISY_DELAY, &["1", "2"][..]),
     ] {
         let config = t.config(&format!("{name}.toml"), text);
         let reference = t.path(&format!("{name}-in-process"));
@@ -143,9 +195,10 @@ fn same_numbers_in_process_and_over_ipc_for_1_2_and_4_pairs_and_the_noisy_tutor(
             .skip(1)
             .map(|l| l.split(',').nth(5).unwrap().parse::<u32>().unwrap())
             .sum();
-        assert!(
+        assert_eq!(
             social > 0,
-            "setting {name}: the test config gives no judged steps"
+            name != "none",
+            "setting {name}: social steps {social} (none gives none, the others some)"
         );
         for &agents in pairs {
             let id = session_id(&format!("i{name}{agents}"));
