@@ -202,6 +202,16 @@ enum Ending {
 pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let config = &options.config;
     config.validate()?;
+    let live = affect_proc::spec::SourceSpec::parse(&config.affect.source)?.is_live();
+    if live && Duration::from_secs_f64(config.affect.social_step_s) >= options.affect_timeout {
+        bail!(
+            "affect.social_step_s = {} s is not below the affect timeout ({} ms): every live \
+             judgement in a critical period would time out; raise --affect-timeout-ms or lower \
+             affect.social_step_s",
+            config.affect.social_step_s,
+            options.affect_timeout.as_millis()
+        );
+    }
     let setting = config.experiment.setting;
     let bins = bin_dir(options.bin_dir.as_deref())?;
     ipc::install_stop_handler()?;

@@ -235,7 +235,9 @@ struct RunArgs {
     /// (N polls, then block) or poll (busy; needs a core per process).
     #[arg(long, default_value = "block")]
     wait: affectrl_shared::ipc::WaitMode,
-    /// IPC: longest wait (ms) for the judgement of a step; then it counts as missing.
+    /// IPC: longest wait (ms) for a live source's judgement of a step; then it counts as
+    /// missing. Deterministic sources (oracle, noisy tutor, replay) are waited for as
+    /// long as the affect process lives.
     #[arg(long, default_value_t = 2000)]
     affect_timeout_ms: u64,
     /// IPC: longest wait (ms) for every process to connect.

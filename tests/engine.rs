@@ -196,3 +196,43 @@ fn config_prints_a_loadable_default() {
     let literal = affectrl(&["config", "--preset", "chapter-literal"]);
     assert!(String::from_utf8_lossy(&literal.stdout).contains("compensation = \"always\""));
 }
+
+#[test]
+fn a_live_pace_not_below_the_affect_timeout_and_a_live_source_in_process_are_one_line() {
+    let dir = scratch("pace");
+    let slow = dir.join("slow.toml");
+    std::fs::write(
+        &slow,
+        "[affect]\nsource = \"images:/nonexistent\"\nsocial_step_s = 3.0\n",
+    )
+    .unwrap();
+    let out = dir.join("o");
+    let o = affectrl(&[
+        "run",
+        "--config",
+        slow.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("affect.social_step_s = 3 s is not below the affect timeout (2000 ms)")
+            && err.lines().count() == 1,
+        "{err}"
+    );
+    let o = affectrl(&[
+        "run",
+        "--in-process",
+        "--config",
+        slow.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("live source") && err.lines().count() == 1,
+        "{err}"
+    );
+}

@@ -884,3 +884,61 @@ fn the_affect_source_can_be_swapped_while_the_agents_run() {
     );
     assert_clean(&id);
 }
+
+/// A deterministic source never turns into "missing" because the machine is busy: beside
+/// a CPU hog (two busy threads, bounded in time) and with the live-source timeout cut to
+/// 1 ms, the trio still gives the in-process numbers, with no judged step timed out.
+#[test]
+fn a_busy_machine_does_not_change_the_numbers_of_a_deterministic_source() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let t = Scratch::new("hog");
+    let config = t.config("b.toml", CFG_NOISY);
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    let stop = Arc::new(AtomicBool::new(false));
+    let hogs: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let end = std::time::Instant::now() + Duration::from_secs(180);
+                let mut x = 0u64;
+                while !stop.load(Ordering::Relaxed) && std::time::Instant::now() < end {
+                    x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                }
+            })
+        })
+        .collect();
+    let id = session_id("hog");
+    let out = t.path("ipc");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--agents",
+            "2",
+            "--affect-timeout-ms",
+            "1",
+        ],
+        false,
+    );
+    let (ok, stderr) = run.finish(Duration::from_secs(170));
+    stop.store(true, Ordering::Relaxed);
+    for h in hogs {
+        h.join().unwrap();
+    }
+    assert!(ok, "{stderr}");
+    assert!(no_timeouts(&stderr), "{stderr}");
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "{stderr}"
+    );
+    assert_clean(&id);
+}

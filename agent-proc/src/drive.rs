@@ -7,9 +7,11 @@
 //! and publishes their view; the loop asks for the judgement of exactly those steps in a
 //! social setting (a, b, c), as it does in-process. The agent then waits for the affect
 //! process's `AffectMsg` answering that view (matched by `view_seq`, run, trial and
-//! step), up to `affect_timeout`, whatever the phase of its schedule, so the affect
-//! process sees every crossing view in order (the noisy tutor's generator draws per
-//! crossing):
+//! step), whatever the phase of its schedule, so the affect process sees every crossing
+//! view in order (the noisy tutor's generator draws per crossing). A live source's
+//! answer is waited for up to `affect_timeout`; a deterministic source's (oracle, noisy
+//! tutor, replay) as long as the affect process lives, so a busy machine never changes
+//! the numbers ([`Patience`]):
 //! - `Judgement` → `Judgement::Expressed(dominant)` (in-process: `observe()` gave `Some`),
 //! - `Abstain` → `Judgement::NotJudged` (in-process: `observe()` gave `None`),
 //! - nothing in time, or no affect process connected → `Judgement::Missing`
@@ -265,6 +267,20 @@ impl InboxState {
     }
 }
 
+/// How long the agent waits for the answer to a judged step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Patience {
+    /// A live source: up to this long, then the judgement is missing.
+    Live(Duration),
+    /// A deterministic source: while the affect process lives; an error after this
+    /// long without an answer from a live process.
+    Deterministic(Duration),
+}
+
+/// How long a live affect process may leave a deterministic source's view unanswered
+/// before the run fails (it answers in microseconds; this is a hung process).
+pub const DETERMINISTIC_STALL: Duration = Duration::from_secs(60);
+
 /// The affect side of the agent: receives the `AffectMsg`s for this agent.
 pub struct AffectInbox {
     service: PubSub<AffectMsg>,
@@ -316,15 +332,24 @@ impl AffectInbox {
         self.state.late
     }
 
-    /// The judgement of the view `want`: wait for its answer up to `timeout`.
+    /// The judgement of the view `want`. A live source's answer is waited for up to
+    /// `Patience::Live(timeout)` (a person may not react; then it is missing). A
+    /// deterministic source (oracle, noisy tutor, replay) answers every view, so its
+    /// answer is waited for as long as an affect process is alive — however busy the
+    /// machine, it never turns into "missing" — and only a dead (or absent) affect
+    /// process makes it missing. An affect process alive but silent for
+    /// `Patience::Deterministic(stall)` is an error, not a silent change of numbers.
     pub fn judgement(
         &mut self,
         node: &IoxNode,
         want: ViewKey,
-        timeout: Duration,
+        patience: Patience,
     ) -> Result<Judgement, DriveError> {
         let started = Instant::now();
-        let mut cleaned = false;
+        let mut last_cleanup = started;
+        let limit = match patience {
+            Patience::Live(t) | Patience::Deterministic(t) => t,
+        };
         loop {
             if self.publishers() == 0 {
                 // No affect process (killed and cleaned up, or not yet started): neutral.
@@ -334,26 +359,37 @@ impl AffectInbox {
                 self.timeouts += 1;
                 return Ok(Judgement::Missing);
             }
-            let left = timeout.saturating_sub(started.elapsed());
-            if left.is_zero() {
-                self.timeouts += 1;
+            let waited = started.elapsed();
+            if waited >= limit {
                 // A dead affect process counts as a publisher until someone cleans up:
                 // do it, so the next crossings do not wait for it.
                 node.try_cleanup_dead_nodes();
-                return Ok(Judgement::Missing);
+                match patience {
+                    Patience::Live(_) => {
+                        self.timeouts += 1;
+                        return Ok(Judgement::Missing);
+                    }
+                    Patience::Deterministic(_) if self.publishers() > 0 => {
+                        return Err(DriveError::Failed(format!(
+                            "the affect process is alive but did not answer view {} (run {} trial {} step {}) within {:?}; a deterministic source must answer every view",
+                            want.view_seq, want.run, want.trial, want.step, limit
+                        )));
+                    }
+                    Patience::Deterministic(_) => continue,
+                }
             }
-            let slice = left.min(Duration::from_millis(100));
+            let slice = (limit - waited).min(Duration::from_millis(100));
             let state = &mut self.state;
             let got = ipc::wait_for(WaitMode::Block, &self.listener, slice, || state.drain(want))?;
             match got {
                 Ok(m) => return Ok(self.accept(&m)),
                 Err(WaitEnd::Stopped) => return Err(DriveError::Stopped),
                 Err(WaitEnd::Slice) => {
-                    if !cleaned && started.elapsed() >= Duration::from_millis(200) {
-                        // Waited long: maybe the affect process died; let iceoryx2 remove
-                        // it so `publishers()` tells.
+                    // Waited long: maybe the affect process died; let iceoryx2 remove it
+                    // so `publishers()` tells (≈0.3 ms a call: at most every 200 ms).
+                    if last_cleanup.elapsed() >= Duration::from_millis(200) {
                         node.try_cleanup_dead_nodes();
-                        cleaned = true;
+                        last_cleanup = Instant::now();
                     }
                 }
             }
@@ -486,7 +522,12 @@ impl Environment for IpcEnvironment<'_, '_> {
             trial: view.view.trial,
             step: view.view.step,
         };
-        self.inbox.judgement(self.node, want, self.affect_timeout)
+        let patience = if self.live_configured || is_live(self.inbox.last_source) {
+            Patience::Live(self.affect_timeout)
+        } else {
+            Patience::Deterministic(DETERMINISTIC_STALL.max(self.affect_timeout))
+        };
+        self.inbox.judgement(self.node, want, patience)
     }
 }
 

@@ -218,6 +218,10 @@ pub struct AffectConfig {
     pub delay_steps: u32,
 }
 
+/// Longest `affect.social_step_s`: a person's pace, not a pause (and a value a
+/// `Duration` can hold).
+pub const MAX_SOCIAL_STEP_S: f64 = 60.0;
+
 /// The social setting of an experiment (SPEC §3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "lowercase")]
@@ -569,9 +573,14 @@ impl Config {
             "must not be empty".into()
         })?;
         check(
-            f.social_step_s.is_finite() && f.social_step_s >= 0.0,
+            (0.0..=MAX_SOCIAL_STEP_S).contains(&f.social_step_s),
             "affect.social_step_s",
-            || format!("{} must be a finite number >= 0", f.social_step_s),
+            || {
+                format!(
+                    "{} must be in [0, {MAX_SOCIAL_STEP_S}] seconds",
+                    f.social_step_s
+                )
+            },
         )?;
         check(
             (0.0..=1.0).contains(&f.miss_probability),
@@ -703,6 +712,17 @@ mod tests {
         assert!(e.to_string().contains("agent.hidden"), "{e}");
         let e = Config::from_toml("[social.b]\nfirst = 30\nlast = 20\n", "t").unwrap_err();
         assert!(e.to_string().contains("social.b"), "{e}");
+        // A huge pace passed the old check and then panicked in Duration::from_secs_f64.
+        for bad in ["1e30", "-0.5", "nan", "inf"] {
+            let e = Config::from_toml(&format!("[affect]\nsocial_step_s = {bad}\n"), "t")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("affect.social_step_s") && !e.contains('\n'),
+                "{bad}: {e}"
+            );
+        }
+        assert!(Config::from_toml("[affect]\nsocial_step_s = 60\n", "t").is_ok());
     }
 
     #[test]

@@ -38,8 +38,9 @@ struct Args {
     /// How to wait for the world's answer: block (default), spin, spin:N or poll.
     #[arg(long, default_value = "block")]
     wait: WaitMode,
-    /// Longest wait (ms) for the affect process's answer to a judged step; after it
-    /// the step counts as missing affect (neutral).
+    /// Longest wait (ms) for a live source's answer to a judged step; after it the step
+    /// counts as missing affect (neutral). Deterministic sources (oracle, noisy tutor,
+    /// replay) are waited for as long as the affect process lives.
     #[arg(long, default_value_t = 2000)]
     affect_timeout_ms: u64,
     /// Longest wait (ms) for the world, the launcher and the affect process at the start.
