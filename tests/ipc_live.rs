@@ -215,11 +215,19 @@ fn happy_stills_give_the_positive_social_reward_over_the_trio() {
             "a judged step did not read happy (so no +2): {s}"
         );
     }
-    // Paced: the agent spent social_step_s on its steps in the social cell.
+    // Paced: the agent spent social_step_s (0.05 s) on each step it took in a social
+    // cell, so the run took at least that long, and not much more.
     let agent = agent_line(&r.stderr);
+    let paced: u32 = agent
+        .split_once(" late; ")
+        .and_then(|(_, rest)| rest.split_once(" paced steps"))
+        .and_then(|(n, _)| n.parse().ok())
+        .unwrap_or_else(|| panic!("no paced steps count: {agent}"));
+    assert!(paced > 0, "no step was paced: {agent}");
+    let at_least = Duration::from_secs_f64(0.05 * f64::from(paced));
     assert!(
-        r.took < Duration::from_secs(60),
-        "took {:?}: {agent}",
+        r.took >= at_least && r.took < Duration::from_secs(60),
+        "took {:?} for {paced} paced steps (at least {at_least:?}): {agent}",
         r.took
     );
 }

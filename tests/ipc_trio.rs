@@ -570,15 +570,15 @@ fn malformed_messages_are_rejected_and_counted() {
         stderr.contains("rejected 3 messages (record 3)"),
         "records:\n{stderr}"
     );
-    // The agent sees the affect samples only while it waits for a judgement: they are
-    // rejected then (or dropped unseen if no judged step followed).
+    // The agent validates every affect message it received: while it waits for a
+    // judgement, and what is left at the end of its runs. All four were received and
+    // rejected.
     let agent_line = stderr
         .lines()
         .find(|l| l.starts_with("agent-proc 0: done"))
         .unwrap_or("");
     assert!(
-        agent_line.contains("rejected 4 messages (affect 4)")
-            || agent_line.contains("rejected 0 messages"),
+        agent_line.contains("rejected 4 messages (affect 4)"),
         "{agent_line}"
     );
     assert_eq!(
@@ -587,6 +587,16 @@ fn malformed_messages_are_rejected_and_counted() {
         "{stderr}"
     );
     assert_clean(&id);
+}
+
+/// The N of every "rejected N messages" in the processes' last lines.
+fn rejection_counts(stderr: &str) -> Vec<u64> {
+    stderr
+        .lines()
+        .filter_map(|l| l.split_once("rejected ").map(|(_, rest)| rest))
+        .filter_map(|rest| rest.split_once(" messages").map(|(n, _)| n))
+        .filter_map(|n| n.parse().ok())
+        .collect()
 }
 
 /// Bad acts sent straight to a world process are answered "rejected" and change nothing.
@@ -693,31 +703,30 @@ fn malformed_acts_are_rejected_by_the_world() {
     drop(t);
 }
 
-/// Run as another OS user (by `a_session_of_another_user_cannot_publish_into_ours`):
-/// try to reach the session named by AFFECTRL_PROBE_SESSION and publish a trial record.
+/// Run as another OS user (by `a_session_of_another_user_cannot_publish_into_ours`,
+/// which starts it with `--ignored --exact`): try to reach the session named by
+/// AFFECTRL_PROBE_SESSION by every way in — list its nodes, create a node in it
+/// (straight through iceoryx2, without our own ownership check), and open each of its
+/// shared-memory segments for reading and writing — and print what happened.
 #[test]
+#[ignore = "run as another OS user by a_session_of_another_user_cannot_publish_into_ours"]
 fn probe_as_other_user() {
-    let Ok(id) = std::env::var("AFFECTRL_PROBE_SESSION") else {
-        return;
-    };
+    use iceoryx2::prelude::{NodeBuilder, NodeName};
+    let id = std::env::var("AFFECTRL_PROBE_SESSION").expect("AFFECTRL_PROBE_SESSION");
     let session = Session::new(&id).unwrap();
-    let list = ipc::list_nodes(session.iox_config());
-    println!("PROBE list: {}", if list.is_ok() { "ok" } else { "denied" });
-    match session.node("intruder") {
-        Err(e) => println!("PROBE node: denied ({e})"),
+    let seen = ipc::list_nodes(session.iox_config()).map_or(0, |n| n.len());
+    println!("PROBE list: saw {seen} nodes");
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("intruder").unwrap())
+        .config(session.iox_config())
+        .create::<ipc::Ipc>();
+    match node {
+        Err(e) => println!("PROBE node: denied ({e:?})"),
         Ok(node) => {
             let published = ipc::results_service(&node, &session)
                 .ok()
                 .and_then(|s| s.publisher_builder().create().ok())
-                .map(|p| {
-                    p.send_copy(TrialRecordMsg {
-                        seq: 1,
-                        trial: 1,
-                        steps: 1,
-                        ..Default::default()
-                    })
-                    .is_ok()
-                })
+                .map(|p| p.send_copy(TrialRecordMsg::default()).is_ok())
                 .unwrap_or(false);
             println!(
                 "PROBE node: created; publish: {}",
@@ -725,6 +734,28 @@ fn probe_as_other_user() {
             );
         }
     }
+    let (mut denied, mut opened) = (0, 0);
+    for entry in std::fs::read_dir(ipc::SHM_DIR).unwrap().flatten() {
+        if !entry
+            .file_name()
+            .to_string_lossy()
+            .starts_with(session.prefix())
+        {
+            continue;
+        }
+        let read = std::fs::File::open(entry.path()).is_ok();
+        let write = std::fs::OpenOptions::new()
+            .write(true)
+            .open(entry.path())
+            .is_ok();
+        if read || write {
+            opened += 1;
+            println!("PROBE opened {}", entry.path().display());
+        } else {
+            denied += 1;
+        }
+    }
+    println!("PROBE segments: {denied} denied, {opened} opened");
 }
 
 #[test]
@@ -752,6 +783,7 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
         .args(["-u", common::OTHER_USER, "--"])
         .arg(&probe)
         .args([
+            "--ignored",
             "--exact",
             "probe_as_other_user",
             "--nocapture",
@@ -767,16 +799,46 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
     let _ = std::fs::remove_file(&probe);
     let said = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
     assert!(
-        said.contains("PROBE node:"),
+        said.contains("PROBE segments:"),
         "the probe did not run:\n{said}"
     );
+    // The session has live nodes (launcher, world, agent, affect): the other user sees
+    // none of them, cannot create a node, and cannot open one segment.
+    assert!(said.contains("PROBE list: saw 0 nodes"), "{said}");
+    assert!(said.contains("PROBE node: denied"), "{said}");
+    let segments = said
+        .lines()
+        .find_map(|l| l.strip_prefix("PROBE segments: "))
+        .and_then(|l| l.split_once(" denied, "))
+        .map(|(d, o)| {
+            (
+                d.parse::<u32>().unwrap(),
+                o.trim_end_matches(" opened").parse::<u32>().unwrap(),
+            )
+        })
+        .unwrap();
+    // iceoryx2 0.10 creates one 16-byte `…global_mgmt` file 0666 (docs/ipc.md); every
+    // segment that carries the session's data is closed to the other user.
+    let opened: Vec<&str> = said
+        .lines()
+        .filter_map(|l| l.strip_prefix("PROBE opened "))
+        .collect();
     assert!(
-        !said.contains("SENT"),
-        "another user published into the session:\n{said}"
+        opened.iter().all(|p| p.ends_with(".global_mgmt")) && opened.len() as u32 == segments.1,
+        "{opened:?}:\n{said}"
     );
+    assert!(segments.0 >= 10 && segments.1 <= 1, "{segments:?}:\n{said}");
+    let nodes = ipc::list_nodes(Session::new(&id).unwrap().iox_config()).unwrap();
+    assert!(nodes.iter().filter(|n| n.alive).count() >= 4, "{nodes:?}");
     let (ok, stderr) = run.finish(Duration::from_secs(120));
     assert!(ok, "{stderr}");
-    assert!(!stderr.contains("rejected 1"), "{stderr}");
+    // Every process reports its rejections; none rejected anything (nothing came in).
+    let counts = rejection_counts(&stderr);
+    assert!(
+        counts.len() >= 3,
+        "world, agent and affect lines:\n{stderr}"
+    );
+    assert!(counts.iter().all(|n| *n == 0), "{counts:?}:\n{stderr}");
     assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
     assert_clean(&id);
 }

@@ -290,6 +290,8 @@ pub struct AffectInbox {
     pub timeouts: u64,
     /// Source kind of the last accepted judgement.
     pub last_source: Option<SourceKind>,
+    /// The last view a judgement was asked for.
+    last_want: Option<ViewKey>,
 }
 
 impl AffectInbox {
@@ -315,7 +317,25 @@ impl AffectInbox {
             },
             timeouts: 0,
             last_source: None,
+            last_want: None,
         })
+    }
+
+    /// Look at what is left in the inbox after the last judged step (at the end of the
+    /// agent's runs): every message that arrived is validated and counted, so nothing
+    /// received goes unseen (answers to earlier views count as late).
+    pub fn drain_remaining(&mut self) -> Result<(), IpcError> {
+        let want = self.last_want.unwrap_or(ViewKey {
+            view_seq: 0,
+            run: 0,
+            trial: 0,
+            step: 0,
+        });
+        if self.state.drain(want)?.is_some() {
+            // A second answer to the last view.
+            self.state.late += 1;
+        }
+        Ok(())
     }
 
     /// Affect processes connected (publishers on this agent's affect service).
@@ -345,6 +365,7 @@ impl AffectInbox {
         want: ViewKey,
         patience: Patience,
     ) -> Result<Judgement, DriveError> {
+        self.last_want = Some(want);
         let started = Instant::now();
         let mut last_cleanup = started;
         let limit = match patience {
@@ -424,6 +445,8 @@ pub struct IpcEnvironment<'a, 'n> {
     /// not only once a live sample has arrived.
     pub live_configured: bool,
     pub crossings: u64,
+    /// Steps slowed to `social_step` for a live source.
+    pub paced_steps: u64,
 }
 
 impl Environment for IpcEnvironment<'_, '_> {
@@ -495,6 +518,7 @@ impl Environment for IpcEnvironment<'_, '_> {
             && t.in_social == 1
             && (self.live_configured || is_live(self.inbox.last_source))
         {
+            self.paced_steps += 1;
             let left = self.social_step.saturating_sub(started.elapsed());
             if !left.is_zero() {
                 std::thread::sleep(left);
@@ -553,6 +577,8 @@ pub struct DriveSummary {
     pub trials: u32,
     pub steps: u64,
     pub crossings: u64,
+    /// Steps slowed to `affect.social_step_s` for a live source.
+    pub paced_steps: u64,
     pub affect_timeouts: u64,
     pub affect_late: u64,
     pub affect_rejected: u64,
@@ -673,6 +699,7 @@ pub fn drive(
         social_step,
         live_configured,
         crossings: 0,
+        paced_steps: 0,
     };
     let mut experiment = ExperimentLoop::new(config, setting, &options.runs, 1).with_first_agent(k);
     let mut runs_done = 0u32;
@@ -699,12 +726,14 @@ pub fn drive(
         Ok(())
     });
     summary.crossings = env.crossings;
+    summary.paced_steps = env.paced_steps;
     match result {
         Ok(()) => {}
         Err(LoopError::Env(e)) => return Err(e),
         Err(e @ LoopError::Diverged { .. }) => return Err(DriveError::Failed(e.to_string())),
     }
     summary.runs = runs_done;
+    inbox.drain_remaining()?;
     summary.steps = total_steps;
     summary.wall_s = started.elapsed().as_secs_f64();
     let allocations = ipc::allocations() - allocations_at_start;

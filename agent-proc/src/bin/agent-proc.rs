@@ -76,7 +76,7 @@ fn main() {
     match result {
         Ok(s) => {
             affectrl_shared::say!(
-                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {}; {:.2} heap allocations per step",
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
                 s.runs,
                 s.trials,
                 s.steps,
@@ -85,6 +85,7 @@ fn main() {
                 s.crossings,
                 s.affect_timeouts,
                 s.affect_late,
+                s.paced_steps,
                 s.rejections,
                 s.allocations_per_step
             );
