@@ -21,9 +21,9 @@ pub mod spec;
 
 pub use live::{LiveOptions, LiveSource};
 pub use noisy::{NoiseParams, NoisyOracle};
-pub use open::{open_source, open_spec};
+pub use open::{open_source, open_spec, SourceOpener};
 pub use oracle::Oracle;
 pub use record::{RecordWriter, Recorder};
-pub use replay::Replay;
+pub use replay::{Recording, Replay};
 pub use source::AffectSource;
 pub use spec::{FrameSpec, SourceSpec};

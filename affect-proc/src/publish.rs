@@ -30,13 +30,17 @@
 //! answer and drops the second.
 //! `Control::Stop` (the launcher, at the end) ends every affect process.
 //!
+//! # Recording
+//! With `record`, every published judgement is written with the run of its view
+//! (`ViewMsg::run`), so a recording of a multi-run session replays run by run.
+//!
 //! Every received view and control message is validated (poses, action, flags, the
 //! agent index of the service it came on, strictly increasing `seq` per agent): a bad one
 //! is counted, logged (rate-limited) and not shown to the source.
 
 use crate::live::{LiveOptions, LiveSource};
 use crate::open::{open_spec, OpenError};
-use crate::record::RecordWriter;
+use crate::record::{RecordWriter, ViewKey};
 use crate::source::AffectSource;
 use crate::spec::SourceSpec;
 use affectrl_shared::config::Config;
@@ -381,7 +385,7 @@ fn answer_view(
         }
     };
     if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
-        w.write(a, Some(&m.view))
+        w.write(a, Some(ViewKey::from(m)))
             .map_err(|e| IpcError(e.to_string()))?;
     }
     port.affect

@@ -1,13 +1,13 @@
 //! Recording what a source published, for exact replay (`--record FILE`,
 //! `replay:FILE`).
 //!
-//! # File format `affectrl-affect`, version 1
+//! # File format `affectrl-affect`, version 2 (written by this build)
 //!
 //! UTF-8 text, one JSON object per line (JSON Lines), `\n` line ends.
 //!
 //! Line 1, the header:
 //! ```json
-//! {"format":"affectrl-affect","version":1,"source":"noisy-oracle","created_unix_s":1765640000,
+//! {"format":"affectrl-affect","version":2,"source":"noisy-oracle","created_unix_s":1765640000,
 //!  "expressions":["angry","disgust","fear","happy","sad","surprise","neutral"],"note":"..."}
 //! ```
 //! `source` is the spec of the recorded source as given; `expressions` names the
@@ -17,22 +17,34 @@
 //! ```json
 //! {"seq":3,"agent":0,"trial":7,"step":33,"timestamp_ns":0,
 //!  "intensities":[0,0,0,1,0,0,0],"face":1,"source":"oracle",
-//!  "at":{"agent":0,"trial":7,"step":35,"seq":1234}}
+//!  "at":{"run":2,"agent":0,"trial":7,"step":35,"seq":1234}}
 //! ```
 //! The first eight fields are those of `Affect` (`source` by its `SourceKind` name).
-//! `at` is the `View` whose `observe()` call returned the sample (agent, trial, step
-//! and the world's sequence number): for oracle-like sources it differs from the
-//! sample's own `trial`/`step` only when the sample was delayed. Samples published
-//! without a step (a live source's frame stream) have `"at":null`. Intensities are
-//! written as the shortest decimal that reads back to the same `f32`, so a replay is
-//! bit-exact.
+//! `at` is the step whose `observe()` call returned the sample: the run it belongs to
+//! (`ViewMsg::run` over IPC, the run of the in-process experiment) and the `View`'s
+//! agent, trial, step and the world's sequence number. For oracle-like sources it
+//! differs from the sample's own `trial`/`step` only when the sample was delayed. A
+//! replay matches a view on (run, trial, step); `agent` and `seq` are informational (a
+//! run is played by one agent, whose index differs between the process trio and the
+//! in-process path). Samples published without a step (a live source's frame stream)
+//! have `"at":null`. Intensities are written as the shortest decimal that reads back to
+//! the same `f32`, so a replay is bit-exact.
 //!
 //! Each sample is flushed to the file as it is written, so a crash loses at most the
 //! line being written; [`crate::replay::Replay`] reports such a torn last line as an
 //! error naming the file and line. An existing file is never overwritten.
+//!
+//! # Version 1 (read, no longer written)
+//!
+//! The same, with `"version":1` and an `at` without `run`:
+//! `"at":{"agent":0,"trial":7,"step":35,"seq":1234}`. A replay matches a view on
+//! (agent, trial, step) and serves the file for any run. A version-1 file of several
+//! runs repeats (agent, trial, step) keys and cannot say which sample belongs to which
+//! run: opening one in which a key repeats is an error naming the file, both lines and
+//! the key (record it again with this build). Any other version is refused.
 
 use crate::source::AffectSource;
-use affectrl_shared::messages::{Affect, Expression, SourceKind, View};
+use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ViewMsg};
 use serde::{Deserialize, Serialize};
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
@@ -41,8 +53,10 @@ use thiserror::Error;
 
 /// The `format` field of the header.
 pub const FORMAT_NAME: &str = "affectrl-affect";
-/// The `version` field this crate writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The `version` field this crate writes (it reads this one and [`FORMAT_VERSION_1`]).
+pub const FORMAT_VERSION: u32 = 2;
+/// The first version: view keys without the run (read only).
+pub const FORMAT_VERSION_1: u32 = 1;
 
 #[derive(Debug, Error)]
 pub enum RecordError {
@@ -71,10 +85,11 @@ pub struct RecordHeader {
     pub note: String,
 }
 
-/// The step a sample was published for: the observed `View`'s identity.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// The step a sample was published for: the run and the observed `View`'s identity.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ViewKey {
+    /// The run the view belongs to (always 0 in a version-1 file, which has no run).
+    pub run: u32,
     pub agent: u32,
     pub trial: u32,
     pub step: u32,
@@ -82,14 +97,75 @@ pub struct ViewKey {
     pub seq: u64,
 }
 
-impl From<&View> for ViewKey {
-    fn from(v: &View) -> ViewKey {
+impl ViewKey {
+    /// The key of `view`, observed in run `run`.
+    pub fn new(view: &View, run: u32) -> ViewKey {
         ViewKey {
-            agent: v.agent,
-            trial: v.trial,
-            step: v.step,
-            seq: v.seq,
+            run,
+            agent: view.agent,
+            trial: view.trial,
+            step: view.step,
+            seq: view.seq,
         }
+    }
+}
+
+impl From<&ViewMsg> for ViewKey {
+    /// The key of a view received over IPC (its run is `ViewMsg::run`).
+    fn from(m: &ViewMsg) -> ViewKey {
+        ViewKey::new(&m.view, m.run)
+    }
+}
+
+/// `at` as written: `run` is required in version 2 and absent in version 1 (checked by
+/// the reader, which knows the version).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct AtLine {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<u32>,
+    pub agent: u32,
+    pub trial: u32,
+    pub step: u32,
+    pub seq: u64,
+}
+
+impl From<ViewKey> for AtLine {
+    fn from(k: ViewKey) -> AtLine {
+        AtLine {
+            run: Some(k.run),
+            agent: k.agent,
+            trial: k.trial,
+            step: k.step,
+            seq: k.seq,
+        }
+    }
+}
+
+impl AtLine {
+    /// The key, if the line's `run` agrees with the file's version.
+    pub fn key(&self, version: u32) -> Result<ViewKey, String> {
+        let run = match (self.run, version) {
+            (Some(run), FORMAT_VERSION) => run,
+            (None, FORMAT_VERSION_1) => 0,
+            (None, _) => {
+                return Err(format!(
+                    "\"at\" has no \"run\" (a version {version} file needs it)"
+                ))
+            }
+            (Some(_), _) => {
+                return Err(format!(
+                    "\"at\" has a \"run\", which a version {version} file does not have"
+                ))
+            }
+        };
+        Ok(ViewKey {
+            run,
+            agent: self.agent,
+            trial: self.trial,
+            step: self.step,
+            seq: self.seq,
+        })
     }
 }
 
@@ -105,7 +181,7 @@ pub(crate) struct SampleLine {
     pub intensities: [f32; Expression::COUNT],
     pub face: u8,
     pub source: String,
-    pub at: Option<ViewKey>,
+    pub at: Option<AtLine>,
 }
 
 impl SampleLine {
@@ -120,7 +196,7 @@ impl SampleLine {
             face: a.face,
             source: SourceKind::from_u8(a.source)
                 .map_or_else(|| format!("unknown-{}", a.source), |k| k.name().to_string()),
-            at,
+            at: at.map(AtLine::from),
         }
     }
 
@@ -207,10 +283,11 @@ impl RecordWriter {
         self.out.flush().map_err(io)
     }
 
-    /// Append one sample; `at` is the view whose observation returned it (None for a
-    /// sample published without a step, e.g. a live frame stream). Flushed at once.
-    pub fn write(&mut self, sample: &Affect, at: Option<&View>) -> Result<(), RecordError> {
-        self.write_line(&SampleLine::new(sample, at.map(ViewKey::from)))?;
+    /// Append one sample; `at` is the step whose observation returned it, with its run
+    /// (`ViewKey::new(&view, run)`, or `ViewKey::from(&view_msg)`; None for a sample
+    /// published without a step, e.g. a live frame stream). Flushed at once.
+    pub fn write(&mut self, sample: &Affect, at: Option<ViewKey>) -> Result<(), RecordError> {
+        self.write_line(&SampleLine::new(sample, at))?;
         self.samples += 1;
         Ok(())
     }
@@ -225,7 +302,8 @@ impl RecordWriter {
     }
 }
 
-/// Wraps any source and records every sample it returns from `observe()`.
+/// Wraps any source and records every sample it returns from `observe()`, keyed by the
+/// run it was given (`new`, `create`, changed with [`Recorder::set_run`]).
 ///
 /// A failed write never changes what the source returns: the error is kept (first one
 /// only), logged once, and later samples are not written; check it with
@@ -234,24 +312,52 @@ impl RecordWriter {
 pub struct Recorder<S> {
     inner: S,
     writer: RecordWriter,
+    run: u32,
     error: Option<RecordError>,
 }
 
 impl<S: AffectSource> Recorder<S> {
-    pub fn new(inner: S, writer: RecordWriter) -> Recorder<S> {
+    /// Record what `inner` returns into `writer`, as observed in run `run`.
+    pub fn new(inner: S, writer: RecordWriter, run: u32) -> Recorder<S> {
         Recorder {
             inner,
             writer,
+            run,
             error: None,
         }
     }
 
-    /// Record `inner` into a new file `path`, whose header names `source_spec`.
-    pub fn create(inner: S, path: &Path, source_spec: &str) -> Result<Recorder<S>, RecordError> {
+    /// Record `inner` (observing run `run`) into a new file `path`, whose header names
+    /// `source_spec`.
+    pub fn create(
+        inner: S,
+        path: &Path,
+        source_spec: &str,
+        run: u32,
+    ) -> Result<Recorder<S>, RecordError> {
         Ok(Recorder::new(
             inner,
             RecordWriter::create(path, source_spec, "")?,
+            run,
         ))
+    }
+
+    /// The run the next samples are recorded for.
+    pub fn run(&self) -> u32 {
+        self.run
+    }
+
+    /// Record the next samples for run `run` (e.g. with a new inner source for it, see
+    /// [`Recorder::inner_mut`]).
+    pub fn set_run(&mut self, run: u32) {
+        self.run = run;
+    }
+
+    /// Swap the inner source for `inner` and record from now on for run `run`; returns
+    /// the previous source. One file can so hold the runs of an experiment in turn.
+    pub fn replace(&mut self, inner: S, run: u32) -> S {
+        self.run = run;
+        std::mem::replace(&mut self.inner, inner)
     }
 
     pub fn inner(&self) -> &S {
@@ -284,7 +390,10 @@ impl<S: AffectSource> AffectSource for Recorder<S> {
     fn observe(&mut self, view: &View) -> Option<Affect> {
         let sample = self.inner.observe(view)?;
         if self.error.is_none() {
-            if let Err(e) = self.writer.write(&sample, Some(view)) {
+            if let Err(e) = self
+                .writer
+                .write(&sample, Some(ViewKey::new(view, self.run)))
+            {
                 tracing::error!("{e}; recording stopped");
                 self.error = Some(e);
             }
@@ -296,6 +405,68 @@ impl<S: AffectSource> AffectSource for Recorder<S> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn samples_are_written_with_the_run_they_were_observed_in() {
+        let dir = std::env::temp_dir().join(format!("affect-proc-record-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("runs.jsonl");
+        let _ = std::fs::remove_file(&path);
+        /// Answers every view.
+        struct Always;
+        impl AffectSource for Always {
+            fn kind(&self) -> SourceKind {
+                SourceKind::Oracle
+            }
+            fn observe(&mut self, v: &View) -> Option<Affect> {
+                Some(Affect {
+                    seq: v.seq,
+                    agent: v.agent,
+                    trial: v.trial,
+                    step: u64::from(v.step),
+                    intensities: [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0],
+                    face: 1,
+                    source: SourceKind::Oracle as u8,
+                    ..Default::default()
+                })
+            }
+        }
+        let view = View {
+            seq: 12,
+            agent: 3,
+            trial: 4,
+            step: 5,
+            ..Default::default()
+        };
+        let mut rec = Recorder::create(Always, &path, "oracle", 2).unwrap();
+        rec.observe(&view);
+        rec.set_run(7);
+        assert_eq!(rec.run(), 7);
+        rec.observe(&view);
+        let msg = ViewMsg {
+            view,
+            run: 9,
+            ..Default::default()
+        };
+        assert_eq!(ViewKey::from(&msg), ViewKey::new(&view, 9));
+        drop(rec);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 3, "{text}");
+        assert!(
+            lines[0].starts_with("{\"format\":\"affectrl-affect\",\"version\":2,"),
+            "{}",
+            lines[0]
+        );
+        for (line, run) in [(lines[1], 2), (lines[2], 7)] {
+            assert!(
+                line.ends_with(&format!(
+                    ",\"at\":{{\"run\":{run},\"agent\":3,\"trial\":4,\"step\":5,\"seq\":12}}}}"
+                )),
+                "{line}"
+            );
+        }
+    }
 
     #[test]
     fn kinds_round_trip_by_name() {

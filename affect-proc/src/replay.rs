@@ -1,30 +1,38 @@
 //! Replaying a recorded session (`replay:FILE`, format in [`crate::record`]).
 //!
-//! Two ways to read a recording:
-//! - As an [`AffectSource`]: `observe(view)` returns the recorded sample whose `at`
-//!   matches the view's (agent, trial, step). A recording made by wrapping a source in
-//!   a `Recorder` therefore replays exactly: the same views get the same samples,
-//!   delays and misses included. If several samples share one (agent, trial, step) (a
-//!   recording of several runs, whose views repeat trial and step numbers), they are
-//!   returned in file order, one per matching `observe()` call. Samples recorded
-//!   without `at` (a live frame stream) are never returned by `observe()`.
-//! - As a stream: [`Replay::next_sample`] yields every sample in timestamp order
-//!   (file order among equal timestamps), for a recorded live stream; the timestamps
-//!   let a caller pace it.
+//! A file is read and checked once into a [`Recording`]; a [`Replay`] serves it for one
+//! run, and several replays (one per run, or per (agent, run)) share one `Recording`
+//! through an `Arc`. Two ways to read a recording:
+//! - As an [`AffectSource`]: `observe(view)` returns the recorded sample of the replay's
+//!   run whose `at` matches the view: on (run, trial, step) for a version-2 file, on
+//!   (agent, trial, step) for a version-1 file (which has no run and replays the same for
+//!   any run; one in which a key repeats, a recording of several runs, is refused when
+//!   opened). A recording made by wrapping a source in a `Recorder` therefore replays
+//!   exactly: the same views of the same run get the same samples, delays and misses
+//!   included. Samples of other runs are never returned. If several samples share one
+//!   key they are returned in file order, one per matching `observe()` call. Samples
+//!   recorded without `at` (a live frame stream) are never returned by `observe()`.
+//! - As a stream: [`Replay::next_sample`] yields every sample of the file in timestamp
+//!   order (file order among equal timestamps), for a recorded live stream; the
+//!   timestamps let a caller pace it.
 //!
 //! Samples are returned exactly as recorded (their `source` is the recorded source's
 //! kind; [`Replay::kind`] is `Replay`). `observe()` allocates nothing.
 //!
-//! A file that is not a version-1 recording, or any malformed line (bad JSON, unknown
-//! field, intensity outside [0, 1], unknown source kind, a torn last line) is an error
-//! naming the file and the line.
+//! A file that is not a version-1 or version-2 recording, or any malformed line (bad
+//! JSON, unknown field, an `at` whose `run` does not fit the version, intensity outside
+//! [0, 1], unknown source kind, a torn last line) is an error naming the file and the
+//! line.
 
-use crate::record::{RecordHeader, SampleLine, ViewKey, FORMAT_NAME, FORMAT_VERSION};
+use crate::record::{
+    RecordHeader, SampleLine, ViewKey, FORMAT_NAME, FORMAT_VERSION, FORMAT_VERSION_1,
+};
 use crate::source::AffectSource;
 use affectrl_shared::messages::{Affect, Expression, SourceKind, View};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -40,44 +48,64 @@ pub enum ReplayError {
         line: usize,
         message: String,
     },
+    #[error(
+        "replay file {path}: lines {first} and {second} are both the sample of agent {agent}, \
+         trial {trial}, step {step}: a version-1 recording of several runs (its keys have no \
+         run, so the runs cannot be told apart); record it again with this build (format \
+         version {FORMAT_VERSION})"
+    )]
+    AmbiguousV1 {
+        path: String,
+        first: usize,
+        second: usize,
+        agent: u32,
+        trial: u32,
+        step: u32,
+    },
 }
 
 /// One recorded sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Recorded {
     pub affect: Affect,
-    /// The view it was published for, if any.
+    /// The step it was published for, if any (`run` is 0 in a version-1 file).
     pub at: Option<ViewKey>,
     /// Line of the file (from 1; the header is line 1).
     pub line: usize,
 }
 
-/// Samples of one (agent, trial, step): `by_view[start..end]`, next one at `next`.
-#[derive(Debug, Clone, Copy)]
-struct Group {
-    start: u32,
-    next: u32,
-    end: u32,
+/// What a view is matched on: (run, trial, step) in version 2, (agent, trial, step) in
+/// version 1.
+type MatchKey = (u32, u32, u32);
+
+fn match_key(version: u32, k: &ViewKey) -> MatchKey {
+    if version == FORMAT_VERSION_1 {
+        (k.agent, k.trial, k.step)
+    } else {
+        (k.run, k.trial, k.step)
+    }
 }
 
-/// A recording opened for replay.
-#[derive(Debug, Clone)]
-pub struct Replay {
+/// A whole recording, read and checked; shared by the replays of its runs.
+#[derive(Debug)]
+pub struct Recording {
     path: PathBuf,
     header: RecordHeader,
     samples: Vec<Recorded>,
-    /// Indices into `samples` of those with `at`, sorted by (key, file order).
+    /// Indices into `samples` of those with `at`, sorted by (run, match key, file order).
     by_view: Vec<u32>,
-    groups: HashMap<(u32, u32, u32), Group>,
+    /// Samples of one key: group id; group `g` is `by_view[groups[g].0..groups[g].1]`.
+    group_of: HashMap<MatchKey, u32>,
+    groups: Vec<(u32, u32)>,
+    /// The group ids of each run (contiguous); version 1: every group, under run 0.
+    runs: HashMap<u32, (u32, u32)>,
     /// Indices into `samples` in timestamp order.
     by_time: Vec<u32>,
-    next_in_time: usize,
-    delivered_by_view: usize,
 }
 
-impl Replay {
+impl Recording {
     /// Read and check a whole recording.
-    pub fn open(path: &Path) -> Result<Replay, ReplayError> {
+    pub fn open(path: &Path) -> Result<Arc<Recording>, ReplayError> {
         let shown = path.display().to_string();
         let file = std::fs::File::open(path).map_err(|source| ReplayError::Io {
             path: shown.clone(),
@@ -88,23 +116,24 @@ impl Replay {
             line,
             message,
         };
-        let mut header = None;
+        let mut header: Option<RecordHeader> = None;
         let mut samples = Vec::new();
         for (i, text) in BufReader::new(file).lines().enumerate() {
             let line = i + 1;
             let text = text.map_err(|e| corrupt(line, format!("cannot read: {e}")))?;
-            if header.is_none() {
+            let Some(h) = &header else {
                 header = Some(parse_header(&text).map_err(|m| corrupt(line, m))?);
                 continue;
-            }
+            };
             let sample: SampleLine = serde_json::from_str(&text)
                 .map_err(|e| corrupt(line, format!("not a sample line: {e}")))?;
+            let at = sample
+                .at
+                .map(|a| a.key(h.version))
+                .transpose()
+                .map_err(|m| corrupt(line, m))?;
             let affect = sample.affect().map_err(|m| corrupt(line, m))?;
-            samples.push(Recorded {
-                affect,
-                at: sample.at,
-                line,
-            });
+            samples.push(Recorded { affect, at, line });
         }
         let header = header.ok_or_else(|| {
             corrupt(
@@ -115,43 +144,66 @@ impl Replay {
         if samples.len() > u32::MAX as usize {
             return Err(corrupt(samples.len(), "more than 2^32 samples".into()));
         }
+        let version = header.version;
 
-        let key = |r: &Recorded| r.at.map(|k| (k.agent, k.trial, k.step));
+        let key = |i: u32| {
+            let k = samples[i as usize]
+                .at
+                .expect("only samples with `at` are indexed");
+            (k.run, match_key(version, &k))
+        };
         let mut by_view: Vec<u32> = (0..samples.len() as u32)
             .filter(|&i| samples[i as usize].at.is_some())
             .collect();
-        by_view.sort_by_key(|&i| (key(&samples[i as usize]), i));
-        let mut groups = HashMap::new();
+        by_view.sort_by_key(|&i| (key(i), i));
+        let mut group_of = HashMap::new();
+        let mut groups = Vec::new();
+        let mut runs: HashMap<u32, (u32, u32)> = HashMap::new();
+        // Version 1: the first line that repeats an earlier line's key.
+        let mut repeat: Option<(usize, usize, MatchKey)> = None;
         let mut start = 0;
         while start < by_view.len() {
-            let k = key(&samples[by_view[start] as usize]);
+            let (run, k) = key(by_view[start]);
             let mut end = start;
-            while end < by_view.len() && key(&samples[by_view[end] as usize]) == k {
+            while end < by_view.len() && key(by_view[end]) == (run, k) {
                 end += 1;
             }
-            groups.insert(
-                k.expect("only samples with `at` are indexed"),
-                Group {
-                    start: start as u32,
-                    next: start as u32,
-                    end: end as u32,
-                },
-            );
+            if version == FORMAT_VERSION_1 && end - start > 1 {
+                let first = samples[by_view[start] as usize].line;
+                let second = samples[by_view[start + 1] as usize].line;
+                if repeat.is_none_or(|(_, s, _)| second < s) {
+                    repeat = Some((first, second, k));
+                }
+            }
+            let g = groups.len() as u32;
+            group_of.insert(k, g);
+            groups.push((start as u32, end as u32));
+            runs.entry(run).or_insert((g, g)).1 = g + 1;
             start = end;
+        }
+        if let Some((first, second, (agent, trial, step))) = repeat {
+            return Err(ReplayError::AmbiguousV1 {
+                path: shown,
+                first,
+                second,
+                agent,
+                trial,
+                step,
+            });
         }
         let mut by_time: Vec<u32> = (0..samples.len() as u32).collect();
         by_time.sort_by_key(|&i| (samples[i as usize].affect.timestamp_ns, i));
 
-        Ok(Replay {
+        Ok(Arc::new(Recording {
             path: path.to_path_buf(),
             header,
             samples,
             by_view,
+            group_of,
             groups,
+            runs,
             by_time,
-            next_in_time: 0,
-            delivered_by_view: 0,
-        })
+        }))
     }
 
     pub fn path(&self) -> &Path {
@@ -162,51 +214,155 @@ impl Replay {
         &self.header
     }
 
+    /// The format version of the file (1 or 2).
+    pub fn version(&self) -> u32 {
+        self.header.version
+    }
+
+    /// Every sample of the file, in file order.
+    pub fn samples(&self) -> &[Recorded] {
+        &self.samples
+    }
+
+    /// The runs that have samples tied to views, ascending (version 1: `[0]`, standing
+    /// for any run).
+    pub fn runs(&self) -> Vec<u32> {
+        let mut runs: Vec<u32> = self.runs.keys().copied().collect();
+        runs.sort_unstable();
+        runs
+    }
+
+    /// The group ids of `run`'s samples (version 1: all, for any run).
+    fn groups_of_run(&self, run: u32) -> (u32, u32) {
+        let run = if self.version() == FORMAT_VERSION_1 {
+            0
+        } else {
+            run
+        };
+        self.runs.get(&run).copied().unwrap_or((0, 0))
+    }
+}
+
+/// A recording opened for replay of one run.
+#[derive(Debug, Clone)]
+pub struct Replay {
+    recording: Arc<Recording>,
+    run: u32,
+    /// The groups of this run: ids `first_group..first_group + next.len()`; `next[j]` is
+    /// the position in `by_view` of the next sample of group `first_group + j`.
+    first_group: u32,
+    next: Vec<u32>,
+    /// Samples with a view key in this run.
+    keyed: usize,
+    next_in_time: usize,
+    delivered_by_view: usize,
+}
+
+impl Replay {
+    /// Read and check a whole recording and serve it for `run`. To serve several runs
+    /// from one reading, use [`Recording::open`] and [`Replay::new`].
+    pub fn open(path: &Path, run: u32) -> Result<Replay, ReplayError> {
+        Ok(Replay::new(Recording::open(path)?, run))
+    }
+
+    /// Serve `recording` for `run`.
+    pub fn new(recording: Arc<Recording>, run: u32) -> Replay {
+        let (first, end) = recording.groups_of_run(run);
+        let groups = &recording.groups[first as usize..end as usize];
+        let next: Vec<u32> = groups.iter().map(|&(s, _)| s).collect();
+        let keyed = groups.iter().map(|&(s, e)| (e - s) as usize).sum();
+        Replay {
+            recording,
+            run,
+            first_group: first,
+            next,
+            keyed,
+            next_in_time: 0,
+            delivered_by_view: 0,
+        }
+    }
+
+    /// The recording this replay serves (to open another run from the same reading).
+    pub fn recording(&self) -> &Arc<Recording> {
+        &self.recording
+    }
+
+    /// The run this replay serves.
+    pub fn run(&self) -> u32 {
+        self.run
+    }
+
+    pub fn path(&self) -> &Path {
+        self.recording.path()
+    }
+
+    pub fn header(&self) -> &RecordHeader {
+        self.recording.header()
+    }
+
+    /// The format version of the file (1 or 2).
+    pub fn version(&self) -> u32 {
+        self.recording.version()
+    }
+
     /// The kind of the source that was recorded, if its samples agree on one.
     pub fn recorded_kind(&self) -> Option<SourceKind> {
-        let first = self.samples.first()?.affect.source;
-        self.samples
+        let samples = self.recording.samples();
+        let first = samples.first()?.affect.source;
+        samples
             .iter()
             .all(|r| r.affect.source == first)
             .then(|| SourceKind::from_u8(first))
             .flatten()
     }
 
+    /// Every sample of the file (all runs), in file order.
     pub fn samples(&self) -> &[Recorded] {
-        &self.samples
+        self.recording.samples()
     }
 
+    /// Samples in the file (all runs).
     pub fn len(&self) -> usize {
-        self.samples.len()
+        self.recording.samples.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.samples.is_empty()
+        self.recording.samples.is_empty()
     }
 
-    /// True if the recording has samples tied to views (replayable by `observe()`).
+    /// True if the file has samples tied to views (replayable by `observe()`).
     pub fn has_view_keys(&self) -> bool {
-        !self.by_view.is_empty()
+        !self.recording.by_view.is_empty()
     }
 
-    /// Samples with a view key not yet returned by `observe()`.
+    /// Samples of this run with a view key.
+    pub fn keyed(&self) -> usize {
+        self.keyed
+    }
+
+    /// Samples of this run with a view key not yet returned by `observe()`.
     pub fn undelivered(&self) -> usize {
-        self.by_view.len() - self.delivered_by_view
+        self.keyed - self.delivered_by_view
     }
 
-    /// The next sample in timestamp order, or None after the last.
+    /// The next sample of the file (any run, with or without a view key) in timestamp
+    /// order, or None after the last.
     pub fn next_sample(&mut self) -> Option<Affect> {
-        let i = *self.by_time.get(self.next_in_time)?;
+        let i = *self.recording.by_time.get(self.next_in_time)?;
         self.next_in_time += 1;
-        Some(self.samples[i as usize].affect)
+        Some(self.recording.samples[i as usize].affect)
     }
 
     /// Start both readings again from the beginning.
     pub fn rewind(&mut self) {
         self.next_in_time = 0;
         self.delivered_by_view = 0;
-        for g in self.groups.values_mut() {
-            g.next = g.start;
+        let (first, end) = (
+            self.first_group as usize,
+            self.first_group as usize + self.next.len(),
+        );
+        for (n, &(s, _)) in self.next.iter_mut().zip(&self.recording.groups[first..end]) {
+            *n = s;
         }
     }
 }
@@ -224,10 +380,11 @@ fn parse_header(text: &str) -> Result<RecordHeader, String> {
         None => return Err(format!("not a {FORMAT_NAME} header line (no \"format\")")),
     }
     match value.get("version").and_then(|v| v.as_u64()) {
-        Some(v) if v == u64::from(FORMAT_VERSION) => {}
+        Some(v) if v == u64::from(FORMAT_VERSION) || v == u64::from(FORMAT_VERSION_1) => {}
         Some(v) => {
             return Err(format!(
-                "format version {v} is not supported (this build reads version {FORMAT_VERSION})"
+                "format version {v} is not supported (this build reads versions \
+                 {FORMAT_VERSION_1} and {FORMAT_VERSION})"
             ))
         }
         None => return Err("header has no numeric \"version\"".into()),
@@ -250,14 +407,19 @@ impl AffectSource for Replay {
     }
 
     fn observe(&mut self, view: &View) -> Option<Affect> {
-        let g = self.groups.get_mut(&(view.agent, view.trial, view.step))?;
-        if g.next >= g.end {
+        let r = &*self.recording;
+        let key = ViewKey::new(view, self.run);
+        let g = *r.group_of.get(&match_key(r.version(), &key))?;
+        // Version 2 keys hold the run, so a found group is one of this run's.
+        let j = g.checked_sub(self.first_group)? as usize;
+        let next = self.next.get_mut(j)?;
+        if *next >= r.groups[g as usize].1 {
             return None;
         }
-        let i = self.by_view[g.next as usize];
-        g.next += 1;
+        let i = r.by_view[*next as usize];
+        *next += 1;
         self.delivered_by_view += 1;
-        Some(self.samples[i as usize].affect)
+        Some(r.samples[i as usize].affect)
     }
 }
 
@@ -265,7 +427,7 @@ impl AffectSource for Replay {
 mod tests {
     use super::*;
     use crate::noisy::{NoiseParams, NoisyOracle};
-    use crate::record::{RecordWriter, Recorder};
+    use crate::record::{RecordWriter, Recorder, ViewKey};
     use crate::Oracle;
     use affectrl_shared::messages::PoseMsg;
     use affectrl_shared::Map;
@@ -328,7 +490,7 @@ mod tests {
         let path = temp("oracle.jsonl");
         let vs = views(3, 200);
         let mut rec =
-            Recorder::create(Oracle::new(Map::default_map(), 20.0), &path, "oracle").unwrap();
+            Recorder::create(Oracle::new(Map::default_map(), 20.0), &path, "oracle", 0).unwrap();
         let live = run_all(&mut rec, &vs);
         assert!(rec.check().is_ok());
         let n = live.iter().flatten().count();
@@ -336,8 +498,9 @@ mod tests {
         assert_eq!(rec.writer().samples(), n as u64);
         drop(rec);
 
-        let mut replay = Replay::open(&path).unwrap();
+        let mut replay = Replay::open(&path, 0).unwrap();
         assert_eq!(replay.header().source, "oracle");
+        assert_eq!(replay.version(), 2);
         assert_eq!(replay.len(), n);
         assert_eq!(replay.recorded_kind(), Some(SourceKind::Oracle));
         assert_eq!(replay.kind(), SourceKind::Replay);
@@ -365,37 +528,198 @@ mod tests {
             2,
         )
         .unwrap();
-        let mut rec = Recorder::create(tutor, &path, "noisy-oracle").unwrap();
+        let mut rec = Recorder::create(tutor, &path, "noisy-oracle", 0).unwrap();
         let live = run_all(&mut rec, &vs);
         assert!(rec.inner().stats().missed > 0 && rec.inner().stats().flipped > 0);
         drop(rec);
-        let mut replay = Replay::open(&path).unwrap();
+        let mut replay = Replay::open(&path, 0).unwrap();
         assert_eq!(run_all(&mut replay, &vs), live);
         // Delayed samples keep their judged step but are keyed by the emitting view.
         let r = replay.samples()[0];
         assert_eq!(u64::from(r.at.unwrap().step), r.affect.step + 3);
     }
 
+    fn tutor(run: u32) -> NoisyOracle {
+        NoisyOracle::new(
+            Oracle::new(Map::default_map(), 20.0),
+            NoiseParams {
+                miss_probability: 0.3,
+                error_probability: 0.2,
+                delay_steps: 2,
+            },
+            9,
+            run,
+        )
+        .unwrap()
+    }
+
+    /// Record `runs` runs of the same views (trial and step numbers repeat across runs)
+    /// into one file, each run with its own noisy tutor (seeded per run), as an
+    /// experiment does; returns what each run's tutor answered.
+    fn record_runs(path: &Path, runs: u32, vs: &[View]) -> Vec<Vec<Option<Affect>>> {
+        let mut rec = Recorder::create(tutor(0), path, "noisy-oracle", 0).unwrap();
+        let mut live = Vec::new();
+        for run in 0..runs {
+            if run > 0 {
+                rec.replace(tutor(run), run);
+            }
+            assert_eq!(rec.run(), run);
+            live.push(run_all(&mut rec, vs));
+            let st = rec.inner().stats();
+            assert!(st.missed > 0 && st.flipped > 0 && st.emitted > 0, "{st:?}");
+        }
+        assert!(rec.check().is_ok());
+        live
+    }
+
+    /// The file as version 1 would have written it: no run in `at`.
+    fn as_version_1(v2: &str) -> String {
+        let mut out = String::new();
+        for (i, line) in v2.lines().enumerate() {
+            let line = if i == 0 {
+                line.replace("\"version\":2", "\"version\":1")
+            } else {
+                let Some(at) = line.find("\"at\":{\"run\":") else {
+                    out.push_str(line);
+                    out.push('\n');
+                    continue;
+                };
+                let start = at + "\"at\":{".len();
+                let end = start + line[start..].find(',').unwrap() + 1;
+                format!("{}{}", &line[..start], &line[end..])
+            };
+            out.push_str(&line);
+            out.push('\n');
+        }
+        assert!(!out.contains("\"run\""), "{out}");
+        out
+    }
+
     #[test]
-    fn repeated_view_keys_replay_in_file_order() {
-        // Two runs of the same views (trial/step numbers repeat) in one recording.
-        let path = temp("two-runs.jsonl");
+    fn three_runs_of_a_delayed_noisy_tutor_replay_run_by_run() {
+        let path = temp("three-runs.jsonl");
+        let vs = views(3, 200);
+        let live = record_runs(&path, 3, &vs);
+        // The runs differ (else a replay ignoring the run could pass).
+        assert_ne!(live[0], live[1]);
+        assert_ne!(live[1], live[2]);
+        assert_ne!(live[0], live[2]);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.lines().next().unwrap().contains("\"version\":2"));
+        assert!(
+            text.contains(",\"at\":{\"run\":2,\"agent\":1,\"trial\":"),
+            "{text}"
+        );
+
+        // One reading, one replay per run, in any order.
+        let recording = Recording::open(&path).unwrap();
+        assert_eq!(recording.version(), 2);
+        assert_eq!(recording.runs(), vec![0, 1, 2]);
+        for run in [2, 0, 1] {
+            let mut replay = Replay::new(recording.clone(), run);
+            assert_eq!(replay.run(), run);
+            assert_eq!(replay.keyed(), live[run as usize].iter().flatten().count());
+            assert_eq!(run_all(&mut replay, &vs), live[run as usize], "run {run}");
+            assert_eq!(replay.undelivered(), 0, "run {run}");
+            // Nothing more for this run, not even another run's samples.
+            assert!(run_all(&mut replay, &vs).iter().all(Option::is_none));
+            replay.rewind();
+            assert_eq!(run_all(&mut replay, &vs), live[run as usize], "run {run}");
+        }
+        // Each run also opens on its own (`Replay::open`), and a run not recorded
+        // gets nothing.
+        let mut replay = Replay::open(&path, 1).unwrap();
+        assert_eq!(run_all(&mut replay, &vs), live[1]);
+        let mut none = Replay::open(&path, 3).unwrap();
+        assert_eq!(none.keyed(), 0);
+        assert!(run_all(&mut none, &vs).iter().all(Option::is_none));
+
+        // The agent index is not matched: the trio and the in-process path number the
+        // agent of a run differently.
+        let other_agent: Vec<View> = vs.iter().map(|v| View { agent: 0, ..*v }).collect();
+        let mut replay = Replay::new(recording, 2);
+        assert_eq!(run_all(&mut replay, &other_agent), live[2]);
+    }
+
+    #[test]
+    fn a_version_1_single_run_file_replays_for_any_run() {
+        let v2 = temp("v1-single-src.jsonl");
+        let vs = views(3, 200);
+        let live = record_runs(&v2, 1, &vs).remove(0);
+        let path = temp("v1-single.jsonl");
+        std::fs::write(&path, as_version_1(&std::fs::read_to_string(&v2).unwrap())).unwrap();
+        let recording = Recording::open(&path).unwrap();
+        assert_eq!(recording.version(), 1);
+        assert!(recording.samples().iter().all(|r| r.at.unwrap().run == 0));
+        for run in [0, 1, 7] {
+            let mut replay = Replay::new(recording.clone(), run);
+            assert_eq!(run_all(&mut replay, &vs), live, "run {run}");
+            assert_eq!(replay.undelivered(), 0);
+        }
+        // Version 1 matches on the agent: another agent's views get nothing.
+        let other_agent: Vec<View> = vs.iter().map(|v| View { agent: 0, ..*v }).collect();
+        let mut replay = Replay::new(recording, 0);
+        assert!(run_all(&mut replay, &other_agent)
+            .iter()
+            .all(Option::is_none));
+    }
+
+    #[test]
+    fn a_version_1_multi_run_file_is_refused_naming_both_lines() {
+        let v2 = temp("v1-multi-src.jsonl");
+        let vs = views(2, 150);
+        record_runs(&v2, 3, &vs);
+        let v1 = as_version_1(&std::fs::read_to_string(&v2).unwrap());
+        // The first line that repeats an earlier line's (agent, trial, step).
+        let mut seen = HashMap::new();
+        let mut repeat = None;
+        for (i, line) in v1.lines().enumerate().skip(1) {
+            let v: serde_json::Value = serde_json::from_str(line).unwrap();
+            let at = &v["at"];
+            let key = (at["agent"].clone(), at["trial"].clone(), at["step"].clone());
+            if let Some(first) = seen.insert(key.clone(), i + 1) {
+                repeat = Some((first, i + 1, key));
+                break;
+            }
+        }
+        let (first, second, (agent, trial, step)) = repeat.expect("runs repeat keys");
+        let path = temp("v1-multi.jsonl");
+        std::fs::write(&path, &v1).unwrap();
+        let e = Recording::open(&path).unwrap_err().to_string();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        let want = format!(
+            "replay file {}: lines {first} and {second} are both the sample of agent {agent}, \
+             trial {trial}, step {step}: a version-1 recording of several runs",
+            path.display()
+        );
+        assert!(e.starts_with(&want), "{e}\nwant {want}");
+        assert!(
+            e.contains("record it again with this build (format version 2)"),
+            "{e}"
+        );
+        let e = Replay::open(&path, 0).unwrap_err().to_string();
+        assert!(e.starts_with(&want), "{e}");
+    }
+
+    #[test]
+    fn repeated_keys_of_one_run_replay_in_file_order() {
+        let path = temp("repeats.jsonl");
         let vs = views(1, 100);
-        let mut w = RecordWriter::create(&path, "oracle", "two runs").unwrap();
+        let mut w = RecordWriter::create(&path, "oracle", "twice").unwrap();
         let mut o = Oracle::new(Map::default_map(), 20.0);
         let mut live = Vec::new();
         for _ in 0..2 {
             for v in &vs {
                 let a = o.observe(v);
                 if let Some(a) = &a {
-                    w.write(a, Some(v)).unwrap();
+                    w.write(a, Some(ViewKey::new(v, 4))).unwrap();
                 }
                 live.push(a);
             }
         }
         drop(w);
-        let mut replay = Replay::open(&path).unwrap();
-        assert_eq!(replay.header().note, "two runs");
+        let mut replay = Replay::open(&path, 4).unwrap();
+        assert_eq!(replay.header().note, "twice");
         let mut again = run_all(&mut replay, &vs);
         again.extend(run_all(&mut replay, &vs));
         assert_eq!(again, live);
@@ -419,7 +743,16 @@ mod tests {
             w.write(&a, None).unwrap();
         }
         drop(w);
-        let mut replay = Replay::open(&path).unwrap();
+        // The stream form does not depend on the run the replay was opened for.
+        assert_eq!(
+            std::iter::from_fn({
+                let mut r = Replay::open(&path, 5).unwrap();
+                move || r.next_sample()
+            })
+            .count(),
+            4
+        );
+        let mut replay = Replay::open(&path, 0).unwrap();
         assert!(!replay.has_view_keys());
         let order: Vec<u64> = std::iter::from_fn(|| replay.next_sample())
             .map(|a| a.seq)
@@ -442,7 +775,7 @@ mod tests {
         let path = temp(name);
         let mut f = std::fs::File::create(&path).unwrap();
         f.write_all(body.as_bytes()).unwrap();
-        Replay::open(&path).unwrap_err().to_string()
+        Replay::open(&path, 0).unwrap_err().to_string()
     }
 
     #[test]
@@ -452,7 +785,7 @@ mod tests {
         let mut o = Oracle::new(Map::default_map(), 20.0);
         for v in views(1, 50) {
             if let Some(a) = o.observe(&v) {
-                w.write(&a, Some(&v)).unwrap();
+                w.write(&a, Some(ViewKey::new(&v, 0))).unwrap();
             }
         }
         drop(w);
@@ -469,12 +802,46 @@ mod tests {
             e.contains("csv.jsonl, line 1: not a affectrl-affect header"),
             "{e}"
         );
+        for v in [0, 3] {
+            let name = format!("v{v}.jsonl");
+            let e = corrupt_case(
+                &name,
+                &format!(
+                    "{}\n{sample}\n",
+                    header.replace("\"version\":2", &format!("\"version\":{v}"))
+                ),
+            );
+            assert!(
+                e.contains(&format!(
+                    "{name}, line 1: format version {v} is not supported (this build reads \
+                     versions 1 and 2)"
+                )),
+                "{e}"
+            );
+        }
+        // `at` must fit the version: version 2 needs the run, version 1 has none.
         let e = corrupt_case(
-            "v2.jsonl",
-            &header.replace("\"version\":1", "\"version\":2"),
+            "v2-no-run.jsonl",
+            &format!(
+                "{header}\n{sample}\n{}\n",
+                sample.replace("\"at\":{\"run\":0,", "\"at\":{")
+            ),
         );
         assert!(
-            e.contains("line 1: format version 2 is not supported"),
+            e.contains(
+                "v2-no-run.jsonl, line 3: \"at\" has no \"run\" (a version 2 file needs it)"
+            ),
+            "{e}"
+        );
+        let e = corrupt_case(
+            "v1-run.jsonl",
+            &format!(
+                "{}\n{sample}\n",
+                header.replace("\"version\":2", "\"version\":1")
+            ),
+        );
+        assert!(
+            e.contains("v1-run.jsonl, line 2: \"at\" has a \"run\", which a version 1 file"),
             "{e}"
         );
         let e = corrupt_case(
@@ -512,7 +879,7 @@ mod tests {
             e.contains("line 2: not a sample line: unknown field `bogus`"),
             "{e}"
         );
-        let e = Replay::open(&temp("missing.jsonl"))
+        let e = Replay::open(&temp("missing.jsonl"), 0)
             .unwrap_err()
             .to_string();
         assert!(e.contains("missing.jsonl: No such file"), "{e}");

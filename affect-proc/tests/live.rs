@@ -581,7 +581,7 @@ fn a_recorded_live_session_replays_exactly() {
         w.write(&s.affect, None).unwrap();
     }
     drop(w);
-    let mut replay = Replay::open(&stream_file).unwrap();
+    let mut replay = Replay::open(&stream_file, 0).unwrap();
     let replayed: Vec<_> = std::iter::from_fn(|| replay.next_sample()).collect();
     let live: Vec<_> = samples.iter().map(|s| s.affect).collect();
     assert_eq!(replayed, live);
@@ -590,7 +590,7 @@ fn a_recorded_live_session_replays_exactly() {
     // Through observe(): what each step got is what it gets again on replay.
     let keyed_file = dir.join("steps.jsonl");
     let src = LiveSource::start(&spec, &options).unwrap();
-    let mut rec = Recorder::create(src, &keyed_file, &spec.to_string()).unwrap();
+    let mut rec = Recorder::create(src, &keyed_file, &spec.to_string(), 0).unwrap();
     let mut views = Vec::new();
     let mut got = Vec::new();
     for step in 1..=400u32 {
@@ -612,7 +612,7 @@ fn a_recorded_live_session_replays_exactly() {
     let judged = got.iter().flatten().count();
     assert!(judged >= 5, "only {judged} steps got a sample");
     drop(rec);
-    let mut replay = Replay::open(&keyed_file).unwrap();
+    let mut replay = Replay::open(&keyed_file, 0).unwrap();
     let again: Vec<_> = views.iter().map(|v| replay.observe(v)).collect();
     assert_eq!(again, got);
 }
