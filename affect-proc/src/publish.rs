@@ -17,9 +17,15 @@
 //! becomes `Expressed`/`NotJudged` over IPC, number for number.
 //!
 //! # Sources
-//! `oracle` and `noisy-oracle` get one instance per (agent, run), created when the
-//! first view of a run arrives (the tutor is seeded per run, as in-process); `replay:` and
-//! the live sources have one instance for all agents.
+//! `oracle`, `noisy-oracle` and `replay:FILE` get one instance per (agent, run), created
+//! when the first view of a run arrives, as in-process: the tutor is seeded per run, a
+//! replay serves only the samples recorded for its run (the file is read once, when the
+//! process starts, and shared by all replays). The live sources have one instance for
+//! all agents.
+//!
+//! # Recording
+//! With `record`, every published judgement is written with the run of its view
+//! (`ViewMsg::run`), so a recording of a multi-run session replays run by run.
 //!
 //! # Swapping
 //! A new affect process of a running session connects its ports, then publishes
@@ -30,16 +36,12 @@
 //! answer and drops the second.
 //! `Control::Stop` (the launcher, at the end) ends every affect process.
 //!
-//! # Recording
-//! With `record`, every published judgement is written with the run of its view
-//! (`ViewMsg::run`), so a recording of a multi-run session replays run by run.
-//!
 //! Every received view and control message is validated (poses, action, flags, the
 //! agent index of the service it came on, strictly increasing `seq` per agent): a bad one
 //! is counted, logged (rate-limited) and not shown to the source.
 
 use crate::live::{LiveOptions, LiveSource};
-use crate::open::{open_spec, OpenError};
+use crate::open::{OpenError, SourceOpener};
 use crate::record::{RecordWriter, ViewKey};
 use crate::source::AffectSource;
 use crate::spec::SourceSpec;
@@ -89,10 +91,8 @@ pub struct PublishSummary {
 }
 
 enum Sources {
-    /// One source per agent, rebuilt when its run changes.
+    /// One source per agent, rebuilt when its run changes (oracle, noisy tutor, replay).
     PerRun(Vec<Option<(u32, Box<dyn AffectSource + Send>)>>),
-    /// One source for all agents.
-    Shared(Box<dyn AffectSource + Send>),
     /// A live source (camera, video, images, python) for all agents: every view is
     /// answered with its newest sample (SPEC §3 "Live source"), see [`live_answer`].
     Live(Box<LiveSource>),
@@ -146,12 +146,14 @@ struct AgentPorts {
 
 /// Open the source for `agent`'s `run`.
 fn open(
-    spec: &SourceSpec,
+    opener: &mut SourceOpener,
     config: &Config,
     run: u32,
     live: &LiveOptions,
 ) -> Result<Box<dyn AffectSource + Send>, IpcError> {
-    open_spec(spec, config, run, live).map_err(|e: OpenError| IpcError(e.to_string()))
+    opener
+        .open(config, run, live)
+        .map_err(|e: OpenError| IpcError(e.to_string()))
 }
 
 /// Serve the affect of `session` until stopped, retired, or the session ends.
@@ -168,11 +170,13 @@ pub fn publish(
             ipc::MAX_AGENTS
         )));
     }
-    let mut sources = if matches!(spec, SourceSpec::Oracle | SourceSpec::NoisyOracle) {
-        // Check the spec opens before connecting (a bad config fails here, not later).
-        open(&spec, config, 0, &options.live)?;
+    let mut opener = SourceOpener::new(spec.clone());
+    let mut sources = if !spec.is_live() {
+        // Check the spec opens before connecting (a bad config or recording fails here,
+        // not later; a replay's file is read here, once).
+        open(&mut opener, config, 0, &options.live)?;
         Sources::PerRun((0..n).map(|_| None).collect())
-    } else if spec.is_live() {
+    } else {
         let live = LiveSource::start(&spec, &options.live).map_err(|e| IpcError(e.to_string()))?;
         match wait_first_sample(&live, Duration::from_secs(20)) {
             Some(took) => affectrl_shared::say!(
@@ -186,8 +190,6 @@ pub fn publish(
             ),
         }
         Sources::Live(Box::new(live))
-    } else {
-        Sources::Shared(open(&spec, config, 0, &options.live)?)
     };
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
     let mut recorder = match &options.record {
@@ -331,12 +333,11 @@ pub fn publish(
                     continue;
                 }
                 let source: &mut (dyn AffectSource + Send) = match &mut sources {
-                    Sources::Shared(s) => s.as_mut(),
                     Sources::Live(_) => unreachable!("answered above"),
                     Sources::PerRun(per_agent) => {
                         let slot = &mut per_agent[k as usize];
                         if slot.as_ref().is_none_or(|(run, _)| *run != m.run) {
-                            *slot = Some((m.run, open(&spec, config, m.run, &options.live)?));
+                            *slot = Some((m.run, open(&mut opener, config, m.run, &options.live)?));
                         }
                         slot.as_mut().map(|(_, s)| s.as_mut()).expect("just set")
                     }
