@@ -39,9 +39,11 @@
 //! The same, with `"version":1` and an `at` without `run`:
 //! `"at":{"agent":0,"trial":7,"step":35,"seq":1234}`. A replay matches a view on
 //! (agent, trial, step) and serves the file for any run. A version-1 file of several
-//! runs repeats (agent, trial, step) keys and cannot say which sample belongs to which
-//! run: opening one in which a key repeats is an error naming the file, both lines and
-//! the key (record it again with this build). Any other version is refused.
+//! runs cannot say which sample belongs to which run: opening one in which a key
+//! repeats, or in which an agent's `at` goes back to an earlier (trial, step) (a new
+//! run, even where the runs' keys happen not to repeat), is an error naming the file,
+//! both lines and the keys (record it again with this build). Any other version is
+//! refused.
 
 use crate::source::AffectSource;
 use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ViewMsg};

@@ -6,8 +6,8 @@
 //! - As an [`AffectSource`]: `observe(view)` returns the recorded sample of the replay's
 //!   run whose `at` matches the view: on (run, trial, step) for a version-2 file, on
 //!   (agent, trial, step) for a version-1 file (which has no run and replays the same for
-//!   any run; one in which a key repeats, a recording of several runs, is refused when
-//!   opened). A recording made by wrapping a source in a `Recorder` therefore replays
+//!   any run; a recording of several runs, in which a key repeats or an agent's views go
+//!   back to an earlier trial or step, is refused when opened). A recording made by wrapping a source in a `Recorder` therefore replays
 //!   exactly: the same views of the same run get the same samples, delays and misses
 //!   included. Samples of other runs are never returned. If several samples share one
 //!   key they are returned in file order, one per matching `observe()` call. Samples
@@ -48,19 +48,17 @@ pub enum ReplayError {
         line: usize,
         message: String,
     },
+    /// A version-1 file of several runs: `why` names lines `first` and `second`.
     #[error(
-        "replay file {path}: lines {first} and {second} are both the sample of agent {agent}, \
-         trial {trial}, step {step}: a version-1 recording of several runs (its keys have no \
+        "replay file {path}: {why}: a version-1 recording of several runs (its keys have no \
          run, so the runs cannot be told apart); record it again with this build (format \
          version {FORMAT_VERSION})"
     )]
-    AmbiguousV1 {
+    MultiRunV1 {
         path: String,
         first: usize,
         second: usize,
-        agent: u32,
-        trial: u32,
-        step: u32,
+        why: String,
     },
 }
 
@@ -182,14 +180,38 @@ impl Recording {
             start = end;
         }
         if let Some((first, second, (agent, trial, step))) = repeat {
-            return Err(ReplayError::AmbiguousV1 {
+            return Err(ReplayError::MultiRunV1 {
                 path: shown,
                 first,
                 second,
-                agent,
-                trial,
-                step,
+                why: format!(
+                    "lines {first} and {second} are both the sample of agent {agent}, \
+                     trial {trial}, step {step}"
+                ),
             });
+        }
+        if version == FORMAT_VERSION_1 {
+            // Within one run the views of an agent only go forward; a step back is the
+            // start of another run, even where the runs' keys happen not to repeat.
+            let mut last: HashMap<u32, (u32, u32, usize)> = HashMap::new();
+            for r in &samples {
+                let Some(k) = r.at else { continue };
+                if let Some(&(trial, step, first)) = last.get(&k.agent) {
+                    if (k.trial, k.step) < (trial, step) {
+                        return Err(ReplayError::MultiRunV1 {
+                            path: shown,
+                            first,
+                            second: r.line,
+                            why: format!(
+                                "agent {} goes back from trial {trial}, step {step} (line \
+                                 {first}) to trial {}, step {} (line {})",
+                                k.agent, k.trial, k.step, r.line
+                            ),
+                        });
+                    }
+                }
+                last.insert(k.agent, (k.trial, k.step, r.line));
+            }
         }
         let mut by_time: Vec<u32> = (0..samples.len() as u32).collect();
         by_time.sort_by_key(|&i| (samples[i as usize].affect.timestamp_ns, i));
@@ -699,6 +721,52 @@ mod tests {
         );
         let e = Replay::open(&path, 0).unwrap_err().to_string();
         assert!(e.starts_with(&want), "{e}");
+    }
+
+    #[test]
+    fn a_version_1_multi_run_file_without_repeated_keys_is_refused() {
+        // Two runs whose judged steps happen not to share a key: run 0 on odd steps,
+        // run 1 on even ones. Without the run a replay would give each run both.
+        let v2 = temp("v1-back-src.jsonl");
+        let mut w = RecordWriter::create(&v2, "oracle", "").unwrap();
+        let vs = views(1, 6);
+        let a = Affect {
+            face: 1,
+            source: SourceKind::Oracle as u8,
+            ..Default::default()
+        };
+        for (run, first) in [(0, 0), (1, 1)] {
+            for v in vs.iter().skip(first).step_by(2) {
+                w.write(&a, Some(ViewKey::new(v, run))).unwrap();
+            }
+        }
+        drop(w);
+        let path = temp("v1-back.jsonl");
+        std::fs::write(&path, as_version_1(&std::fs::read_to_string(&v2).unwrap())).unwrap();
+        // Lines 2-4: run 0, steps 1, 3, 5; lines 5-7: run 1, steps 2, 4, 6.
+        let e = Recording::open(&path).unwrap_err().to_string();
+        assert_eq!(e.lines().count(), 1, "{e}");
+        let want = format!(
+            "replay file {}: agent 1 goes back from trial 1, step 5 (line 4) to trial 1, \
+             step 2 (line 5): a version-1 recording of several runs",
+            path.display()
+        );
+        assert!(e.starts_with(&want), "{e}\nwant {want}");
+        assert!(
+            e.contains("record it again with this build (format version 2)"),
+            "{e}"
+        );
+        // As version 2 the same file replays run by run.
+        let recording = Recording::open(&v2).unwrap();
+        for (run, first) in [(0, 0), (1, 1)] {
+            let mut replay = Replay::new(recording.clone(), run);
+            let got: Vec<bool> = run_all(&mut replay, &vs)
+                .iter()
+                .map(Option::is_some)
+                .collect();
+            let want: Vec<bool> = (0..vs.len()).map(|i| i % 2 == first).collect();
+            assert_eq!(got, want, "run {run}");
+        }
     }
 
     #[test]
