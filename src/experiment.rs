@@ -79,7 +79,7 @@ impl TrialRecord {
 /// person's pace, which only the process trio gives.
 pub struct LocalEnvironment {
     config: Config,
-    spec: SourceSpec,
+    opener: affect_proc::SourceOpener,
     worlds: Vec<World>,
     sources: Vec<Option<(u32, Box<dyn AffectSource + Send>)>>,
     view_seq: Vec<u64>,
@@ -100,7 +100,7 @@ impl LocalEnvironment {
         let slots = slots.max(1);
         Ok(LocalEnvironment {
             config: config.clone(),
-            spec,
+            opener: affect_proc::SourceOpener::new(spec),
             worlds: vec![world; slots],
             sources: (0..slots).map(|_| None).collect(),
             view_seq: vec![0; slots],
@@ -121,8 +121,8 @@ impl Environment for LocalEnvironment {
             .as_ref()
             .is_none_or(|(run, _)| *run != start.run)
         {
-            let source = affect_proc::open_spec(
-                &self.spec,
+            // One source per run (a recording is read once and shared by its runs).
+            let source = self.opener.open(
                 &self.config,
                 start.run,
                 &affect_proc::LiveOptions::default(),

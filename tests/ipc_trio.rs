@@ -1004,3 +1004,65 @@ fn a_busy_machine_does_not_change_the_numbers_of_a_deterministic_source() {
     );
     assert_clean(&id);
 }
+
+/// A recorded multi-run session replays exactly on both paths: record the noisy tutor
+/// (misses, errors, a delay) of a 4-run trio session with 2 pairs, then replay the
+/// recording over the trio and in-process; all three trials.csv are the same.
+#[test]
+fn a_multi_run_recording_replays_the_same_numbers_in_process_and_over_the_trio() {
+    let t = Scratch::new("replay");
+    let config = t.config("noisy.toml", CFG_NOISY_DELAY);
+    let record = t.path("tutor.jsonl");
+    let recorded = t.path("recorded");
+    let id = session_id("rr");
+    let (c, o) = (config.display().to_string(), recorded.display().to_string());
+    let run = Running::start_with_env(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--agents",
+            "2",
+        ],
+        false,
+        &[("AFFECTRL_AFFECT_RECORD", &record)],
+    );
+    let (ok, stderr) = run.finish(Duration::from_secs(120));
+    assert!(ok, "{stderr}");
+    let want = trials_without_wall(&recorded);
+    let lines = std::fs::read_to_string(&record).unwrap();
+    assert!(
+        lines.starts_with("{\"format\":\"affectrl-affect\",\"version\":2"),
+        "{lines:.200}"
+    );
+    for run in 0..4 {
+        assert!(
+            lines.contains(&format!("\"at\":{{\"run\":{run},")),
+            "run {run} not in the recording"
+        );
+    }
+    // The replay, as a config: the same experiment with source = replay:FILE.
+    let replay_text = CFG_NOISY_DELAY.replace(
+        "source = \"noisy-oracle\"",
+        &format!("source = \"replay:{}\"", record.display()),
+    );
+    let replay_config = t.config("replay.toml", &replay_text);
+    let in_process = t.path("replay-in-process");
+    run_in_process(&replay_config, &in_process);
+    assert_eq!(trials_without_wall(&in_process), want, "in-process replay");
+    let over_ipc = t.path("replay-ipc");
+    let id2 = session_id("rp");
+    let (ok, stderr) = ipc_run(&replay_config, &over_ipc, &id2, &["--agents", "2"]);
+    assert!(ok, "{stderr}");
+    assert_eq!(
+        trials_without_wall(&over_ipc),
+        want,
+        "trio replay:\n{stderr}"
+    );
+    assert_clean(&id);
+    assert_clean(&id2);
+}
