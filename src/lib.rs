@@ -9,6 +9,7 @@ pub mod experiment;
 pub mod launcher;
 pub mod merge;
 pub mod plot;
+pub mod progress;
 pub mod report;
 pub mod reproduce;
 pub mod results;

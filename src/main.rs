@@ -2,8 +2,9 @@
 //! library, print one clear line on error.
 
 use affectrl::experiment::TrialRecord;
+use affectrl::progress::Reporter;
 use affectrl::results::ResultsDir;
-use affectrl::sweep::{all_jobs, run_sweep, Progress};
+use affectrl::sweep::{all_jobs, run_sweep};
 use affectrl_shared::config::{Config, Preset, Setting};
 use affectrl_shared::{Heading, Map, Pose};
 use anyhow::{bail, Context};
@@ -303,14 +304,6 @@ fn heading(h: u8) -> anyhow::Result<Heading> {
     Heading::new(h).with_context(|| format!("--heading {h} is not in 0..=15"))
 }
 
-struct Bar(indicatif::ProgressBar);
-impl Progress for Bar {
-    fn run_done(&mut self, done: usize, total: usize, _steps: u64) {
-        self.0.set_length(total as u64);
-        self.0.set_position(done as u64);
-    }
-}
-
 fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
@@ -356,15 +349,18 @@ fn run(args: RunArgs) -> anyhow::Result<()> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let stop = stop_flag()?;
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64).with_style(
-        indicatif::ProgressStyle::with_template(
-            "{bar:30} {pos}/{len} runs  {elapsed} elapsed, ~{eta} left",
-        )
-        .expect("valid template"),
+    let resumed = jobs
+        .iter()
+        .filter(|j| results.done.contains(&(j.setting, j.run)))
+        .count();
+    let mut progress = Reporter::new(
+        true,
+        jobs.len() - resumed,
+        config.experiment.trials,
+        resumed,
     );
-    let mut progress = Bar(bar);
     let summary = run_sweep(&config, &jobs, threads, &mut results, &mut progress, &stop)?;
-    progress.0.finish_and_clear();
+    progress.finish();
     if stop.load(Ordering::SeqCst) {
         bail!(
             "interrupted after {} runs; rerun the same command to resume {}",

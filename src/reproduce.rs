@@ -8,19 +8,17 @@
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 
-use crate::experiment::TrialRecord;
+use crate::progress::Reporter;
 use crate::report::{read_meta, write_atomic, write_report, Report};
 use crate::results::{ResultsDir, META_FILE};
 use crate::shard::Shard;
 use crate::stats::Verdict;
-use crate::sweep::{run_sweep, Job, Progress, SweepSummary};
+use crate::sweep::{run_sweep, Job, SweepSummary};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::bail;
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
 
 /// Runs per setting unless `--runs` says otherwise (the chapter's non-social count).
 pub const DEFAULT_RUNS: u32 = 200;
@@ -33,7 +31,7 @@ pub struct Options {
     pub out: PathBuf,
     pub threads: usize,
     pub shard: Option<Shard>,
-    /// Draw a progress bar on stderr (it hides itself when stderr is not a terminal).
+    /// Show progress on stderr: a bar on a terminal, else a line every 30 s (`progress`).
     pub progress: bool,
 }
 
@@ -61,73 +59,6 @@ pub fn reproduction_jobs(runs: u32) -> Vec<Job> {
                 .map(move |setting| Job { setting, run })
         })
         .collect()
-}
-
-struct Bar {
-    bar: ProgressBar,
-    started: Instant,
-    runs_total: usize,
-    runs_done: usize,
-    trials: u64,
-    steps: u64,
-}
-
-impl Bar {
-    fn new(show: bool, trials_total: u64, runs_total: usize, resumed: usize) -> Bar {
-        let bar = ProgressBar::with_draw_target(
-            Some(trials_total),
-            if show {
-                ProgressDrawTarget::stderr()
-            } else {
-                ProgressDrawTarget::hidden()
-            },
-        )
-        .with_style(
-            ProgressStyle::with_template("{elapsed} [{wide_bar}] {msg}, ~{eta} left")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        if resumed > 0 {
-            bar.println(format!("resuming: {resumed} runs already on disk"));
-        }
-        let mut b = Bar {
-            bar,
-            started: Instant::now(),
-            runs_total,
-            runs_done: 0,
-            trials: 0,
-            steps: 0,
-        };
-        b.update();
-        b
-    }
-
-    fn update(&mut self) {
-        let s = self.started.elapsed().as_secs_f64().max(1e-9);
-        self.bar.set_message(format!(
-            "{}/{} runs, {:.0} trials/s, {:.0}k steps/s",
-            self.runs_done,
-            self.runs_total,
-            self.trials as f64 / s,
-            self.steps as f64 / s / 1000.0
-        ));
-    }
-}
-
-impl Progress for Bar {
-    fn trial_done(&mut self, record: &TrialRecord) {
-        self.trials += 1;
-        self.steps += u64::from(record.steps);
-        self.bar.inc(1);
-        if self.trials.is_multiple_of(16) {
-            self.update();
-        }
-    }
-
-    fn run_done(&mut self, done: usize, _total: usize, _steps: u64) {
-        self.runs_done = done;
-        self.update();
-    }
 }
 
 /// Run (or resume) a reproduction and, unless it is a shard, write its report.
@@ -165,14 +96,9 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
         .filter(|j| results.done.contains(&(j.setting, j.run)))
         .count();
     let todo = jobs.len() - resumed;
-    let mut bar = Bar::new(
-        opts.progress,
-        todo as u64 * u64::from(config.experiment.trials),
-        todo,
-        resumed,
-    );
+    let mut bar = Reporter::new(opts.progress, todo, config.experiment.trials, resumed);
     let sweep = run_sweep(config, &jobs, opts.threads, &mut results, &mut bar, stop)?;
-    bar.bar.finish_and_clear();
+    bar.finish();
     if stop.load(Ordering::SeqCst) && sweep.runs < todo {
         return Ok(Outcome::Interrupted {
             runs_done: resumed + sweep.runs,
