@@ -5,7 +5,9 @@
 #   2. formatting and lints,
 #   3. every Rust test (unit tests, and integration tests that start real processes
 #      over real iceoryx2 and a real embedded Python),
-#   4. the Python classifier's tests on real face images.
+#   4. the Python classifier's tests on real face images,
+#   5. docs/slurm-reproduce.sh on a real one-node Slurm (scripts/test-slurm.sh; needs
+#      root: installs slurm-wlm and munge when missing), with the binary step 3 built.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -39,3 +41,8 @@ echo "== cargo test"
 cargo test --workspace
 echo "== python tests"
 "$AFFECTRL_VENV/bin/python" -m pytest affect-proc/python/tests -q
+echo "== slurm (docs/slurm-reproduce.sh on a one-node cluster)"
+# `cargo test` built the command in the test profile (opt-level 2): no second build.
+target="${CARGO_TARGET_DIR:-target}"
+[[ "$target" == /* ]] || target="$root/$target"
+AFFECTRL="$target/debug/affectrl" bash scripts/test-slurm.sh
