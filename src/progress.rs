@@ -207,11 +207,12 @@ impl Reporter {
     }
 
     /// The end: the bar is cleared; plain output gets a last line (`done`, or
-    /// `stopped` when runs are left).
+    /// `stopped` when runs are left) unless there was nothing to run.
     pub fn finish(&mut self) {
         match &mut self.out {
             Output::Hidden => {}
             Output::Bar(bar) => bar.finish_and_clear(),
+            Output::Lines { .. } if self.runs_total == 0 => {}
             Output::Lines { .. } => {
                 let how = if self.runs_done < self.runs_total {
                     "stopped"
@@ -383,6 +384,13 @@ mod tests {
             "{:?}",
             sink.lines()
         );
+    }
+
+    #[test]
+    fn nothing_to_run_gives_no_line() {
+        let (mut r, sink, _ms) = reporter(30, 0, 20);
+        r.finish();
+        assert!(sink.lines().is_empty(), "{:?}", sink.lines());
     }
 
     #[test]
