@@ -5,9 +5,11 @@
 #   1. The script submits a small sweep (4 array tasks and the merge job); the merged
 #      trials.csv must equal the same sweep run unsharded here (wall times aside), with
 #      figures and summary, and every task's log must carry plain progress lines.
-#   2. One array index submitted alone is cancelled mid-run (scancel while RUNNING, with
-#      finished runs in its folder), resubmitted as the script's header says, resumes
-#      (its log says so) and merges by hand to the same numbers.
+#   2. The script submits the sweep again with shards 0-2 done (those tasks just keep
+#      them); task 3 is cancelled mid-run (scancel while RUNNING, with finished runs in
+#      its folder), which cancels the merge job; task 3 resubmitted alone as the
+#      script's header says resumes (its log says so) and merges by hand to the same
+#      numbers.
 #
 #   AFFECTRL=/abs/path/to/affectrl bash scripts/test-slurm.sh
 #
@@ -216,6 +218,8 @@ say "node $node idle after $((SECONDS - started)) s"
 # --- helpers over squeue/scontrol ------------------------------------------------------
 # task_state JOB INDEX: the state of one array task.
 task_state() { scontrol -o show job "$1_$2" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | head -n1 | cut -d= -f2; }
+# task_is JOB INDEX STATE: whether the task is in that state now.
+task_is() { [ "$(task_state "$1" "$2")" = "$3" ]; }
 # all_done JOB: every job of JOB ended; fails the test at once if one did not succeed.
 all_done() {
     local states
@@ -281,16 +285,17 @@ for ((i = 0; i < TASKS; i++)); do
 done
 say "merged trials.csv equals the unsharded one; figures, summary and progress lines present"
 
-# --- 2. one index cancelled mid-run, resubmitted, merged by hand -----------------------
+# --- 2. a task cancelled mid-run, resubmitted alone, merged by hand --------------------
 victim=$((TASKS - 1))
 shard_runs=$((4 * RUNS / TASKS))
 cd "$work/b"
 mkdir -p results/shards
 for ((i = 0; i < victim; i++)); do cp -a "$work/a/results/shards/shard-$i" results/shards/; done
-resubmit() { AFFECTRL_TASKS=$TASKS sbatch --parsable --array="$victim" --cpus-per-task=1 "$script" "${ARGS[@]}"; }
-say "submitting index $victim alone, to cancel it mid-run"
-job=$(resubmit)
-job=${job%%;*}
+say "submitting the sweep again with shards 0-$((victim - 1)) done, to cancel task $victim mid-run"
+out=$(AFFECTRL_TASKS=$TASKS AFFECTRL_CPUS=1 bash "$script" "${ARGS[@]}")
+echo "$out"
+read -r job merge_job < <(sed -n 's/^submitted array job \([0-9]*\) .* merge job \([0-9]*\) .*/\1 \2/p' <<<"$out")
+[ -n "${merge_job:-}" ] || fail "no job ids in the script's output: $out"
 mid_run() {
     local n state
     state=$(task_state "$job" "$victim")
@@ -305,8 +310,7 @@ mid_run() {
 }
 wait_for "task ${job}_$victim to run with a finished run on disk" "$TIMEOUT_S" mid_run
 scancel "${job}_$victim"
-cancelled() { [ "$(task_state "$job" "$victim")" = CANCELLED ]; }
-wait_for "task ${job}_$victim to be CANCELLED" 60 cancelled
+wait_for "task ${job}_$victim to be CANCELLED" 60 task_is "$job" "$victim" CANCELLED
 # affectrl stops on SIGTERM after the trials in flight and says what it kept.
 log="$work/b/slurm-${job}_$victim.out"
 wait_for "the cancelled task's last line ('interrupted: ...') in $log" 60 grep -q '^interrupted: ' "$log"
@@ -315,6 +319,21 @@ started_runs=$(awk -F, 'NR > 1 { print $1, $2 }' results/shards/shard-$victim/tr
 grep -q "^interrupted: $kept runs on disk" "$log" || fail "$log does not say $kept runs are on disk: $(grep '^interrupted' "$log")"
 ((kept < shard_runs)) || fail "the cancelled task had finished all its runs: nothing left to resume"
 say "cancelled task ${job}_$victim with $kept of $shard_runs runs on disk ($((started_runs - kept)) partial)"
+for ((i = 0; i < victim; i++)); do
+    log="$work/b/slurm-${job}_$i.out"
+    wait_for "task ${job}_$i (already done) to complete" 60 task_is "$job" "$i" COMPLETED
+    grep -q "^$shard_runs runs ($shard_runs resumed from disk)" "$log" || fail "$log: the finished shard $i was not simply kept"
+done
+# The merge waits for every task (afterok) and is cancelled when one fails.
+merge_gone() {
+    local state
+    state=$(scontrol -o show job "$merge_job" 2>/dev/null | grep -o 'JobState=[A-Z_]*' | cut -d= -f2)
+    [ -z "$state" ] || [ "$state" = CANCELLED ]
+}
+wait_for "merge job $merge_job to be cancelled (its dependency failed)" 60 merge_gone
+[ ! -e results/reproduce/trials.csv ] || fail "the merge ran although task $victim was cancelled"
+
+resubmit() { AFFECTRL_TASKS=$TASKS sbatch --parsable --array="$victim" --cpus-per-task=1 "$script" "${ARGS[@]}"; }
 
 say "resubmitting: sbatch --array=$victim docs/slurm-reproduce.sh ${ARGS[*]}"
 job2=$(resubmit)
