@@ -168,7 +168,7 @@ chown munge: "$work/munge/munge.key"
 chmod 400 "$work/munge/munge.key"
 cat >"$conf" <<EOF
 ClusterName=affectrl-test
-SlurmctldHost=$node
+SlurmctldHost=$node(127.0.0.1)
 SlurmctldPort=$port
 SlurmdPort=$((port + 1))
 AuthType=auth/munge
