@@ -111,7 +111,7 @@ cleanup() {
             sleep 0.1
         done
         for pid in $(our_processes); do
-            echo "test-slurm.sh: killing leftover process $pid ($(tr '\0' ' ' <"/proc/$pid/cmdline" 2>/dev/null))" >&2
+            echo "test-slurm.sh: killing leftover process $pid ($(tr '\0' ' ' 2>/dev/null <"/proc/$pid/cmdline"))" >&2
             kill -KILL "$pid" 2>/dev/null || true
             sleep 0.5
         done
