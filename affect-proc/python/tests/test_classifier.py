@@ -126,7 +126,8 @@ def test_no_face_gives_zero_intensities(clf):
 
 # WolfgangLanger_Pexels.mp4 (472 frames, 23.98 fps): measured, fear is dominant on
 # frames 151 and 153-227 (0-based, in read order), peaking at 0.75-0.89 on frames
-# 188-200; all 13 of those read fear. Elsewhere the face reads happy or sad.
+# 188-200. The test asks fear to be dominant on more than half of those 13 and a
+# median fear of at least 0.6. Elsewhere the face reads happy or sad.
 FEAR_FRAMES = range(188, 201)
 
 
@@ -143,6 +144,9 @@ def test_wolfgang_langer_fear_frames(clf):
             break
     src.close()
     assert sorted(readings) == list(FEAR_FRAMES)
+    # The per-frame readings the README quotes (`pytest -s -k wolfgang` shows them).
+    for n, i in sorted(readings.items()):
+        print(f"frame {n}: {dominant(i)[0]} (fear {i['fear']:.2f})")
     fear_dominant = [n for n, i in readings.items() if dominant(i)[0] == "fear"]
     assert len(fear_dominant) > len(FEAR_FRAMES) // 2, (
         f"fear dominant only on {fear_dominant} of {list(FEAR_FRAMES)}"
