@@ -42,7 +42,7 @@ pub enum ReplayError {
         path: String,
         source: std::io::Error,
     },
-    #[error("replay file {path}, line {line}: {message}")]
+    #[error("replay file {path}, line {line}: {}", one_line(.message))]
     Corrupt {
         path: String,
         line: usize,
@@ -60,6 +60,20 @@ pub enum ReplayError {
         second: usize,
         why: String,
     },
+}
+
+/// `text` with its control characters escaped, so an error that quotes a file's bytes
+/// stays one line.
+fn one_line(text: &str) -> String {
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
 }
 
 /// One recorded sample.

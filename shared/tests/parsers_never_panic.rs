@@ -53,17 +53,26 @@ fn map_text() -> impl Strategy<Value = String> {
     })
 }
 
+/// An error is one line (it may quote the input, escaped).
+fn one_line<T, E: std::fmt::Display>(r: Result<T, E>) -> Result<(), TestCaseError> {
+    if let Err(e) = r {
+        let e = e.to_string();
+        prop_assert!(!e.contains('\n') && !e.contains('\r'), "not one line: {:?}", e);
+    }
+    Ok(())
+}
+
 proptest! {
     #![proptest_config(config())]
 
     #[test]
     fn the_map_parser_never_panics_on_map_like_text(text in map_text()) {
-        let _ = Map::parse(&text);
+        one_line(Map::parse(&text))?;
     }
 
     #[test]
     fn the_map_parser_never_panics_on_any_text(text in "\\PC{0,300}") {
-        let _ = Map::parse(&text);
+        one_line(Map::parse(&text))?;
     }
 
     #[test]
@@ -73,12 +82,12 @@ proptest! {
         let mut chars: Vec<char> = COMPACT_MAP.chars().collect();
         let at = at % chars.len();
         chars[at] = c;
-        let _ = Map::parse(&chars.into_iter().collect::<String>());
+        one_line(Map::parse(&chars.into_iter().collect::<String>()))?;
     }
 
     #[test]
     fn the_config_parser_never_panics_on_any_text(text in "\\PC{0,400}") {
-        let _ = Config::from_toml(&text, "fuzz.toml");
+        one_line(Config::from_toml(&text, "fuzz.toml"))?;
     }
 
     #[test]
@@ -107,7 +116,11 @@ proptest! {
             .enumerate()
             .map(|(j, l)| if j == i { format!("{key} = {value}") } else { l.to_string() })
             .collect();
-        if let Ok(c) = Config::from_toml(&edited.join("\n"), "fuzz.toml") {
+        let parsed = Config::from_toml(&edited.join("\n"), "fuzz.toml");
+        if let Err(e) = &parsed {
+            prop_assert!(!e.to_string().contains('\n'), "not one line: {:?}", e.to_string());
+        }
+        if let Ok(c) = parsed {
             // Whatever parses has passed validation: it must validate again.
             prop_assert!(c.validate().is_ok());
         }
