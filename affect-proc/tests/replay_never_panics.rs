@@ -4,7 +4,7 @@
 
 use affect_proc::replay::{Recording, Replay};
 use proptest::prelude::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 const CASES: u32 = 1000;
 
@@ -23,7 +23,7 @@ fn file(tag: &str, text: &[u8]) -> PathBuf {
     p
 }
 
-fn open_all(path: &PathBuf) {
+fn open_all(path: &Path) {
     match Recording::open(path) {
         Ok(r) => {
             for run in 0..3 {
@@ -63,7 +63,7 @@ proptest! {
         open_all(&file("edited.jsonl", text.as_bytes()));
         // A torn file: cut anywhere.
         let cut = VALID.char_indices().map(|(i, _)| i).find(|i| *i >= cut).unwrap_or(VALID.len());
-        open_all(&file("torn.jsonl", VALID[..cut].as_bytes()));
+        open_all(&file("torn.jsonl", &VALID.as_bytes()[..cut]));
     }
 
     #[test]

@@ -57,7 +57,11 @@ fn map_text() -> impl Strategy<Value = String> {
 fn one_line<T, E: std::fmt::Display>(r: Result<T, E>) -> Result<(), TestCaseError> {
     if let Err(e) = r {
         let e = e.to_string();
-        prop_assert!(!e.contains('\n') && !e.contains('\r'), "not one line: {:?}", e);
+        prop_assert!(
+            !e.contains('\n') && !e.contains('\r'),
+            "not one line: {:?}",
+            e
+        );
     }
     Ok(())
 }
