@@ -13,12 +13,41 @@ use affectrl_shared::{Feature, Heading, Map, Pose};
 /// the cutoff reaches 2 cells further).
 const PAD: i32 = 4;
 
-/// The map's features on a padded grid, for lookups without bounds checks.
+/// Cells the precomputed windows reach from a sample point's cell in each direction. The
+/// config keeps kernel_cutoff ≤ 2 × cell_size, so a point sees no cell further away.
+const WINDOW_REACH: i32 = 2;
+const WINDOW_CELLS: usize = 25;
+/// Window cells, padded to a whole number of vectors for the minimum search.
+const WINDOW_LANES: usize = 32;
+/// The feature of the padding lanes: none.
+const NO_FEATURE: u8 = u8::MAX;
+/// Column and row offset of each window lane (the padding lanes repeat the centre).
+const WINDOW_COL: [i32; WINDOW_LANES] = window_offsets(true);
+const WINDOW_ROW: [i32; WINDOW_LANES] = window_offsets(false);
+
+const fn window_offsets(col: bool) -> [i32; WINDOW_LANES] {
+    let side = 2 * WINDOW_REACH + 1;
+    let mut o = [0; WINDOW_LANES];
+    let mut i = 0;
+    while i < WINDOW_CELLS {
+        let (r, c) = (i as i32 / side, i as i32 % side);
+        o[i] = if col { c } else { r } - WINDOW_REACH;
+        i += 1;
+    }
+    o
+}
+
+/// The map's features on a padded grid, for lookups without bounds checks, and for each
+/// grid cell which cells of its 5 × 5 neighbourhood hold each feature (issue 13: that part
+/// of the percept depends on the map only).
 #[derive(Debug, Clone)]
 pub struct FeatureGrid {
     width: i32,
     height: i32,
     features: Vec<Feature>,
+    /// windows[cell][(dr + 2)·5 + (dc + 2)] is the feature of cell (col + dc, row + dr)
+    /// (off-grid cells are wall); lanes past the 25th hold `NO_FEATURE`.
+    windows: Vec<[u8; WINDOW_LANES]>,
 }
 
 impl FeatureGrid {
@@ -35,11 +64,24 @@ impl FeatureGrid {
                 features.push(map.cell(pos).feature());
             }
         }
-        FeatureGrid {
+        let mut grid = FeatureGrid {
             width,
             height,
             features,
+            windows: Vec::new(),
+        };
+        let mut windows = Vec::with_capacity((width * height) as usize);
+        for row in -PAD..height - PAD {
+            for col in -PAD..width - PAD {
+                let mut window = [NO_FEATURE; WINDOW_LANES];
+                for (i, f) in window.iter_mut().enumerate().take(WINDOW_CELLS) {
+                    *f = grid.feature(col + WINDOW_COL[i], row + WINDOW_ROW[i]) as u8;
+                }
+                windows.push(window);
+            }
         }
+        grid.windows = windows;
+        grid
     }
 
     /// Feature of map cell (col, row); anything off the padded grid is wall.
@@ -52,37 +94,41 @@ impl FeatureGrid {
             self.features[(r * self.width + c) as usize]
         }
     }
+
+    /// The features of the window around map cell (col, row), if it is on the grid.
+    #[inline]
+    fn window(&self, col: i32, row: i32) -> Option<&[u8; WINDOW_LANES]> {
+        let (c, r) = (col + PAD, row + PAD);
+        if c < 0 || r < 0 || c >= self.width || r >= self.height {
+            None
+        } else {
+            self.windows.get((r * self.width + c) as usize)
+        }
+    }
 }
 
 /// The 24-value percept at `pose`.
 pub fn percept(grid: &FeatureGrid, params: &WorldParams, pose: Pose) -> Percept {
+    percept_with(grid, params, pose, nearest)
+}
+
+/// The percept with `nearest` finding each sample point's squared distances.
+#[inline(always)]
+fn percept_with(
+    grid: &FeatureGrid,
+    params: &WorldParams,
+    pose: Pose,
+    nearest: impl Fn(&FeatureGrid, &WorldParams, i32, f32, f32) -> [f32; 3],
+) -> Percept {
     let mut v = [0.0f32; PERCEPT_LEN];
-    let cs = params.cell_size;
-    let cutoff2 = params.kernel_cutoff * params.kernel_cutoff;
     // How many cells away a visible centre can be.
-    let reach = (params.kernel_cutoff / cs).ceil() as i32;
+    let reach = (params.kernel_cutoff / params.cell_size).ceil() as i32;
     for k in 0..8u8 {
         // θ + kπ/4 is heading index h + 2k.
         let (ux, uy) = Heading::unit_of(pose.heading.index().wrapping_add(2 * k));
         let px = pose.x + params.sample_distance * ux;
         let py = pose.y + params.sample_distance * uy;
-        let pc = (px / cs).floor() as i32;
-        let pr = (py / cs).floor() as i32;
-        // Smallest squared distance to a centre of each feature within the cutoff.
-        let mut best = [f32::INFINITY; 3];
-        for row in pr - reach..=pr + reach {
-            let dy = py - (cs * row as f32 + cs / 2.0);
-            for col in pc - reach..=pc + reach {
-                let dx = px - (cs * col as f32 + cs / 2.0);
-                let d2 = dx * dx + dy * dy;
-                if d2 <= cutoff2 {
-                    let f = grid.feature(col, row) as usize;
-                    if d2 < best[f] {
-                        best[f] = d2;
-                    }
-                }
-            }
-        }
+        let best = nearest(grid, params, reach, px, py);
         for (f, &d2) in best.iter().enumerate() {
             if d2.is_finite() {
                 let t = d2.sqrt() / params.kernel_width;
@@ -91,6 +137,83 @@ pub fn percept(grid: &FeatureGrid, params: &WorldParams, pose: Pose) -> Percept 
         }
     }
     v
+}
+
+/// Smallest squared distance from (px, py) to a centre of each feature within the cutoff
+/// (∞ if none), from the point cell's precomputed window: the same squared distances as
+/// `nearest_direct`, without branches, so the search vectorises. The minimum does not
+/// depend on the order cells are visited in, so the result is bit-identical.
+#[inline(always)]
+fn nearest(grid: &FeatureGrid, params: &WorldParams, reach: i32, px: f32, py: f32) -> [f32; 3] {
+    let cs = params.cell_size;
+    let cutoff2 = params.kernel_cutoff * params.kernel_cutoff;
+    let pc = (px / cs).floor() as i32;
+    let pr = (py / cs).floor() as i32;
+    let window = match grid.window(pc, pr) {
+        Some(w) if reach <= WINDOW_REACH => w,
+        _ => return nearest_direct(grid, params, reach, px, py),
+    };
+    let mut d2 = [0.0f32; WINDOW_LANES];
+    for (i, d2) in d2.iter_mut().enumerate() {
+        let dx = px - (cs * (pc + WINDOW_COL[i]) as f32 + cs / 2.0);
+        let dy = py - (cs * (pr + WINDOW_ROW[i]) as f32 + cs / 2.0);
+        *d2 = dx * dx + dy * dy;
+    }
+    let mut best = [f32::INFINITY; 3];
+    for (f, best) in best.iter_mut().enumerate() {
+        let mut m = [f32::INFINITY; WINDOW_LANES];
+        for ((m, &d2), &feature) in m.iter_mut().zip(&d2).zip(window) {
+            let seen = usize::from(feature) == f && d2 <= cutoff2;
+            *m = if seen { d2 } else { f32::INFINITY };
+        }
+        *best = min_of(m);
+    }
+    best
+}
+
+/// The smallest of 32 values (none is NaN), by halving.
+#[inline(always)]
+fn min_of(mut m: [f32; WINDOW_LANES]) -> f32 {
+    let mut width = WINDOW_LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            if m[i + width] < m[i] {
+                m[i] = m[i + width];
+            }
+        }
+        width /= 2;
+    }
+    m[0]
+}
+
+/// `nearest` cell by cell over the square of `reach` cells around the point's cell: the
+/// definition, and the fallback off the precomputed grid or for wider cutoffs.
+fn nearest_direct(
+    grid: &FeatureGrid,
+    params: &WorldParams,
+    reach: i32,
+    px: f32,
+    py: f32,
+) -> [f32; 3] {
+    let cs = params.cell_size;
+    let cutoff2 = params.kernel_cutoff * params.kernel_cutoff;
+    let pc = (px / cs).floor() as i32;
+    let pr = (py / cs).floor() as i32;
+    let mut best = [f32::INFINITY; 3];
+    for row in pr - reach..=pr + reach {
+        let dy = py - (cs * row as f32 + cs / 2.0);
+        for col in pc - reach..=pc + reach {
+            let dx = px - (cs * col as f32 + cs / 2.0);
+            let d2 = dx * dx + dy * dy;
+            if d2 <= cutoff2 {
+                let f = grid.feature(col, row) as usize;
+                if d2 < best[f] {
+                    best[f] = d2;
+                }
+            }
+        }
+    }
+    best
 }
 
 #[cfg(test)]
@@ -186,6 +309,56 @@ mod tests {
         assert_eq!(v[WALL], 1.0);
         // The start cell's own centre is 20 units behind the point.
         assert!((v[PATH] - (-4.0f32).exp()).abs() < 1e-7);
+    }
+
+    /// Uniform in [lo, hi) from a counter, without a rand dependency.
+    fn uniform(state: &mut u64, lo: f32, hi: f32) -> f32 {
+        *state = affectrl_shared::seed::splitmix64(*state);
+        lo + (hi - lo) * ((*state >> 40) as f32 / (1u64 << 24) as f32)
+    }
+
+    #[test]
+    fn precomputed_windows_equal_the_direct_search_bit_for_bit() {
+        let tiny = Config::from_toml("[world]\nmap = \"SF\\n\"\n", "t").unwrap();
+        let maps = [
+            Map::default_map(),
+            Map::parse(affectrl_shared::map::COMPACT_MAP).unwrap(),
+            tiny.map().unwrap(),
+        ];
+        let mut state = 1u64;
+        let mut checked = 0;
+        for map in &maps {
+            let g = FeatureGrid::new(map);
+            let (w, h) = (map.width() as f32 * 20.0, map.height() as f32 * 20.0);
+            // The spec's numbers, a shorter cutoff (reach 1), the widest the config
+            // allows, one wider (the direct fallback) and far sample points (off the grid).
+            for (cutoff, width, distance) in [
+                (40.0, 10.0, 20.0),
+                (20.0, 10.0, 20.0),
+                (15.0, 7.0, 10.0),
+                (33.3, 12.5, 27.0),
+                (55.0, 10.0, 20.0),
+                (40.0, 10.0, 130.0),
+            ] {
+                let mut p = setup().1;
+                (p.kernel_cutoff, p.kernel_width, p.sample_distance) = (cutoff, width, distance);
+                for _ in 0..3000 {
+                    let x = uniform(&mut state, -30.0, w + 30.0);
+                    let y = uniform(&mut state, -30.0, h + 30.0);
+                    let heading = (state % 16) as u8;
+                    let pose = at(x, y, heading);
+                    let want = percept_with(&g, &p, pose, nearest_direct);
+                    let got = percept(&g, &p, pose);
+                    assert_eq!(
+                        got.map(f32::to_bits),
+                        want.map(f32::to_bits),
+                        "{pose:?} cutoff {cutoff}: {got:?} vs {want:?}"
+                    );
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 3 * 6 * 3000);
     }
 
     #[test]
