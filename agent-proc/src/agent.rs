@@ -2,12 +2,13 @@
 //! after the world answered, social reward (§3), target, train, compensate, and the
 //! social model R. One agent per run; it keeps learning through all trials.
 
-use crate::mlp::{Activation, Input, Mlp};
+use crate::mlp::Mlp;
 use crate::schedule::{Schedule, SocialPhase};
+use crate::stack::{bit, n, q, Acts, Nets, Stack, R, SLOTS, V};
 use affectrl_shared::config::{
     ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting,
 };
-use affectrl_shared::messages::{Expression, Percept};
+use affectrl_shared::messages::{Expression, Percept, PERCEPT_LEN};
 use affectrl_shared::seed::{run_seed, Stream};
 use affectrl_shared::{Action, ACTIONS};
 use rand::Rng;
@@ -90,10 +91,8 @@ struct Params {
 
 /// The agent with H hidden units per network.
 pub struct Agent<const H: usize> {
-    v: Mlp<H>,
-    q: [Mlp<H>; ACTIONS],
-    n: [Mlp<H>; ACTIONS],
-    r: Option<Mlp<H>>,
+    /// V, Q_0..4, N_0..4 and R (setting c only), stacked (see `stack`).
+    nets: Stack<H>,
     params: Params,
     schedule: Schedule,
     rng: Pcg64Mcg,
@@ -101,19 +100,46 @@ pub struct Agent<const H: usize> {
     beta: f32,
     rate: f32,
     phase: SocialPhase,
-    /// Activations of Q_a and N_a at the last selected state, under the current weights.
-    selected: Option<SelectionCache<H>>,
+    /// Activations at the current state: the last selected one, or the last s' (which is
+    /// the next step's s, where networks a step did not train need no new pass).
+    cur: Cache<H>,
+    /// Scratch for s' while learning; swapped with `cur` at the end of a step.
+    next: Cache<H>,
 }
 
-#[derive(Clone, Copy)]
-struct SelectionCache<const H: usize> {
-    s: Percept,
-    q: [Activation<H>; ACTIONS],
-    n: [Activation<H>; ACTIONS],
+/// Activations of some slots at one state, valid while those slots' weights have not
+/// changed since they were computed.
+#[derive(Clone, Default)]
+struct Cache<const H: usize> {
+    /// The state, bit for bit.
+    s: [u32; PERCEPT_LEN],
+    acts: Acts<H>,
+    valid: Nets,
 }
 
-fn input(p: &Percept) -> Input {
-    Input::from_column_slice(p)
+impl<const H: usize> Cache<H> {
+    /// Make the activations of `need` at `s` valid, computing only what is missing: all
+    /// slots in one stacked pass when most are missing, else each on its own rows.
+    fn ensure(&mut self, nets: &Stack<H>, s: &Percept, need: Nets) {
+        let bits = s.map(f32::to_bits);
+        if self.s != bits {
+            self.s = bits;
+            self.valid = 0;
+        }
+        let missing = need & !self.valid;
+        if missing == 0 {
+            return;
+        }
+        // A stacked pass costs about as much as 9 single ones (12 slots at 3/4 the
+        // instructions each).
+        if missing.count_ones() > 8 {
+            nets.forward_all(s, &mut self.acts);
+            self.valid = nets.all();
+        } else {
+            nets.forward_nets(missing, s, &mut self.acts);
+            self.valid |= missing;
+        }
+    }
 }
 
 impl<const H: usize> Agent<H> {
@@ -123,21 +149,22 @@ impl<const H: usize> Agent<H> {
         let mut rng = Pcg64Mcg::new(run_seed(seed, run, Stream::Agent));
         let a = &config.agent;
         let range = a.init_range;
-        let v = Mlp::random(&mut rng, range);
-        let mut q: [Mlp<H>; ACTIONS] = std::array::from_fn(|_| Mlp::random(&mut rng, range));
-        for net in &mut q {
-            net.shift_output(a.action_init_bias);
+        let mut mlps: Vec<Mlp<H>> = Vec::with_capacity(SLOTS);
+        mlps.push(Mlp::random(&mut rng, range));
+        for _ in 0..ACTIONS {
+            let mut q = Mlp::random(&mut rng, range);
+            q.shift_output(a.action_init_bias);
+            mlps.push(q);
         }
-        let n = std::array::from_fn(|_| Mlp::random(&mut rng, range));
+        for _ in 0..ACTIONS {
+            mlps.push(Mlp::random(&mut rng, range));
+        }
         let schedule = Schedule::new(config, setting);
-        let r = schedule
-            .learns_social_model()
-            .then(|| Mlp::random(&mut rng, range));
+        if schedule.learns_social_model() {
+            mlps.push(Mlp::random(&mut rng, range));
+        }
         Agent {
-            v,
-            q,
-            n,
-            r,
+            nets: Stack::new(&mlps),
             params: Params {
                 gamma: a.gamma,
                 action_target: a.action_target,
@@ -151,7 +178,8 @@ impl<const H: usize> Agent<H> {
             beta: 0.0,
             rate: 0.0,
             phase: SocialPhase::Off,
-            selected: None,
+            cur: Cache::default(),
+            next: Cache::default(),
         }
     }
 
@@ -159,19 +187,27 @@ impl<const H: usize> Agent<H> {
         self.params.negation != NegationTarget::Off
     }
 
-    fn scores(&self, q: &[Activation<H>; ACTIONS], n: &[Activation<H>; ACTIONS]) -> [f32; ACTIONS] {
-        let with_n = self.negation_used();
-        std::array::from_fn(|a| q[a].output + if with_n { n[a].output } else { 0.0 })
+    /// The slots selection reads: every Q_a, and N_a when negation is used.
+    fn selection_nets(&self) -> Nets {
+        let q: Nets = (0..ACTIONS).map(|a| bit(q(a))).sum();
+        let n: Nets = (0..ACTIONS).map(|a| bit(n(a))).sum();
+        if self.negation_used() {
+            q | n
+        } else {
+            q
+        }
     }
 
-    fn activations(&self, s: &Input) -> ([Activation<H>; ACTIONS], [Activation<H>; ACTIONS]) {
-        let q = std::array::from_fn(|a| self.q[a].forward(s));
-        let n = if self.negation_used() {
-            std::array::from_fn(|a| self.n[a].forward(s))
-        } else {
-            [Activation::default(); ACTIONS]
-        };
-        (q, n)
+    fn scores(&self, acts: &Acts<H>) -> [f32; ACTIONS] {
+        let with_n = self.negation_used();
+        std::array::from_fn(|a| acts.output[q(a)] + if with_n { acts.output[n(a)] } else { 0.0 })
+    }
+
+    /// Every slot at `s`, without touching the caches (for the `&self` queries).
+    fn evaluate(&self, s: &Percept) -> Acts<H> {
+        let mut acts = Acts::default();
+        self.nets.forward_all(s, &mut acts);
+        acts
     }
 
     /// Boltzmann probabilities exp(β·score_a) / Σ_b exp(β·score_b), max subtracted.
@@ -182,15 +218,16 @@ impl<const H: usize> Agent<H> {
         std::array::from_fn(|a| e[a] / sum)
     }
 
-    /// r_social of SPEC §3 and the R training target, if any, for one step.
-    fn social(&self, exp: &Experience, s_next: &Input) -> (StepReport, Option<f32>) {
+    /// r_social of SPEC §3 and the R training target, if any, for one step; `r_next` is
+    /// R(s') when there is an R.
+    fn social(&self, exp: &Experience, r_next: Option<f32>) -> (StepReport, Option<f32>) {
         let mut report = StepReport::default();
         match (self.phase, exp.judgement) {
             (_, Judgement::NotJudged) | (SocialPhase::Off, _) => {
                 if let (SocialPhase::Learned(LearnedRewardWhere::Everywhere), Some(r)) =
-                    (self.phase, &self.r)
+                    (self.phase, r_next)
                 {
-                    report.social_reward = r.output(s_next);
+                    report.social_reward = r;
                     report.social_given = true;
                 }
                 (report, None)
@@ -210,13 +247,23 @@ impl<const H: usize> Agent<H> {
                 (report, learn.then_some(r_human))
             }
             (SocialPhase::Learned(_), _) => {
-                if let Some(r) = &self.r {
-                    report.social_reward = r.output(s_next);
+                if let Some(r) = r_next {
+                    report.social_reward = r;
                     report.social_given = true;
                 }
                 (report, None)
             }
         }
+    }
+
+    /// One SGD step of one slot at `s` outside `learn` (tests), keeping the caches honest.
+    #[cfg(test)]
+    fn train_slot(&mut self, slot: usize, s: &Percept, target: f32, rate: f32) {
+        let mut acts = Acts::default();
+        self.nets.forward_net(slot, s, &mut acts);
+        self.nets.train(slot, s, &acts, target, rate);
+        self.cur.valid &= !bit(slot);
+        self.next.valid &= !bit(slot);
     }
 }
 
@@ -229,10 +276,10 @@ impl<const H: usize> Learner for Agent<H> {
     }
 
     fn select(&mut self, s: &Percept) -> Action {
-        let x = input(s);
-        let (q, n) = self.activations(&x);
-        let p = Self::boltzmann(self.beta, &self.scores(&q, &n));
-        self.selected = Some(SelectionCache { s: *s, q, n });
+        // V(s) too: learn needs it, and it is cheapest in the same pass.
+        let need = self.selection_nets() | bit(V);
+        self.cur.ensure(&self.nets, s, need);
+        let p = Self::boltzmann(self.beta, &self.scores(&self.cur.acts));
         let u: f32 = self.rng.random();
         let mut acc = 0.0;
         for (a, &pa) in p.iter().enumerate() {
@@ -247,22 +294,25 @@ impl<const H: usize> Learner for Agent<H> {
     }
 
     fn learn(&mut self, exp: &Experience) -> StepReport {
-        let s = input(exp.s);
-        let s_next = input(exp.s_next);
+        let (s, s_next) = (exp.s, exp.s_next);
         let a = exp.action.index();
-        let (q_s, n_s) = match self.selected.take() {
-            Some(cache) if cache.s == *exp.s => (cache.q, cache.n),
-            _ => self.activations(&s),
-        };
         let with_n = self.negation_used();
+        // The slots trained on (s, ·) and compensated on s': V, Q_a, every N_b (b ≠ a).
+        let others: Nets = (0..ACTIONS).filter(|&b| b != a).map(|b| bit(n(b))).sum();
+        let trained = bit(V) | bit(q(a)) | if with_n { others } else { 0 };
+        self.cur.ensure(&self.nets, s, trained);
+        // Every slot at s' before any update, in one stacked pass: V', the compensation
+        // targets, R(s'), and the Q_b / N_a the next selection at s' reuses.
+        self.next.ensure(&self.nets, s_next, self.nets.all());
 
         // §3: the reward is r_env + r_social.
-        let (report, r_target) = self.social(exp, &s_next);
+        let has_r = self.nets.has_r();
+        let (report, r_target) = self.social(exp, has_r.then(|| self.next.acts.output[R]));
         let r = exp.env_reward + report.social_reward;
 
         // 1. V' = V(s') before any update; 0 at food.
         // V(s') as it is, kept for the compensation (which may run on the food step).
-        let v_next_raw = self.v.output(&s_next);
+        let v_next_raw = self.next.acts.output[V];
         let v_next = if exp.food { 0.0 } else { v_next_raw };
 
         // 2. Topped target T = clamp(r + γV', min(r, V'), max(r, V')); T = r at food.
@@ -280,10 +330,10 @@ impl<const H: usize> Learner for Agent<H> {
                 Compensation::Off => false,
             };
         let (q_next, n_next) = if compensate {
-            let q_next = self.q[a].output(&s_next);
+            let q_next = self.next.acts.output[q(a)];
             let n_next: [f32; ACTIONS] = std::array::from_fn(|b| {
                 if with_n && b != a {
-                    self.n[b].output(&s_next)
+                    self.next.acts.output[n(b)]
                 } else {
                     0.0
                 }
@@ -294,56 +344,67 @@ impl<const H: usize> Learner for Agent<H> {
         };
 
         // 3. Train V and Q_a on (s, T), every N_b (b ≠ a) on (s, ±T).
-        let v_s = self.v.forward(&s);
+        let v_s = self.cur.acts.output[V];
         let negation_target = match self.params.negation {
             NegationTarget::Minus => -target,
             NegationTarget::Plus => target,
-            NegationTarget::MinusAdvantage => -(target - v_s.output),
+            NegationTarget::MinusAdvantage => -(target - v_s),
             NegationTarget::Off => 0.0,
         };
         let action_target = match self.params.action_target {
             ActionTarget::Value => target,
-            ActionTarget::Advantage => target - v_s.output,
+            ActionTarget::Advantage => target - v_s,
         };
         let rate = self.rate;
-        self.v.train_with(&s, &v_s, target, rate);
-        self.q[a].train_with(&s, &q_s[a], action_target, rate);
+        let at_s = &self.cur.acts;
+        self.nets.train(V, s, at_s, target, rate);
+        self.nets.train(q(a), s, at_s, action_target, rate);
         if with_n {
             for b in (0..ACTIONS).filter(|&b| b != a) {
-                self.n[b].train_with(&s, &n_s[b], negation_target, rate);
+                self.nets.train(n(b), s, at_s, negation_target, rate);
             }
         }
+        self.cur.valid &= !trained;
+        self.next.valid &= !trained;
 
-        // 4. Forward-propagation compensation: train each of them on (s', its old output).
+        // 4. Forward-propagation compensation: train each of them on (s', its old output),
+        // from their activations at s' under the weights just updated.
         if compensate {
-            self.v.train(&s_next, v_next_raw, rate);
-            self.q[a].train(&s_next, q_next, rate);
+            self.nets.forward_nets(trained, s_next, &mut self.next.acts);
+            let at_next = &self.next.acts;
+            self.nets.train(V, s_next, at_next, v_next_raw, rate);
+            self.nets.train(q(a), s_next, at_next, q_next, rate);
             if with_n {
                 for b in (0..ACTIONS).filter(|&b| b != a) {
-                    self.n[b].train(&s_next, n_next[b], rate);
+                    self.nets.train(n(b), s_next, at_next, n_next[b], rate);
                 }
             }
         }
 
-        // 5. Setting c, critical period, judged steps: train R on (s', r_human).
-        if let (Some(target), Some(r_net)) = (r_target, self.r.as_mut()) {
-            r_net.train(&s_next, target, rate);
+        // 5. Setting c, critical period, judged steps: train R on (s', r_human). R is
+        // untouched so far, so its activations at s' are still those of the pass above.
+        if let (Some(target), true) = (r_target, has_r) {
+            self.nets.train(R, s_next, &self.next.acts, target, rate);
+            self.cur.valid &= !bit(R);
+            self.next.valid &= !bit(R);
         }
+
+        // s' is the next step's s: keep what is still valid there.
+        std::mem::swap(&mut self.cur, &mut self.next);
         report
     }
 
     fn probabilities(&self, s: &Percept) -> [f32; ACTIONS] {
-        let (q, n) = self.activations(&input(s));
-        Self::boltzmann(self.beta, &self.scores(&q, &n))
+        Self::boltzmann(self.beta, &self.scores(&self.evaluate(s)))
     }
 
     fn values(&self, s: &Percept) -> NetValues {
-        let x = input(s);
+        let acts = self.evaluate(s);
         NetValues {
-            v: self.v.output(&x),
-            q: std::array::from_fn(|a| self.q[a].output(&x)),
-            n: std::array::from_fn(|a| self.n[a].output(&x)),
-            r: self.r.as_ref().map(|r| r.output(&x)),
+            v: acts.output[V],
+            q: std::array::from_fn(|a| acts.output[q(a)]),
+            n: std::array::from_fn(|a| acts.output[n(a)]),
+            r: self.nets.has_r().then_some(acts.output[R]),
         }
     }
 }
@@ -444,7 +505,7 @@ mod tests {
         let (s, s2) = (percept(0.1), percept(0.6));
         for _ in 0..400 {
             // Keep V(s') pinned near 10 so the target is r + V' ≈ 12 before topping.
-            a.v.train(&input(&s2), 10.0, 0.1);
+            a.train_slot(V, &s2, 10.0, 0.1);
             let _ = a.select(&s);
             a.learn(&step(&s, Action::Forward, 2.0, &s2, false));
         }
@@ -580,7 +641,7 @@ mod tests {
         // Not judged: no learned reward on that step (SPEC default: judged steps only).
         let plain = a.learn(&step(&s, Action::Forward, 0.0, &s2, false));
         assert!(!plain.social_given && plain.social_reward == 0.0);
-        assert!(Agent::<24>::new(&c, Setting::B, 7, 0).r.is_none());
+        assert!(!Agent::<24>::new(&c, Setting::B, 7, 0).nets.has_r());
     }
 
     #[test]

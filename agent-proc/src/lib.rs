@@ -10,6 +10,8 @@ pub mod agent;
 pub mod drive;
 pub mod mlp;
 pub mod schedule;
+mod stack;
+mod wide;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
 pub use schedule::{Schedule, SocialPhase};

@@ -62,7 +62,7 @@ fn fast_exp(x: f32) -> f32 {
 
 /// The logistic sigmoid 1 / (1 + e^−x).
 #[inline(always)]
-fn sigmoid(x: f32) -> f32 {
+pub(crate) fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + fast_exp(-x))
 }
 
@@ -86,6 +86,28 @@ impl<const H: usize> Mlp<H> {
         let b1 = SVector::<f32, H>::from_fn(|_, _| draw());
         let w2 = SVector::<f32, H>::from_fn(|_, _| draw());
         let b2 = draw();
+        Mlp { w1, b1, w2, b2 }
+    }
+
+    /// (w1, b1, w2, b2), for the stacked copy of the networks (`stack`).
+    pub(crate) fn parts(
+        &self,
+    ) -> (
+        &SMatrix<f32, H, PERCEPT_LEN>,
+        &SVector<f32, H>,
+        &SVector<f32, H>,
+        f32,
+    ) {
+        (&self.w1, &self.b1, &self.w2, self.b2)
+    }
+
+    #[cfg(test)]
+    pub(crate) fn from_parts(
+        w1: SMatrix<f32, H, PERCEPT_LEN>,
+        b1: SVector<f32, H>,
+        w2: SVector<f32, H>,
+        b2: f32,
+    ) -> Mlp<H> {
         Mlp { w1, b1, w2, b2 }
     }
 

@@ -1,0 +1,414 @@
+//! The agent's networks stacked (issue 13): all of them read the same 24 inputs, so their
+//! first layers form one column-major matrix with 12·H rows, and the hidden layer of every
+//! network at a state is one matrix-vector product whose rows the compiler vectorises at
+//! full width. Networks can also be evaluated or trained one by one, on their own rows.
+//!
+//! Every output keeps the summation order of `Mlp::forward` / `Mlp::train_with` (bias
+//! first, then inputs 0..24, separate multiply and add), so results are bit-identical to
+//! the per-network code: the tests below check it.
+
+use crate::mlp::{sigmoid, Mlp};
+use crate::wide::{F16, F8};
+use affectrl_shared::messages::{Percept, PERCEPT_LEN};
+use affectrl_shared::ACTIONS;
+
+/// Network slots: V, Q_0..4, N_0..4, R (R only in setting c).
+pub(crate) const SLOTS: usize = 2 + 2 * ACTIONS;
+pub(crate) const V: usize = 0;
+pub(crate) const R: usize = SLOTS - 1;
+
+pub(crate) const fn q(a: usize) -> usize {
+    1 + a
+}
+
+pub(crate) const fn n(a: usize) -> usize {
+    1 + ACTIONS + a
+}
+
+/// A set of slots as bits.
+pub(crate) type Nets = u16;
+
+pub(crate) const fn bit(slot: usize) -> Nets {
+    1 << slot
+}
+
+/// Rows per register block of the stacked product: 8 AVX-512 vectors of accumulators
+/// (16 with AVX2) keep enough independent add chains in flight.
+const BLOCK: usize = 128;
+/// The smallest block: one AVX-512 vector.
+const LANES: usize = 16;
+
+/// The activations of every slot at one state.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Acts<const H: usize> {
+    pub hidden: [[f32; H]; SLOTS],
+    pub output: [f32; SLOTS],
+}
+
+impl<const H: usize> Default for Acts<H> {
+    fn default() -> Self {
+        Acts {
+            hidden: [[0.0; H]; SLOTS],
+            output: [0.0; SLOTS],
+        }
+    }
+}
+
+/// The weights of all slots. Row `slot·H + j` is hidden unit j of that slot.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Stack<const H: usize> {
+    /// w1[c] is input c's column over all rows (the stacked matrix, column-major).
+    w1: Box<[[[f32; H]; SLOTS]; PERCEPT_LEN]>,
+    b1: Box<[[f32; H]; SLOTS]>,
+    w2: Box<[[f32; H]; SLOTS]>,
+    b2: [f32; SLOTS],
+    /// Slots in use (R last): rows beyond them stay zero.
+    used: usize,
+}
+
+impl<const H: usize> Stack<H> {
+    /// The networks in slot order (V, Q_0..4, N_0..4 and optionally R).
+    pub fn new(nets: &[Mlp<H>]) -> Stack<H> {
+        assert!(nets.len() == SLOTS || nets.len() == SLOTS - 1);
+        let mut s = Stack {
+            w1: Box::new([[[0.0; H]; SLOTS]; PERCEPT_LEN]),
+            b1: Box::new([[0.0; H]; SLOTS]),
+            w2: Box::new([[0.0; H]; SLOTS]),
+            b2: [0.0; SLOTS],
+            used: nets.len(),
+        };
+        for (slot, net) in nets.iter().enumerate() {
+            let (w1, b1, w2, b2) = net.parts();
+            for (c, column) in s.w1.iter_mut().enumerate() {
+                for (j, w) in column[slot].iter_mut().enumerate() {
+                    *w = w1[(j, c)];
+                }
+            }
+            s.b1[slot].copy_from_slice(b1.as_slice());
+            s.w2[slot].copy_from_slice(w2.as_slice());
+            s.b2[slot] = b2;
+        }
+        s
+    }
+
+    /// Slot `slot` as a separate network (for tests and inspection).
+    #[cfg(test)]
+    pub fn net(&self, slot: usize) -> Mlp<H> {
+        let mut w1 = nalgebra::SMatrix::<f32, H, PERCEPT_LEN>::zeros();
+        for (c, column) in self.w1.iter().enumerate() {
+            for (j, &w) in column[slot].iter().enumerate() {
+                w1[(j, c)] = w;
+            }
+        }
+        Mlp::from_parts(
+            w1,
+            nalgebra::SVector::from(self.b1[slot]),
+            nalgebra::SVector::from(self.w2[slot]),
+            self.b2[slot],
+        )
+    }
+
+    /// Whether slot R holds a network.
+    pub fn has_r(&self) -> bool {
+        self.used == SLOTS
+    }
+
+    /// All slots in use.
+    pub fn all(&self) -> Nets {
+        ((1u32 << self.used) - 1) as Nets
+    }
+
+    /// One stacked pass: every slot in use at `x`.
+    pub fn forward_all(&self, x: &Percept, acts: &mut Acts<H>) {
+        let rows = (self.used * H).next_multiple_of(LANES).min(SLOTS * H);
+        let hidden = acts.hidden.as_flattened_mut();
+        let b1 = self.b1.as_flattened();
+        let mut start = 0;
+        while start + BLOCK <= rows {
+            let h = first_layer::<H, BLOCK>(&self.w1, start, &b1[start..], x);
+            sigmoid_into(&h, &mut hidden[start..start + BLOCK]);
+            start += BLOCK;
+        }
+        while start + LANES <= rows {
+            let h = first_layer::<H, LANES>(&self.w1, start, &b1[start..], x);
+            sigmoid_into(&h, &mut hidden[start..start + LANES]);
+            start += LANES;
+        }
+        // Only when SLOTS·H is no multiple of 16 (no hidden size the config allows).
+        while start < rows {
+            let h = first_layer::<H, 1>(&self.w1, start, &b1[start..], x);
+            sigmoid_into(&h, &mut hidden[start..start + 1]);
+            start += 1;
+        }
+        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: twelve add chains side by side
+        // in registers (the unused R slot costs one chain and stays 0).
+        let mut output = self.b2;
+        for j in 0..H {
+            for (k, o) in output.iter_mut().enumerate() {
+                *o += acts.hidden[k][j] * self.w2[k][j];
+            }
+        }
+        acts.output = output;
+    }
+
+    /// Output of one slot from its hidden layer (the add chain of `Mlp::forward`).
+    #[inline(always)]
+    fn output(&self, slot: usize, hidden: &[f32; H]) -> f32 {
+        let mut output = self.b2[slot];
+        for (&h, &w) in hidden.iter().zip(&self.w2[slot]) {
+            output += h * w;
+        }
+        output
+    }
+
+    /// The slots in `nets` at `x`, each on its own rows.
+    pub fn forward_nets(&self, nets: Nets, x: &Percept, acts: &mut Acts<H>) {
+        let mut left = nets;
+        while left != 0 {
+            let slot = left.trailing_zeros() as usize;
+            left &= left - 1;
+            let a = first_layer::<H, H>(&self.w1, slot * H, &self.b1[slot], x);
+            let mut h = [0.0f32; H];
+            sigmoid_into(&a, &mut h);
+            // Slots are independent: the next one's loads and products overlap this
+            // one's add chain.
+            acts.output[slot] = self.output(slot, &h);
+            acts.hidden[slot] = h;
+        }
+    }
+
+    /// One slot at `x`, in the order of `Mlp::forward`.
+    #[cfg(test)]
+    pub fn forward_net(&self, slot: usize, x: &Percept, acts: &mut Acts<H>) {
+        self.forward_nets(bit(slot), x, acts);
+    }
+
+    /// One SGD step of slot `slot` on ½(y − target)² at `x`, given its activations there
+    /// under the current weights; the same arithmetic as `Mlp::train_with`.
+    pub fn train(&mut self, slot: usize, x: &Percept, acts: &Acts<H>, target: f32, rate: f32) {
+        let hidden = &acts.hidden[slot];
+        let step = rate * (acts.output[slot] - target);
+        let w2 = &mut self.w2[slot];
+        let mut delta = [0.0f32; H];
+        for ((d, &w), &h) in delta.iter_mut().zip(w2.iter()).zip(hidden) {
+            *d = step * w * h * (1.0 - h);
+        }
+        for (w, &h) in w2.iter_mut().zip(hidden) {
+            *w -= step * h;
+        }
+        self.b2[slot] -= step;
+        sub_outer::<H, H>(&mut self.w1, slot * H, &delta, x);
+        for (b, &d) in self.b1[slot].iter_mut().zip(&delta) {
+            *b -= d;
+        }
+    }
+}
+
+/// The stacked first-layer matrix: w1[c] is input c's column over all 12·H rows.
+type W1<const H: usize> = [[[f32; H]; SLOTS]; PERCEPT_LEN];
+
+/// Rows off..off+N of the first layer before the sigmoid: b + Σ_c w1[c]·x[c], one multiply
+/// and one add per input in order c = 0..24 (as `Mlp::forward`), N rows side by side in
+/// registers: runs of 16 lanes, then 8, then single lanes.
+#[inline(always)]
+fn first_layer<const H: usize, const N: usize>(
+    w1: &W1<H>,
+    off: usize,
+    b: &[f32],
+    x: &Percept,
+) -> [f32; N] {
+    const { assert!(N <= BLOCK) };
+    let n16 = N / 16;
+    let at8 = 16 * n16;
+    let has8 = N - at8 >= 8;
+    let at1 = if has8 { at8 + 8 } else { at8 };
+    let b = &b[..N];
+    let mut a16 = [F16::splat(0.0); BLOCK / 16];
+    for (k, a) in a16.iter_mut().enumerate().take(n16) {
+        *a = F16::load(&b[16 * k..]);
+    }
+    let mut a8 = F8::splat(0.0);
+    if has8 {
+        a8 = F8::load(&b[at8..]);
+    }
+    let mut a1 = [0.0f32; 8];
+    a1[..N - at1].copy_from_slice(&b[at1..]);
+    for (column, &xc) in w1.iter().zip(x) {
+        let col = &column.as_flattened()[off..off + N];
+        let x16 = F16::splat(xc);
+        for (k, a) in a16.iter_mut().enumerate().take(n16) {
+            *a = a.add(F16::load(&col[16 * k..]).mul(x16));
+        }
+        if has8 {
+            a8 = a8.add(F8::load(&col[at8..]).mul(F8::splat(xc)));
+        }
+        for (a, &w) in a1.iter_mut().zip(&col[at1..]) {
+            *a += w * xc;
+        }
+    }
+    let mut out = [0.0f32; N];
+    for (k, a) in a16.iter().enumerate().take(n16) {
+        a.store(&mut out[16 * k..]);
+    }
+    if has8 {
+        a8.store(&mut out[at8..]);
+    }
+    out[at1..].copy_from_slice(&a1[..N - at1]);
+    out
+}
+
+/// w1[c][off..off+N] −= d·x[c] for every input c (as `Mlp::train_with`).
+#[inline(always)]
+fn sub_outer<const H: usize, const N: usize>(
+    w1: &mut W1<H>,
+    off: usize,
+    d: &[f32; N],
+    x: &Percept,
+) {
+    const { assert!(N <= BLOCK) };
+    let n16 = N / 16;
+    let at8 = 16 * n16;
+    let has8 = N - at8 >= 8;
+    let at1 = if has8 { at8 + 8 } else { at8 };
+    let mut d16 = [F16::splat(0.0); BLOCK / 16];
+    for (k, v) in d16.iter_mut().enumerate().take(n16) {
+        *v = F16::load(&d[16 * k..]);
+    }
+    let d8 = if has8 {
+        F8::load(&d[at8..])
+    } else {
+        F8::splat(0.0)
+    };
+    for (column, &xc) in w1.iter_mut().zip(x) {
+        let col = &mut column.as_flattened_mut()[off..off + N];
+        let x16 = F16::splat(xc);
+        for (k, v) in d16.iter().enumerate().take(n16) {
+            let w = F16::load(&col[16 * k..]);
+            w.sub(v.mul(x16)).store(&mut col[16 * k..]);
+        }
+        if has8 {
+            let w = F8::load(&col[at8..]);
+            w.sub(d8.mul(F8::splat(xc))).store(&mut col[at8..]);
+        }
+        for (w, &dv) in col[at1..].iter_mut().zip(&d[at1..]) {
+            *w -= dv * xc;
+        }
+    }
+}
+
+#[inline(always)]
+fn sigmoid_into<const N: usize>(a: &[f32; N], out: &mut [f32]) {
+    for (o, &a) in out[..N].iter_mut().zip(a) {
+        *o = sigmoid(a);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mlp::Input;
+    use rand::Rng;
+    use rand_pcg::Pcg64Mcg;
+
+    fn nets<const H: usize>(rng: &mut Pcg64Mcg, count: usize, range: f32) -> Vec<Mlp<H>> {
+        (0..count).map(|_| Mlp::random(rng, range)).collect()
+    }
+
+    fn percept(rng: &mut Pcg64Mcg) -> Percept {
+        // Mostly in [0, 1] like real percepts, with exact zeros and ones among them.
+        std::array::from_fn(|_| match rng.random_range(0..8) {
+            0 => 0.0,
+            1 => 1.0,
+            _ => rng.random_range(-0.5..1.5),
+        })
+    }
+
+    fn same_bits(a: f32, b: f32) -> bool {
+        a.to_bits() == b.to_bits()
+    }
+
+    fn check_forward<const H: usize>(seed: u128, count: usize) {
+        let mut rng = Pcg64Mcg::new(seed);
+        for round in 0..50 {
+            // Large weights too, so sigmoids saturate and the clamp of exp is exercised.
+            let range = [0.1, 0.5, 3.0, 20.0][round % 4];
+            let mlps = nets::<H>(&mut rng, count, range);
+            let stack = Stack::new(&mlps);
+            let x = percept(&mut rng);
+            let mut all = Acts::<H>::default();
+            stack.forward_all(&x, &mut all);
+            let mut each = Acts::<H>::default();
+            stack.forward_nets(stack.all(), &x, &mut each);
+            for (slot, mlp) in mlps.iter().enumerate() {
+                let want = mlp.forward(&Input::from_column_slice(&x));
+                for j in 0..H {
+                    assert!(
+                        same_bits(all.hidden[slot][j], want.hidden[j]),
+                        "H={H} slot {slot} h{j}"
+                    );
+                    assert!(same_bits(each.hidden[slot][j], want.hidden[j]));
+                }
+                assert!(
+                    same_bits(all.output[slot], want.output),
+                    "H={H} slot {slot}: {} vs {}",
+                    all.output[slot],
+                    want.output
+                );
+                assert!(same_bits(each.output[slot], want.output));
+            }
+        }
+    }
+
+    #[test]
+    fn stacked_forward_equals_each_network_bit_for_bit() {
+        for count in [SLOTS - 1, SLOTS] {
+            check_forward::<8>(1, count);
+            check_forward::<12>(2, count);
+            check_forward::<16>(3, count);
+            check_forward::<24>(4, count);
+            check_forward::<32>(5, count);
+            check_forward::<48>(6, count);
+        }
+    }
+
+    #[test]
+    fn training_a_slot_equals_training_its_network_and_touches_nothing_else() {
+        let mut rng = Pcg64Mcg::new(9);
+        let mut mlps = nets::<24>(&mut rng, SLOTS, 0.5);
+        let mut stack = Stack::new(&mlps);
+        for round in 0..200 {
+            let x = percept(&mut rng);
+            let mut acts = Acts::default();
+            stack.forward_all(&x, &mut acts);
+            let trained: Nets = rng.random::<u16>() & stack.all();
+            let target = rng.random_range(-10.0..10.0);
+            let rate = [0.1, 0.01, 0.5][round % 3];
+            let before = stack.clone();
+            for slot in 0..SLOTS {
+                if trained & bit(slot) != 0 {
+                    stack.train(slot, &x, &acts, target, rate);
+                    mlps[slot].train(&Input::from_column_slice(&x), target, rate);
+                }
+            }
+            for (slot, mlp) in mlps.iter().enumerate() {
+                assert_eq!(stack.net(slot), *mlp, "round {round} slot {slot}");
+                if trained & bit(slot) == 0 {
+                    assert_eq!(
+                        stack.net(slot),
+                        before.net(slot),
+                        "untrained slot {slot} moved"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn unused_r_slot_stays_zero() {
+        let mut rng = Pcg64Mcg::new(11);
+        let stack = Stack::new(&nets::<24>(&mut rng, SLOTS - 1, 0.5));
+        assert!(!stack.has_r());
+        assert_eq!(stack.all().count_ones() as usize, SLOTS - 1);
+        assert_eq!(stack.net(R), Mlp::random(&mut rng, 0.0));
+    }
+}
