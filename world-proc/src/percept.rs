@@ -342,11 +342,25 @@ mod tests {
             ] {
                 let mut p = setup().1;
                 (p.kernel_cutoff, p.kernel_width, p.sample_distance) = (cutoff, width, distance);
-                for _ in 0..3000 {
+                // Random poses, then every pose on a 10-unit lattice (cell centres and
+                // borders, where distances hit the cutoff exactly) in every heading.
+                let lattice = (0..=(w as i32 / 10 + 6))
+                    .flat_map(|i| (0..=(h as i32 / 10 + 6)).map(move |j| (i, j)))
+                    .flat_map(|(i, j)| (0..16).map(move |k| (i, j, k)));
+                let random = (0..3000).map(|_| {
                     let x = uniform(&mut state, -30.0, w + 30.0);
                     let y = uniform(&mut state, -30.0, h + 30.0);
-                    let heading = (state % 16) as u8;
-                    let pose = at(x, y, heading);
+                    at(x, y, (state % 16) as u8)
+                });
+                let poses: Vec<Pose> = random
+                    .collect::<Vec<_>>()
+                    .into_iter()
+                    .chain(
+                        lattice
+                            .map(|(i, j, k)| at(10.0 * i as f32 - 30.0, 10.0 * j as f32 - 30.0, k)),
+                    )
+                    .collect();
+                for pose in poses {
                     let want = percept_with(&g, &p, pose, nearest_direct);
                     let got = percept(&g, &p, pose);
                     assert_eq!(
@@ -358,7 +372,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(checked, 3 * 6 * 3000);
+        assert!(checked > 3 * 6 * 3000);
     }
 
     #[test]
