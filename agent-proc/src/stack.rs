@@ -384,10 +384,10 @@ mod tests {
             let target = rng.random_range(-10.0..10.0);
             let rate = [0.1, 0.01, 0.5][round % 3];
             let before = stack.clone();
-            for slot in 0..SLOTS {
+            for (slot, mlp) in mlps.iter_mut().enumerate() {
                 if trained & bit(slot) != 0 {
                     stack.train(slot, &x, &acts, target, rate);
-                    mlps[slot].train(&Input::from_column_slice(&x), target, rate);
+                    mlp.train(&Input::from_column_slice(&x), target, rate);
                 }
             }
             for (slot, mlp) in mlps.iter().enumerate() {
