@@ -12,6 +12,8 @@ pub mod drive;
 pub mod experiment_loop;
 pub mod mlp;
 pub mod schedule;
+mod stack;
+mod wide;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
 pub use experiment_loop::{
