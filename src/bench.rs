@@ -8,8 +8,8 @@
 //! plays the agent with the same `StepClient` the agent process uses. Heap allocations
 //! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
 
+use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};
 use affectrl_shared::config::Config;
-use affectrl_shared::ipc::{self, Session, SessionInfo, WaitMode};
 use affectrl_shared::messages::{Act, ActKind, AffectMsg, PoseMsg, Transition, View, ViewMsg};
 use affectrl_shared::Action;
 use agent_proc::drive::StepClient;

@@ -17,8 +17,8 @@
 
 use crate::experiment::TrialRecord;
 use crate::results::ResultsDir;
+use affectrl_ipc::{self as ipc, IoxNode, Session, SessionInfo, WaitMode};
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo, WaitMode};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::PortFactory;

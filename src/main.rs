@@ -14,7 +14,7 @@ use std::sync::Arc;
 
 /// Counts heap allocations (one relaxed atomic add each) for `affectrl bench`.
 #[global_allocator]
-static ALLOCATOR: affectrl_shared::ipc::CountingAlloc = affectrl_shared::ipc::CountingAlloc;
+static ALLOCATOR: affectrl_ipc::CountingAlloc = affectrl_ipc::CountingAlloc;
 
 #[derive(Parser)]
 #[command(
@@ -118,7 +118,7 @@ enum BenchCommand {
         warmup: usize,
         /// Wait strategies to measure (block, spin:N, poll).
         #[arg(long, value_delimiter = ',', default_value = "block,spin:1000,poll")]
-        modes: Vec<affectrl_shared::ipc::WaitMode>,
+        modes: Vec<affectrl_ipc::WaitMode>,
         /// Affect samples measured.
         #[arg(long, default_value_t = 2_000)]
         affect_samples: usize,
@@ -234,7 +234,7 @@ struct RunArgs {
     /// IPC: how world and agent wait for each other: block (default), spin, spin:N
     /// (N polls, then block) or poll (busy; needs a core per process).
     #[arg(long, default_value = "block")]
-    wait: affectrl_shared::ipc::WaitMode,
+    wait: affectrl_ipc::WaitMode,
     /// IPC: longest wait (ms) for the judgement of a step; then it counts as missing.
     #[arg(long, default_value_t = 2000)]
     affect_timeout_ms: u64,
@@ -455,7 +455,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<()> {
 /// `affectrl affect --session ID --source S`: a replacement affect process.
 fn affect(args: AffectArgs) -> anyhow::Result<()> {
     use affect_proc::publish::{publish, PublishEnd, PublishOptions};
-    use affectrl_shared::ipc;
+    use affectrl_ipc as ipc;
     ipc::init_iox_logging();
     ipc::install_stop_handler()?;
     let session = ipc::Session::new(&args.session)?;
@@ -511,7 +511,7 @@ fn bench(command: BenchCommand) -> anyhow::Result<()> {
                 affect_samples,
                 bin_dir: None,
             };
-            affectrl_shared::ipc::init_iox_logging();
+            affectrl_ipc::init_iox_logging();
             let report = affectrl::bench::latency(&opts, |r| {
                 eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
             })?;

@@ -22,7 +22,7 @@
 pub mod feed;
 pub mod screen;
 
-use affectrl_shared::ipc;
+use affectrl_ipc as ipc;
 use anyhow::{bail, Context};
 use feed::Feed;
 use screen::{Screen, Status};

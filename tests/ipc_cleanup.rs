@@ -5,7 +5,7 @@
 //! directory, session directory or segment that another user owns or may write to.
 
 mod common;
-use affectrl_shared::ipc;
+use affectrl_ipc as ipc;
 use common::{as_other_user, other_user_uid, rows, wait_for, Running, Scratch};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};

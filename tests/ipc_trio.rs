@@ -9,7 +9,7 @@
 //! the session left nothing in /dev/shm and in its directory.
 
 mod common;
-use affectrl_shared::ipc::{self, Session};
+use affectrl_ipc::{self as ipc, Session};
 use affectrl_shared::messages::{
     Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, STATUS_REJECTED,
 };

@@ -10,7 +10,7 @@
 //! The child binaries are built once, with the profile of `affectrl`.
 
 mod common;
-use affectrl_shared::ipc::{self, Session};
+use affectrl_ipc::{self as ipc, Session};
 use common::{affectrl, ensure_children};
 use std::io::Read;
 use std::path::{Path, PathBuf};

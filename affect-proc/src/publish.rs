@@ -39,10 +39,10 @@ use crate::open::{open_spec, OpenError};
 use crate::record::RecordWriter;
 use crate::source::AffectSource;
 use crate::spec::SourceSpec;
-use affectrl_shared::config::Config;
-use affectrl_shared::ipc::{
-    self, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
+use affectrl_ipc::{
+    self as ipc, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
 };
+use affectrl_shared::config::Config;
 use affectrl_shared::messages::{Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -171,12 +171,12 @@ pub fn publish(
     } else if spec.is_live() {
         let live = LiveSource::start(&spec, &options.live).map_err(|e| IpcError(e.to_string()))?;
         match wait_first_sample(&live, Duration::from_secs(20)) {
-            Some(took) => affectrl_shared::say!(
+            Some(took) => affectrl_ipc::say!(
                 "affect-proc: {}: first frame classified after {:.0} ms",
                 options.source,
                 took.as_secs_f64() * 1e3
             ),
-            None => affectrl_shared::say!(
+            None => affectrl_ipc::say!(
                 "affect-proc: {}: no frame classified within 20 s; judged steps are answered as not judged until one is",
                 options.source
             ),
@@ -259,7 +259,7 @@ pub fn publish(
     if options.retire_others {
         retire_others(&mut control_seq)?;
     }
-    affectrl_shared::say!(
+    affectrl_ipc::say!(
         "affect-proc {me}: serving session {} ({}, {n} agents)",
         session.id(),
         options.source

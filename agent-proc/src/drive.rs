@@ -33,11 +33,11 @@
 
 use crate::agent::{new_learner, Experience, Judgement, Learner};
 use crate::schedule::Schedule;
-use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::ipc::{
-    self, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
+use affectrl_ipc::{
+    self as ipc, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
     Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode,
 };
+use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
     Act, ActKind, AffectKind, AffectMsg, Percept, SourceKind, Transition, TrialRecordMsg,
     RECORD_DONE, RECORD_TRIAL, STATUS_OK,
@@ -663,7 +663,7 @@ pub fn drive(
             return Err(DriveError::Stopped);
         }
         if ok.is_err() {
-            affectrl_shared::say!(
+            affectrl_ipc::say!(
                 "agent-proc {k}: no affect process connected within {:?}; judged steps count as missing until one does",
                 options.connect_timeout
             );

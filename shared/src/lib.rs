@@ -7,7 +7,6 @@
 
 pub mod config;
 pub mod geometry;
-pub mod ipc;
 pub mod map;
 pub mod messages;
 pub mod seed;
@@ -15,15 +14,3 @@ pub mod seed;
 pub use config::{Config, ConfigError};
 pub use geometry::{Action, CellPos, Heading, Pose, ACTIONS};
 pub use map::{Cell, Feature, Map, MapError};
-
-/// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
-/// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.
-#[macro_export]
-macro_rules! say {
-    ($($arg:tt)*) => {{
-        use std::io::Write as _;
-        let mut line = format!($($arg)*);
-        line.push('\n');
-        let _ = std::io::stderr().lock().write_all(line.as_bytes());
-    }};
-}

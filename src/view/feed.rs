@@ -17,7 +17,7 @@
 //!   launcher is gone, dropping its node at once so the launcher can remove the session.
 
 use super::screen::{Screen, Status, TrialDone, WorldInfo};
-use affectrl_shared::ipc::{self, IoxNode, IpcError, PubSub, Session, SessionInfo, Subscriber};
+use affectrl_ipc::{self as ipc, IoxNode, IpcError, PubSub, Session, SessionInfo, Subscriber};
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, TrialRecordMsg, ViewMsg, RECORD_DONE,
 };

@@ -2,7 +2,7 @@
 // Each test file uses only some of these.
 #![allow(dead_code)]
 
-use affectrl_shared::ipc::{self, Session};
+use affectrl_ipc::{self as ipc, Session};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};

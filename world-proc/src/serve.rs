@@ -16,8 +16,8 @@
 //! world is left as it was.
 
 use crate::world::World;
+use affectrl_ipc::{self as ipc, IpcError, Rejections, Session, WaitEnd, WaitMode};
 use affectrl_shared::config::Config;
-use affectrl_shared::ipc::{self, IpcError, Rejections, Session, WaitEnd, WaitMode};
 use affectrl_shared::messages::{
     Act, ActKind, PoseMsg, Transition, View, ViewMsg, STATUS_OK, STATUS_REJECTED,
 };

@@ -3,7 +3,7 @@
 
 use affect_proc::publish::{self, PublishEnd, PublishOptions};
 use affect_proc::LiveOptions;
-use affectrl_shared::ipc::{self, Session};
+use affectrl_ipc::{self as ipc, Session};
 use clap::Parser;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -104,7 +104,7 @@ fn main() {
                 PublishEnd::Retired => "retired by a replacement",
                 PublishEnd::SessionGone => "the session's launcher is gone",
             };
-            affectrl_shared::say!(
+            affectrl_ipc::say!(
                 "affect-proc: {how}; {} views, {} judgements, {} abstentions; {}",
                 s.views,
                 s.judgements,
@@ -113,7 +113,7 @@ fn main() {
             );
         }
         Err(e) => {
-            affectrl_shared::say!("affect-proc: {e}");
+            affectrl_ipc::say!("affect-proc: {e}");
             std::process::exit(2);
         }
     }

@@ -1,7 +1,7 @@
 //! `agent-proc`: the learning agent of one world/agent pair, over iceoryx2. A thin shell
 //! over `agent_proc::drive`.
 
-use affectrl_shared::ipc::{self, Session, WaitMode};
+use affectrl_ipc::{self as ipc, Session, WaitMode};
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -74,7 +74,7 @@ fn main() {
     })();
     match result {
         Ok(s) => {
-            affectrl_shared::say!(
+            affectrl_ipc::say!(
                 "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {}; {:.2} heap allocations per step",
                 s.runs,
                 s.trials,
@@ -89,15 +89,15 @@ fn main() {
             );
         }
         Err(DriveError::Stopped) => {
-            affectrl_shared::say!("{name}: stopped by a signal");
+            affectrl_ipc::say!("{name}: stopped by a signal");
             std::process::exit(1);
         }
         Err(DriveError::WorldGone) => {
-            affectrl_shared::say!("{name}: world-proc {} died; stopping", args.agent);
+            affectrl_ipc::say!("{name}: world-proc {} died; stopping", args.agent);
             std::process::exit(3);
         }
         Err(e) => {
-            affectrl_shared::say!("{name}: {e}");
+            affectrl_ipc::say!("{name}: {e}");
             std::process::exit(2);
         }
     }

@@ -1,7 +1,7 @@
 //! `world-proc`: serve one agent's world over iceoryx2. A thin shell over
 //! `world_proc::serve`.
 
-use affectrl_shared::ipc::{self, Session, WaitMode};
+use affectrl_ipc::{self as ipc, Session, WaitMode};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -54,7 +54,7 @@ fn main() {
         let config = ipc::load_config(&session, args.config.as_deref())?;
         if let Some(path) = &args.uds {
             let h = serve::serve_uds(&config, args.agent, path)?;
-            affectrl_shared::say!(
+            affectrl_ipc::say!(
                 "{name}: served {} steps over {}; {}",
                 h.steps,
                 path.display(),
@@ -73,7 +73,7 @@ fn main() {
             ServeEnd::Stopped => "stopped by a signal",
             ServeEnd::AgentGone => "the agent's process died",
         };
-        affectrl_shared::say!(
+        affectrl_ipc::say!(
             "{name}: {how}; served {} steps, published {} views; {}; {:.2} heap allocations per step",
             h.steps,
             h.views,
@@ -85,7 +85,7 @@ fn main() {
     match result {
         Ok(code) => std::process::exit(code),
         Err(e) => {
-            affectrl_shared::say!("{name}: {e}");
+            affectrl_ipc::say!("{name}: {e}");
             std::process::exit(2);
         }
     }

@@ -1,0 +1,69 @@
+//! The iceoryx2 (0.10) plumbing every affectrl process shares: the session (its own
+//! iceoryx2 prefix and root directory, so sessions side by side never see each other),
+//! the service names and one builder per service with the limits both sides pass, the
+//! wait strategies, signal handling, peer liveness and the removal of what dead
+//! processes leave behind, and two counters the processes report (heap allocations,
+//! rejected messages).
+//!
+//! This crate is for the world, agent and affect processes, the launcher, the viewer and
+//! the benchmarks. It is not for the messages themselves or the experiment config (plain
+//! data both sides agree on, in `affectrl-shared`), and it decides nothing about the
+//! experiment: no dynamics, learning or judging happens here.
+//!
+//! One file per job:
+//!
+//! | file | job |
+//! |---|---|
+//! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config |
+//! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
+//! | `wait.rs` | [`WaitMode`], [`wait_for`], [`notify`], [`wait_until`] |
+//! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
+//! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`sweep_stale_sessions`]) |
+//! | `alloc.rs` | [`CountingAlloc`], the counting global allocator |
+//! | `rejections.rs` | [`Rejections`], counted and rate-limited rejections of malformed messages |
+//!
+//! Everything is re-exported here, so users write `use affectrl_ipc as ipc;` and call
+//! `ipc::step_service(…)`.
+
+mod alloc;
+mod cleanup;
+mod error;
+mod rejections;
+mod services;
+mod session;
+mod signals;
+mod wait;
+
+pub use alloc::{allocations, CountingAlloc};
+pub use cleanup::{
+    leftovers, list_nodes, lock_session, node_alive, remove_dead_nodes, remove_session,
+    sweep_stale_sessions, NodeInfo, Removed,
+};
+pub use error::{err, IpcError, Result};
+pub use rejections::Rejections;
+pub use services::{
+    affect_event, affect_service, control_service, results_event, results_service,
+    step_request_event, step_response_event, step_service, view_service, wake_event, watch_service,
+    Client, EventService, IoxConfig, IoxNode, Ipc, Listener, Notifier, PubSub, Publisher, Server,
+    StepService, Subscriber, MAX_AGENTS, RESULTS_BUFFER,
+};
+pub use session::{
+    base_dir, check_private_dir, check_session_id, ensure_base_dir, init_iox_logging, load_config,
+    new_session_id, shm_namespace, Session, SessionInfo, MAX_SESSION_ID, PATH_BUDGET, SHM_DIR,
+};
+pub use signals::{
+    die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
+};
+pub use wait::{notify, wait_for, wait_until, WaitEnd, WaitMode};
+
+/// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
+/// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.
+#[macro_export]
+macro_rules! say {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let mut line = format!($($arg)*);
+        line.push('\n');
+        let _ = std::io::stderr().lock().write_all(line.as_bytes());
+    }};
+}

@@ -1,0 +1,223 @@
+//! The services of a session: their names, one builder per service with the limits
+//! both sides pass, and the typed port aliases.
+//!
+//! # Services (`K` is the agent index 0..N)
+//! | name | pattern | from → to |
+//! |---|---|---|
+//! | `affectrl/ID/K/step` | request-response `Act` → `Transition`, and event "request ready" | agent → world |
+//! | `affectrl/ID/K/step/resp` | event "response ready" | world → agent |
+//! | `affectrl/ID/K/view` | pub-sub `ViewMsg`: the steps crossing a social cell's border | world → affect |
+//! | `affectrl/ID/K/watch` | pub-sub `ViewMsg`: every step, while someone subscribes | world → viewers |
+//! | `affectrl/ID/affect/wake` | event: a view or control message is waiting | worlds, launcher → affect |
+//! | `affectrl/ID/K/affect` | pub-sub `AffectMsg`, and event | affect → agent |
+//! | `affectrl/ID/results` | pub-sub `TrialRecordMsg`, and event | agents → launcher |
+//! | `affectrl/ID/control` | pub-sub `Control` | launcher, affect → affect |
+//!
+//! Every process opens every service it uses through the functions here, with
+//! `open_or_create` and identical limits, so start order does not matter.
+
+use crate::{err, Result, Session};
+use affectrl_shared::messages::{Act, AffectMsg, Control, Transition, TrialRecordMsg, ViewMsg};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
+
+/// The iceoryx2 service type of every port (single-threaded ports, no mutex).
+pub type Ipc = ipc::Service;
+pub type IoxConfig = iceoryx2::config::Config;
+pub type IoxNode = Node<Ipc>;
+pub type StepService = request_response::PortFactory<Ipc, Act, (), Transition, ()>;
+pub type EventService = event::PortFactory<Ipc>;
+pub type PubSub<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
+pub type Listener = iceoryx2::port::listener::Listener<Ipc>;
+pub type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<Ipc, T, ()>;
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
+pub type Client = iceoryx2::port::client::Client<Ipc, Act, (), Transition, ()>;
+pub type Server = iceoryx2::port::server::Server<Ipc, Act, (), Transition, ()>;
+
+/// Most agents (world/agent pairs) one session can have.
+pub const MAX_AGENTS: u32 = 32;
+
+// ----- names ----------------------------------------------------------------------------
+
+impl Session {
+    fn name(&self, tail: &str) -> Result<ServiceName> {
+        let s = format!("affectrl/{}/{tail}", self.id());
+        ServiceName::new(&s).map_err(err(format!("service name {s}")))
+    }
+
+    pub fn step_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/step"))
+    }
+    pub fn step_resp_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/step/resp"))
+    }
+    pub fn view_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/view"))
+    }
+    pub fn watch_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/watch"))
+    }
+    pub fn affect_name(&self, agent: u32) -> Result<ServiceName> {
+        self.name(&format!("{agent}/affect"))
+    }
+    pub fn wake_name(&self) -> Result<ServiceName> {
+        self.name("affect/wake")
+    }
+    pub fn results_name(&self) -> Result<ServiceName> {
+        self.name("results")
+    }
+    pub fn control_name(&self) -> Result<ServiceName> {
+        self.name("control")
+    }
+}
+
+// ----- services: one builder each, the same limits on every side ------------------------
+
+const PAIR_NODES: usize = 8;
+const SESSION_NODES: usize = MAX_AGENTS as usize + 8;
+
+/// The step service of agent `k` (request-response): one world, one agent, one request in
+/// flight.
+pub fn step_service(node: &IoxNode, s: &Session, agent: u32) -> Result<StepService> {
+    node.service_builder(&s.step_name(agent)?)
+        .request_response::<Act, Transition>()
+        .max_servers(1)
+        .max_clients(1)
+        .max_active_requests_per_client(1)
+        .max_response_buffer_size(2)
+        .max_nodes(PAIR_NODES)
+        .open_or_create()
+        .map_err(err(format!("opening step service of agent {agent}")))
+}
+
+fn event_service(
+    node: &IoxNode,
+    name: &ServiceName,
+    notifiers: usize,
+    listeners: usize,
+    nodes: usize,
+) -> Result<EventService> {
+    node.service_builder(name)
+        .event()
+        .max_notifiers(notifiers)
+        .max_listeners(listeners)
+        .max_nodes(nodes)
+        .open_or_create()
+        .map_err(err(format!("opening event service {}", name.as_str())))
+}
+
+/// "A request is waiting" (agent → world).
+pub fn step_request_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
+    event_service(node, &s.step_name(agent)?, 2, 2, PAIR_NODES)
+}
+
+/// "A response is waiting" (world → agent).
+pub fn step_response_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
+    event_service(node, &s.step_resp_name(agent)?, 2, 2, PAIR_NODES)
+}
+
+/// Views of agent `k` for the affect process (the world publishes; the old and the new
+/// affect process may both subscribe during a swap; one more for a recorder or viewer).
+pub fn view_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<ViewMsg>> {
+    let name = s.view_name(agent)?;
+    node.service_builder(&name)
+        .publish_subscribe::<ViewMsg>()
+        .max_publishers(2)
+        .max_subscribers(4)
+        .max_nodes(PAIR_NODES)
+        .subscriber_max_buffer_size(64)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err(format!("opening view service of agent {agent}")))
+}
+
+/// Every step of agent `k` for watchers (viewer, recorder): the world publishes only
+/// while someone subscribes; no event (watchers poll); a watcher that lags loses the
+/// oldest views.
+pub fn watch_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<ViewMsg>> {
+    node.service_builder(&s.watch_name(agent)?)
+        .publish_subscribe::<ViewMsg>()
+        .max_publishers(1)
+        .max_subscribers(4)
+        .max_nodes(PAIR_NODES)
+        .subscriber_max_buffer_size(256)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err(format!("opening watch service of agent {agent}")))
+}
+
+/// Wakes the affect process: a view or a control message is waiting.
+pub fn wake_event(node: &IoxNode, s: &Session) -> Result<EventService> {
+    event_service(
+        node,
+        &s.wake_name()?,
+        MAX_AGENTS as usize + 6,
+        4,
+        SESSION_NODES,
+    )
+}
+
+/// Affect samples for agent `k` (old and new affect process during a swap, plus a tool).
+pub fn affect_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<AffectMsg>> {
+    node.service_builder(&s.affect_name(agent)?)
+        .publish_subscribe::<AffectMsg>()
+        .max_publishers(3)
+        .max_subscribers(2)
+        .max_nodes(PAIR_NODES)
+        .subscriber_max_buffer_size(16)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err(format!("opening affect service of agent {agent}")))
+}
+
+/// "An affect sample is waiting" (affect → agent `k`).
+pub fn affect_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
+    event_service(node, &s.affect_name(agent)?, 3, 2, PAIR_NODES)
+}
+
+/// Subscriber buffer of the results service: the launcher may lag this many records
+/// before one is lost (a loss is detected by the record's sequence number).
+pub const RESULTS_BUFFER: usize = 1024;
+
+/// Trial records (every agent publishes; the launcher subscribes).
+pub fn results_service(node: &IoxNode, s: &Session) -> Result<PubSub<TrialRecordMsg>> {
+    node.service_builder(&s.results_name()?)
+        .publish_subscribe::<TrialRecordMsg>()
+        .max_publishers(MAX_AGENTS as usize + 2)
+        .max_subscribers(2)
+        .max_nodes(SESSION_NODES)
+        .subscriber_max_buffer_size(RESULTS_BUFFER)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err("opening results service"))
+}
+
+/// "A trial record is waiting" (agents → launcher).
+pub fn results_event(node: &IoxNode, s: &Session) -> Result<EventService> {
+    event_service(
+        node,
+        &s.results_name()?,
+        MAX_AGENTS as usize + 2,
+        2,
+        SESSION_NODES,
+    )
+}
+
+/// Control messages to the affect processes.
+pub fn control_service(node: &IoxNode, s: &Session) -> Result<PubSub<Control>> {
+    node.service_builder(&s.control_name()?)
+        .publish_subscribe::<Control>()
+        .max_publishers(4)
+        .max_subscribers(6)
+        .max_nodes(SESSION_NODES)
+        .subscriber_max_buffer_size(8)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err("opening control service"))
+}
