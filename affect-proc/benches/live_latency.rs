@@ -13,9 +13,9 @@
 //! classifier and then through the example user classifier (`python:` path).
 
 use affect_proc::live::{check_python, monotonic_ns, LiveEvent, LiveOptions, LiveSource};
-use affect_proc::spec::{FrameSpec, SourceSpec};
 use affect_proc::AffectSource;
 use affectrl_shared::messages::View;
+use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::PathBuf;
 use std::process::Command;

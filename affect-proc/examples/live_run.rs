@@ -20,7 +20,7 @@
 
 use affect_proc::live::{check_python, LiveEnd, LiveEvent, LiveOptions, LiveSource};
 use affect_proc::record::RecordWriter;
-use affect_proc::spec::{FrameSpec, SourceSpec};
+use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -17,8 +17,8 @@ pub mod publish;
 pub mod record;
 pub mod replay;
 pub mod source;
-pub mod spec;
 
+pub use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 pub use live::{LiveOptions, LiveSource};
 pub use noisy::{NoiseParams, NoisyOracle};
 pub use open::{open_source, open_spec};
@@ -26,4 +26,3 @@ pub use oracle::Oracle;
 pub use record::{RecordWriter, Recorder};
 pub use replay::Replay;
 pub use source::AffectSource;
-pub use spec::{FrameSpec, SourceSpec};

@@ -6,8 +6,8 @@ use crate::noisy::{NoiseParams, NoisyError, NoisyOracle};
 use crate::oracle::Oracle;
 use crate::replay::{Replay, ReplayError};
 use crate::source::AffectSource;
-use crate::spec::{SourceSpec, SpecError};
 use affectrl_shared::config::{Config, ConfigError};
+use affectrl_shared::source_spec::{SourceSpec, SpecError};
 use thiserror::Error;
 
 /// Why a source could not be opened; one line naming the source.

@@ -38,12 +38,12 @@ use crate::live::{LiveOptions, LiveSource};
 use crate::open::{open_spec, OpenError};
 use crate::record::RecordWriter;
 use crate::source::AffectSource;
-use crate::spec::SourceSpec;
 use affectrl_ipc::{
     self as ipc, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
 };
 use affectrl_shared::config::Config;
 use affectrl_shared::messages::{Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg};
+use affectrl_shared::source_spec::SourceSpec;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 

@@ -15,9 +15,9 @@ use affect_proc::live::{
 };
 use affect_proc::record::{RecordWriter, Recorder};
 use affect_proc::replay::Replay;
-use affect_proc::spec::{FrameSpec, SourceSpec};
 use affect_proc::AffectSource;
 use affectrl_shared::messages::{Expression, SourceKind, View, ALL_AGENTS};
+use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 use common::{fixtures, image_dir, scratch, testdata, venv};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};

@@ -597,12 +597,6 @@ fn is_live(kind: Option<SourceKind>) -> bool {
     )
 }
 
-/// Is this `affect.source` spec a live one (camera, video, images, python)?
-pub fn is_live_spec(spec: &str) -> bool {
-    let kind = spec.split(':').next().unwrap_or("");
-    matches!(kind, "camera" | "video" | "images" | "python")
-}
-
 /// Play `options.runs` of `config`'s setting against world `options.agent` of `session`.
 pub fn drive(
     session: &Session,
@@ -675,7 +669,7 @@ pub fn drive(
     let mut record_seq = 0u64;
     let mut total_steps = 0u64;
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
-    let live_configured = is_live_spec(&config.affect.source);
+    let live_configured = config.affect.source_spec().is_ok_and(|s| s.is_live());
     let allocations_at_start = ipc::allocations();
     let publish = |m: TrialRecordMsg| -> Result<(), DriveError> {
         records

@@ -7,6 +7,7 @@
 //! Unknown keys and out-of-range values are errors naming the key.
 
 use crate::map::{Map, MapError, COMPACT_MAP, DEFAULT_MAP};
+use crate::source_spec::{SourceSpec, SpecError};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
@@ -24,6 +25,9 @@ pub enum ConfigError {
         path: String,
         source: std::io::Error,
     },
+    /// `affect.source` is not a spec (the spec's own one-line error).
+    #[error(transparent)]
+    Source(#[from] SpecError),
     #[error("unknown preset {0:?} (known: {known})", known = Preset::NAMES.join(", "))]
     UnknownPreset(String),
 }
@@ -216,6 +220,13 @@ pub struct AffectConfig {
     pub error_probability: f64,
     /// noisy-oracle: a judgement arrives this many steps late.
     pub delay_steps: u32,
+}
+
+impl AffectConfig {
+    /// `source` parsed (a validated config always parses).
+    pub fn source_spec(&self) -> Result<SourceSpec, SpecError> {
+        SourceSpec::parse(&self.source)
+    }
 }
 
 /// The social setting of an experiment (SPEC §3).
@@ -568,6 +579,7 @@ impl Config {
         check(!f.source.is_empty(), "affect.source", || {
             "must not be empty".into()
         })?;
+        f.source_spec()?;
         check(
             f.social_step_s.is_finite() && f.social_step_s >= 0.0,
             "affect.social_step_s",
@@ -719,6 +731,19 @@ mod tests {
     fn wrong_type_is_an_error_naming_the_key() {
         let e = Config::from_toml("[world]\nmax_steps = \"many\"\n", "t").unwrap_err();
         assert!(e.to_string().contains("max_steps"), "{e}");
+    }
+
+    #[test]
+    fn bad_affect_source_is_an_error_naming_the_spec() {
+        let e = Config::from_toml("[affect]\nsource = \"webcam\"\n", "t").unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("affect source 'webcam': unknown kind"),
+            "{e}"
+        );
+        let c = Config::from_toml("[affect]\nsource = \"camera:1\"\n", "t").unwrap();
+        assert_eq!(c.affect.source_spec(), Ok(SourceSpec::Camera(1)));
+        assert!(c.affect.source_spec().unwrap().is_live());
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! What every affectrl process agrees on: the map format (SPEC §1 "Map"), poses and
 //! headings, the fixed-size messages exchanged over iceoryx2, the one experiment config
-//! (every number of SPEC §1-§3 as a field), and how run seeds are derived.
+//! (every number of SPEC §1-§3 as a field), the affect source spec as a typed value,
+//! and how run seeds are derived.
 //!
 //! This crate holds plain data and parsing only. Behaviour (dynamics, learning, judging)
 //! lives in the crate that owns it: `world-proc`, `agent-proc`, `affect-proc`.
@@ -10,7 +11,9 @@ pub mod geometry;
 pub mod map;
 pub mod messages;
 pub mod seed;
+pub mod source_spec;
 
 pub use config::{Config, ConfigError};
 pub use geometry::{Action, CellPos, Heading, Pose, ACTIONS};
 pub use map::{Cell, Feature, Map, MapError};
+pub use source_spec::{FrameSpec, PythonFunction, SourceSpec, SpecError};

@@ -66,8 +66,8 @@ pub use check::{intensities as check_intensities, RateLimit, Value, REQUIRED, TO
 pub use env::{find_package_dir, find_venv, Venv, SETUP_HINT};
 
 use crate::source::AffectSource;
-use crate::spec::{FrameSpec, SourceSpec};
 use affectrl_shared::messages::{Affect, SourceKind, View};
+use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 use latest::LatestCell;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};

@@ -16,8 +16,8 @@ use super::{
     monotonic_ns, FrameTiming, LiveEnd, LiveError, LiveOptions, LiveSample, LiveSource, PythonInfo,
     SampleStatus, Shared, StartTiming,
 };
-use crate::spec::{FrameSpec, PythonFunction, SourceSpec};
 use affectrl_shared::messages::{Affect, Expression, SourceKind, ALL_AGENTS};
+use affectrl_shared::source_spec::{FrameSpec, PythonFunction, SourceSpec};
 use pyo3::exceptions::{PyKeyError, PyModuleNotFoundError};
 use pyo3::ffi;
 use pyo3::intern;

@@ -12,9 +12,11 @@
 //!
 //! Everything after the first `:` of `replay:`, `video:` and `images:` is the path, so
 //! paths may contain `:`. Parsing checks the form only; whether a file exists is checked
-//! when the source is opened.
+//! when the source is opened. The config keeps `affect.source` as this string in TOML;
+//! [`Config::validate`](crate::Config::validate) parses it, and
+//! [`AffectConfig::source_spec`](crate::config::AffectConfig::source_spec) gives the typed value.
 
-use affectrl_shared::messages::SourceKind;
+use crate::messages::SourceKind;
 use std::fmt;
 use std::path::PathBuf;
 use std::str::FromStr;
