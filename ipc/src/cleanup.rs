@@ -133,7 +133,6 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
 
 /// Hold `launcher.lock` of a session while the returned file is open.
 pub fn lock_session(session: &Session) -> Result<std::fs::File> {
-    use std::os::unix::io::AsRawFd;
     let path = session.lock_file();
     let file = std::fs::OpenOptions::new()
         .create(true)
@@ -141,9 +140,7 @@ pub fn lock_session(session: &Session) -> Result<std::fs::File> {
         .write(true)
         .open(&path)
         .map_err(err(format!("opening {}", path.display())))?;
-    // SAFETY: flock on a file descriptor we own.
-    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
-    if rc != 0 {
+    if file.try_lock().is_err() {
         return Err(IpcError(format!(
             "session {} is held by another launcher",
             session.id()
@@ -152,14 +149,14 @@ pub fn lock_session(session: &Session) -> Result<std::fs::File> {
     Ok(file)
 }
 
-fn lock_is_held(session: &Session) -> bool {
-    use std::os::unix::io::AsRawFd;
+/// Does a launcher hold the session's `launcher.lock`? (It holds it exclusively for its
+/// whole life; probing with a non-blocking shared lock never makes it wait.)
+pub fn launcher_holds_lock(session: &Session) -> bool {
     let Ok(file) = std::fs::File::open(session.lock_file()) else {
         return false;
     };
-    // SAFETY: flock on a file descriptor we own; released when `file` closes.
-    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
-    rc != 0
+    // Released when `file` closes.
+    file.try_lock_shared().is_err()
 }
 
 /// Remove every session under [`base_dir`] that no process uses (no live node, no
@@ -181,7 +178,7 @@ pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
             let Ok(session) = Session::new(&id) else {
                 continue;
             };
-            if session.check_owned().is_err() || lock_is_held(&session) {
+            if session.check_owned().is_err() || launcher_holds_lock(&session) {
                 continue;
             }
             // A session younger than 10 s without a launcher may be starting up by hand.
@@ -330,5 +327,20 @@ mod tests {
             Some("abc12".into())
         );
         assert_eq!(id(&format!("{ns}abc12_{hash}_1584")), None);
+    }
+
+    #[test]
+    fn the_launcher_lock_is_exclusive_and_seen_while_held() {
+        let id = format!("lk{}", std::process::id() % 1_000_000);
+        let session = Session::new(&id).unwrap();
+        session.create_dir().unwrap();
+        assert!(!launcher_holds_lock(&session));
+        let held = lock_session(&session).unwrap();
+        assert!(launcher_holds_lock(&session));
+        let e = lock_session(&session).unwrap_err().to_string();
+        assert_eq!(e, format!("session {id} is held by another launcher"));
+        drop(held);
+        assert!(!launcher_holds_lock(&session));
+        remove_session(&session).unwrap();
     }
 }

@@ -18,7 +18,7 @@
 //! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
 //! | `wait.rs` | [`WaitMode`], [`wait_for`], [`notify`], [`wait_until`] |
 //! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
-//! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`sweep_stale_sessions`]) |
+//! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`launcher_holds_lock`], [`sweep_stale_sessions`]) |
 //! | `alloc.rs` | [`CountingAlloc`], the counting global allocator |
 //! | `rejections.rs` | [`Rejections`], counted and rate-limited rejections of malformed messages |
 //!
@@ -36,8 +36,8 @@ mod wait;
 
 pub use alloc::{allocations, CountingAlloc};
 pub use cleanup::{
-    leftovers, list_nodes, lock_session, node_alive, remove_dead_nodes, remove_session,
-    sweep_stale_sessions, NodeInfo, Removed,
+    launcher_holds_lock, leftovers, list_nodes, lock_session, node_alive, remove_dead_nodes,
+    remove_session, sweep_stale_sessions, NodeInfo, Removed,
 };
 pub use error::{err, IpcError, Result};
 pub use rejections::Rejections;

@@ -17,7 +17,9 @@
 //!   launcher is gone, dropping its node at once so the launcher can remove the session.
 
 use super::screen::{Screen, Status, TrialDone, WorldInfo};
-use affectrl_ipc::{self as ipc, IoxNode, IpcError, PubSub, Session, SessionInfo, Subscriber};
+use affectrl_ipc::{
+    self as ipc, launcher_holds_lock, IoxNode, IpcError, PubSub, Session, SessionInfo, Subscriber,
+};
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, TrialRecordMsg, ViewMsg, RECORD_DONE,
 };
@@ -95,18 +97,6 @@ pub fn process_alive(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks that the process exists.
     let rc = unsafe { libc::kill(pid, 0) };
     rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
-}
-
-/// Does a launcher hold the session's `launcher.lock`? (It holds it exclusively for its
-/// whole life; probing with a non-blocking shared lock never makes it wait.)
-fn launcher_holds_lock(session: &Session) -> bool {
-    use std::os::unix::io::AsRawFd;
-    let Ok(file) = std::fs::File::open(session.lock_file()) else {
-        return false;
-    };
-    // SAFETY: flock on a file descriptor we own; released when `file` closes.
-    let rc = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) };
-    rc != 0
 }
 
 /// Open an existing pub-sub service without changing or checking its limits; `None` if
