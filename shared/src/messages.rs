@@ -4,7 +4,8 @@
 //! (`validate()`): another process may be buggy or hostile.
 
 use crate::geometry::{CellPos, Heading, Pose};
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 /// Values in a percept (3 features × 8 sample points).
 pub const PERCEPT_LEN: usize = 24;
@@ -644,7 +645,7 @@ mod tests {
         assert_eq!(size_of::<TrialRecordMsg>(), 56);
         assert_eq!(size_of::<Control>(), 24);
         // SAFETY: type_name only reads the derive's constant.
-        let name = unsafe { <Transition as iceoryx2::prelude::ZeroCopySend>::type_name() };
+        let name = unsafe { <Transition as ZeroCopySend>::type_name() };
         assert_eq!(name, "affectrl::Transition");
     }
 
