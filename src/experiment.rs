@@ -2,10 +2,10 @@
 //! the one experiment loop (`agent_proc::experiment_loop`), the same loop the agent
 //! process runs over iceoryx2, so both give the same numbers.
 
-use affect_proc::spec::SourceSpec;
 use affect_proc::AffectSource;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{PoseMsg, ViewMsg};
+use affectrl_shared::source_spec::SourceSpec;
 use affectrl_shared::Action;
 use agent_proc::{
     Environment, ExperimentLoop, Judgement, LoopError, Start, StepOutcome, TrialStart,

@@ -17,8 +17,8 @@
 
 use crate::experiment::TrialRecord;
 use crate::results::ResultsDir;
+use affectrl_ipc::{self as ipc, IoxNode, Session, SessionInfo, WaitMode};
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo, WaitMode};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::PortFactory;
@@ -202,7 +202,7 @@ enum Ending {
 pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let config = &options.config;
     config.validate()?;
-    let live = affect_proc::spec::SourceSpec::parse(&config.affect.source)?.is_live();
+    let live = config.affect.source_spec()?.is_live();
     if live && Duration::from_secs_f64(config.affect.social_step_s) >= options.affect_timeout {
         bail!(
             "affect.social_step_s = {} s is not below the affect timeout ({} ms): every live \

@@ -5,7 +5,7 @@
 //! directory, session directory or segment that another user owns or may write to.
 
 mod common;
-use affectrl_shared::ipc;
+use affectrl_ipc as ipc;
 use common::{as_other_user, other_user_uid, rows, wait_for, Running, Scratch};
 use std::os::unix::fs::PermissionsExt;
 use std::path::{Path, PathBuf};
@@ -135,7 +135,11 @@ impl Drop for Mapped {
 fn the_sweep_removes_only_dead_segments_of_our_own_base() {
     let t = Scratch::new("sweep");
     let pid = std::process::id() % 100_000;
-    let base = ipc::base_dir();
+    // The sweeping session's own base, so no other test's sweep can take our decoys.
+    let base_dir = ShortDir::new("a");
+    let base = base_dir.0.clone();
+    std::fs::create_dir(&base).unwrap();
+    std::fs::set_permissions(&base, std::fs::Permissions::from_mode(0o700)).unwrap();
     let ns = ipc::shm_namespace(&base);
 
     // Decoys: names the old sweep took for orphaned sessions.
@@ -196,7 +200,7 @@ fn the_sweep_removes_only_dead_segments_of_our_own_base() {
         "the other session has no segments under {other_prefix}"
     );
 
-    // A trio run under the default base sweeps before it starts.
+    // A trio run under our base sweeps before it starts.
     let config = t.config("short.toml", CFG_SHORT);
     let (ok, stderr) = affectrl_with(
         &[
@@ -206,7 +210,7 @@ fn the_sweep_removes_only_dead_segments_of_our_own_base() {
             "--out",
             &t.path("short").display().to_string(),
         ],
-        &[],
+        &[("AFFECTRL_IPC_DIR", &base)],
     );
     assert!(ok, "{stderr}");
 

@@ -11,8 +11,8 @@ use crate::noisy::{NoiseParams, NoisyError, NoisyOracle};
 use crate::oracle::Oracle;
 use crate::replay::{Recording, Replay, ReplayError};
 use crate::source::AffectSource;
-use crate::spec::{SourceSpec, SpecError};
 use affectrl_shared::config::{Config, ConfigError};
+use affectrl_shared::source_spec::{SourceSpec, SpecError};
 use std::sync::Arc;
 use thiserror::Error;
 

@@ -31,11 +31,11 @@ use crate::agent::Judgement;
 use crate::experiment_loop::{
     Environment, ExperimentLoop, LoopError, Start, StepOutcome, TrialDone, TrialStart,
 };
-use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::ipc::{
-    self, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
+use affectrl_ipc::{
+    self as ipc, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
     Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode,
 };
+use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
     Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg, ViewMsg,
     RECORD_DONE, RECORD_TRIAL, STATUS_OK,
@@ -600,12 +600,6 @@ fn is_live(kind: Option<SourceKind>) -> bool {
     )
 }
 
-/// Is this `affect.source` spec a live one (camera, video, images, python)?
-pub fn is_live_spec(spec: &str) -> bool {
-    let kind = spec.split(':').next().unwrap_or("");
-    matches!(kind, "camera" | "video" | "images" | "python")
-}
-
 /// Play `options.runs` of `config`'s setting against world `options.agent` of `session`.
 pub fn drive(
     session: &Session,
@@ -666,7 +660,7 @@ pub fn drive(
             return Err(DriveError::Stopped);
         }
         if ok.is_err() {
-            affectrl_shared::say!(
+            affectrl_ipc::say!(
                 "agent-proc {k}: no affect process connected within {:?}; judged steps count as missing until one does",
                 options.connect_timeout
             );
@@ -678,7 +672,7 @@ pub fn drive(
     let mut record_seq = 0u64;
     let mut total_steps = 0u64;
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
-    let live_configured = is_live_spec(&config.affect.source);
+    let live_configured = config.affect.source_spec().is_ok_and(|s| s.is_live());
     let allocations_at_start = ipc::allocations();
     let publish = |m: TrialRecordMsg| -> Result<(), DriveError> {
         records
