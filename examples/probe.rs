@@ -2,7 +2,7 @@
 //! probabilities and network values at a few hand-picked poses of the map.
 //! `cargo run --release --example probe -- CONFIG.toml [MAPFILE] [RUN]`
 
-use affectrl::experiment::RunState;
+use affectrl::runs::experiment::RunState;
 use affectrl_shared::config::Config;
 use affectrl_shared::{Heading, Pose};
 

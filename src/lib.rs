@@ -1,19 +1,20 @@
-//! The `affectrl` command's library: in-process experiments (`experiment`), sweeps over
-//! many runs on all cores (`sweep`), the results folder (`results`), and the text views
-//! of the world (`show`). The command-line shell in `main.rs` only parses and calls.
+//! The `affectrl` command's library, one module per job (the layout of ripgrep's
+//! `crates/`, with `main.rs` only wiring them):
+//!
+//! - `results`: the results folder, `trials.csv` and its record, merging and sharding.
+//! - `analysis`: statistics, the chapter's claims, the report and the figures (the only
+//!   place the plotting and statistics crates are used).
+//! - `runs`: in-process runs, sweeps on all cores, `reproduce`, and the launcher of the
+//!   process trio.
+//! - `view`: the terminal viewer of a running session and the text views of the world.
+//! - `bench`: `affectrl bench latency`.
+
 //!
 //! Not here: the world, the learner or the affect sources themselves (their own crates).
 
+pub mod analysis;
 pub mod bench;
-pub mod experiment;
-pub mod launcher;
-pub mod merge;
-pub mod plot;
-pub mod report;
-pub mod reproduce;
+
 pub mod results;
-pub mod shard;
-pub mod show;
-pub mod stats;
-pub mod sweep;
+pub mod runs;
 pub mod view;

@@ -1,9 +1,9 @@
 //! `affectrl`: the one command users type. A thin shell: parse arguments, call the
 //! library, print one clear line on error.
 
-use affectrl::experiment::TrialRecord;
 use affectrl::results::ResultsDir;
-use affectrl::sweep::{all_jobs, run_sweep, Progress};
+use affectrl::results::TrialRecord;
+use affectrl::runs::sweep::{all_jobs, run_sweep, Progress};
 use affectrl_shared::config::{Config, Preset, Setting};
 use affectrl_shared::{Heading, Map, Pose};
 use anyhow::{bail, Context};
@@ -133,7 +133,7 @@ struct ReproduceArgs {
     #[command(flatten)]
     source: ConfigSource,
     /// Runs per setting (experiment.runs is ignored here).
-    #[arg(long, default_value_t = affectrl::reproduce::DEFAULT_RUNS)]
+    #[arg(long, default_value_t = affectrl::runs::reproduce::DEFAULT_RUNS)]
     runs: u32,
     /// Trials per run (overrides experiment.trials).
     #[arg(long)]
@@ -142,14 +142,14 @@ struct ReproduceArgs {
     #[arg(long)]
     seed: Option<u64>,
     /// Results folder (resumed if it holds results of the same config).
-    #[arg(long, default_value = affectrl::reproduce::DEFAULT_OUT)]
+    #[arg(long, default_value = affectrl::runs::reproduce::DEFAULT_OUT)]
     out: PathBuf,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
     /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
-    #[arg(long, value_parser = affectrl::shard::Shard::parse)]
-    shard: Option<affectrl::shard::Shard>,
+    #[arg(long, value_parser = affectrl::results::shard::Shard::parse)]
+    shard: Option<affectrl::results::shard::Shard>,
 }
 
 #[derive(Args)]
@@ -244,7 +244,7 @@ struct RunArgs {
     /// IPC: when the affect process dies: stop (end the session) or continue (the
     /// agents go on with missing affect until `affectrl affect --session ID` connects).
     #[arg(long, default_value = "stop")]
-    on_affect_exit: affectrl::launcher::OnAffectExit,
+    on_affect_exit: affectrl::runs::launcher::OnAffectExit,
 }
 
 #[derive(Args)]
@@ -421,7 +421,7 @@ fn print_summary(records: &[TrialRecord], trials: u32) {
 
 /// `affectrl run` without `--in-process`: the process trio over iceoryx2.
 fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<()> {
-    use affectrl::launcher::{launch, LaunchOptions};
+    use affectrl::runs::launcher::{launch, LaunchOptions};
     use std::time::Duration;
     let trials = config.experiment.trials;
     let options = LaunchOptions {
@@ -533,7 +533,7 @@ fn reproduce(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(s) = args.seed {
         config.experiment.seed = s;
     }
-    let opts = affectrl::reproduce::Options {
+    let opts = affectrl::runs::reproduce::Options {
         config,
         out: args.out,
         threads: args
@@ -543,9 +543,12 @@ fn reproduce(args: ReproduceArgs) -> anyhow::Result<()> {
         progress: true,
     };
     let stop = stop_flag()?;
-    let outcome = affectrl::reproduce::reproduce(&opts, &stop)?;
-    print!("{}", affectrl::reproduce::outcome_text(&opts, &outcome));
-    if let affectrl::reproduce::Outcome::Interrupted { .. } = outcome {
+    let outcome = affectrl::runs::reproduce::reproduce(&opts, &stop)?;
+    print!(
+        "{}",
+        affectrl::runs::reproduce::outcome_text(&opts, &outcome)
+    );
+    if let affectrl::runs::reproduce::Outcome::Interrupted { .. } = outcome {
         std::process::exit(130);
     }
     Ok(())
@@ -553,7 +556,7 @@ fn reproduce(args: ReproduceArgs) -> anyhow::Result<()> {
 
 fn plot(args: PlotArgs) -> anyhow::Result<()> {
     let out = args.out.unwrap_or_else(|| args.dir.clone());
-    let report = affectrl::report::write_report(&args.dir, &out)?;
+    let report = affectrl::analysis::report::write_report(&args.dir, &out)?;
     for f in &report.files {
         println!("{}", f.display());
     }
@@ -561,7 +564,7 @@ fn plot(args: PlotArgs) -> anyhow::Result<()> {
 }
 
 fn merge(args: MergeArgs) -> anyhow::Result<()> {
-    let m = affectrl::merge::merge(&args.out, &args.dirs)?;
+    let m = affectrl::results::merge::merge(&args.out, &args.dirs)?;
     for (dir, setting, run) in &m.dropped_partial {
         eprintln!(
             "affectrl: left out partial run {run} of setting {setting} in {}",
@@ -579,7 +582,7 @@ fn merge(args: MergeArgs) -> anyhow::Result<()> {
             args.out.display()
         );
     }
-    let report = affectrl::report::write_report(&args.out, &args.out)?;
+    let report = affectrl::analysis::report::write_report(&args.out, &args.out)?;
     println!(
         "report: {} files in {}",
         report.files.len(),
@@ -646,7 +649,10 @@ fn main() {
                         })
                     }
                 };
-                print!("{}", affectrl::show::draw(&m, pose, c.world.cell_size));
+                print!(
+                    "{}",
+                    affectrl::view::show::draw(&m, pose, c.world.cell_size)
+                );
                 Ok(())
             })(),
         },

@@ -6,7 +6,7 @@
 //! the `dejavu` crate), so PNGs render the same on a machine without system fonts; SVGs
 //! name the same family first, so a viewer's text fits the layout.
 
-use crate::stats::{Analysis, Curve, SMOOTHING_WINDOW};
+use crate::analysis::stats::{Analysis, Curve, SMOOTHING_WINDOW};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{anyhow, Context};
 use plotters::coord::Shift;

@@ -7,8 +7,8 @@
 //! OUT is an ordinary results folder: `affectrl reproduce --out OUT` with the same
 //! config runs whatever runs are still missing.
 
-use crate::experiment::TrialRecord;
-use crate::report::{read_meta, write_atomic};
+use crate::analysis::report::{read_meta, write_atomic};
+use crate::results::TrialRecord;
 use crate::results::{
     complete_runs, now_rfc3339, read_trials, write_trials_sorted, CONFIG_FILE, GIT_REVISION,
     META_FILE, TRIALS_FILE,

@@ -2,8 +2,8 @@
 //! out to worker threads one at a time; records flow to the one writer in completion
 //! order and trials.csv is sorted when the sweep ends.
 
-use crate::experiment::{run_one, TrialRecord};
 use crate::results::ResultsDir;
+use crate::runs::experiment::{run_one, TrialRecord};
 use affectrl_shared::config::{Config, Setting};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;

@@ -15,8 +15,8 @@
 //!    the children as SIGTERM), or when a child dies, with one line naming the child and
 //!    its exit status. Then remove the session's shared memory and directory.
 
-use crate::experiment::TrialRecord;
 use crate::results::ResultsDir;
+use crate::results::TrialRecord;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo, WaitMode};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};

@@ -4,12 +4,12 @@
 //! `affectrl merge` and `affectrl plot` all end here, so one folder always gives the
 //! same report; docs/results.md is this summary.md copied with its figures.
 
-use crate::plot::{draw_figures, figure_stem};
-use crate::results::{read_trials, CONFIG_FILE, GIT_REVISION, META_FILE, TRIALS_FILE};
-use crate::stats::{
+use crate::analysis::plot::{draw_figures, figure_stem};
+use crate::analysis::stats::{
     analyse, format_p, Analysis, BlockStats, Verdict, AFTER_TRIALS, ALPHA, END_TRIALS,
     SMOOTHING_WINDOW,
 };
+use crate::results::{read_trials, CONFIG_FILE, GIT_REVISION, META_FILE, TRIALS_FILE};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::Context;
 use serde_json::Value;

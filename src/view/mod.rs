@@ -21,6 +21,7 @@
 
 pub mod feed;
 pub mod screen;
+pub mod show;
 
 use affectrl_shared::ipc;
 use anyhow::{bail, Context};

@@ -2,9 +2,18 @@
 //! (the full config), `meta.json` (seed, version, git revision, host, command, times).
 //! A rerun with the same config resumes it: finished runs are kept, partial ones redone
 //! from their start (runs are deterministic, so the numbers are the same).
+//!
+//! - [`trials`]: the record of one trial, a row of `trials.csv`.
+//! - [`merge`]: join the results folders of the shards of one sweep.
+//! - [`shard`]: which runs of a sweep a shard (`--shard I/N`) runs.
 
-use crate::experiment::TrialRecord;
-use crate::shard::Shard;
+pub mod merge;
+pub mod shard;
+pub mod trials;
+
+pub use shard::Shard;
+pub use trials::TrialRecord;
+
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
 use serde::Serialize;

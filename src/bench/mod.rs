@@ -450,7 +450,7 @@ fn loadavg() -> String {
 
 /// Run every measurement; `progress` gets each row as it is measured.
 pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow::Result<Report> {
-    let bins = crate::launcher::bin_dir(opts.bin_dir.as_deref())?;
+    let bins = crate::runs::launcher::bin_dir(opts.bin_dir.as_deref())?;
     ipc::install_stop_handler()?;
     let config = Config::default();
     let mut rows = Vec::new();

@@ -20,8 +20,8 @@
 //! - **Verdicts** use the paired t test at α = 0.05, without correction for the number
 //!   of blocks compared.
 
-use crate::experiment::TrialRecord;
 use crate::results::complete_runs;
+use crate::results::TrialRecord;
 use affectrl_shared::config::{Config, Setting};
 use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 use std::collections::BTreeMap;

@@ -8,12 +8,12 @@
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 
-use crate::experiment::TrialRecord;
-use crate::report::{read_meta, write_atomic, write_report, Report};
+use crate::analysis::report::{read_meta, write_atomic, write_report, Report};
+use crate::analysis::stats::Verdict;
+use crate::results::shard::Shard;
+use crate::results::TrialRecord;
 use crate::results::{ResultsDir, META_FILE};
-use crate::shard::Shard;
-use crate::stats::Verdict;
-use crate::sweep::{run_sweep, Job, Progress, SweepSummary};
+use crate::runs::sweep::{run_sweep, Job, Progress, SweepSummary};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::bail;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -250,7 +250,7 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
                     let _ = writeln!(
                         s,
                         "report: {} ({} files)",
-                        opts.out.join(crate::report::SUMMARY_MD).display(),
+                        opts.out.join(crate::analysis::report::SUMMARY_MD).display(),
                         r.files.len()
                     );
                 }
