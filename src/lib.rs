@@ -8,13 +8,13 @@
 //!   process trio.
 //! - `view`: the terminal viewer of a running session and the text views of the world.
 //! - `bench`: `affectrl bench latency`.
-
+//! - `cli`: the command line: the argument structs and one function per command.
 //!
 //! Not here: the world, the learner or the affect sources themselves (their own crates).
 
 pub mod analysis;
 pub mod bench;
-
+pub mod cli;
 pub mod results;
 pub mod runs;
 pub mod view;

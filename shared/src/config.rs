@@ -6,8 +6,9 @@
 //! default, which changes a few values for the reasons given in docs/calibration.md.
 //! Unknown keys and out-of-range values are errors naming the key.
 
+use crate::ipc::WaitMode;
 use crate::map::{Map, MapError, COMPACT_MAP, DEFAULT_MAP};
-use serde::{Deserialize, Serialize};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::path::Path;
 use thiserror::Error;
 
@@ -40,6 +41,7 @@ pub struct Config {
     pub social: SocialConfig,
     pub affect: AffectConfig,
     pub experiment: ExperimentConfig,
+    pub ipc: IpcConfig,
 }
 
 fn default_preset_name() -> String {
@@ -219,7 +221,19 @@ pub struct AffectConfig {
 }
 
 /// The social setting of an experiment (SPEC §3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    PartialOrd,
+    Ord,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Setting {
     None,
@@ -264,12 +278,51 @@ pub struct ExperimentConfig {
     pub seed: u64,
 }
 
+/// How the processes of a session wait for each other (IPC runs only). Not a SPEC value:
+/// it changes how fast a session runs, never its numbers. The flags of `affectrl run`
+/// and of the three processes override it (`--wait`, `--affect-timeout-ms`, ...).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct IpcConfig {
+    /// How world and agent wait: block, spin:N (N polls, then block) or poll (busy; a core per process).
+    #[serde(serialize_with = "wait_to_text", deserialize_with = "wait_from_text")]
+    pub wait: WaitMode,
+    /// Longest wait (ms) for the judgement of a step; then it counts as missing affect (neutral).
+    pub affect_timeout_ms: u64,
+    /// Longest wait (ms) for every process of the session to connect at the start.
+    pub connect_timeout_ms: u64,
+    /// When the affect process dies: stop (end the session) or continue (missing affect until a replacement connects).
+    pub on_affect_exit: OnAffectExit,
+}
+
+fn wait_to_text<S: Serializer>(w: &WaitMode, s: S) -> Result<S::Ok, S::Error> {
+    s.collect_str(w)
+}
+
+fn wait_from_text<'de, D: Deserializer<'de>>(d: D) -> Result<WaitMode, D::Error> {
+    let text = String::deserialize(d)?;
+    text.parse()
+        .map_err(|e| serde::de::Error::custom(format!("ipc.wait: {e}")))
+}
+
+/// What the launcher does when the affect process ends before the agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnAffectExit {
+    /// End the session (the default: a dead child ends the session).
+    Stop,
+    /// Keep the agents running: judged steps count as missing affect until a
+    /// replacement (`affectrl affect --session ID`) connects.
+    Continue,
+}
+
 /// Named starting points for a config.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Preset {
     /// SPEC §1-§3 read literally.
     ChapterLiteral,
     /// The default: the literal reading plus the changes of docs/calibration.md.
+    #[value(alias = "default")]
     Calibrated,
 }
 
@@ -366,6 +419,12 @@ impl Config {
                 runs: 1,
                 seed: 1,
             },
+            ipc: IpcConfig {
+                wait: WaitMode::Block,
+                affect_timeout_ms: 2000,
+                connect_timeout_ms: 30_000,
+                on_affect_exit: OnAffectExit::Stop,
+            },
         }
     }
 
@@ -427,6 +486,15 @@ impl Config {
 
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("config serialises to TOML")
+    }
+
+    /// The config as a results folder records it: without `[ipc]`, which changes no
+    /// number, so a folder resumes and shards merge whatever the processes waited with
+    /// (and folders written before `[ipc]` existed compare byte for byte).
+    pub fn to_results_toml(&self) -> String {
+        let mut table = toml::Table::try_from(self).expect("config serialises");
+        table.remove("ipc");
+        toml::to_string_pretty(&table).expect("config serialises to TOML")
     }
 
     /// The parsed map of `world.map`.
@@ -594,6 +662,16 @@ impl Config {
         check(e.runs >= 1, "experiment.runs", || {
             "must be at least 1".into()
         })?;
+
+        let i = &self.ipc;
+        for (key, ms) in [
+            ("ipc.affect_timeout_ms", i.affect_timeout_ms),
+            ("ipc.connect_timeout_ms", i.connect_timeout_ms),
+        ] {
+            check((1..=3_600_000).contains(&ms), key, || {
+                format!("{ms} must be in 1..=3600000 (ms)")
+            })?;
+        }
         Ok(())
     }
 }
@@ -633,7 +711,8 @@ mod tests {
     }
 
     /// Every deviation of the default from SPEC is a named key documented in
-    /// docs/calibration.md; this list must change with it.
+    /// docs/calibration.md; this list must change with it. (`[ipc]` is no SPEC value;
+    /// both presets share it, so it never shows here.)
     #[test]
     fn calibrated_preset_changes_only_the_documented_keys() {
         fn flatten(prefix: &str, t: &toml::Table, out: &mut Vec<(String, toml::Value)>) {
@@ -719,6 +798,41 @@ mod tests {
     fn wrong_type_is_an_error_naming_the_key() {
         let e = Config::from_toml("[world]\nmax_steps = \"many\"\n", "t").unwrap_err();
         assert!(e.to_string().contains("max_steps"), "{e}");
+    }
+
+    #[test]
+    fn ipc_section_parses_and_its_errors_name_the_key() {
+        let c = Config::from_toml(
+            "[ipc]\nwait = \"spin:50\"\non_affect_exit = \"continue\"\naffect_timeout_ms = 7\n",
+            "t",
+        )
+        .unwrap();
+        assert_eq!(c.ipc.wait, WaitMode::Spin(50));
+        assert_eq!(c.ipc.on_affect_exit, OnAffectExit::Continue);
+        assert_eq!(c.ipc.affect_timeout_ms, 7);
+        assert_eq!(c.ipc.connect_timeout_ms, 30_000);
+        for (text, key) in [
+            ("[ipc]\nwait = \"fast\"\n", "ipc.wait"),
+            ("[ipc]\naffect_timeout_ms = 0\n", "ipc.affect_timeout_ms"),
+            ("[ipc]\nconnect_timeout_ms = 0\n", "ipc.connect_timeout_ms"),
+            ("[ipc]\non_affect_exit = \"pause\"\n", "on_affect_exit"),
+            ("[ipc]\nwiat = \"poll\"\n", "wiat"),
+        ] {
+            let e = Config::from_toml(text, "t").unwrap_err().to_string();
+            assert!(e.contains(key) && !e.contains('\n'), "{text}: {e}");
+        }
+    }
+
+    #[test]
+    fn results_toml_leaves_out_the_ipc_section() {
+        let mut c = Config::default();
+        c.ipc.wait = WaitMode::Poll;
+        let text = c.to_results_toml();
+        assert!(!text.contains("[ipc]"), "{text}");
+        let back = Config::from_toml(&text, "t").unwrap();
+        assert_eq!(back.ipc, Config::default().ipc);
+        assert_eq!(back.experiment, c.experiment);
+        assert!(c.to_toml().contains("wait = \"poll\""));
     }
 
     #[test]

@@ -5,6 +5,7 @@
 //! This crate holds plain data and parsing only. Behaviour (dynamics, learning, judging)
 //! lives in the crate that owns it: `world-proc`, `agent-proc`, `affect-proc`.
 
+pub mod cli;
 pub mod config;
 pub mod geometry;
 pub mod ipc;
@@ -12,7 +13,7 @@ pub mod map;
 pub mod messages;
 pub mod seed;
 
-pub use config::{Config, ConfigError};
+pub use config::{Config, ConfigError, IpcConfig, OnAffectExit};
 pub use geometry::{Action, CellPos, Heading, Pose, ACTIONS};
 pub use map::{Cell, Feature, Map, MapError};
 

@@ -134,7 +134,7 @@ impl ResultsDir {
         fs::create_dir_all(dir)
             .with_context(|| format!("creating results folder {}", dir.display()))?;
         let config_path = dir.join(CONFIG_FILE);
-        let config_text = config.to_toml();
+        let config_text = config.to_results_toml();
         if config_path.exists() {
             let existing = fs::read_to_string(&config_path)
                 .with_context(|| format!("reading {}", config_path.display()))?;

@@ -18,7 +18,7 @@
 use crate::results::ResultsDir;
 use crate::results::TrialRecord;
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo, WaitMode};
+use affectrl_shared::ipc::{self, IoxNode, Session, SessionInfo};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::PortFactory;
@@ -27,28 +27,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-/// What the launcher does when the affect process ends before the agents.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OnAffectExit {
-    /// End the session (the default: a dead child ends the session).
-    Stop,
-    /// Keep the agents running: judged steps count as missing affect until a
-    /// replacement (`affectrl affect --session ID`) connects.
-    Continue,
-}
+pub use affectrl_shared::config::OnAffectExit;
 
-impl std::str::FromStr for OnAffectExit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "stop" => Ok(OnAffectExit::Stop),
-            "continue" => Ok(OnAffectExit::Continue),
-            _ => Err(format!("{s:?}: expected stop or continue")),
-        }
-    }
-}
-
-/// Options of an IPC run.
+/// Options of an IPC run. How the processes wait and for how long is the config's
+/// `[ipc]` section; the session's config.toml carries it to the child processes.
 #[derive(Debug, Clone)]
 pub struct LaunchOptions {
     pub config: Config,
@@ -57,10 +39,6 @@ pub struct LaunchOptions {
     pub agents: u32,
     /// Session id (default: a fresh one).
     pub session: Option<String>,
-    pub wait: WaitMode,
-    pub affect_timeout: Duration,
-    pub connect_timeout: Duration,
-    pub on_affect_exit: OnAffectExit,
     /// Where the child binaries are (default: next to the current executable, or
     /// `$AFFECTRL_BIN_DIR`).
     pub bin_dir: Option<PathBuf>,
@@ -151,7 +129,7 @@ pub fn bin_dir(explicit: Option<&Path>) -> anyhow::Result<PathBuf> {
     for bin in ["world-proc", "agent-proc", "affect-proc"] {
         if !dir.join(bin).is_file() {
             bail!(
-                "{bin} not found in {} (the child binaries must sit next to affectrl; build them with `cargo build --release --bins`, or set AFFECTRL_BIN_DIR)",
+                "{bin} not found in {} (the child binaries must sit next to affectrl: `cargo build --release` builds all four; or set AFFECTRL_BIN_DIR)",
                 dir.display()
             );
         }
@@ -359,6 +337,7 @@ fn run_session(
     results: &mut ResultsDir,
 ) -> anyhow::Result<(Ending, LaunchSummary)> {
     let config = &options.config;
+    let connect_timeout = Duration::from_millis(config.ipc.connect_timeout_ms);
     let id = session.id().to_string();
     let node: IoxNode = session.node("launcher")?;
     let results_service = ipc::results_service(&node, session)?;
@@ -412,21 +391,10 @@ fn run_session(
         ],
     )?;
     for k in 0..n {
-        let mut w = common(k);
-        w.extend(["--wait".to_string(), options.wait.to_string()]);
-        spawn_one(Role::World(k), "world-proc", w)?;
+        spawn_one(Role::World(k), "world-proc", common(k))?;
         let mut a = common(k);
         let runs: Vec<String> = assigned[k as usize].iter().map(|r| r.to_string()).collect();
-        a.extend([
-            "--runs".to_string(),
-            runs.join(","),
-            "--wait".to_string(),
-            options.wait.to_string(),
-            "--affect-timeout-ms".to_string(),
-            options.affect_timeout.as_millis().to_string(),
-            "--connect-timeout-ms".to_string(),
-            options.connect_timeout.as_millis().to_string(),
-        ]);
+        a.extend(["--runs".to_string(), runs.join(",")]);
         spawn_one(Role::Agent(k), "agent-proc", a)?;
     }
 
@@ -481,12 +449,9 @@ fn run_session(
         }
         match missing() {
             None => break,
-            Some(who) if spawned.elapsed() >= options.connect_timeout => {
+            Some(who) if spawned.elapsed() >= connect_timeout => {
                 return Ok((
-                    Ending::Failed(format!(
-                        "{who} did not connect within {:?}",
-                        options.connect_timeout
-                    )),
+                    Ending::Failed(format!("{who} did not connect within {connect_timeout:?}")),
                     summary,
                 ));
             }
@@ -744,7 +709,7 @@ fn check_children(
                 );
                 continue;
             }
-            if options.on_affect_exit == OnAffectExit::Continue {
+            if options.config.ipc.on_affect_exit == OnAffectExit::Continue {
                 eprintln!(
                     "affectrl: affect-proc (pid {}) {}; the agents continue, judged steps count as missing affect until a replacement connects (affectrl affect --session {})",
                     p.child.id(),

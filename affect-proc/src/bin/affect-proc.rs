@@ -3,6 +3,7 @@
 
 use affect_proc::publish::{self, PublishEnd, PublishOptions};
 use affect_proc::LiveOptions;
+use affectrl_shared::cli::IpcArgs;
 use affectrl_shared::ipc::{self, Session};
 use clap::Parser;
 use std::path::PathBuf;
@@ -25,12 +26,8 @@ use std::sync::Arc;
 #[derive(Parser)]
 #[command(name = "affect-proc", version)]
 struct Args {
-    /// Session id (letters and digits); the iceoryx2 domain of the session.
-    #[arg(long)]
-    session: String,
-    /// Agents of the session (default: from the session's session.json).
-    #[arg(long)]
-    agents: Option<u32>,
+    #[command(flatten)]
+    ipc: IpcArgs,
     /// Experiment config (default: the session's config.toml, written by the launcher).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -50,20 +47,25 @@ struct Args {
 }
 
 fn main() {
+    affectrl_shared::cli::init_tracing();
     let args = Args::parse();
     ipc::init_iox_logging();
     let result = (|| -> Result<(PublishEnd, publish::PublishSummary), ipc::IpcError> {
         ipc::install_stop_handler()?;
-        let session = Session::new(&args.session)?;
-        let config = ipc::load_config(&session, args.config.as_deref())?;
+        let id = args.ipc.session()?;
+        let session = Session::new(id)?;
+        let mut config = ipc::load_config(&session, args.config.as_deref())?;
+        args.ipc.apply(&mut config.ipc);
+        config
+            .validate()
+            .map_err(|e| ipc::IpcError(e.to_string()))?;
         let info = session.read_info().ok();
-        let agents = match (args.agents, &info) {
+        let agents = match (args.ipc.agents, &info) {
             (Some(n), _) => n,
             (None, Some(i)) => i.agents,
             (None, None) => {
                 return Err(ipc::IpcError(format!(
-                    "session {}: no session.json; give --agents N",
-                    args.session
+                    "session {id}: no session.json; give --agents N"
                 )))
             }
         };

@@ -1,7 +1,8 @@
 //! `agent-proc`: the learning agent of one world/agent pair, over iceoryx2. A thin shell
 //! over `agent_proc::drive`.
 
-use affectrl_shared::ipc::{self, Session, WaitMode};
+use affectrl_shared::cli::IpcArgs;
+use affectrl_shared::ipc::{self, Session};
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -23,9 +24,8 @@ static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 #[derive(Parser)]
 #[command(name = "agent-proc", version)]
 struct Args {
-    /// Session id (letters and digits); the iceoryx2 domain of the session.
-    #[arg(long)]
-    session: String,
+    #[command(flatten)]
+    ipc: IpcArgs,
     /// Index of this agent's pair (0..N).
     #[arg(long, default_value_t = 0)]
     agent: u32,
@@ -35,29 +35,24 @@ struct Args {
     /// The runs to play, e.g. `0,2,4` (default: all runs of the config).
     #[arg(long, value_delimiter = ',')]
     runs: Option<Vec<u32>>,
-    /// How to wait for the world's answer: block (default), spin, spin:N or poll.
-    #[arg(long, default_value = "block")]
-    wait: WaitMode,
-    /// Longest wait (ms) for the affect process's answer to a judged step; after it
-    /// the step counts as missing affect (neutral).
-    #[arg(long, default_value_t = 2000)]
-    affect_timeout_ms: u64,
-    /// Longest wait (ms) for the world, the launcher and the affect process at the start.
-    #[arg(long, default_value_t = 30_000)]
-    connect_timeout_ms: u64,
     /// Start without a launcher subscribed to the results (the records are lost).
     #[arg(long)]
     without_results: bool,
 }
 
 fn main() {
+    affectrl_shared::cli::init_tracing();
     let args = Args::parse();
     ipc::init_iox_logging();
     let name = format!("agent-proc {}", args.agent);
     let result = (|| -> Result<drive::DriveSummary, DriveError> {
         ipc::install_stop_handler()?;
-        let session = Session::new(&args.session)?;
-        let config = ipc::load_config(&session, args.config.as_deref())?;
+        let session = Session::new(args.ipc.session()?)?;
+        let mut config = ipc::load_config(&session, args.config.as_deref())?;
+        args.ipc.apply(&mut config.ipc);
+        config
+            .validate()
+            .map_err(|e| ipc::IpcError(e.to_string()))?;
         let runs = args
             .runs
             .clone()
@@ -65,9 +60,9 @@ fn main() {
         let options = DriveOptions {
             agent: args.agent,
             runs,
-            wait: args.wait,
-            affect_timeout: Duration::from_millis(args.affect_timeout_ms),
-            connect_timeout: Duration::from_millis(args.connect_timeout_ms),
+            wait: config.ipc.wait,
+            affect_timeout: Duration::from_millis(config.ipc.affect_timeout_ms),
+            connect_timeout: Duration::from_millis(config.ipc.connect_timeout_ms),
             without_results: args.without_results,
         };
         drive::drive(&session, &config, &options)

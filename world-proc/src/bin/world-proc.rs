@@ -1,7 +1,8 @@
 //! `world-proc`: serve one agent's world over iceoryx2. A thin shell over
 //! `world_proc::serve`.
 
-use affectrl_shared::ipc::{self, Session, WaitMode};
+use affectrl_shared::cli::IpcArgs;
+use affectrl_shared::ipc::{self, Session};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -22,19 +23,14 @@ static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 #[derive(Parser)]
 #[command(name = "world-proc", version)]
 struct Args {
-    /// Session id (letters and digits); the iceoryx2 domain of the session.
-    #[arg(long)]
-    session: String,
+    #[command(flatten)]
+    ipc: IpcArgs,
     /// Index of the agent this world serves (0..N).
     #[arg(long, default_value_t = 0)]
     agent: u32,
     /// Experiment config (default: the session's config.toml, written by the launcher).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// How to wait for the next act: block (default), spin, spin:N (N polls, then
-    /// block) or poll (busy; one core per process).
-    #[arg(long, default_value = "block")]
-    wait: WaitMode,
     /// Check that the agent is alive after this many ms without an act.
     #[arg(long, default_value_t = 1000)]
     idle_check_ms: u64,
@@ -45,13 +41,18 @@ struct Args {
 }
 
 fn main() {
+    affectrl_shared::cli::init_tracing();
     let args = Args::parse();
     ipc::init_iox_logging();
     let name = format!("world-proc {}", args.agent);
     let result = (|| -> Result<i32, ipc::IpcError> {
         ipc::install_stop_handler()?;
-        let session = Session::new(&args.session)?;
-        let config = ipc::load_config(&session, args.config.as_deref())?;
+        let session = Session::new(args.ipc.session()?)?;
+        let mut config = ipc::load_config(&session, args.config.as_deref())?;
+        args.ipc.apply(&mut config.ipc);
+        config
+            .validate()
+            .map_err(|e| ipc::IpcError(e.to_string()))?;
         if let Some(path) = &args.uds {
             let h = serve::serve_uds(&config, args.agent, path)?;
             affectrl_shared::say!(
@@ -64,7 +65,7 @@ fn main() {
         }
         let options = ServeOptions {
             agent: args.agent,
-            wait: args.wait,
+            wait: config.ipc.wait,
             idle_check: Duration::from_millis(args.idle_check_ms.max(10)),
         };
         let (end, h, allocations) = serve::serve(&session, &config, &options)?;

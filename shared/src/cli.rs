@@ -1,0 +1,105 @@
+//! The command-line pieces every binary shares (`affectrl`, `world-proc`, `agent-proc`,
+//! `affect-proc`): the IPC options, which override the config's `[ipc]` section, and the
+//! log subscriber that makes the libraries' `tracing` lines visible on stderr.
+//!
+//! Not here: the options of one binary only (each binary's own `Args`).
+
+use crate::config::{IpcConfig, OnAffectExit};
+use crate::ipc::WaitMode;
+use std::io::IsTerminal;
+
+/// The options of a session over iceoryx2. The four binaries flatten this one struct;
+/// the launcher writes the resulting `[ipc]` section into the session's config.toml,
+/// so the processes it starts wait the same way without flags of their own.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct IpcArgs {
+    /// IPC: the session id (letters and digits, at most 12). `affectrl run`: default a
+    /// fresh one; the processes: required.
+    #[arg(long, value_name = "ID")]
+    pub session: Option<String>,
+    /// IPC: world/agent pairs, one affect process for all (`affectrl run`: default 1,
+    /// the runs are split over them; affect-proc: default from the session's
+    /// session.json).
+    #[arg(long, value_name = "N")]
+    pub agents: Option<u32>,
+    /// IPC: how world and agent wait for each other: block, spin, spin:N (N polls, then
+    /// block) or poll (busy; a core per process). Overrides ipc.wait (default block).
+    #[arg(long, value_name = "MODE")]
+    pub wait: Option<WaitMode>,
+    /// IPC: longest wait (ms) for the judgement of a step; then it counts as missing.
+    /// Overrides ipc.affect_timeout_ms (default 2000).
+    #[arg(long, value_name = "MS")]
+    pub affect_timeout_ms: Option<u64>,
+    /// IPC: longest wait (ms) for every process to connect. Overrides
+    /// ipc.connect_timeout_ms (default 30000).
+    #[arg(long, value_name = "MS")]
+    pub connect_timeout_ms: Option<u64>,
+    /// IPC: when the affect process dies: stop (end the session) or continue (the agents
+    /// go on with missing affect until `affectrl affect --session ID` connects).
+    /// Overrides ipc.on_affect_exit (default stop).
+    #[arg(long, value_enum, value_name = "WHAT")]
+    pub on_affect_exit: Option<OnAffectExit>,
+}
+
+impl IpcArgs {
+    /// Write the given flags over the config's `[ipc]` section.
+    pub fn apply(&self, ipc: &mut IpcConfig) {
+        if let Some(w) = self.wait {
+            ipc.wait = w;
+        }
+        if let Some(ms) = self.affect_timeout_ms {
+            ipc.affect_timeout_ms = ms;
+        }
+        if let Some(ms) = self.connect_timeout_ms {
+            ipc.connect_timeout_ms = ms;
+        }
+        if let Some(what) = self.on_affect_exit {
+            ipc.on_affect_exit = what;
+        }
+    }
+
+    /// The session id, for the processes that need one.
+    pub fn session(&self) -> Result<&str, crate::ipc::IpcError> {
+        self.session.as_deref().ok_or_else(|| {
+            crate::ipc::IpcError("--session ID is required (the id `affectrl run` prints)".into())
+        })
+    }
+}
+
+/// Install the log subscriber: `tracing` events at `warn` and above (or as `RUST_LOG`
+/// says) go to stderr, one line each, coloured only on a terminal. Call it first thing
+/// in `main`; a second call does nothing.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .without_time()
+        .try_init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Probe {
+        #[command(flatten)]
+        ipc: IpcArgs,
+    }
+
+    #[test]
+    fn flags_override_the_ipc_section_and_absent_flags_keep_it() {
+        let p = Probe::parse_from(["p", "--wait", "spin:10", "--on-affect-exit", "continue"]);
+        let mut ipc = crate::Config::default().ipc;
+        p.ipc.apply(&mut ipc);
+        assert_eq!(ipc.wait, WaitMode::Spin(10));
+        assert_eq!(ipc.on_affect_exit, OnAffectExit::Continue);
+        assert_eq!(ipc.affect_timeout_ms, 2000);
+        assert!(Probe::try_parse_from(["p", "--wait", "fast"]).is_err());
+        assert!(Probe::parse_from(["p"]).ipc.session().is_err());
+    }
+}

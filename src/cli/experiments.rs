@@ -1,0 +1,201 @@
+//! `affectrl run` (in-process, or over the process trio) and `affectrl reproduce`.
+
+use super::overrides::ConfigArgs;
+use super::ExitStatus;
+use crate::results::shard::Shard;
+use crate::results::{read_trials, ResultsDir, TrialRecord, TRIALS_FILE};
+use crate::runs::launcher::{launch, LaunchOptions};
+use crate::runs::reproduce::{self, Outcome, DEFAULT_OUT, DEFAULT_RUNS};
+use crate::runs::sweep::{all_jobs, run_sweep, Progress};
+use affectrl_shared::cli::IpcArgs;
+use affectrl_shared::Config;
+use anyhow::{bail, Context};
+use clap::Args;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Run world, agent and oracle in this process (fast; identical numbers).
+    #[arg(long)]
+    pub in_process: bool,
+    /// Results folder (resumed if it holds results of the same config).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Worker threads for in-process runs (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+}
+
+#[derive(Args)]
+pub struct ReproduceArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Results folder (resumed if it holds results of the same config).
+    #[arg(long, default_value = DEFAULT_OUT)]
+    pub out: PathBuf,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
+    #[arg(long, value_parser = Shard::parse)]
+    pub shard: Option<Shard>,
+}
+
+fn threads(explicit: Option<usize>) -> usize {
+    explicit.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+}
+
+struct Bar(indicatif::ProgressBar);
+impl Progress for Bar {
+    fn run_done(&mut self, done: usize, total: usize, _steps: u64) {
+        self.0.set_length(total as u64);
+        self.0.set_position(done as u64);
+    }
+}
+
+/// Ctrl-C sets the flag (finished runs are kept); a second Ctrl-C leaves at once.
+fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("affectrl: stopping; finished runs are kept, rerun the same command to resume");
+    })
+    .context("installing the Ctrl-C handler")?;
+    Ok(stop)
+}
+
+/// `affectrl run`: over the process trio, or in this process with `--in-process`.
+pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
+    let mut config = args.config.load()?;
+    args.ipc.apply(&mut config.ipc);
+    config.validate()?;
+    if !args.in_process {
+        return run_ipc(args, config);
+    }
+    let setting = config.experiment.setting;
+    let mut results = ResultsDir::open(&args.out, &config, &[setting])?;
+    let jobs = all_jobs(&[setting], config.experiment.runs);
+    let threads = threads(args.threads);
+    let stop = stop_flag()?;
+    let bar = indicatif::ProgressBar::new(jobs.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:30} {pos}/{len} runs  {elapsed} elapsed, ~{eta} left",
+        )
+        .expect("valid template"),
+    );
+    let mut progress = Bar(bar);
+    let summary = run_sweep(&config, &jobs, threads, &mut results, &mut progress, &stop)?;
+    progress.0.finish_and_clear();
+    if stop.load(Ordering::SeqCst) {
+        bail!(
+            "interrupted after {} runs; rerun the same command to resume {}",
+            summary.runs,
+            args.out.display()
+        );
+    }
+    let dir = results.path().to_path_buf();
+    results.finish(summary.steps, summary.wall_s)?;
+    let records = read_trials(&dir.join(TRIALS_FILE))?;
+    println!("{}", summary_line(&records, config.experiment.trials));
+    println!(
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} threads) → {}",
+        summary.runs,
+        summary.steps,
+        summary.wall_s,
+        summary.steps_per_s(),
+        threads,
+        dir.display()
+    );
+    Ok(0)
+}
+
+/// `affectrl run` without `--in-process`: the process trio over iceoryx2.
+fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
+    let trials = config.experiment.trials;
+    let options = LaunchOptions {
+        config,
+        out: args.out.clone(),
+        agents: args.ipc.agents.unwrap_or(1),
+        session: args.ipc.session.clone(),
+        bin_dir: None,
+    };
+    let summary = launch(&options)?;
+    let records = read_trials(&args.out.join(TRIALS_FILE))?;
+    println!("{}", summary_line(&records, trials));
+    println!(
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} world/agent pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
+        summary.runs,
+        summary.steps,
+        summary.wall_s,
+        summary.steps_per_s(),
+        summary.agents,
+        summary.session,
+        summary.startup_s * 1e3,
+        args.out.display()
+    );
+    Ok(0)
+}
+
+/// Mean and median steps of the first 10 and last 20 trials, with censored counts.
+pub fn summary_line(records: &[TrialRecord], trials: u32) -> String {
+    let block = |lo: u32, hi: u32| {
+        let mut v: Vec<u32> = records
+            .iter()
+            .filter(|r| (lo..=hi).contains(&r.trial))
+            .map(|r| r.steps)
+            .collect();
+        let censored = records
+            .iter()
+            .filter(|r| (lo..=hi).contains(&r.trial) && r.censored)
+            .count();
+        v.sort_unstable();
+        let mean = v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len().max(1) as f64;
+        let median = v.get(v.len() / 2).copied().unwrap_or(0);
+        (mean, median, censored)
+    };
+    let first = block(1, 10.min(trials));
+    let last = block(trials.saturating_sub(19).max(1), trials);
+    format!(
+        "trials 1-10: mean {:.0} median {} censored {}; last 20: mean {:.0} median {} censored {}; ratio {:.2}",
+        first.0,
+        first.1,
+        first.2,
+        last.0,
+        last.1,
+        last.2,
+        last.0 / first.0.max(1e-9)
+    )
+}
+
+/// `affectrl reproduce`: every setting, figures and summary; 130 when interrupted.
+pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
+    if args.config.setting.is_some() {
+        bail!("reproduce runs every setting (none, a, b, c); for one setting use `affectrl run --setting S`");
+    }
+    let mut config = args.config.load()?;
+    config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
+    config.validate()?;
+    let opts = reproduce::Options {
+        config,
+        out: args.out,
+        threads: threads(args.threads),
+        shard: args.shard,
+        progress: true,
+    };
+    let stop = stop_flag()?;
+    let outcome = reproduce::reproduce(&opts, &stop)?;
+    print!("{}", reproduce::outcome_text(&opts, &outcome));
+    Ok(match outcome {
+        Outcome::Interrupted { .. } => 130,
+        _ => 0,
+    })
+}

@@ -1,0 +1,89 @@
+//! The command line of `affectrl`: the argument structs (clap) and one function per
+//! command. `main.rs` parses [`Cli`] and hands it to [`execute`].
+//!
+//! - [`overrides`]: the one struct of config overrides that `run`, `reproduce` and
+//!   `config` flatten (`--config`, `--preset`, `--setting`, `--runs`, ...).
+//! - [`experiments`]: `run` (in-process or over the process trio) and `reproduce`.
+//! - [`folders`]: `plot` and `merge` of results folders.
+//! - [`session`]: `affect` (swap the affect source), `view`, `bench latency`.
+//! - [`world`]: `world percept` and `world show`.
+//!
+//! The IPC options (`--wait`, the timeouts, `--session`, `--agents`) are
+//! [`affectrl_shared::cli::IpcArgs`], shared with the three process binaries.
+
+pub mod experiments;
+pub mod folders;
+pub mod overrides;
+pub mod session;
+pub mod world;
+
+use clap::{Parser, Subcommand};
+
+/// What a command ends with when it does not fail: the process exit status.
+pub type ExitStatus = i32;
+
+#[derive(Parser)]
+#[command(
+    name = "affectrl",
+    version,
+    about = "Social reward from facial expressions for a learning robot (reproduction and beyond)"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Run an experiment: runs of one social setting, written to a results folder. By
+    /// default world, agent and affect run as separate processes over iceoryx2 (see
+    /// docs/ipc.md); `--in-process` runs them in this process (same numbers).
+    Run(experiments::RunArgs),
+    /// Print a config (the default, a preset, or a file merged onto its preset, with the
+    /// overrides given) as TOML.
+    Config(overrides::ConfigArgs),
+    /// Look at the world: percepts and the map.
+    World {
+        #[command(subcommand)]
+        command: world::WorldCommand,
+    },
+    /// Reproduce the chapter's Figure 6.2: settings none, a, b, c on all cores, then
+    /// figures and summary (resumable; Ctrl-C keeps finished runs).
+    Reproduce(experiments::ReproduceArgs),
+    /// Redraw the figures and summary of a results folder (reads config.toml, trials.csv).
+    Plot(folders::PlotArgs),
+    /// Join the results folders of the shards of one sweep into OUT.
+    Merge(folders::MergeArgs),
+    /// Start a replacement affect process for a running session (IPC runs): it connects,
+    /// then the session's current affect process ends; the agents keep learning through
+    /// the gap (missing affect counts as neutral and is counted in trials.csv).
+    Affect(session::AffectArgs),
+    /// Measure: `bench latency` (step round trips over iceoryx2 per wait strategy, the
+    /// affect latency, the same step in-process, and a Unix-socket baseline).
+    Bench {
+        #[command(subcommand)]
+        command: session::BenchCommand,
+    },
+    /// Watch a running session in the terminal (IPC runs): the maze and the agent, the
+    /// trial and step, the social period, the newest expression and its intensities.
+    /// Read-only; q or Ctrl-C quits.
+    View(session::ViewArgs),
+}
+
+/// Run one parsed command line.
+pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
+    match cli.command {
+        Command::Run(args) => experiments::run(args),
+        Command::Config(args) => {
+            print!("{}", args.load()?.to_toml());
+            Ok(0)
+        }
+        Command::Reproduce(args) => experiments::reproduce(args),
+        Command::Plot(args) => folders::plot(args),
+        Command::Merge(args) => folders::merge(args),
+        Command::Affect(args) => session::affect(args),
+        Command::Bench { command } => session::bench(command),
+        Command::View(args) => session::view(args),
+        Command::World { command } => world::world(command),
+    }
+}

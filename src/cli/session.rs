@@ -1,0 +1,156 @@
+//! Commands that join a running session or measure one: `affectrl affect` (a
+//! replacement affect process), `affectrl view` and `affectrl bench latency`.
+
+use super::ExitStatus;
+use crate::bench::{latency, table, LatencyOptions};
+use affect_proc::publish::{publish, PublishEnd, PublishOptions};
+use affectrl_shared::ipc::{self, WaitMode};
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Args)]
+pub struct ViewArgs {
+    /// The session id (`affectrl run --session ID`, or the id `affectrl run` prints).
+    #[arg(long)]
+    pub session: String,
+    /// The agent (world/agent pair) to watch.
+    #[arg(long, default_value_t = 0)]
+    pub agent: u32,
+    /// Wait for the session to start instead of failing when it is not running.
+    #[arg(long)]
+    pub wait: bool,
+    /// Redraws per second.
+    #[arg(long, default_value_t = 20)]
+    pub fps: u32,
+    /// Print N frames as text to stdout instead of the terminal UI (ends early when the
+    /// session ends).
+    #[arg(long, value_name = "N")]
+    pub frames: Option<u64>,
+    /// Size of the text frames (--frames), COLSxROWS.
+    #[arg(long, default_value = "80x24", value_parser = crate::view::parse_size)]
+    pub size: (u16, u16),
+}
+
+#[derive(Args)]
+pub struct AffectArgs {
+    /// The session id (printed by `affectrl run` at the start).
+    #[arg(long)]
+    pub session: String,
+    /// The new source: oracle, noisy-oracle, replay:FILE, camera[:INDEX], video:FILE,
+    /// images:DIR or python:MODULE:FUNCTION (noisy-oracle takes its parameters from the
+    /// session's config).
+    #[arg(long, default_value = "oracle")]
+    pub source: String,
+    /// Record every published sample to this JSONL file.
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// For python:MODULE:FUNCTION: the frames (camera:0, video:FILE, images:DIR).
+    #[arg(long)]
+    pub frames: Option<String>,
+}
+
+#[derive(Subcommand)]
+pub enum BenchCommand {
+    /// World↔agent step round trip over iceoryx2 for each wait strategy, the affect
+    /// publish→receive latency, the same step in-process, and a Unix-domain-socket round
+    /// trip of the same bytes; prints one table (µs) and writes it as JSON.
+    Latency {
+        /// Measured round trips per row.
+        #[arg(long, default_value_t = 20_000)]
+        steps: usize,
+        /// Round trips before measuring.
+        #[arg(long, default_value_t = 2_000)]
+        warmup: usize,
+        /// Wait strategies to measure (block, spin:N, poll).
+        #[arg(long, value_delimiter = ',', default_value = "block,spin:1000,poll")]
+        modes: Vec<WaitMode>,
+        /// Affect samples measured.
+        #[arg(long, default_value_t = 2_000)]
+        affect_samples: usize,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-latency.json")]
+        json: PathBuf,
+    },
+}
+
+/// `affectrl affect --session ID --source S`: a replacement affect process.
+pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
+    ipc::init_iox_logging();
+    ipc::install_stop_handler()?;
+    let session = ipc::Session::new(&args.session)?;
+    let info = session.read_info()?;
+    let config = ipc::load_config(&session, None)?;
+    let frames = args
+        .frames
+        .as_deref()
+        .map(affect_proc::FrameSpec::parse)
+        .transpose()?;
+    let options = PublishOptions {
+        source: args.source.clone(),
+        agents: info.agents,
+        record: args.record,
+        retire_others: true,
+        follow_launcher: true,
+        live: affect_proc::LiveOptions {
+            frames,
+            realtime: true,
+            ..Default::default()
+        },
+    };
+    eprintln!(
+        "affectrl: affect source {} takes over session {} ({} agents)",
+        args.source, args.session, info.agents
+    );
+    let (end, s) = publish(&session, &config, &options)?;
+    let how = match end {
+        PublishEnd::Stopped => "stopped",
+        PublishEnd::Retired => "retired by another replacement",
+        PublishEnd::SessionGone => "the session ended",
+    };
+    eprintln!(
+        "affectrl affect: {how}; {} views, {} judgements, {} abstentions; {}",
+        s.views, s.judgements, s.abstentions, s.rejections
+    );
+    Ok(0)
+}
+
+/// `affectrl view --session ID`.
+pub fn view(a: ViewArgs) -> anyhow::Result<ExitStatus> {
+    crate::view::run(&crate::view::Options {
+        session: a.session,
+        agent: a.agent,
+        wait: a.wait,
+        fps: a.fps,
+        frames: a.frames,
+        size: a.size,
+    })?;
+    Ok(0)
+}
+
+/// `affectrl bench latency`.
+pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
+    let BenchCommand::Latency {
+        steps,
+        warmup,
+        modes,
+        affect_samples,
+        json,
+    } = command;
+    let opts = LatencyOptions {
+        steps,
+        warmup,
+        modes,
+        affect_samples,
+        bin_dir: None,
+    };
+    ipc::init_iox_logging();
+    let report = latency(&opts, |r| {
+        eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
+    })?;
+    print!("{}", table(&report));
+    std::fs::write(&json, serde_json::to_string_pretty(&report)? + "\n")
+        .with_context(|| format!("writing {}", json.display()))?;
+    println!("→ {}", json.display());
+    Ok(0)
+}
