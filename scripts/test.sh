@@ -4,7 +4,8 @@
 #      (scripts/setup-python.sh; a no-op when it is up to date),
 #   2. formatting and lints,
 #   3. every Rust test (unit tests, and integration tests that start real processes
-#      over real iceoryx2 and a real embedded Python),
+#      over real iceoryx2 and a real embedded Python; `--all-features` turns on
+#      affect-proc's opt-in `python` feature),
 #   4. the Python classifier's tests on real face images.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -34,8 +35,8 @@ export PYO3_PYTHON="$AFFECTRL_VENV/bin/python"
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"
-cargo clippy --workspace --all-targets -- -D warnings
+cargo clippy --workspace --all-targets --all-features -- -D warnings
 echo "== cargo test"
-cargo test --workspace
+cargo test --workspace --all-features
 echo "== python tests"
 "$AFFECTRL_VENV/bin/python" -m pytest affect-proc/python/tests -q

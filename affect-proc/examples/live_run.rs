@@ -3,8 +3,8 @@
 //! missing-package tests start.
 //!
 //! ```text
-//! cargo run -p affect-proc --example live_run -- --source video:clip.mp4 [--realtime]
-//! cargo run -p affect-proc --example live_run -- \
+//! cargo run -p affect-proc --features python --example live_run -- --source video:clip.mp4 [--realtime]
+//! cargo run -p affect-proc --features python --example live_run -- \
 //!     --source python:affectrl_face.example_user_classifier:classify --frames camera:0
 //! ```
 //!

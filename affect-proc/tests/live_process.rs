@@ -23,8 +23,8 @@ fn live_run() -> PathBuf {
         .join("live_run");
     assert!(
         path.is_file(),
-        "{} is missing: run the tests with `cargo test -p affect-proc` (which builds the \
-         examples) or `cargo build -p affect-proc --example live_run` first",
+        "{} is missing: run the tests with `cargo test -p affect-proc --features python` (which builds the \
+         examples) or `cargo build -p affect-proc --features python --example live_run` first",
         path.display()
     );
     path

@@ -24,8 +24,8 @@ pub fn venv_python_if_any() -> Option<PathBuf> {
 }
 
 /// Build the child binaries (world-proc, agent-proc, affect-proc) once, with the
-/// profile of `affectrl`; affect-proc embeds the venv's Python when PYO3_PYTHON is not
-/// set and the venv exists, as `scripts/test.sh` builds it.
+/// profile of `affectrl`; affect-proc embeds Python (PYO3_PYTHON's, else the venv's when
+/// it exists), as `scripts/test.sh` builds it.
 pub fn ensure_children() {
     static BUILT: OnceLock<()> = OnceLock::new();
     BUILT.get_or_init(|| {
@@ -42,10 +42,13 @@ pub fn ensure_children() {
             "affect-proc",
             "--bins",
         ]);
-        if std::env::var_os("PYO3_PYTHON").is_none() {
-            if let Some(py) = venv_python_if_any() {
-                cmd.env("PYO3_PYTHON", py);
-            }
+        // The live sources are opt-in (affect-proc's `python` feature): on when a Python
+        // to build against is known, as `scripts/test.sh` builds with the venv's.
+        if std::env::var_os("PYO3_PYTHON").is_some() {
+            cmd.args(["--features", "affect-proc/python"]);
+        } else if let Some(py) = venv_python_if_any() {
+            cmd.env("PYO3_PYTHON", py);
+            cmd.args(["--features", "affect-proc/python"]);
         }
         if release {
             cmd.arg("--release");

@@ -76,8 +76,9 @@ use std::time::Duration;
 use thiserror::Error;
 
 /// The line shown when a live source is asked of a build without Python.
-pub const NO_PYTHON: &str = "this build of affect-proc has no Python support; rebuild with \
-                             `--features python` (the default) to use live sources";
+pub const NO_PYTHON: &str = "this build has no Python; live sources need the venv build: \
+                             `bash scripts/setup-python.sh`, then \
+                             `PYO3_PYTHON=.venv/bin/python cargo build --release --features affect-proc/python`";
 
 /// Why a live source could not start (or stop); every message is one line naming the
 /// source or the thing to install.
@@ -585,11 +586,7 @@ mod tests {
         let e = LiveSource::start(&SourceSpec::Camera(0), &LiveOptions::default())
             .unwrap_err()
             .to_string();
-        assert_eq!(
-            e,
-            "affect source 'camera:0': this build of affect-proc has no Python support; \
-             rebuild with `--features python` (the default) to use live sources"
-        );
+        assert_eq!(e, format!("affect source 'camera:0': {NO_PYTHON}"));
         assert!(!e.contains('\n'));
     }
 }
