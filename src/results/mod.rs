@@ -19,7 +19,6 @@ use anyhow::{bail, Context};
 use serde::Serialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File, OpenOptions};
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
@@ -63,26 +62,29 @@ pub fn now_rfc3339() -> String {
 /// Read trials.csv rows; the error names the file and line.
 pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
     let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let first = text.lines().next().unwrap_or("");
+    if first.trim_end() != TrialRecord::CSV_HEADER {
+        bail!(
+            "{}: line 1 is not the header {:?}",
+            path.display(),
+            TrialRecord::CSV_HEADER
+        );
+    }
+    let lines = text.lines().count() as u64;
+    let torn_end = !text.ends_with('\n');
+    let mut rows = trials::reader(text.as_bytes(), true);
     let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        if i == 0 {
-            if line.trim_end() != TrialRecord::CSV_HEADER {
-                bail!(
-                    "{}: line 1 is not the header {:?}",
-                    path.display(),
-                    TrialRecord::CSV_HEADER
-                );
-            }
-            continue;
-        }
-        if line.trim().is_empty() {
-            continue;
-        }
-        match TrialRecord::from_csv(line) {
+    for row in rows.deserialize::<TrialRecord>() {
+        match row {
             Ok(r) => out.push(r),
-            // A torn last line from a crash mid-write: drop it, the run is redone.
-            Err(_) if i + 1 == text.lines().count() && !text.ends_with('\n') => {}
-            Err(e) => bail!("{}: line {}: {e}", path.display(), i + 1),
+            Err(e) => {
+                let line = e.position().map_or(0, |p| p.line());
+                // A torn last line from a crash mid-write: drop it, the run is redone.
+                if torn_end && line == lines {
+                    break;
+                }
+                bail!("{}: line {line}: {}", path.display(), trials::row_error(e));
+            }
         }
     }
     Ok(out)
@@ -105,14 +107,14 @@ pub fn write_trials_sorted(path: &Path, records: &mut [TrialRecord]) -> anyhow::
     records.sort_by_key(|r| (r.setting, r.run, r.trial));
     let tmp = path.with_extension("csv.tmp");
     {
-        let mut w = BufWriter::new(
+        let mut w = trials::writer(
             File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
         );
-        writeln!(w, "{}", TrialRecord::CSV_HEADER)?;
+        trials::write_header(&mut w)?;
         for r in records.iter() {
-            writeln!(w, "{}", r.to_csv())?;
+            w.serialize(r)?;
         }
-        w.into_inner()?.sync_all()?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
     }
     fs::rename(&tmp, path)
         .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
@@ -122,7 +124,7 @@ pub fn write_trials_sorted(path: &Path, records: &mut [TrialRecord]) -> anyhow::
 /// An open results folder.
 pub struct ResultsDir {
     dir: PathBuf,
-    trials: BufWriter<File>,
+    trials: csv::Writer<File>,
     meta: Meta,
     /// Runs already complete on disk when the folder was opened.
     pub done: BTreeSet<(Setting, u32)>,
@@ -159,7 +161,7 @@ impl ResultsDir {
         } else {
             write_trials_sorted(&trials_path, &mut [])?;
         }
-        let trials = BufWriter::new(
+        let trials = trials::writer(
             OpenOptions::new()
                 .append(true)
                 .open(&trials_path)
@@ -212,7 +214,7 @@ impl ResultsDir {
 
     /// Append one trial and flush it to the OS before returning.
     pub fn append(&mut self, record: &TrialRecord) -> anyhow::Result<()> {
-        writeln!(self.trials, "{}", record.to_csv())?;
+        self.trials.serialize(record)?;
         self.trials.flush().context("writing trials.csv")?;
         Ok(())
     }
