@@ -492,9 +492,34 @@ impl Config {
     /// number, so a folder resumes and shards merge whatever the processes waited with
     /// (and folders written before `[ipc]` existed compare byte for byte).
     pub fn to_results_toml(&self) -> String {
-        let mut table = toml::Table::try_from(self).expect("config serialises");
-        table.remove("ipc");
-        toml::to_string_pretty(&table).expect("config serialises to TOML")
+        /// The config's sections but `[ipc]`, in the same order.
+        #[derive(Serialize)]
+        struct Recorded<'a> {
+            preset: &'a str,
+            world: &'a WorldConfig,
+            agent: &'a AgentConfig,
+            social: &'a SocialConfig,
+            affect: &'a AffectConfig,
+            experiment: &'a ExperimentConfig,
+        }
+        let Config {
+            preset,
+            world,
+            agent,
+            social,
+            affect,
+            experiment,
+            ipc: _,
+        } = self;
+        let recorded = Recorded {
+            preset,
+            world,
+            agent,
+            social,
+            affect,
+            experiment,
+        };
+        toml::to_string_pretty(&recorded).expect("config serialises to TOML")
     }
 
     /// The parsed map of `world.map`.
@@ -833,6 +858,9 @@ mod tests {
         assert_eq!(back.ipc, Config::default().ipc);
         assert_eq!(back.experiment, c.experiment);
         assert!(c.to_toml().contains("wait = \"poll\""));
+        // The same bytes as the whole config's TOML up to its [ipc] section.
+        let whole = c.to_toml();
+        assert!(whole.starts_with(text.trim_end()), "{text}\n---\n{whole}");
     }
 
     #[test]
