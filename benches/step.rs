@@ -3,7 +3,7 @@
 //! agent + oracle) through the one experiment loop, all with the calibrated default
 //! config.
 
-use affectrl::experiment::LocalEnvironment;
+use affectrl::runs::experiment::LocalEnvironment;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::Action;
 use agent_proc::{new_learner, Experience, ExperimentLoop, Judgement, TrialDone};

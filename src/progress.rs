@@ -9,8 +9,8 @@
 //! The interval is `AFFECTRL_PROGRESS_INTERVAL_S` seconds when set (tests use a short
 //! one). Not here: what the sweep runs or writes (`sweep`, `results`).
 
-use crate::experiment::TrialRecord;
-use crate::sweep::Progress;
+use crate::results::TrialRecord;
+use crate::runs::sweep::Progress;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::{IsTerminal, Write};
 use std::time::{Duration, Instant};

@@ -27,6 +27,7 @@
 
 mod alloc;
 mod cleanup;
+pub mod cli;
 mod error;
 mod rejections;
 mod services;

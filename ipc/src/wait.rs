@@ -2,48 +2,9 @@
 //! first, then notify" ([`wait_for`]), [`notify`] and [`wait_until`].
 
 use crate::{err, stop_requested, IpcError, Listener, Notifier, Result};
-use std::str::FromStr;
 use std::time::{Duration, Instant};
 
-/// How a process waits for its peer's next message.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum WaitMode {
-    /// Block in `Listener::timed_wait` (no CPU while waiting; the default).
-    #[default]
-    Block,
-    /// Poll this many times, then block. After a successful spin the notification is left
-    /// pending ("lazy drain"), which makes the peer's next notify nearly free.
-    Spin(u32),
-    /// Poll without blocking (a core per process, latency measurements only).
-    Poll,
-}
-
-impl FromStr for WaitMode {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
-            "block" => Ok(WaitMode::Block),
-            "poll" => Ok(WaitMode::Poll),
-            "spin" => Ok(WaitMode::Spin(1000)),
-            _ => match s.strip_prefix("spin:").map(str::parse::<u32>) {
-                Some(Ok(n)) if n > 0 => Ok(WaitMode::Spin(n)),
-                _ => Err(format!(
-                    "wait mode {s:?}: expected block, spin, spin:N (N > 0 tries) or poll"
-                )),
-            },
-        }
-    }
-}
-
-impl std::fmt::Display for WaitMode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            WaitMode::Block => f.write_str("block"),
-            WaitMode::Spin(n) => write!(f, "spin:{n}"),
-            WaitMode::Poll => f.write_str("poll"),
-        }
-    }
-}
+pub use affectrl_shared::wait_mode::WaitMode;
 
 /// Why a wait ended without the awaited message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -155,22 +116,4 @@ pub fn wait_until(timeout: Duration, what: &str, mut ready: impl FnMut() -> bool
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn wait_modes_parse() {
-        assert_eq!("block".parse::<WaitMode>().unwrap(), WaitMode::Block);
-        assert_eq!("spin".parse::<WaitMode>().unwrap(), WaitMode::Spin(1000));
-        assert_eq!("spin:50".parse::<WaitMode>().unwrap(), WaitMode::Spin(50));
-        assert_eq!("poll".parse::<WaitMode>().unwrap(), WaitMode::Poll);
-        assert!("spin:0".parse::<WaitMode>().is_err());
-        assert!("fast".parse::<WaitMode>().is_err());
-        for m in [WaitMode::Block, WaitMode::Spin(7), WaitMode::Poll] {
-            assert_eq!(m.to_string().parse::<WaitMode>().unwrap(), m);
-        }
-    }
 }

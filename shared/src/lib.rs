@@ -12,8 +12,10 @@ pub mod map;
 pub mod messages;
 pub mod seed;
 pub mod source_spec;
+pub mod wait_mode;
 
-pub use config::{Config, ConfigError};
+pub use config::{Config, ConfigError, IpcConfig, OnAffectExit};
 pub use geometry::{Action, CellPos, Heading, Pose, ACTIONS};
 pub use map::{Cell, Feature, Map, MapError};
 pub use source_spec::{FrameSpec, PythonFunction, SourceSpec, SpecError};
+pub use wait_mode::WaitMode;

@@ -316,7 +316,7 @@ fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>
     );
     // The whole in-process loop step (select + world step + judge + learn), through
     // the one experiment loop; runs follow each other until the steps are done.
-    let mut env = crate::experiment::LocalEnvironment::new(config, 1)?;
+    let mut env = crate::runs::experiment::LocalEnvironment::new(config, 1)?;
     let runs: Vec<u32> = (0..10_000).collect();
     let mut lp = agent_proc::ExperimentLoop::new(config, config.experiment.setting, &runs, 1);
     let mut lat = Vec::with_capacity(opts.steps);
@@ -439,7 +439,7 @@ fn loadavg() -> String {
 
 /// Run every measurement; `progress` gets each row as it is measured.
 pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow::Result<Report> {
-    let bins = crate::launcher::bin_dir(opts.bin_dir.as_deref())?;
+    let bins = crate::runs::launcher::bin_dir(opts.bin_dir.as_deref())?;
     ipc::install_stop_handler()?;
     let config = Config::default();
     let mut rows = Vec::new();
