@@ -382,3 +382,97 @@ fn merge_refuses_mismatched_configs_and_overlapping_runs() {
     ]));
     assert!(e.contains("not a results folder"), "{e}");
 }
+
+/// Bad rows in trials.csv (a repeated row, a trial beyond the experiment, censored below
+/// the cap, a non-finite wall time) make `plot` and `merge` say one line naming the file
+/// and line, never panic.
+#[test]
+fn bad_trial_rows_are_one_line_naming_file_and_line() {
+    let dir = scratch("badrows");
+    let config = dir.join("tiny.toml");
+    fs::write(&config, TINY).unwrap();
+    let good = dir.join("good");
+    let o = Command::new(BIN)
+        .args(["reproduce", "--runs", "2", "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = fs::read_to_string(good.join("trials.csv")).unwrap();
+    let rows: Vec<&str> = text.lines().collect();
+    let edit = |f: &dyn Fn(&[&str]) -> String| -> String {
+        let mut out = f(&rows);
+        out.push('\n');
+        out
+    };
+    let with_field = |line: usize, field: usize, value: &str| {
+        edit(&|rows: &[&str]| {
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    if i + 1 != line {
+                        return r.to_string();
+                    }
+                    let mut f: Vec<String> = r.split(',').map(str::to_string).collect();
+                    f[field] = value.to_string();
+                    f.join(",")
+                })
+                .collect::<Vec<_>>()
+                .join("\n")
+        })
+    };
+    // A row that reached food (not censored), to mark censored below the cap.
+    let food = rows
+        .iter()
+        .position(|r| r.split(',').nth(4) == Some("0"))
+        .expect("some trial reached food")
+        + 1;
+    let censored_at = format!("line {food}: censored with");
+    let cases = [
+        (
+            "repeat",
+            edit(&|rows: &[&str]| format!("{}\n{}", rows.join("\n"), rows[1])),
+            "repeats line 2",
+        ),
+        (
+            "beyond",
+            with_field(3, 2, "999"),
+            "line 3: trial 999 is outside",
+        ),
+        ("censored", with_field(food, 4, "1"), censored_at.as_str()),
+        (
+            "wall",
+            with_field(2, 7, "NaN"),
+            "line 2: wall_s NaN is not a finite time",
+        ),
+    ];
+    for (name, text, want) in cases {
+        let bad = dir.join(name);
+        let _ = fs::remove_dir_all(&bad);
+        fs::create_dir_all(&bad).unwrap();
+        for f in ["config.toml", "meta.json"] {
+            fs::copy(good.join(f), bad.join(f)).unwrap();
+        }
+        fs::write(bad.join("trials.csv"), &text).unwrap();
+        for args in [
+            vec!["plot"],
+            vec![
+                "merge",
+                dir.join(format!("{name}-merged")).to_str().unwrap(),
+            ],
+        ] {
+            let o = Command::new(BIN).args(&args).arg(&bad).output().unwrap();
+            let err = String::from_utf8_lossy(&o.stderr);
+            assert_eq!(o.status.code(), Some(2), "{name} {args:?}: {err}");
+            assert!(
+                err.contains(&format!("{}: ", bad.join("trials.csv").display()))
+                    && err.contains(want)
+                    && err.lines().count() == 1
+                    && !err.contains("panicked"),
+                "{name} {args:?}: {err}"
+            );
+        }
+    }
+}

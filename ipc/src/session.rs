@@ -34,7 +34,8 @@ pub struct Session {
 
 /// What the launcher writes to `session.json` for the processes it does not start
 /// itself (e.g. `affectrl affect --session ID`).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct SessionInfo {
     pub agents: u32,
     pub launcher_pid: u32,
@@ -42,27 +43,12 @@ pub struct SessionInfo {
 
 impl SessionInfo {
     pub fn to_json(&self) -> String {
-        format!(
-            "{{\"agents\": {}, \"launcher_pid\": {}}}\n",
-            self.agents, self.launcher_pid
-        )
+        serde_json::to_string(self).expect("two integers serialise") + "\n"
     }
 
-    /// Parse what `to_json` wrote (a flat object of integers).
+    /// Parse what `to_json` wrote.
     pub fn from_json(text: &str) -> Option<SessionInfo> {
-        let field = |name: &str| -> Option<u32> {
-            let key = format!("\"{name}\":");
-            let at = text.find(&key)? + key.len();
-            let rest = text[at..].trim_start();
-            let end = rest
-                .find(|c: char| !c.is_ascii_digit())
-                .unwrap_or(rest.len());
-            rest[..end].parse().ok()
-        };
-        Some(SessionInfo {
-            agents: field("agents")?,
-            launcher_pid: field("launcher_pid")?,
-        })
+        serde_json::from_str(text).ok()
     }
 }
 

@@ -187,6 +187,8 @@ pub struct SocialConfig {
     pub a: SocialPeriod,
     pub b: SocialPeriod,
     pub c: SocialPeriod,
+    /// Setting c, after the critical period: add the learned R(s') on the judged steps
+    /// only (`judged-steps`, SPEC) or on every step (`everywhere`). (choice)
     pub learned_reward_where: LearnedRewardWhere,
 }
 
@@ -284,6 +286,7 @@ impl std::fmt::Display for Setting {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentConfig {
+    /// The social setting (SPEC §3): none, a, b or c.
     pub setting: Setting,
     /// Trials per run.
     pub trials: u32,

@@ -7,6 +7,7 @@
 //! lives in the crate that owns it: `world-proc`, `agent-proc`, `affect-proc`.
 
 pub mod config;
+pub mod config_docs;
 pub mod geometry;
 pub mod map;
 pub mod messages;

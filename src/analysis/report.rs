@@ -9,7 +9,7 @@ use crate::analysis::stats::{
     analyse, format_p, Analysis, BlockStats, Verdict, AFTER_TRIALS, ALPHA, END_TRIALS,
     SMOOTHING_WINDOW,
 };
-use crate::results::{read_trials, CONFIG_FILE, GIT_REVISION, META_FILE, TRIALS_FILE};
+use crate::results::{read_trials_checked, CONFIG_FILE, GIT_REVISION, META_FILE, TRIALS_FILE};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::Context;
 use serde_json::Value;
@@ -39,7 +39,7 @@ pub fn write_report(dir: &Path, out: &Path) -> anyhow::Result<Report> {
         );
     }
     let config = Config::from_file(&config_path)?;
-    let records = read_trials(&dir.join(TRIALS_FILE))?;
+    let records = read_trials_checked(&dir.join(TRIALS_FILE), &config, false)?;
     let meta = read_meta(dir)?;
     let analysis = analyse(&config, &records);
     fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
@@ -218,7 +218,10 @@ pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Value>) -> 
         if runs.is_empty() { "none".to_string() } else { runs.join(", ") },
         config.experiment.runs
     );
-    let _ = writeln!(w, "- Redraw this report: `affectrl plot <this folder>`\n");
+    let _ = writeln!(
+        w,
+        "- Redraw this report: `affectrl plot DIR` (DIR: the results folder)\n"
+    );
 
     let _ = writeln!(w, "## The chapter's claims\n");
     for q in CHAPTER_QUOTES {
@@ -356,16 +359,62 @@ fn csv_num(x: f64) -> String {
     }
 }
 
+/// One row of summary.csv (numbers as `csv_num` writes them: empty when not finite).
+#[derive(serde::Serialize)]
+struct SummaryRow {
+    setting: String,
+    block: &'static str,
+    first: u32,
+    last: u32,
+    none_runs: usize,
+    none_mean: String,
+    none_median: String,
+    none_censored: usize,
+    social_runs: usize,
+    social_mean: String,
+    social_median: String,
+    social_censored: usize,
+    pairs: usize,
+    diff: String,
+    ci95_low: String,
+    ci95_high: String,
+    t: String,
+    df: String,
+    p_t: String,
+    p_wilcoxon: String,
+}
+
+/// One row of claims.csv.
+#[derive(serde::Serialize)]
+struct ClaimRow<'a> {
+    setting: String,
+    claim: &'a str,
+    test: &'a str,
+    verdict: &'a str,
+    evidence: &'a str,
+}
+
+/// Rows as CSV (the header from the row type's field names; quoting where needed).
+fn to_csv<R: serde::Serialize>(rows: impl IntoIterator<Item = R>, header: &str) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for row in rows {
+        w.serialize(row).expect("serialising a row into memory");
+    }
+    let body = String::from_utf8(w.into_inner().expect("flushing into memory"))
+        .expect("CSV of UTF-8 fields is UTF-8");
+    format!("{header}\n{body}")
+}
+
 /// summary.csv: one row per social setting and block.
 pub fn summary_csv(a: &Analysis) -> String {
-    let mut out = String::from(
-        "setting,block,first,last,none_runs,none_mean,none_median,none_censored,social_runs,social_mean,social_median,social_censored,pairs,diff,ci95_low,ci95_high,t,df,p_t,p_wilcoxon\n",
-    );
-    for c in &a.comparisons {
-        for b in &c.blocks {
-            let diff = match &b.diff {
-                Some(d) => [
-                    d.n.to_string(),
+    let rows = a.comparisons.iter().flat_map(|c| {
+        c.blocks.iter().map(move |b| {
+            let (pairs, diff, low, high, t, df, p, pw) = match &b.diff {
+                Some(d) => (
+                    d.n,
                     csv_num(d.mean),
                     csv_num(d.low),
                     csv_num(d.high),
@@ -373,54 +422,51 @@ pub fn summary_csv(a: &Analysis) -> String {
                     csv_num(d.df),
                     csv_num(d.p),
                     csv_num(d.p_wilcoxon),
-                ]
-                .join(","),
-                None => "0,,,,,,,".into(),
+                ),
+                None => Default::default(),
             };
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{},{},{},{},{},{},{},{},{diff}",
-                c.setting,
-                b.block.kind.name(),
-                b.block.first,
-                b.block.last,
-                b.none.runs,
-                csv_num(b.none.mean),
-                csv_num(b.none.median),
-                b.none.censored,
-                b.social.runs,
-                csv_num(b.social.mean),
-                csv_num(b.social.median),
-                b.social.censored,
-            );
-        }
-    }
-    out
-}
-
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
-    }
+            SummaryRow {
+                setting: c.setting.to_string(),
+                block: b.block.kind.name(),
+                first: b.block.first,
+                last: b.block.last,
+                none_runs: b.none.runs,
+                none_mean: csv_num(b.none.mean),
+                none_median: csv_num(b.none.median),
+                none_censored: b.none.censored,
+                social_runs: b.social.runs,
+                social_mean: csv_num(b.social.mean),
+                social_median: csv_num(b.social.median),
+                social_censored: b.social.censored,
+                pairs,
+                diff,
+                ci95_low: low,
+                ci95_high: high,
+                t,
+                df,
+                p_t: p,
+                p_wilcoxon: pw,
+            }
+        })
+    });
+    to_csv(
+        rows,
+        "setting,block,first,last,none_runs,none_mean,none_median,none_censored,social_runs,social_mean,social_median,social_censored,pairs,diff,ci95_low,ci95_high,t,df,p_t,p_wilcoxon",
+    )
 }
 
 /// claims.csv: one row per claim.
 pub fn claims_csv(a: &Analysis) -> String {
-    let mut out = String::from("setting,claim,test,verdict,evidence\n");
-    for c in &a.claims {
-        let _ = writeln!(
-            out,
-            "{},{},{},{},{}",
-            c.setting,
-            csv_field(&c.claim),
-            csv_field(&c.test),
-            c.verdict.name(),
-            csv_field(&c.evidence)
-        );
-    }
-    out
+    to_csv(
+        a.claims.iter().map(|c| ClaimRow {
+            setting: c.setting.to_string(),
+            claim: &c.claim,
+            test: &c.test,
+            verdict: c.verdict.name(),
+            evidence: &c.evidence,
+        }),
+        "setting,claim,test,verdict,evidence",
+    )
 }
 
 #[cfg(test)]
@@ -438,7 +484,20 @@ mod tests {
 
     #[test]
     fn csv_fields_with_commas_are_quoted() {
-        assert_eq!(csv_field("a, \"b\""), "\"a, \"\"b\"\"\"");
-        assert_eq!(csv_field("plain"), "plain");
+        #[derive(serde::Serialize)]
+        struct Row<'a> {
+            a: &'a str,
+            b: &'a str,
+        }
+        assert_eq!(
+            to_csv(
+                [Row {
+                    a: "a, \"b\"",
+                    b: "plain"
+                }],
+                "a,b"
+            ),
+            "a,b\n\"a, \"\"b\"\"\",plain\n"
+        );
     }
 }

@@ -75,7 +75,10 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
     match cli.command {
         Command::Run(args) => experiments::run(args),
         Command::Config(args) => {
-            print!("{}", args.load()?.to_toml());
+            print!(
+                "{}",
+                affectrl_shared::config_docs::commented(&args.load()?.to_toml())
+            );
             Ok(0)
         }
         Command::Reproduce(args) => experiments::reproduce(args),

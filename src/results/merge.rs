@@ -10,8 +10,8 @@
 use crate::analysis::report::{read_meta, write_atomic};
 use crate::results::TrialRecord;
 use crate::results::{
-    complete_runs, now_rfc3339, read_trials, write_trials_sorted, CONFIG_FILE, GIT_REVISION,
-    META_FILE, TRIALS_FILE,
+    complete_runs, now_rfc3339, read_trials_checked, write_trials_sorted, CONFIG_FILE,
+    GIT_REVISION, META_FILE, TRIALS_FILE,
 };
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
@@ -91,7 +91,7 @@ pub fn merge(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<MergeSummary> {
         }
         let (_, text) = config_text.as_ref().expect("set above");
         let config = Config::from_toml(text, &path.display().to_string())?;
-        let rows = read_trials(&dir.join(TRIALS_FILE))?;
+        let rows = read_trials_checked(&dir.join(TRIALS_FILE), &config, false)?;
         let mut seen = BTreeSet::new();
         for r in &rows {
             if !seen.insert((r.setting, r.run, r.trial)) {

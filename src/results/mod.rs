@@ -90,6 +90,58 @@ pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
     Ok(out)
 }
 
+/// Read trials.csv and check every row against the experiment it claims to come from:
+/// trial in 1..=trials, run below runs, steps in 1..=max_steps, censored only at the
+/// cap, social and missing counts at most the steps, a finite wall time ≥ 0 and, unless
+/// `duplicates_allowed`, no (setting, run, trial) twice. The error names file and line.
+pub fn read_trials_checked(
+    path: &Path,
+    config: &Config,
+    duplicates_allowed: bool,
+) -> anyhow::Result<Vec<TrialRecord>> {
+    let records = read_trials(path)?;
+    let (trials, runs, cap) = (
+        config.experiment.trials,
+        config.experiment.runs,
+        config.world.max_steps,
+    );
+    let mut seen: BTreeMap<(Setting, u32, u32), usize> = BTreeMap::new();
+    for (i, r) in records.iter().enumerate() {
+        let line = i + 2;
+        let why = if !(1..=trials).contains(&r.trial) {
+            Some(format!("trial {} is outside 1..={trials}", r.trial))
+        } else if r.run >= runs {
+            Some(format!("run {} is outside 0..{runs}", r.run))
+        } else if !(1..=cap).contains(&r.steps) {
+            Some(format!("steps {} is outside 1..={cap}", r.steps))
+        } else if r.censored && r.steps != cap {
+            Some(format!(
+                "censored with {} steps, below the cap {cap}",
+                r.steps
+            ))
+        } else if r.social_steps > r.steps || r.missing_affect > r.steps {
+            Some(format!(
+                "social_steps {} or missing_affect {} exceeds steps {}",
+                r.social_steps, r.missing_affect, r.steps
+            ))
+        } else if !(r.wall_s.is_finite() && r.wall_s >= 0.0) {
+            Some(format!("wall_s {} is not a finite time", r.wall_s))
+        } else {
+            match seen.insert((r.setting, r.run, r.trial), line) {
+                Some(first) if !duplicates_allowed => Some(format!(
+                    "setting {} run {} trial {} repeats line {first}",
+                    r.setting, r.run, r.trial
+                )),
+                _ => None,
+            }
+        };
+        if let Some(why) = why {
+            bail!("{}: line {line}: {why}", path.display());
+        }
+    }
+    Ok(records)
+}
+
 /// Runs of which all `trials` trials are present.
 pub fn complete_runs(records: &[TrialRecord], trials: u32) -> BTreeSet<(Setting, u32)> {
     let mut seen: BTreeMap<(Setting, u32), BTreeSet<u32>> = BTreeMap::new();
@@ -154,7 +206,8 @@ impl ResultsDir {
         let trials_path = dir.join(TRIALS_FILE);
         let mut done = BTreeSet::new();
         if trials_path.exists() {
-            let mut records = read_trials(&trials_path)?;
+            // A crash may have left a partial run that was begun again: repeats allowed.
+            let mut records = read_trials_checked(&trials_path, config, true)?;
             done = complete_runs(&records, config.experiment.trials);
             records.retain(|r| done.contains(&(r.setting, r.run)));
             write_trials_sorted(&trials_path, &mut records)?;

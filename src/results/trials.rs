@@ -140,6 +140,29 @@ pub fn row_error(e: csv::Error) -> RowError {
 mod tests {
     use super::*;
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 3000,
+            failure_persistence: None,
+            ..Default::default()
+        })]
+
+        /// Any line, and any edit of a valid row, is a row or an error naming the
+        /// column, never a panic (3000 inputs each).
+        #[test]
+        fn a_row_parser_never_panics(line in "\\PC{0,120}") {
+            let _ = TrialRecord::from_csv(&line);
+        }
+
+        #[test]
+        fn an_edited_row_is_a_row_or_an_error(at in 0usize..40, c in proptest::prelude::any::<char>()) {
+            let mut chars: Vec<char> = "c,3,17,420,1,5,1,0.250000".chars().collect();
+            let at = at % chars.len();
+            chars[at] = c;
+            let _ = TrialRecord::from_csv(&chars.into_iter().collect::<String>());
+        }
+    }
+
     #[test]
     fn csv_round_trip() {
         let r = TrialRecord {
