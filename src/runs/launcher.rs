@@ -268,6 +268,15 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
+    // A viewer (or another client) leaves within a frame of the end it sees: give such
+    // nodes a moment before removing, so the session is not left behind for a sweep.
+    let deadline = Instant::now() + Duration::from_secs(3);
+    while Instant::now() < deadline
+        && ipc::list_nodes(session.iox_config())
+            .is_ok_and(|nodes| nodes.iter().any(|n| n.alive && n.name != "launcher"))
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // Removed while the lock is held, so no other launcher's sweep races with it.
     if let Err(e) = ipc::remove_session(&session) {
         eprintln!("affectrl: could not remove session {id}: {e}");
