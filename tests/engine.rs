@@ -236,3 +236,172 @@ fn a_live_pace_not_below_the_affect_timeout_and_a_live_source_in_process_are_one
         "{err}"
     );
 }
+
+#[test]
+fn rerunning_a_finished_run_keeps_the_record_of_the_session_that_ran_it() {
+    let dir = scratch("rerun");
+    let config = tiny_config(&dir);
+    let out = dir.join("out");
+    assert!(run(&config, &out, "3", "2").status.success());
+    let first = std::fs::read_to_string(out.join("meta.json")).unwrap();
+    let trials = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    // One second later, so a rewritten meta.json would show another start time.
+    std::thread::sleep(std::time::Duration::from_millis(1100));
+    let o = run(&config, &out, "3", "1");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        std::fs::read_to_string(out.join("meta.json")).unwrap(),
+        first,
+        "nothing ran: meta.json still names the session that ran the trials"
+    );
+    assert_eq!(
+        std::fs::read_to_string(out.join("trials.csv")).unwrap(),
+        trials
+    );
+
+    // A folder with a run left to do gets the record of the session that does it.
+    let text = trials
+        .lines()
+        .filter(|l| !l.starts_with("b,3,"))
+        .collect::<Vec<_>>();
+    std::fs::write(out.join("trials.csv"), text.join("\n") + "\n").unwrap();
+    assert!(run(&config, &out, "3", "1").status.success());
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta.json")).unwrap()).unwrap();
+    let old: serde_json::Value = serde_json::from_str(&first).unwrap();
+    assert_ne!(meta["started"], old["started"]);
+    assert!(meta["finished"].is_string());
+    assert_eq!(
+        meta["total_steps"].as_u64().unwrap(),
+        trials
+            .lines()
+            .filter(|l| l.starts_with("b,3,"))
+            .map(|l| l.split(',').nth(3).unwrap().parse::<u64>().unwrap())
+            .sum::<u64>(),
+        "the resumed session counts the one run it ran"
+    );
+}
+
+#[test]
+fn a_meta_json_that_does_not_parse_is_one_line_naming_it() {
+    let dir = scratch("badmeta");
+    let config = tiny_config(&dir);
+    let out = dir.join("out");
+    assert!(run(&config, &out, "3", "2").status.success());
+    std::fs::write(out.join("meta.json"), "{\"seed\": \"seven\"}\n").unwrap();
+    let plot = affectrl(&["plot", out.to_str().unwrap()]);
+    for (what, o) in [("plot", plot), ("run", run(&config, &out, "3", "2"))] {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success()
+                && err.contains("meta.json: line 1: not a meta.json")
+                && err.lines().count() == 1,
+            "{what}: {err}"
+        );
+    }
+}
+
+#[test]
+fn flags_that_do_not_apply_to_the_run_are_refused_in_one_line() {
+    let dir = scratch("flags");
+    let config = tiny_config(&dir);
+    let out = dir.join("out");
+    let base = [
+        "run",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    for (extra, says) in [
+        (
+            &["--in-process", "--agents", "2"][..],
+            "--agents applies only to the process trio",
+        ),
+        (
+            &[
+                "--in-process",
+                "--wait",
+                "poll",
+                "--on-affect-exit",
+                "continue",
+            ][..],
+            "--wait, --on-affect-exit apply only to the process trio",
+        ),
+        (
+            &["--in-process", "--session", "x1"][..],
+            "--session applies only",
+        ),
+        (
+            &["--in-process", "--affect-timeout-ms", "5"][..],
+            "--affect-timeout-ms applies only",
+        ),
+        (
+            &["--in-process", "--connect-timeout-ms", "5"][..],
+            "--connect-timeout-ms applies only",
+        ),
+        (
+            &["--threads", "1"][..],
+            "--threads applies only to --in-process runs",
+        ),
+    ] {
+        let o = affectrl(&[&base[..], extra].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says) && err.lines().count() == 1,
+            "{extra:?}: {err}"
+        );
+        assert!(!out.join("trials.csv").exists(), "{extra:?} ran anyway");
+    }
+}
+
+#[test]
+fn world_tools_read_the_world_of_a_config_file_or_preset() {
+    let dir = scratch("worldconfig");
+    let config = dir.join("small.toml");
+    std::fs::write(
+        &config,
+        "[world]\nmap = \"\"\"\n#######\n#S...F#\n#######\n\"\"\"\nstart_heading = 0\n",
+    )
+    .unwrap();
+    let o = affectrl(&["world", "show", "--config", config.to_str().unwrap()]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        text.lines().filter(|l| !l.trim().is_empty()).count(),
+        3,
+        "{text}"
+    );
+    assert!(text.contains('→') && !text.contains('E'), "{text}");
+    // (x, y) = centre of the start cell (1, 1); east of it is path, not wall.
+    let o = affectrl(&[
+        "world",
+        "percept",
+        "--x",
+        "30",
+        "--y",
+        "30",
+        "--heading",
+        "0",
+        "--config",
+        config.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Vec<f64> = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v.len(), 24);
+    let o = affectrl(&["world", "show", "--preset", "chapter-literal"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = affectrl(&[
+        "world",
+        "show",
+        "--preset",
+        "chapter-literal",
+        "--config",
+        "x.toml",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("cannot be combined"),
+        "{err}"
+    );
+}

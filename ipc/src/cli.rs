@@ -59,6 +59,22 @@ impl IpcArgs {
         }
     }
 
+    /// The flags given on the command line, as `--name`, for a command to refuse those
+    /// that do not apply to what it runs (e.g. `affectrl run --in-process`).
+    pub fn given(&self) -> Vec<&'static str> {
+        [
+            (self.session.is_some(), "--session"),
+            (self.agents.is_some(), "--agents"),
+            (self.wait.is_some(), "--wait"),
+            (self.affect_timeout_ms.is_some(), "--affect-timeout-ms"),
+            (self.connect_timeout_ms.is_some(), "--connect-timeout-ms"),
+            (self.on_affect_exit.is_some(), "--on-affect-exit"),
+        ]
+        .into_iter()
+        .filter_map(|(given, name)| given.then_some(name))
+        .collect()
+    }
+
     /// The session id, for the processes that need one.
     pub fn session(&self) -> Result<&str, crate::IpcError> {
         self.session.as_deref().ok_or_else(|| {
@@ -102,5 +118,28 @@ mod tests {
         assert_eq!(ipc.affect_timeout_ms, 2000);
         assert!(Probe::try_parse_from(["p", "--wait", "fast"]).is_err());
         assert!(Probe::parse_from(["p"]).ipc.session().is_err());
+    }
+
+    #[test]
+    fn given_names_exactly_the_flags_on_the_command_line() {
+        assert!(Probe::parse_from(["p"]).ipc.given().is_empty());
+        let p = Probe::parse_from(["p", "--agents", "2", "--affect-timeout-ms", "5"]);
+        assert_eq!(p.ipc.given(), ["--agents", "--affect-timeout-ms"]);
+        let all = Probe::parse_from([
+            "p",
+            "--session",
+            "x",
+            "--agents",
+            "1",
+            "--wait",
+            "poll",
+            "--affect-timeout-ms",
+            "1",
+            "--connect-timeout-ms",
+            "1",
+            "--on-affect-exit",
+            "stop",
+        ]);
+        assert_eq!(all.ipc.given().len(), 6);
     }
 }

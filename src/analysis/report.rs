@@ -9,10 +9,10 @@ use crate::analysis::stats::{
     analyse, format_p, Analysis, BlockStats, Verdict, AFTER_TRIALS, ALPHA, END_TRIALS,
     SMOOTHING_WINDOW,
 };
-use crate::results::{read_trials_checked, CONFIG_FILE, GIT_REVISION, META_FILE, TRIALS_FILE};
+pub use crate::results::read_meta;
+use crate::results::{read_trials_checked, Meta, CONFIG_FILE, GIT_REVISION, TRIALS_FILE};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::Context;
-use serde_json::Value;
 use std::fmt::Write as _;
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -63,18 +63,6 @@ pub fn write_report(dir: &Path, out: &Path) -> anyhow::Result<Report> {
     })
 }
 
-/// meta.json as JSON (None if the folder has none).
-pub fn read_meta(dir: &Path) -> anyhow::Result<Option<Value>> {
-    let path = dir.join(META_FILE);
-    if !path.exists() {
-        return Ok(None);
-    }
-    let text = fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-    let value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    Ok(Some(value))
-}
-
 pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
@@ -84,14 +72,15 @@ pub fn write_atomic(path: &Path, text: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The command line recorded in meta.json, as a user would type it.
-pub fn command_line(meta: &Value) -> Option<String> {
-    let args = meta.get("command")?.as_array()?;
+/// The command line recorded in meta.json, as a user would type it (None if empty).
+pub fn command_line(args: &[String]) -> Option<String> {
+    if args.is_empty() {
+        return None;
+    }
     let words: Vec<String> = args
         .iter()
         .enumerate()
-        .filter_map(|(i, a)| {
-            let a = a.as_str()?;
+        .map(|(i, a)| {
             let a = if i == 0 {
                 Path::new(a)
                     .file_name()
@@ -99,21 +88,14 @@ pub fn command_line(meta: &Value) -> Option<String> {
             } else {
                 a.to_string()
             };
-            Some(
-                if a.is_empty() || a.contains(|c: char| c.is_whitespace() || "\"'$`\\".contains(c))
-                {
-                    format!("'{}'", a.replace('\'', r"'\''"))
-                } else {
-                    a
-                },
-            )
+            if a.is_empty() || a.contains(|c: char| c.is_whitespace() || "\"'$`\\".contains(c)) {
+                format!("'{}'", a.replace('\'', r"'\''"))
+            } else {
+                a
+            }
         })
         .collect();
     Some(words.join(" "))
-}
-
-fn meta_str<'a>(meta: Option<&'a Value>, key: &str) -> Option<&'a str> {
-    meta?.get(key)?.as_str()
 }
 
 fn cell_stats(s: &BlockStats) -> String {
@@ -128,14 +110,14 @@ const CHAPTER_QUOTES: [&str; 3] = [
 ];
 
 /// summary.md: provenance, claims, figures, block table, methods.
-pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Value>) -> String {
+pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Meta>) -> String {
     let mut md = String::new();
     let w = &mut md;
     let _ = writeln!(
         w,
         "# Figure 6.2 reproduced: social reward from facial expressions\n"
     );
-    match meta.and_then(command_line) {
+    match meta.and_then(|m| command_line(&m.command)) {
         Some(cmd) => {
             let _ = writeln!(w, "- Command: `{cmd}`");
         }
@@ -143,57 +125,56 @@ pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Value>) -> 
             let _ = writeln!(w, "- Command: not recorded (no meta.json)");
         }
     }
-    let revision = meta_str(meta, "git_revision").unwrap_or("unknown");
+    let revision = meta.map_or("unknown", |m| m.git_revision.as_str());
     let _ = writeln!(
         w,
         "- Revision: `{revision}` (affectrl {}){}",
-        meta_str(meta, "version").unwrap_or(env!("CARGO_PKG_VERSION")),
+        meta.map_or(env!("CARGO_PKG_VERSION"), |m| m.version.as_str()),
         if revision != GIT_REVISION {
             format!("; this report drawn by revision `{GIT_REVISION}`")
         } else {
             String::new()
         }
     );
-    if let Some(host) = meta_str(meta, "host") {
-        let _ = writeln!(
-            w,
-            "- Host: `{host}`; started {}, finished {}",
-            meta_str(meta, "started").unwrap_or("?"),
-            meta_str(meta, "finished").unwrap_or("not yet (interrupted or running)")
-        );
-    }
     if let Some(m) = meta {
-        if let (Some(wall), Some(steps), Some(rate)) = (
-            m.get("wall_s").and_then(Value::as_f64),
-            m.get("total_steps").and_then(Value::as_u64),
-            m.get("steps_per_s").and_then(Value::as_f64),
-        ) {
+        if !m.host.is_empty() {
+            let _ = writeln!(
+                w,
+                "- Host: `{}`; started {}, finished {}",
+                m.host,
+                if m.started.is_empty() {
+                    "?"
+                } else {
+                    &m.started
+                },
+                m.finished
+                    .as_deref()
+                    .unwrap_or("not yet (interrupted or running)")
+            );
+        }
+        if let (Some(wall), Some(steps), Some(rate)) = (m.wall_s, m.total_steps, m.steps_per_s) {
             let _ = writeln!(
                 w,
                 "- Time: {wall:.1} s wall for {steps} steps, {rate:.0} steps/s (the last session; a resumed sweep counts only what it ran)"
             );
         }
-        if let Some(shard) = m.get("shard").filter(|s| !s.is_null()) {
+        if let Some(shard) = m.shard {
             let _ = writeln!(
                 w,
-                "- **Shard {}/{} only**: this folder holds one slice of the runs; join all shards with `affectrl merge` for the full result.",
-                shard.get("index").and_then(Value::as_u64).unwrap_or(0),
-                shard.get("count").and_then(Value::as_u64).unwrap_or(0)
+                "- **Shard {shard} only**: this folder holds one slice of the runs; join all shards with `affectrl merge` for the full result."
             );
         }
-        if let Some(parts) = m.get("merged_from").and_then(Value::as_array) {
-            let _ = writeln!(w, "- Merged from {} folders:", parts.len());
-            for p in parts {
+        if !m.merged_from.is_empty() {
+            let _ = writeln!(w, "- Merged from {} folders:", m.merged_from.len());
+            for p in &m.merged_from {
                 let _ = writeln!(
                     w,
                     "  - `{}`: `{}` at revision `{}` on `{}`, {} s wall",
-                    p.get("dir").and_then(Value::as_str).unwrap_or("?"),
-                    command_line(p).unwrap_or_else(|| "?".into()),
-                    p.get("git_revision").and_then(Value::as_str).unwrap_or("?"),
-                    p.get("host").and_then(Value::as_str).unwrap_or("?"),
-                    p.get("wall_s")
-                        .and_then(Value::as_f64)
-                        .map_or("?".into(), |s| format!("{s:.1}"))
+                    p.dir,
+                    command_line(&p.command).unwrap_or_else(|| "?".into()),
+                    p.git_revision.as_deref().unwrap_or("?"),
+                    p.host.as_deref().unwrap_or("?"),
+                    p.wall_s.map_or("?".into(), |s| format!("{s:.1}"))
                 );
             }
         }
@@ -475,9 +456,10 @@ mod tests {
 
     #[test]
     fn command_line_drops_the_binary_path_and_quotes_spaces() {
-        let meta = serde_json::json!({"command": ["/x/target/release/affectrl", "reproduce", "--out", "my dir"]});
+        let command =
+            ["/x/target/release/affectrl", "reproduce", "--out", "my dir"].map(String::from);
         assert_eq!(
-            command_line(&meta).unwrap(),
+            command_line(&command).unwrap(),
             "affectrl reproduce --out 'my dir'"
         );
     }

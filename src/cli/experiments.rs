@@ -68,6 +68,22 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 /// `affectrl run`: over the process trio, or in this process with `--in-process`.
 pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
+    let ipc_flags = args.ipc.given();
+    if args.in_process && !ipc_flags.is_empty() {
+        bail!(
+            "{} {} only to the process trio; drop {} or drop --in-process",
+            ipc_flags.join(", "),
+            if ipc_flags.len() == 1 {
+                "applies"
+            } else {
+                "apply"
+            },
+            if ipc_flags.len() == 1 { "it" } else { "them" }
+        );
+    }
+    if !args.in_process && args.threads.is_some() {
+        bail!("--threads applies only to --in-process runs (over the trio, --agents N sets how many run at once)");
+    }
     let mut config = args.config.load()?;
     args.ipc.apply(&mut config.ipc);
     config.validate()?;

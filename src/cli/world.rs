@@ -1,11 +1,38 @@
 //! `affectrl world percept` and `affectrl world show`: look at the world.
 
-use super::overrides::read_map;
+use super::overrides::ConfigArgs;
 use super::ExitStatus;
+use affectrl_shared::config::Preset;
 use affectrl_shared::{Config, Heading, Pose};
 use anyhow::Context;
-use clap::Subcommand;
+use clap::{Args, Subcommand};
 use std::path::PathBuf;
+
+/// Which world to look at: the world section of a config file or preset, and a map.
+#[derive(Args)]
+pub struct WorldArgs {
+    /// A TOML config file whose [world] section is used (default: the calibrated preset).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Start from a named preset: calibrated (default) or chapter-literal.
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
+    /// A map file in the text format (overrides world.map).
+    #[arg(long)]
+    map: Option<PathBuf>,
+}
+
+impl WorldArgs {
+    fn config(&self) -> anyhow::Result<Config> {
+        let args = ConfigArgs {
+            config: self.config.clone(),
+            preset: self.preset,
+            map: self.map.clone(),
+            ..ConfigArgs::default()
+        };
+        Ok(args.load()?)
+    }
+}
 
 #[derive(Subcommand)]
 pub enum WorldCommand {
@@ -18,13 +45,13 @@ pub enum WorldCommand {
         /// 0 east, 4 north, 8 west, 12 south.
         #[arg(long)]
         heading: u8,
-        #[arg(long)]
-        map: Option<PathBuf>,
+        #[command(flatten)]
+        world: WorldArgs,
     },
     /// Draw the map, and the agent if a pose is given.
     Show {
-        #[arg(long)]
-        map: Option<PathBuf>,
+        #[command(flatten)]
+        world: WorldArgs,
         #[arg(long, requires = "y", allow_negative_numbers = true)]
         x: Option<f32>,
         #[arg(long, requires = "x", allow_negative_numbers = true)]
@@ -32,14 +59,6 @@ pub enum WorldCommand {
         #[arg(long, default_value_t = 8)]
         heading: u8,
     },
-}
-
-fn world_config(map: &Option<PathBuf>) -> anyhow::Result<Config> {
-    let mut c = Config::default();
-    if let Some(path) = map {
-        c.world.map = read_map(path)?;
-    }
-    Ok(c)
 }
 
 fn heading(h: u8) -> anyhow::Result<Heading> {
@@ -53,9 +72,9 @@ pub fn world(command: WorldCommand) -> anyhow::Result<ExitStatus> {
             x,
             y,
             heading: h,
-            map,
+            world,
         } => {
-            let c = world_config(&map)?;
+            let c = world.config()?;
             let world = world_proc::World::new(&c.world)?;
             let v = world.percept_at(Pose {
                 x,
@@ -65,12 +84,12 @@ pub fn world(command: WorldCommand) -> anyhow::Result<ExitStatus> {
             println!("{}", serde_json::to_string(&v.to_vec())?);
         }
         WorldCommand::Show {
-            map,
+            world,
             x,
             y,
             heading: h,
         } => {
-            let c = world_config(&map)?;
+            let c = world.config()?;
             let m = c.map()?;
             let pose = match (x, y) {
                 (Some(x), Some(y)) => Pose {

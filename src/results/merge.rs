@@ -7,15 +7,13 @@
 //! OUT is an ordinary results folder: `affectrl reproduce --out OUT` with the same
 //! config runs whatever runs are still missing.
 
-use crate::analysis::report::{read_meta, write_atomic};
-use crate::results::TrialRecord;
+use crate::analysis::report::write_atomic;
 use crate::results::{
-    complete_runs, now_rfc3339, read_trials_checked, write_trials_sorted, CONFIG_FILE,
-    GIT_REVISION, META_FILE, TRIALS_FILE,
+    complete_runs, hostname, now_rfc3339, read_meta, read_trials_checked, write_meta,
+    write_trials_sorted, MergedFrom, Meta, TrialRecord, CONFIG_FILE, GIT_REVISION, TRIALS_FILE,
 };
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
-use serde_json::{json, Value};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -130,26 +128,29 @@ pub fn merge(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<MergeSummary> {
             rows.into_iter()
                 .filter(|r| complete.contains(&(r.setting, r.run))),
         );
-        let meta = read_meta(dir)?.unwrap_or(Value::Null);
-        if let Some(list) = meta.get("settings").and_then(Value::as_array) {
-            settings.extend(
-                list.iter()
-                    .filter_map(|s| s.as_str().and_then(Setting::parse)),
-            );
+        let meta = read_meta(dir)?.unwrap_or_default();
+        for name in &meta.settings {
+            let setting = Setting::parse(name).with_context(|| {
+                format!(
+                    "{}: setting {name:?} is not one of none, a, b, c",
+                    dir.join(crate::results::META_FILE).display()
+                )
+            })?;
+            settings.insert(setting);
         }
-        let pick = |k: &str| meta.get(k).cloned().unwrap_or(Value::Null);
-        sources.push(json!({
-            "dir": dir.display().to_string(),
-            "shard": pick("shard"),
-            "command": pick("command"),
-            "git_revision": pick("git_revision"),
-            "host": pick("host"),
-            "started": pick("started"),
-            "finished": pick("finished"),
-            "total_steps": pick("total_steps"),
-            "wall_s": pick("wall_s"),
-            "complete_runs": complete.len(),
-        }));
+        let known = |s: String| (!s.is_empty()).then_some(s);
+        sources.push(MergedFrom {
+            dir: dir.display().to_string(),
+            shard: meta.shard,
+            command: meta.command,
+            git_revision: known(meta.git_revision),
+            host: known(meta.host),
+            started: known(meta.started),
+            finished: meta.finished,
+            total_steps: meta.total_steps,
+            wall_s: meta.wall_s,
+            complete_runs: complete.len(),
+        });
     }
     let (_, config_text) = config_text.expect("at least one folder");
     let config = Config::from_toml(&config_text, CONFIG_FILE)?;
@@ -165,32 +166,33 @@ pub fn merge(out: &Path, dirs: &[PathBuf]) -> anyhow::Result<MergeSummary> {
     write_trials_sorted(&out.join(TRIALS_FILE), &mut records)?;
     let revisions: BTreeSet<&str> = sources
         .iter()
-        .filter_map(|s| s["git_revision"].as_str())
+        .filter_map(|s| s.git_revision.as_deref())
         .collect();
-    let total_steps: u64 = records.iter().map(|r| u64::from(r.steps)).sum();
-    let meta = json!({
-        "seed": config.experiment.seed,
-        "settings": settings.iter().map(|s| s.name()).collect::<Vec<_>>(),
-        "runs": config.experiment.runs,
-        "trials": config.experiment.trials,
-        "version": env!("CARGO_PKG_VERSION"),
-        "git_revision": match revisions.len() {
-            1 => revisions.iter().next().expect("one").to_string(),
-            0 => "unknown".to_string(),
-            _ => format!("mixed: {}", revisions.into_iter().collect::<Vec<_>>().join(", ")),
-        },
-        "merge_revision": GIT_REVISION,
-        "host": crate::results::hostname(),
-        "command": std::env::args().collect::<Vec<_>>(),
-        "started": now_rfc3339(),
-        "finished": if missing.is_empty() { Value::from(now_rfc3339()) } else { Value::Null },
-        "total_steps": total_steps,
-        "merged_from": sources,
-    });
-    write_atomic(
-        &out.join(META_FILE),
-        &(serde_json::to_string_pretty(&meta)? + "\n"),
-    )?;
+    let git_revision = match revisions.len() {
+        1 => revisions.iter().next().expect("one").to_string(),
+        0 => "unknown".to_string(),
+        _ => format!(
+            "mixed: {}",
+            revisions.into_iter().collect::<Vec<_>>().join(", ")
+        ),
+    };
+    let meta = Meta {
+        seed: config.experiment.seed,
+        settings: settings.iter().map(|s| s.name().to_string()).collect(),
+        runs: config.experiment.runs,
+        trials: config.experiment.trials,
+        version: env!("CARGO_PKG_VERSION").to_string(),
+        git_revision,
+        host: hostname(),
+        command: std::env::args().collect(),
+        started: now_rfc3339(),
+        finished: missing.is_empty().then(now_rfc3339),
+        total_steps: Some(records.iter().map(|r| u64::from(r.steps)).sum()),
+        merge_revision: Some(GIT_REVISION.to_string()),
+        merged_from: sources,
+        ..Meta::default()
+    };
+    write_meta(out, &meta)?;
     let mut runs = BTreeMap::new();
     for (s, _) in owner.keys() {
         *runs.entry(*s).or_insert(0) += 1;

@@ -16,7 +16,7 @@ pub use trials::TrialRecord;
 
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File, OpenOptions};
 use std::path::{Path, PathBuf};
@@ -29,7 +29,10 @@ pub const TRIALS_FILE: &str = "trials.csv";
 pub const CONFIG_FILE: &str = "config.toml";
 pub const META_FILE: &str = "meta.json";
 
-#[derive(Debug, Serialize)]
+/// meta.json: where a results folder came from. Read back typed; fields a folder's
+/// meta.json lacks (an older version, a merge) read as their defaults.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Meta {
     pub seed: u64,
     pub settings: Vec<String>,
@@ -47,6 +50,75 @@ pub struct Meta {
     /// The slice of the runs this folder holds (`--shard I/N`); absent when all.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub shard: Option<Shard>,
+    /// The revision of the `affectrl merge` that wrote this folder (merges only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub merge_revision: Option<String>,
+    /// The folders a merge joined (merges only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub merged_from: Vec<MergedFrom>,
+}
+
+/// One folder of a merge, as `merged_from` in meta.json records it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct MergedFrom {
+    pub dir: String,
+    pub shard: Option<Shard>,
+    pub command: Vec<String>,
+    pub git_revision: Option<String>,
+    pub host: Option<String>,
+    pub started: Option<String>,
+    pub finished: Option<String>,
+    pub total_steps: Option<u64>,
+    pub wall_s: Option<f64>,
+    pub complete_runs: usize,
+}
+
+impl Meta {
+    /// A fresh record of this process working on `settings` of `config`.
+    fn for_this_process(config: &Config, settings: &[Setting]) -> Meta {
+        Meta {
+            seed: config.experiment.seed,
+            settings: settings.iter().map(|s| s.name().to_string()).collect(),
+            runs: config.experiment.runs,
+            trials: config.experiment.trials,
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            git_revision: GIT_REVISION.to_string(),
+            host: hostname(),
+            command: std::env::args().collect(),
+            started: now_rfc3339(),
+            ..Meta::default()
+        }
+    }
+}
+
+/// A folder's meta.json (None if it has none); a file that does not parse is one line
+/// naming it.
+pub fn read_meta(dir: &Path) -> anyhow::Result<Option<Meta>> {
+    let path = dir.join(META_FILE);
+    let text = match fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(e).with_context(|| format!("reading {}", path.display())),
+    };
+    let meta = serde_json::from_str(&text).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: line {}: not a meta.json: {e}",
+            path.display(),
+            e.line()
+        )
+    })?;
+    Ok(Some(meta))
+}
+
+/// Write `meta` as `dir`/meta.json atomically (temp file + rename).
+pub fn write_meta(dir: &Path, meta: &Meta) -> anyhow::Result<()> {
+    let path = dir.join(META_FILE);
+    let tmp = dir.join("meta.json.tmp");
+    fs::write(&tmp, serde_json::to_string_pretty(meta)? + "\n")
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }
 
 pub fn hostname() -> String {
@@ -178,6 +250,10 @@ pub struct ResultsDir {
     dir: PathBuf,
     trials: csv::Writer<File>,
     meta: Meta,
+    /// The folder holds a finished session's meta.json that this process has not yet
+    /// replaced: it is replaced at the first trial this process appends, and kept if it
+    /// appends none (a rerun of a finished experiment keeps the record of what ran it).
+    keeps_finished_meta: bool,
     /// Runs already complete on disk when the folder was opened.
     pub done: BTreeSet<(Setting, u32)>,
 }
@@ -220,29 +296,18 @@ impl ResultsDir {
                 .open(&trials_path)
                 .with_context(|| format!("opening {}", trials_path.display()))?,
         );
-        let meta = Meta {
-            seed: config.experiment.seed,
-            settings: settings.iter().map(|s| s.name().to_string()).collect(),
-            runs: config.experiment.runs,
-            trials: config.experiment.trials,
-            version: env!("CARGO_PKG_VERSION").to_string(),
-            git_revision: GIT_REVISION.to_string(),
-            host: hostname(),
-            command: std::env::args().collect(),
-            started: now_rfc3339(),
-            finished: None,
-            total_steps: None,
-            steps_per_s: None,
-            wall_s: None,
-            shard: None,
-        };
+        let previous = read_meta(dir)?;
+        let keeps_finished_meta = previous.is_some_and(|m| m.finished.is_some());
         let results = ResultsDir {
             dir: dir.to_path_buf(),
             trials,
-            meta,
+            meta: Meta::for_this_process(config, settings),
+            keeps_finished_meta,
             done,
         };
-        results.write_meta()?;
+        if !keeps_finished_meta {
+            results.write_meta()?;
+        }
         Ok(results)
     }
 
@@ -253,20 +318,22 @@ impl ResultsDir {
     /// Record in meta.json that this folder holds one shard of the runs.
     pub fn set_shard(&mut self, shard: Option<Shard>) -> anyhow::Result<()> {
         self.meta.shard = shard;
+        if self.keeps_finished_meta {
+            return Ok(());
+        }
         self.write_meta()
     }
 
     fn write_meta(&self) -> anyhow::Result<()> {
-        let path = self.dir.join(META_FILE);
-        let tmp = self.dir.join("meta.json.tmp");
-        fs::write(&tmp, serde_json::to_string_pretty(&self.meta)? + "\n")
-            .with_context(|| format!("writing {}", tmp.display()))?;
-        fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
-        Ok(())
+        write_meta(&self.dir, &self.meta)
     }
 
     /// Append one trial and flush it to the OS before returning.
     pub fn append(&mut self, record: &TrialRecord) -> anyhow::Result<()> {
+        if self.keeps_finished_meta {
+            self.keeps_finished_meta = false;
+            self.write_meta()?;
+        }
         self.trials.serialize(record)?;
         self.trials.flush().context("writing trials.csv")?;
         Ok(())
@@ -282,9 +349,13 @@ impl ResultsDir {
         Ok(())
     }
 
-    /// Sort trials.csv and record the end of the experiment in meta.json.
+    /// Sort trials.csv and record the end of the experiment in meta.json (unless this
+    /// process appended nothing to a finished folder: its meta.json stays as it was).
     pub fn finish(mut self, total_steps: u64, wall_s: f64) -> anyhow::Result<()> {
         self.sync()?;
+        if self.keeps_finished_meta {
+            return Ok(());
+        }
         let path = self.dir.join(TRIALS_FILE);
         let mut records = read_trials(&path)?;
         write_trials_sorted(&path, &mut records)?;
@@ -293,5 +364,57 @@ impl ResultsDir {
         self.meta.wall_s = Some(wall_s);
         self.meta.steps_per_s = Some(total_steps as f64 / wall_s.max(1e-9));
         self.write_meta()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("affectrl-meta-{name}-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_merged_meta_reads_back_as_written() {
+        let dir = scratch("roundtrip");
+        let meta = Meta {
+            seed: 7,
+            settings: vec!["a".into(), "none".into()],
+            shard: Some(Shard::parse("1/2").unwrap()),
+            merge_revision: Some("abc".into()),
+            merged_from: vec![MergedFrom {
+                dir: "x".into(),
+                command: vec!["affectrl".into(), "reproduce".into()],
+                wall_s: Some(1.5),
+                complete_runs: 3,
+                ..MergedFrom::default()
+            }],
+            ..Meta::for_this_process(&Config::default(), &[Setting::A])
+        };
+        write_meta(&dir, &meta).unwrap();
+        assert_eq!(read_meta(&dir).unwrap(), Some(meta));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn an_older_meta_without_newer_keys_reads_with_their_defaults() {
+        let dir = scratch("older");
+        assert_eq!(read_meta(&dir).unwrap(), None, "no meta.json is None");
+        fs::write(
+            dir.join(META_FILE),
+            r#"{"seed": 3, "git_revision": "r1", "finished": "2026-01-01T00:00:00Z"}"#,
+        )
+        .unwrap();
+        let meta = read_meta(&dir).unwrap().unwrap();
+        assert_eq!((meta.seed, meta.git_revision.as_str()), (3, "r1"));
+        assert!(meta.shard.is_none() && meta.merged_from.is_empty() && meta.wall_s.is_none());
+        fs::write(dir.join(META_FILE), "{\"seed\": -1}").unwrap();
+        let err = read_meta(&dir).unwrap_err().to_string();
+        assert!(err.contains("meta.json: line 1: not a meta.json"), "{err}");
+        fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -8,11 +8,11 @@
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 
-use crate::analysis::report::{read_meta, write_atomic, write_report, Report};
+use crate::analysis::report::{read_meta, write_report, Report};
 use crate::analysis::stats::Verdict;
 use crate::progress::Reporter;
 use crate::results::shard::Shard;
-use crate::results::{ResultsDir, META_FILE};
+use crate::results::ResultsDir;
 use crate::runs::sweep::{run_sweep, Job, SweepSummary};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::bail;
@@ -65,11 +65,8 @@ pub fn reproduction_jobs(runs: u32) -> Vec<Job> {
 pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     let config = &opts.config;
     config.validate()?;
-    let previous = read_meta(&opts.out).unwrap_or(None);
-    if let Some(meta) = &previous {
-        let had: Option<Shard> = meta
-            .get("shard")
-            .and_then(|s| serde_json::from_value(s.clone()).ok());
+    if let Some(meta) = read_meta(&opts.out)? {
+        let had = meta.shard;
         if had != opts.shard {
             let show = |s: Option<Shard>| {
                 s.map_or("all runs (no --shard)".to_string(), |s| {
@@ -84,7 +81,6 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
             );
         }
     }
-    let previous_text = std::fs::read_to_string(opts.out.join(META_FILE)).ok();
     let mut results = ResultsDir::open(&opts.out, config, &Setting::ALL)?;
     results.set_shard(opts.shard)?;
     let mut jobs = reproduction_jobs(config.experiment.runs);
@@ -106,14 +102,7 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
         });
     }
     let dir = results.path().to_path_buf();
-    match previous_text.filter(|_| todo == 0) {
-        // Nothing was left to run: keep the record of the session that ran it.
-        Some(text) if previous.as_ref().is_some_and(|m| !m["finished"].is_null()) => {
-            drop(results);
-            write_atomic(&dir.join(META_FILE), &text)?;
-        }
-        _ => results.finish(sweep.steps, sweep.wall_s)?,
-    }
+    results.finish(sweep.steps, sweep.wall_s)?;
     let report = match opts.shard {
         Some(_) => None,
         None => Some(Box::new(write_report(&dir, &dir)?)),
