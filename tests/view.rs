@@ -10,44 +10,14 @@
 //! The child binaries are built once, with the profile of `affectrl`.
 
 mod common;
-use affectrl_ipc::{self as ipc, Session};
-use common::{affectrl, ensure_children};
+use common::{
+    affectrl, assert_clean, ensure_children, run_in_process, session_id, trials_without_wall,
+    Scratch,
+};
 use std::io::Read;
-use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// A session id unique to this test and process (letters and digits, ≤ 12).
-fn session_id(tag: &str) -> String {
-    format!("v{tag}{}", std::process::id() % 100_000)
-}
-
-/// A scratch directory, removed when the test passes.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(name: &str) -> Scratch {
-        let dir = std::env::temp_dir()
-            .join("affectrl-view-tests")
-            .join(format!("{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Scratch(dir)
-    }
-
-    fn path(&self, p: &str) -> PathBuf {
-        self.0.join(p)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        if !std::thread::panicking() {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
 
 /// A run of a few seconds whose critical period covers most trials.
 const CONFIG: &str = "\
@@ -135,19 +105,6 @@ impl Proc {
         let err = self.err.lock().unwrap().clone();
         (status.code().unwrap_or(-1), out, err)
     }
-}
-
-fn assert_clean(id: &str) {
-    let left = ipc::leftovers(&Session::new(id).unwrap());
-    assert!(left.is_empty(), "session {id} left {left:?}");
-}
-
-/// trials.csv without the wall-time column.
-fn trials_without_wall(out: &Path) -> String {
-    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
-    text.lines()
-        .map(|l| l.rsplit_once(',').map_or(l, |(a, _)| a).to_string() + "\n")
-        .collect()
 }
 
 const ARROWS: [char; 8] = ['→', '↗', '↑', '↖', '←', '↙', '↓', '↘'];
@@ -301,14 +258,7 @@ fn text_mode_follows_a_session_from_waiting_to_ended_and_changes_nothing() {
 
     // The numbers are those of the same run in-process: watching changed nothing.
     let inproc = dir.path("inproc");
-    let o = Command::new(affectrl())
-        .args(["run", "--in-process", "--threads", "1", "--config"])
-        .arg(&config)
-        .arg("--out")
-        .arg(&inproc)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    run_in_process(&config, &inproc);
     assert_eq!(trials_without_wall(&out), trials_without_wall(&inproc));
 }
 

@@ -5,84 +5,83 @@
 //! run of rows. Only lane-wise IEEE add, subtract and multiply (no fused multiply-add),
 //! so every lane computes what the scalar code does, bit for bit.
 
+/// One register of `$n` lanes: the same six lane-wise operations for every width, named
+/// by its intrinsics.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+macro_rules! register_lanes {
+    ($name:ident, $reg:ty, $n:literal, $set1:ident, $loadu:ident, $storeu:ident, $add:ident, $sub:ident, $mul:ident) => {
+        #[derive(Clone, Copy)]
+        pub struct $name($reg);
+
+        impl $name {
+            #[inline(always)]
+            pub fn splat(x: f32) -> $name {
+                // SAFETY: this module is compiled only when the build enables the feature.
+                $name(unsafe { $set1(x) })
+            }
+            #[inline(always)]
+            pub fn load(s: &[f32]) -> $name {
+                assert!(s.len() >= $n);
+                // SAFETY: $n floats are readable at s (checked above); unaligned loads are fine.
+                $name(unsafe { $loadu(s.as_ptr()) })
+            }
+            #[inline(always)]
+            pub fn store(self, s: &mut [f32]) {
+                assert!(s.len() >= $n);
+                // SAFETY: $n floats are writable at s (checked above).
+                unsafe { $storeu(s.as_mut_ptr(), self.0) }
+            }
+            #[inline(always)]
+            pub fn add(self, o: $name) -> $name {
+                // SAFETY: this module is compiled only when the build enables the feature.
+                $name(unsafe { $add(self.0, o.0) })
+            }
+            #[inline(always)]
+            pub fn sub(self, o: $name) -> $name {
+                // SAFETY: this module is compiled only when the build enables the feature.
+                $name(unsafe { $sub(self.0, o.0) })
+            }
+            #[inline(always)]
+            pub fn mul(self, o: $name) -> $name {
+                // SAFETY: this module is compiled only when the build enables the feature.
+                $name(unsafe { $mul(self.0, o.0) })
+            }
+        }
+    };
+}
+
+/// Eight lanes in one AVX register (both x86 builds).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx"))]
+mod avx {
+    use std::arch::x86_64::*;
+    register_lanes!(
+        F8,
+        __m256,
+        8,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_storeu_ps,
+        _mm256_add_ps,
+        _mm256_sub_ps,
+        _mm256_mul_ps
+    );
+}
+
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 mod imp {
+    pub use super::avx::F8;
     use std::arch::x86_64::*;
-
-    #[derive(Clone, Copy)]
-    pub struct F16(__m512);
-    #[derive(Clone, Copy)]
-    pub struct F8(__m256);
-
-    impl F16 {
-        #[inline(always)]
-        pub fn splat(x: f32) -> F16 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F16(unsafe { _mm512_set1_ps(x) })
-        }
-        #[inline(always)]
-        pub fn load(s: &[f32]) -> F16 {
-            assert!(s.len() >= 16);
-            // SAFETY: 16 floats are readable at s (checked above); unaligned loads are fine.
-            F16(unsafe { _mm512_loadu_ps(s.as_ptr()) })
-        }
-        #[inline(always)]
-        pub fn store(self, s: &mut [f32]) {
-            assert!(s.len() >= 16);
-            // SAFETY: 16 floats are writable at s (checked above).
-            unsafe { _mm512_storeu_ps(s.as_mut_ptr(), self.0) }
-        }
-        #[inline(always)]
-        pub fn add(self, o: F16) -> F16 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F16(unsafe { _mm512_add_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn sub(self, o: F16) -> F16 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F16(unsafe { _mm512_sub_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn mul(self, o: F16) -> F16 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F16(unsafe { _mm512_mul_ps(self.0, o.0) })
-        }
-    }
-
-    impl F8 {
-        #[inline(always)]
-        pub fn splat(x: f32) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_set1_ps(x) })
-        }
-        #[inline(always)]
-        pub fn load(s: &[f32]) -> F8 {
-            assert!(s.len() >= 8);
-            // SAFETY: 8 floats are readable at s (checked above).
-            F8(unsafe { _mm256_loadu_ps(s.as_ptr()) })
-        }
-        #[inline(always)]
-        pub fn store(self, s: &mut [f32]) {
-            assert!(s.len() >= 8);
-            // SAFETY: 8 floats are writable at s (checked above).
-            unsafe { _mm256_storeu_ps(s.as_mut_ptr(), self.0) }
-        }
-        #[inline(always)]
-        pub fn add(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_add_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn sub(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_sub_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn mul(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_mul_ps(self.0, o.0) })
-        }
-    }
+    register_lanes!(
+        F16,
+        __m512,
+        16,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_storeu_ps,
+        _mm512_add_ps,
+        _mm512_sub_ps,
+        _mm512_mul_ps
+    );
 }
 
 #[cfg(all(
@@ -91,48 +90,11 @@ mod imp {
     not(target_feature = "avx512f")
 ))]
 mod imp {
-    use std::arch::x86_64::*;
+    pub use super::avx::F8;
 
-    #[derive(Clone, Copy)]
-    pub struct F8(__m256);
-    /// Two AVX registers.
+    /// Sixteen lanes as two AVX registers.
     #[derive(Clone, Copy)]
     pub struct F16(F8, F8);
-
-    impl F8 {
-        #[inline(always)]
-        pub fn splat(x: f32) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_set1_ps(x) })
-        }
-        #[inline(always)]
-        pub fn load(s: &[f32]) -> F8 {
-            assert!(s.len() >= 8);
-            // SAFETY: 8 floats are readable at s (checked above).
-            F8(unsafe { _mm256_loadu_ps(s.as_ptr()) })
-        }
-        #[inline(always)]
-        pub fn store(self, s: &mut [f32]) {
-            assert!(s.len() >= 8);
-            // SAFETY: 8 floats are writable at s (checked above).
-            unsafe { _mm256_storeu_ps(s.as_mut_ptr(), self.0) }
-        }
-        #[inline(always)]
-        pub fn add(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_add_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn sub(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_sub_ps(self.0, o.0) })
-        }
-        #[inline(always)]
-        pub fn mul(self, o: F8) -> F8 {
-            // SAFETY: this module is compiled only when the build enables the feature.
-            F8(unsafe { _mm256_mul_ps(self.0, o.0) })
-        }
-    }
 
     impl F16 {
         #[inline(always)]

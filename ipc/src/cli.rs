@@ -4,9 +4,11 @@
 //!
 //! Not here: the options of one binary only (each binary's own `Args`).
 
-use crate::WaitMode;
+use crate::{IpcError, Session, WaitMode};
 use affectrl_shared::config::{IpcConfig, OnAffectExit};
+use affectrl_shared::Config;
 use std::io::IsTerminal;
+use std::path::Path;
 
 /// The options of a session over iceoryx2. The four binaries flatten this one struct;
 /// the launcher writes the resulting `[ipc]` section into the session's config.toml,
@@ -73,6 +75,18 @@ impl IpcArgs {
         .into_iter()
         .filter_map(|(given, name)| given.then_some(name))
         .collect()
+    }
+
+    /// What each process does first: install the stop handler (SIGINT/SIGTERM), open the
+    /// session given by `--session`, and read its config (`config`, default the
+    /// session's config.toml) with these flags written over its `[ipc]` section, validated.
+    pub fn open_session(&self, config: Option<&Path>) -> Result<(Session, Config), IpcError> {
+        crate::install_stop_handler()?;
+        let session = Session::new(self.session()?)?;
+        let mut loaded = crate::load_config(&session, config)?;
+        self.apply(&mut loaded.ipc);
+        loaded.validate().map_err(|e| IpcError(e.to_string()))?;
+        Ok((session, loaded))
     }
 
     /// The session id, for the processes that need one.

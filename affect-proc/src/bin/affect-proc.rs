@@ -3,8 +3,8 @@
 
 use affect_proc::publish::{self, PublishEnd, PublishOptions};
 use affect_proc::LiveOptions;
+use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
-use affectrl_ipc::{self as ipc, Session};
 use clap::Parser;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,14 +51,8 @@ fn main() {
     let args = Args::parse();
     ipc::init_iox_logging();
     let result = (|| -> Result<(PublishEnd, publish::PublishSummary), ipc::IpcError> {
-        ipc::install_stop_handler()?;
-        let id = args.ipc.session()?;
-        let session = Session::new(id)?;
-        let mut config = ipc::load_config(&session, args.config.as_deref())?;
-        args.ipc.apply(&mut config.ipc);
-        config
-            .validate()
-            .map_err(|e| ipc::IpcError(e.to_string()))?;
+        let (session, config) = args.ipc.open_session(args.config.as_deref())?;
+        let id = session.id();
         let info = session.read_info().ok();
         let agents = match (args.ipc.agents, &info) {
             (Some(n), _) => n,

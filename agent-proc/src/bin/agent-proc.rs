@@ -1,8 +1,8 @@
 //! `agent-proc`: the learning agent of one world/agent pair, over iceoryx2. A thin shell
 //! over `agent_proc::drive`.
 
+use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
-use affectrl_ipc::{self as ipc, Session};
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -46,13 +46,7 @@ fn main() {
     ipc::init_iox_logging();
     let name = format!("agent-proc {}", args.agent);
     let result = (|| -> Result<drive::DriveSummary, DriveError> {
-        ipc::install_stop_handler()?;
-        let session = Session::new(args.ipc.session()?)?;
-        let mut config = ipc::load_config(&session, args.config.as_deref())?;
-        args.ipc.apply(&mut config.ipc);
-        config
-            .validate()
-            .map_err(|e| ipc::IpcError(e.to_string()))?;
+        let (session, config) = args.ipc.open_session(args.config.as_deref())?;
         let runs = args
             .runs
             .clone()

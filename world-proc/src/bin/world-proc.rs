@@ -1,8 +1,8 @@
 //! `world-proc`: serve one agent's world over iceoryx2. A thin shell over
 //! `world_proc::serve`.
 
+use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
-use affectrl_ipc::{self as ipc, Session};
 use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -46,13 +46,7 @@ fn main() {
     ipc::init_iox_logging();
     let name = format!("world-proc {}", args.agent);
     let result = (|| -> Result<i32, ipc::IpcError> {
-        ipc::install_stop_handler()?;
-        let session = Session::new(args.ipc.session()?)?;
-        let mut config = ipc::load_config(&session, args.config.as_deref())?;
-        args.ipc.apply(&mut config.ipc);
-        config
-            .validate()
-            .map_err(|e| ipc::IpcError(e.to_string()))?;
+        let (session, config) = args.ipc.open_session(args.config.as_deref())?;
         if let Some(path) = &args.uds {
             let h = serve::serve_uds(&config, args.agent, path)?;
             affectrl_ipc::say!(
