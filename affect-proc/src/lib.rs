@@ -2,13 +2,15 @@
 //! (`oracle`), the noisy tutor (`noisy-oracle`), replay of a recorded session
 //! (`replay:FILE`) and, with the `python` feature, live sources read by the face
 //! classifier of `affect-proc/python` (`camera[:INDEX]`, `video:FILE`, `images:DIR`,
-//! `python:MODULE:FUNCTION`). Any source can be recorded (`record::Recorder`). The
+//! `python:MODULE:FUNCTION`), and `faces:DIR`, the oracle's judgements shown to that
+//! classifier as real face images (`faces`). Any source can be recorded (`record::Recorder`). The
 //! `affect-proc` binary publishes what a source says over iceoryx2; the same sources
 //! run in-process.
 //!
 //! Not here: learning. A source reports expression intensities for the steps it judges;
 //! the agent's schedule decides what they are worth.
 
+pub mod faces;
 pub mod live;
 pub mod noisy;
 pub mod open;
@@ -19,6 +21,7 @@ pub mod replay;
 pub mod source;
 
 pub use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
+pub use faces::{Confusion, FaceSet, FacesSource, FacesTally};
 pub use live::{LiveOptions, LiveSource};
 pub use noisy::{NoiseParams, NoisyOracle};
 pub use open::{open_source, open_spec, SourceOpener};

@@ -6,6 +6,7 @@
 //! only its samples. [`open_spec`] reads a replay's file on each call; a
 //! [`SourceOpener`] reads it once and shares it among the runs it opens.
 
+use crate::faces::{FaceSet, FacesError, FacesSource};
 use crate::live::{LiveError, LiveOptions, LiveSource};
 use crate::noisy::{NoiseParams, NoisyError, NoisyOracle};
 use crate::oracle::Oracle;
@@ -29,6 +30,8 @@ pub enum OpenError {
     Replay(#[from] ReplayError),
     #[error(transparent)]
     Live(#[from] LiveError),
+    #[error(transparent)]
+    Faces(#[from] FacesError),
 }
 
 /// Open `config.affect.source` for run `run` (the noisy tutor is seeded with
@@ -64,6 +67,7 @@ pub fn open_spec(
             run,
         )?),
         SourceSpec::Replay(path) => Box::new(Replay::open(path, run)?),
+        SourceSpec::Faces(dir) => Box::new(faces(config, FaceSet::cached(dir, live)?, run)?),
         SourceSpec::Camera(_)
         | SourceSpec::Video(_)
         | SourceSpec::Images(_)
@@ -72,11 +76,13 @@ pub fn open_spec(
 }
 
 /// Opens one source of a spec per run (or per (agent, run)), sharing what the runs can
-/// share: a replay's file is read and checked once, at the first `open`.
+/// share: a replay's file is read and checked once, at the first `open`, and a face
+/// set is listed and classified once.
 #[derive(Debug, Clone)]
 pub struct SourceOpener {
     spec: SourceSpec,
     recording: Option<Arc<Recording>>,
+    faces: Option<Arc<FaceSet>>,
 }
 
 impl SourceOpener {
@@ -84,6 +90,7 @@ impl SourceOpener {
         SourceOpener {
             spec,
             recording: None,
+            faces: None,
         }
     }
 
@@ -98,6 +105,13 @@ impl SourceOpener {
         run: u32,
         live: &LiveOptions,
     ) -> Result<Box<dyn AffectSource + Send>, OpenError> {
+        if let SourceSpec::Faces(dir) = &self.spec {
+            let set = match &self.faces {
+                Some(s) => s.clone(),
+                None => self.faces.insert(FaceSet::cached(dir, live)?).clone(),
+            };
+            return Ok(Box::new(faces(config, set, run)?));
+        }
         let SourceSpec::Replay(path) = &self.spec else {
             return open_spec(&self.spec, config, run, live);
         };
@@ -107,6 +121,18 @@ impl SourceOpener {
         };
         Ok(Box::new(Replay::new(recording, run)))
     }
+}
+
+/// The `faces:DIR` source of `run`: the configured oracle's judgements shown as the
+/// images of `set`, drawn with `run_seed(config.experiment.seed, run, Stream::Faces)`.
+pub fn faces(config: &Config, set: Arc<FaceSet>, run: u32) -> Result<FacesSource, ConfigError> {
+    Ok(FacesSource::new(
+        oracle(config)?,
+        config.world.cell_size,
+        set,
+        config.experiment.seed,
+        run,
+    ))
 }
 
 /// The scripted oracle for the config's map, cell size and `affect.oracle_rule`.

@@ -1,5 +1,6 @@
 //! The one interface every affect source implements.
 
+use crate::faces::FacesTally;
 use affectrl_shared::messages::{Affect, SourceKind, View};
 
 /// Something that watches the agent and, for some steps, reports a facial expression.
@@ -9,6 +10,12 @@ pub trait AffectSource {
     /// Watch one step. Returns the sample a person (or the oracle standing in for one)
     /// would give for it, or `None` if this source does not judge the step.
     fn observe(&mut self, view: &View) -> Option<Affect>;
+
+    /// What a `faces:DIR` source showed and read so far (intended vs read expression of
+    /// each judged step); None for the other sources.
+    fn faces_tally(&self) -> Option<FacesTally> {
+        None
+    }
 }
 
 impl<S: AffectSource + ?Sized> AffectSource for Box<S> {
@@ -19,6 +26,10 @@ impl<S: AffectSource + ?Sized> AffectSource for Box<S> {
     fn observe(&mut self, view: &View) -> Option<Affect> {
         (**self).observe(view)
     }
+
+    fn faces_tally(&self) -> Option<FacesTally> {
+        (**self).faces_tally()
+    }
 }
 
 impl<S: AffectSource + ?Sized> AffectSource for &mut S {
@@ -28,5 +39,9 @@ impl<S: AffectSource + ?Sized> AffectSource for &mut S {
 
     fn observe(&mut self, view: &View) -> Option<Affect> {
         (**self).observe(view)
+    }
+
+    fn faces_tally(&self) -> Option<FacesTally> {
+        (**self).faces_tally()
     }
 }

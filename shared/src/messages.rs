@@ -113,14 +113,25 @@ pub enum SourceKind {
     Video = 4,
     Images = 5,
     Python = 6,
+    /// Face images of the oracle's expressions, read by the classifier (`faces:DIR`).
+    Faces = 7,
 }
 
 impl SourceKind {
     pub fn from_u8(v: u8) -> Option<SourceKind> {
         use SourceKind::*;
-        [Oracle, NoisyOracle, Replay, Camera, Video, Images, Python]
-            .into_iter()
-            .find(|k| *k as u8 == v)
+        [
+            Oracle,
+            NoisyOracle,
+            Replay,
+            Camera,
+            Video,
+            Images,
+            Python,
+            Faces,
+        ]
+        .into_iter()
+        .find(|k| *k as u8 == v)
     }
 
     pub fn name(self) -> &'static str {
@@ -132,6 +143,7 @@ impl SourceKind {
             SourceKind::Video => "video",
             SourceKind::Images => "images",
             SourceKind::Python => "python",
+            SourceKind::Faces => "faces",
         }
     }
 }

@@ -18,6 +18,8 @@ pub enum Stream {
     Agent = 1,
     /// The noisy tutor's misses, errors and delays.
     Tutor = 2,
+    /// Which face image the `faces:DIR` source shows on a judged step.
+    Faces = 3,
 }
 
 /// The 128-bit seed of `stream` in run `run` of a sweep with base seed `base`.

@@ -8,9 +8,10 @@
 //! | `camera` or `camera:INDEX` | an OpenCV camera (default index 0), classified by `affectrl_face.Classifier` |
 //! | `video:FILE` | a video file, classified by `affectrl_face.Classifier` |
 //! | `images:DIR` | the image files of a folder, in name order, classified by `affectrl_face.Classifier` |
+//! | `faces:DIR` | the oracle's expression on each judged step, shown as a face image drawn (seeded per run) from `DIR/happy`, `DIR/fear`, `DIR/neutral` to `affectrl_face.Classifier`, which reports what it read |
 //! | `python:MODULE:FUNCTION` | a user classifier (contract in affect-proc/python/README.md); its frames come from a separate [`FrameSpec`] (`LiveOptions::frames`, default `camera:0`) |
 //!
-//! Everything after the first `:` of `replay:`, `video:` and `images:` is the path, so
+//! Everything after the first `:` of `replay:`, `video:`, `images:` and `faces:` is the path, so
 //! paths may contain `:`. Parsing checks the form only; whether a file exists is checked
 //! when the source is opened. The config keeps `affect.source` as this string in TOML;
 //! [`Config::validate`](crate::Config::validate) parses it, and
@@ -65,10 +66,13 @@ pub enum SourceSpec {
     Video(PathBuf),
     Images(PathBuf),
     Python(PythonFunction),
+    /// A face set: one folder of images per expression (not a live source: it judges
+    /// like the oracle, at full speed, deterministically).
+    Faces(PathBuf),
 }
 
 const SOURCE_FORMS: &str = "oracle, noisy-oracle, replay:FILE, camera, camera:INDEX, video:FILE, \
-                            images:DIR or python:MODULE:FUNCTION";
+                            images:DIR, faces:DIR or python:MODULE:FUNCTION";
 const FRAME_FORMS: &str = "camera, camera:INDEX, video:FILE or images:DIR";
 
 fn camera_index(what: &'static str, spec: &str, index: &str) -> Result<u32, SpecError> {
@@ -199,6 +203,13 @@ impl SourceSpec {
                 arg,
                 "replay:FILE",
             )?)),
+            ("faces", _) => Ok(SourceSpec::Faces(path_arg(
+                WHAT,
+                spec,
+                kind,
+                arg,
+                "faces:DIR (a folder with happy/, fear/ and neutral/ of face images)",
+            )?)),
             ("camera" | "video" | "images", _) => {
                 // Same forms as a frame source; report errors as an affect source.
                 FrameSpec::parse(spec)
@@ -244,10 +255,14 @@ impl SourceSpec {
             SourceSpec::Video(_) => SourceKind::Video,
             SourceSpec::Images(_) => SourceKind::Images,
             SourceSpec::Python(_) => SourceKind::Python,
+            SourceSpec::Faces(_) => SourceKind::Faces,
         }
     }
 
-    /// True for the sources that read frames through the embedded Python classifier.
+    /// True for the sources that read frames through the embedded Python classifier at
+    /// a person's pace (paced in a critical period, newest sample per step). `faces:DIR`
+    /// uses the classifier too but is not live: it judges at full speed, like the
+    /// oracle; see [`SourceSpec::uses_python`].
     pub fn is_live(&self) -> bool {
         matches!(
             self,
@@ -256,6 +271,12 @@ impl SourceSpec {
                 | SourceSpec::Images(_)
                 | SourceSpec::Python(_)
         )
+    }
+
+    /// True for the sources that need the embedded Python classifier (the live ones and
+    /// `faces:DIR`).
+    pub fn uses_python(&self) -> bool {
+        self.is_live() || matches!(self, SourceSpec::Faces(_))
     }
 
     /// The frames of `camera`, `video:` and `images:` specs (None for the others; a
@@ -292,6 +313,7 @@ impl fmt::Display for SourceSpec {
             SourceSpec::Video(p) => write!(f, "video:{}", p.display()),
             SourceSpec::Images(p) => write!(f, "images:{}", p.display()),
             SourceSpec::Python(func) => write!(f, "python:{func}"),
+            SourceSpec::Faces(p) => write!(f, "faces:{}", p.display()),
         }
     }
 }
@@ -322,6 +344,7 @@ mod tests {
                 "images:dir/with:colon",
                 SourceSpec::Images("dir/with:colon".into()),
             ),
+            ("faces:sets/hard", SourceSpec::Faces("sets/hard".into())),
             (
                 "python:affectrl_face.example_user_classifier:classify",
                 SourceSpec::Python(PythonFunction {
@@ -345,6 +368,10 @@ mod tests {
         assert!(!SourceSpec::Oracle.is_live());
         assert!(!SourceSpec::Replay("x".into()).is_live());
         assert!(SourceSpec::Camera(0).is_live());
+        let faces = SourceSpec::parse("faces:d").unwrap();
+        assert!(!faces.is_live() && faces.uses_python());
+        assert_eq!(faces.kind(), SourceKind::Faces);
+        assert_eq!(faces.frames(), None);
         assert_eq!(
             SourceSpec::parse("python:m:f").unwrap().kind(),
             SourceKind::Python
@@ -366,6 +393,8 @@ mod tests {
             ("replay", "needs a path"),
             ("video:", "needs a path"),
             ("images", "needs a path"),
+            ("faces", "needs a path"),
+            ("faces:", "needs a path"),
             ("camera:", "not a non-negative integer"),
             ("camera:-1", "not a non-negative integer"),
             ("camera:x", "not a non-negative integer"),

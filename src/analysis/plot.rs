@@ -24,9 +24,9 @@ pub fn figure_stem(setting: Setting) -> String {
 
 /// The font family of every text: the bundled font's name, then the generic family
 /// (written as is into the SVGs' `font-family`).
-const FONT: &str = "DejaVu Sans, sans-serif";
+pub(crate) const FONT: &str = "DejaVu Sans, sans-serif";
 
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The font is compiled in and known to parse; a failure would show as a drawing

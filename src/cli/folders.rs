@@ -1,4 +1,5 @@
-//! `affectrl plot` and `affectrl merge`: work on results folders.
+//! `affectrl plot`, `affectrl merge` and `affectrl faces-benefit`: work on results
+//! folders.
 
 use super::ExitStatus;
 use crate::analysis::report::write_report;
@@ -22,6 +23,39 @@ pub struct MergeArgs {
     /// The shard folders.
     #[arg(required = true)]
     pub dirs: Vec<PathBuf>,
+}
+
+#[derive(Args)]
+pub struct FacesBenefitArgs {
+    /// Where faces-benefit.{csv,png,svg} go.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Results folders of `reproduce --affect faces:DIR` (one per face set) and
+    /// optionally of `reproduce` with the oracle.
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+}
+
+/// The benefit-against-accuracy figure of several results folders.
+pub fn faces_benefit(args: FacesBenefitArgs) -> anyhow::Result<ExitStatus> {
+    let (points, files) = crate::analysis::faces::write_benefit(&args.out, &args.dirs)?;
+    for p in &points {
+        let b: Vec<String> = p
+            .benefit
+            .iter()
+            .map(|(s, (m, lo, hi))| format!("{s} {m:+.1} [{lo:+.1}, {hi:+.1}]"))
+            .collect();
+        println!(
+            "{}: accuracy {:.3}; during-period steps social − none: {}",
+            p.dir.display(),
+            p.accuracy,
+            b.join(", ")
+        );
+    }
+    for f in &files {
+        println!("{}", f.display());
+    }
+    Ok(0)
 }
 
 /// Redraw the figures and summaries of a results folder.

@@ -4,7 +4,7 @@
 //! - [`overrides`]: the one struct of config overrides that `run`, `reproduce` and
 //!   `config` flatten (`--config`, `--preset`, `--setting`, `--runs`, ...).
 //! - [`experiments`]: `run` (in-process or over the process trio) and `reproduce`.
-//! - [`folders`]: `plot` and `merge` of results folders.
+//! - [`folders`]: `plot`, `merge` and `faces-benefit` of results folders.
 //! - [`session`]: `affect` (swap the affect source), `view`, `bench latency`.
 //! - [`world`]: `world percept` and `world show`.
 //!
@@ -54,6 +54,10 @@ pub enum Command {
     Plot(folders::PlotArgs),
     /// Join the results folders of the shards of one sweep into OUT.
     Merge(folders::MergeArgs),
+    /// The critical-period benefit (social − none during the period, 95 % interval)
+    /// against classifier accuracy, from `reproduce --affect faces:DIR` folders (and an
+    /// oracle one as the perfect reader): faces-benefit.{csv,png,svg} in --out.
+    FacesBenefit(folders::FacesBenefitArgs),
     /// Start a replacement affect process for a running session (IPC runs): it connects,
     /// then the session's current affect process ends; the agents keep learning through
     /// the gap (missing affect counts as neutral and is counted in trials.csv).
@@ -84,6 +88,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
         Command::Reproduce(args) => experiments::reproduce(args),
         Command::Plot(args) => folders::plot(args),
         Command::Merge(args) => folders::merge(args),
+        Command::FacesBenefit(args) => folders::faces_benefit(args),
         Command::Affect(args) => session::affect(args),
         Command::Bench { command } => session::bench(command),
         Command::View(args) => session::view(args),

@@ -2,7 +2,7 @@
 //! the one experiment loop (`agent_proc::experiment_loop`), the same loop the agent
 //! process runs over iceoryx2, so both give the same numbers.
 
-use affect_proc::AffectSource;
+use affect_proc::{AffectSource, FacesTally};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{PoseMsg, ViewMsg};
 use affectrl_shared::source_spec::SourceSpec;
@@ -16,14 +16,17 @@ pub use crate::results::TrialRecord;
 
 /// The in-process environment of the experiment loop: one world and, per run, one
 /// affect source per slot (the source a config names, opened for that run: the noisy
-/// tutor seeded per run, one replay per run). Live sources are refused: they need a
-/// person's pace, which only the process trio gives.
+/// tutor seeded per run, one replay per run, a `faces:DIR` source per run over the
+/// face set read once). Live sources are refused: they need a person's pace, which only
+/// the process trio gives.
 pub struct LocalEnvironment {
     config: Config,
     opener: affect_proc::SourceOpener,
     worlds: Vec<World>,
     sources: Vec<Option<(u32, Box<dyn AffectSource + Send>)>>,
     view_seq: Vec<u64>,
+    /// What the `faces:DIR` sources of finished runs showed and read.
+    faces_done: Option<FacesTally>,
 }
 
 impl LocalEnvironment {
@@ -45,7 +48,20 @@ impl LocalEnvironment {
             worlds: vec![world; slots],
             sources: (0..slots).map(|_| None).collect(),
             view_seq: vec![0; slots],
+            faces_done: None,
         })
+    }
+
+    /// What the `faces:DIR` sources showed and read on the judged steps so far (None
+    /// for the other sources).
+    pub fn faces_tally(&self) -> Option<FacesTally> {
+        let mut total = self.faces_done;
+        for (_, source) in self.sources.iter().flatten() {
+            if let Some(t) = source.faces_tally() {
+                total.get_or_insert_with(FacesTally::default).add(&t);
+            }
+        }
+        total
     }
 
     /// The world of `slot`.
@@ -68,7 +84,14 @@ impl Environment for LocalEnvironment {
                 start.run,
                 &affect_proc::LiveOptions::default(),
             )?;
-            self.sources[slot] = Some((start.run, source));
+            if let Some(t) = self.sources[slot]
+                .replace((start.run, source))
+                .and_then(|(_, old)| old.faces_tally())
+            {
+                self.faces_done
+                    .get_or_insert_with(FacesTally::default)
+                    .add(&t);
+            }
         }
         let world = &mut self.worlds[slot];
         let percept = world.reset();
@@ -118,9 +141,11 @@ impl Environment for LocalEnvironment {
     }
 }
 
-/// Steps taken by finished runs (for throughput reports).
+/// What finished runs did: their steps (for throughput reports) and, for a
+/// `faces:DIR` source, what it showed and read.
 pub struct RunSummary {
     pub steps: u64,
+    pub faces: Option<FacesTally>,
 }
 
 /// Run `runs` of `setting` in-process on `slots` slots of the one experiment loop,
@@ -153,6 +178,7 @@ pub fn run_many(
         })?;
     Ok(RunSummary {
         steps: experiment.steps(),
+        faces: env.faces_tally(),
     })
 }
 

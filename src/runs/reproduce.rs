@@ -7,14 +7,21 @@
 //! are kept, partial ones redone from their start; runs are deterministic, and
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
+//!
+//! With `--affect faces:DIR` it also writes `faces.csv` and `faces.md`: the confusion
+//! matrix of intended vs read expression and the effective social reward, over the
+//! runs it ran (`analysis::faces`).
 
+use crate::analysis::faces::{write_faces_report, Speed};
 use crate::analysis::report::{read_meta, write_report, Report};
 use crate::analysis::stats::Verdict;
 use crate::progress::Reporter;
 use crate::results::shard::Shard;
 use crate::results::ResultsDir;
 use crate::runs::sweep::{run_sweep, Job, SweepSummary};
+use affect_proc::{FaceSet, LiveOptions};
 use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::source_spec::SourceSpec;
 use anyhow::bail;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -103,10 +110,32 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     }
     let dir = results.path().to_path_buf();
     results.finish(sweep.steps, sweep.wall_s)?;
-    let report = match opts.shard {
+    let mut report = match opts.shard {
         Some(_) => None,
         None => Some(Box::new(write_report(&dir, &dir)?)),
     };
+    if !sweep.faces.is_empty() {
+        // The set this process read (the cache gives the same one back).
+        let set = match config.affect.source_spec()? {
+            SourceSpec::Faces(d) => Some(FaceSet::cached(&d, &LiveOptions::default())?),
+            _ => None,
+        };
+        let files = write_faces_report(
+            &dir,
+            &config.affect.source,
+            &sweep.faces,
+            sweep.runs,
+            resumed,
+            set.as_deref(),
+            Some(Speed {
+                steps: sweep.steps,
+                wall_s: sweep.wall_s,
+            }),
+        )?;
+        if let Some(r) = report.as_mut() {
+            r.files.extend(files);
+        }
+    }
     Ok(Outcome::Finished {
         sweep,
         resumed,

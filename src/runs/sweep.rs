@@ -4,7 +4,9 @@
 
 use crate::results::ResultsDir;
 use crate::runs::experiment::{run_one, TrialRecord};
+use affect_proc::FacesTally;
 use affectrl_shared::config::{Config, Setting};
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::time::Instant;
@@ -18,16 +20,23 @@ pub struct Job {
 
 enum Event {
     Trial(TrialRecord),
-    RunDone { steps: u64 },
+    RunDone {
+        setting: Setting,
+        steps: u64,
+        faces: Option<FacesTally>,
+    },
     Failed(String),
 }
 
 /// What a finished sweep did.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct SweepSummary {
     pub runs: usize,
     pub steps: u64,
     pub wall_s: f64,
+    /// For a `faces:DIR` source: what it showed and read, per setting, over the runs
+    /// this sweep ran (not those resumed from disk).
+    pub faces: BTreeMap<Setting, FacesTally>,
 }
 
 impl SweepSummary {
@@ -69,6 +78,7 @@ pub fn run_sweep(
     let mut steps = 0u64;
     let mut runs_done = 0usize;
     let mut first_error: Option<String> = None;
+    let mut faces: BTreeMap<Setting, FacesTally> = BTreeMap::new();
     std::thread::scope(|scope| {
         for _ in 0..threads {
             let tx = tx.clone();
@@ -88,7 +98,9 @@ pub fn run_sweep(
                 });
                 let event = match result {
                     Ok(summary) => Event::RunDone {
+                        setting: job.setting,
                         steps: summary.steps,
+                        faces: summary.faces,
                     },
                     Err(_) if stop.load(Ordering::Relaxed) => return,
                     Err(e) => {
@@ -110,8 +122,15 @@ pub fn run_sweep(
                     }
                     progress.trial_done(&r);
                 }
-                Event::RunDone { steps: s } => {
+                Event::RunDone {
+                    setting,
+                    steps: s,
+                    faces: tally,
+                } => {
                     steps += s;
+                    if let Some(t) = tally {
+                        faces.entry(setting).or_default().add(&t);
+                    }
                     runs_done += 1;
                     if let Err(e) = results.sync() {
                         first_error.get_or_insert(format!("{e:#}"));
@@ -133,6 +152,7 @@ pub fn run_sweep(
         runs: runs_done,
         steps,
         wall_s: started.elapsed().as_secs_f64(),
+        faces,
     })
 }
 

@@ -525,6 +525,40 @@ pub fn check_python(options: &LiveOptions) -> Result<(PythonInfo, StartTiming), 
     }
 }
 
+/// What [`classify_files`] read.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassifiedFiles {
+    /// Per file, in order: (a face was found, intensities in `Expression` order; all 0
+    /// without a face).
+    pub readings: Vec<(bool, [f32; affectrl_shared::messages::Expression::COUNT])>,
+    /// Seconds Python spent reading and classifying the files (construction of the
+    /// classifier excluded).
+    pub seconds: f64,
+}
+
+/// Classify image files once each with the built-in `affectrl_face.Classifier`
+/// (`options.detect_width`, `options.num_threads`), in one call into the embedded
+/// Python: the face set of the `faces:DIR` source. `what` names the set in errors. A
+/// file that does not decode is one error naming it; [`LiveError::Busy`] while a live
+/// source runs in this process.
+pub fn classify_files(
+    what: &str,
+    paths: &[PathBuf],
+    options: &LiveOptions,
+) -> Result<ClassifiedFiles, LiveError> {
+    #[cfg(feature = "python")]
+    {
+        worker::classify_files(what, paths, options)
+    }
+    #[cfg(not(feature = "python"))]
+    {
+        let _ = (paths, options);
+        Err(LiveError::NoPython {
+            what: what.to_string(),
+        })
+    }
+}
+
 /// The frames a live spec reads, checking `options.frames`.
 fn frames_of(spec: &SourceSpec, options: &LiveOptions) -> Result<FrameSpec, LiveError> {
     let err = |message: String| LiveError::Options {

@@ -71,3 +71,24 @@ pub fn image_dir(name: &str, images: &[&str]) -> PathBuf {
     }
     dir
 }
+
+/// A face set built by `affect-proc/python/make_face_set.py` (from the packages' real
+/// images) in a fresh scratch folder.
+pub fn face_set(name: &str, difficulty: f64, per_class: u32, seed: u32) -> PathBuf {
+    let dir = scratch(name);
+    let python = venv().join("bin").join("python");
+    let out = Command::new(&python)
+        .arg(repo().join("affect-proc/python/make_face_set.py"))
+        .arg(&dir)
+        .args(["--difficulty", &difficulty.to_string()])
+        .args(["--per-class", &per_class.to_string()])
+        .args(["--seed", &seed.to_string()])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", python.display()));
+    assert!(
+        out.status.success(),
+        "make_face_set.py failed: {}",
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    dir
+}

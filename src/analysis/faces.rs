@@ -1,0 +1,448 @@
+//! What a `faces:DIR` source showed and the classifier read: `faces.csv` (the
+//! confusion matrix of intended vs read expression per setting, over all judged steps
+//! and over those of the critical period) and `faces.md` (the same as tables, the
+//! accuracy and the effective social reward), written by `reproduce`; and the figure
+//! of the critical-period benefit (social − none during the period, with its 95 %
+//! interval) against the classifier's accuracy over several face sets
+//! (`affectrl faces-benefit`).
+
+use crate::analysis::plot::{register_font, FONT, SIZE};
+use crate::analysis::report::write_atomic;
+use crate::analysis::stats::{analyse, BlockKind};
+use crate::results::{read_trials_checked, CONFIG_FILE, TRIALS_FILE};
+use affect_proc::faces::{Confusion, FaceSet, FacesTally, CLASSES, NO_FACE, READ_COLUMNS};
+use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::messages::Expression;
+use affectrl_shared::source_spec::SourceSpec;
+use anyhow::{anyhow, bail, Context};
+use plotters::prelude::*;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+pub const FACES_CSV: &str = "faces.csv";
+pub const FACES_MD: &str = "faces.md";
+pub const BENEFIT_STEM: &str = "faces-benefit";
+
+/// The name of a read column.
+fn read_name(col: usize) -> &'static str {
+    if col == NO_FACE {
+        "no face"
+    } else {
+        Expression::ALL[col].name()
+    }
+}
+
+/// `faces.csv`: `setting,scope,intended,read,count`, scope `all` or `critical`.
+pub fn faces_csv(tallies: &BTreeMap<Setting, FacesTally>) -> String {
+    let mut s = String::from("setting,scope,intended,read,count\n");
+    for (setting, t) in tallies {
+        for (scope, c) in [("all", &t.all), ("critical", &t.critical)] {
+            for (row, e) in c.counts.iter().zip(CLASSES) {
+                for (col, n) in row.iter().enumerate() {
+                    let _ = writeln!(s, "{setting},{scope},{},{},{n}", e.name(), read_name(col));
+                }
+            }
+        }
+    }
+    s
+}
+
+/// Read `faces.csv` back: (setting, scope) → confusion.
+pub fn read_faces_csv(path: &Path) -> anyhow::Result<BTreeMap<(Setting, String), Confusion>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut out: BTreeMap<(Setting, String), Confusion> = BTreeMap::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let bad = || {
+            anyhow!(
+                "{}, line {}: not setting,scope,intended,read,count: {line}",
+                path.display(),
+                i + 1
+            )
+        };
+        let f: Vec<&str> = line.split(',').collect();
+        let [setting, scope, intended, read, count] = f.as_slice() else {
+            return Err(bad());
+        };
+        let setting = Setting::ALL
+            .into_iter()
+            .find(|s| s.name() == *setting)
+            .ok_or_else(bad)?;
+        let row = CLASSES
+            .iter()
+            .position(|e| e.name() == *intended)
+            .ok_or_else(bad)?;
+        let col = (0..READ_COLUMNS)
+            .find(|&c| read_name(c) == *read)
+            .ok_or_else(bad)?;
+        let n: u64 = count.parse().map_err(|_| bad())?;
+        out.entry((setting, scope.to_string())).or_default().counts[row][col] += n;
+    }
+    Ok(out)
+}
+
+fn matrix_markdown(s: &mut String, c: &Confusion) {
+    let _ = write!(s, "| intended \\ read |");
+    for col in 0..READ_COLUMNS {
+        let _ = write!(s, " {} |", read_name(col));
+    }
+    let _ = writeln!(s, " judged steps |");
+    let _ = writeln!(s, "|---|{}---|", "---:|".repeat(READ_COLUMNS));
+    for (row, e) in c.counts.iter().zip(CLASSES) {
+        let _ = write!(s, "| {} |", e.name());
+        for n in row {
+            let _ = write!(s, " {n} |");
+        }
+        let _ = writeln!(s, " {} |", row.iter().sum::<u64>());
+    }
+}
+
+/// How fast the sweep went, for `faces.md`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Speed {
+    pub steps: u64,
+    pub wall_s: f64,
+}
+
+/// `faces.md`: per scope, the confusion matrix pooled over the settings, then per
+/// setting the accuracy and the effective social reward; the set itself (each image
+/// once) and the speeds when given.
+pub fn faces_markdown(
+    source: &str,
+    tallies: &BTreeMap<Setting, FacesTally>,
+    runs_counted: usize,
+    resumed: usize,
+    set: Option<&FaceSet>,
+    speed: Option<Speed>,
+) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# What the classifier read: `{source}`\n");
+    let _ = writeln!(
+        s,
+        "Counted over the {runs_counted} runs this `reproduce` ran{}. Intended: the oracle's \
+         expression on a judged step; read: the dominant expression the classifier gave \
+         the face image drawn for it (no face is neutral to the agent, and a neutral face \
+         read as no face counts as right).\n",
+        if resumed > 0 {
+            format!(" ({resumed} runs resumed from disk are not counted)")
+        } else {
+            String::new()
+        }
+    );
+    for (scope, title, pick) in [
+        (
+            "all",
+            "Every judged step",
+            (|t: &FacesTally| t.all) as fn(&FacesTally) -> Confusion,
+        ),
+        (
+            "critical",
+            "Judged steps of the critical period (these give social reward)",
+            |t: &FacesTally| t.critical,
+        ),
+    ] {
+        let mut pooled = Confusion::default();
+        for t in tallies.values() {
+            pooled.add(&pick(t));
+        }
+        let _ = writeln!(s, "## {title} (scope `{scope}`), all settings\n");
+        matrix_markdown(&mut s, &pooled);
+        let _ = writeln!(
+            s,
+            "\naccuracy {:.3} ({} of {})\n",
+            pooled.accuracy(),
+            pooled.correct(),
+            pooled.total()
+        );
+    }
+    let _ = writeln!(s, "## Per setting\n");
+    let _ = writeln!(
+        s,
+        "Effective social reward: the mean r_human the readings gave per judged step of the \
+         critical period, in units of the magnitude (a perfect reader: happy +1, fear −1, \
+         neutral 0); signal kept: Σ given·intended / Σ intended² (1 perfect, 0 none).\n"
+    );
+    let _ = writeln!(s, "| setting | accuracy (all) | accuracy (critical) | judged in period | happy → | fear → | neutral → | signal kept |");
+    let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
+    for (setting, t) in tallies {
+        let r = t.critical.reward_by_intent();
+        let _ = writeln!(
+            s,
+            "| {setting} | {:.3} | {:.3} | {} | {:+.3} | {:+.3} | {:+.3} | {:.3} |",
+            t.all.accuracy(),
+            t.critical.accuracy(),
+            t.critical.total(),
+            r[0].0,
+            r[1].0,
+            r[2].0,
+            t.critical.signal_fraction()
+        );
+    }
+    if let Some(set) = set {
+        let c = set.confusion();
+        let _ = writeln!(s, "\n## The face set, each image once\n");
+        matrix_markdown(&mut s, &c);
+        let _ = writeln!(
+            s,
+            "\naccuracy {:.3} ({} of {} images); classified once when the set was opened: \
+             {:.2} s, {:.1} images/s (one call into Python for the whole set)",
+            c.accuracy(),
+            c.correct(),
+            c.total(),
+            set.classify_s,
+            c.total() as f64 / set.classify_s.max(1e-9)
+        );
+    }
+    if let Some(sp) = speed {
+        let judged: u64 = tallies.values().map(|t| t.all.total()).sum();
+        let _ = writeln!(
+            s,
+            "\n## Speed\n\n{} steps, {judged} of them judged (shown a face), in {:.1} s of wall \
+             time: {:.0} steps/s, {:.0} judged steps/s",
+            sp.steps,
+            sp.wall_s,
+            sp.steps as f64 / sp.wall_s.max(1e-9),
+            judged as f64 / sp.wall_s.max(1e-9)
+        );
+    }
+    s
+}
+
+/// Write `faces.csv` and `faces.md` into a results folder.
+pub fn write_faces_report(
+    dir: &Path,
+    source: &str,
+    tallies: &BTreeMap<Setting, FacesTally>,
+    runs_counted: usize,
+    resumed: usize,
+    set: Option<&FaceSet>,
+    speed: Option<Speed>,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let csv = dir.join(FACES_CSV);
+    write_atomic(&csv, &faces_csv(tallies))?;
+    let md = dir.join(FACES_MD);
+    write_atomic(
+        &md,
+        &faces_markdown(source, tallies, runs_counted, resumed, set, speed),
+    )?;
+    Ok(vec![csv, md])
+}
+
+/// One point of the benefit figure: a results folder's classifier accuracy and, per
+/// social setting, the during-period difference social − none (mean, 95 % interval).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BenefitPoint {
+    pub dir: PathBuf,
+    pub source: String,
+    /// Over every judged step of every setting; 1 for the scripted oracle.
+    pub accuracy: f64,
+    pub benefit: BTreeMap<Setting, (f64, f64, f64)>,
+}
+
+/// Read one results folder (a `reproduce` with `faces:DIR`, or with the oracle as the
+/// perfect reader).
+pub fn benefit_point(dir: &Path) -> anyhow::Result<BenefitPoint> {
+    let config = Config::from_file(&dir.join(CONFIG_FILE))?;
+    let records = read_trials_checked(&dir.join(TRIALS_FILE), &config, false)?;
+    let source = config.affect.source.clone();
+    let accuracy = match config.affect.source_spec()? {
+        SourceSpec::Oracle => 1.0,
+        SourceSpec::Faces(_) => {
+            let faces = read_faces_csv(&dir.join(FACES_CSV))?;
+            let mut all = Confusion::default();
+            for ((_, scope), c) in &faces {
+                if scope == "all" {
+                    all.add(c);
+                }
+            }
+            if all.total() == 0 {
+                bail!("{}: {FACES_CSV} counts no judged step", dir.display());
+            }
+            all.accuracy()
+        }
+        other => bail!(
+            "{}: affect source {other} is neither the oracle nor faces:DIR",
+            dir.display()
+        ),
+    };
+    let analysis = analyse(&config, &records);
+    let mut benefit = BTreeMap::new();
+    for c in &analysis.comparisons {
+        if let Some(d) = c.block(BlockKind::During).and_then(|b| b.diff.as_ref()) {
+            benefit.insert(c.setting, (d.mean, d.low, d.high));
+        }
+    }
+    Ok(BenefitPoint {
+        dir: dir.to_path_buf(),
+        source,
+        accuracy,
+        benefit,
+    })
+}
+
+fn colour(setting: Setting) -> RGBColor {
+    match setting {
+        Setting::None => RGBColor(40, 40, 40),
+        Setting::A => RGBColor(31, 119, 180),
+        Setting::B => RGBColor(214, 39, 40),
+        Setting::C => RGBColor(44, 160, 44),
+    }
+}
+
+/// `faces-benefit.csv` and the figure (PNG, SVG) into `out`, from several results
+/// folders; returns the points (sorted by accuracy) and the files written.
+pub fn write_benefit(
+    out: &Path,
+    dirs: &[PathBuf],
+) -> anyhow::Result<(Vec<BenefitPoint>, Vec<PathBuf>)> {
+    let mut points = dirs
+        .iter()
+        .map(|d| benefit_point(d))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    points.sort_by(|a, b| a.accuracy.total_cmp(&b.accuracy));
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let mut csv = String::from("dir,source,accuracy,setting,during_diff,low,high\n");
+    for p in &points {
+        for (s, (m, lo, hi)) in &p.benefit {
+            let _ = writeln!(
+                csv,
+                "{},{},{:.4},{s},{m:.2},{lo:.2},{hi:.2}",
+                p.dir.display(),
+                p.source,
+                p.accuracy
+            );
+        }
+    }
+    let csv_path = out.join(format!("{BENEFIT_STEM}.csv"));
+    write_atomic(&csv_path, &csv)?;
+    register_font();
+    let png = out.join(format!("{BENEFIT_STEM}.png"));
+    {
+        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
+        draw_benefit(&root, &points).with_context(|| format!("drawing {}", png.display()))?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", png.display()))?;
+    }
+    let svg = out.join(format!("{BENEFIT_STEM}.svg"));
+    {
+        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
+        draw_benefit(&root, &points).with_context(|| format!("drawing {}", svg.display()))?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
+    }
+    Ok((points, vec![csv_path, png, svg]))
+}
+
+fn draw_benefit<DB: DrawingBackend>(
+    root: &DrawingArea<DB, plotters::coord::Shift>,
+    points: &[BenefitPoint],
+) -> anyhow::Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("{e}");
+    root.fill(&WHITE).map_err(e)?;
+    let ys = points
+        .iter()
+        .flat_map(|p| p.benefit.values().flat_map(|&(m, lo, hi)| [m, lo, hi]))
+        .filter(|y| y.is_finite());
+    let (lo, hi) = ys.fold((0.0f64, 0.0f64), |(a, b), y| (a.min(y), b.max(y)));
+    let pad = (hi - lo).max(1.0) * 0.08;
+    let mut chart = ChartBuilder::on(root)
+        .caption(
+            "Critical-period benefit against classifier accuracy",
+            (FONT, 22),
+        )
+        .margin(14)
+        .x_label_area_size(44)
+        .y_label_area_size(80)
+        .build_cartesian_2d(0.0..1.05, (lo - pad)..(hi + pad))
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("classifier accuracy on the judged steps (oracle = 1)")
+        .y_desc("steps social − none during the period (95 % CI)")
+        .x_label_formatter(&|x| format!("{x:.1}"))
+        .y_label_formatter(&|y| format!("{y:.0}"))
+        .axis_desc_style((FONT, 17))
+        .label_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+        .draw()
+        .map_err(e)?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(0.0, 0.0), (1.05, 0.0)],
+            BLACK.stroke_width(1),
+        )))
+        .map_err(e)?;
+    for (k, setting) in [Setting::A, Setting::B, Setting::C].into_iter().enumerate() {
+        let c = colour(setting);
+        // A small horizontal offset per setting keeps the intervals apart.
+        let dx = (k as f64 - 1.0) * 0.008;
+        let pts: Vec<(f64, (f64, f64, f64))> = points
+            .iter()
+            .filter_map(|p| p.benefit.get(&setting).map(|&b| (p.accuracy + dx, b)))
+            .collect();
+        if pts.is_empty() {
+            continue;
+        }
+        chart
+            .draw_series(pts.iter().map(|&(x, (_, lo, hi))| {
+                PathElement::new(vec![(x, lo), (x, hi)], c.stroke_width(2))
+            }))
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(
+                pts.iter().map(|&(x, (m, _, _))| (x, m)),
+                c.stroke_width(2),
+            ))
+            .map_err(e)?
+            .label(format!("setting {setting}"))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart
+            .draw_series(
+                pts.iter()
+                    .map(|&(x, (m, _, _))| Circle::new((x, m), 4, c.filled())),
+            )
+            .map_err(e)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(180, 180, 180))
+        .label_font((FONT, 15))
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faces_csv_round_trips() {
+        let mut t = FacesTally::default();
+        t.all.counts[0][Expression::Happy as usize] = 7;
+        t.all.counts[1][NO_FACE] = 3;
+        t.critical.counts[2][Expression::Sad as usize] = 2;
+        let mut m = BTreeMap::new();
+        m.insert(Setting::B, t);
+        let dir = std::env::temp_dir().join(format!("affectrl-faces-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(FACES_CSV);
+        std::fs::write(&path, faces_csv(&m)).unwrap();
+        let back = read_faces_csv(&path).unwrap();
+        assert_eq!(back[&(Setting::B, "all".to_string())], t.all);
+        assert_eq!(back[&(Setting::B, "critical".to_string())], t.critical);
+        std::fs::write(&path, "h\nb,all,happy,grumpy,1\n").unwrap();
+        let e = read_faces_csv(&path).unwrap_err().to_string();
+        assert!(e.contains("line 2"), "{e}");
+        let md = faces_markdown("faces:x", &m, 1, 0, None, None);
+        assert!(md.contains("| happy | 0 | 0 | 0 | 7 |"), "{md}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
