@@ -18,6 +18,7 @@ pub mod oracle;
 pub mod publish;
 pub mod record;
 pub mod replay;
+pub mod setup_check;
 pub mod source;
 
 pub use affectrl_shared::source_spec::{FrameSpec, SourceSpec};

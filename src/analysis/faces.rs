@@ -82,12 +82,21 @@ pub fn read_faces_csv(path: &Path) -> anyhow::Result<BTreeMap<(Setting, String),
     Ok(out)
 }
 
-fn matrix_markdown(s: &mut String, c: &Confusion) {
+/// A number with `digits` decimals (and a sign if `signed`), or "—" when undefined.
+fn num(x: f64, digits: usize, signed: bool) -> String {
+    match (x.is_finite(), signed) {
+        (false, _) => "—".into(),
+        (true, true) => format!("{x:+.digits$}"),
+        (true, false) => format!("{x:.digits$}"),
+    }
+}
+
+fn matrix_markdown(s: &mut String, c: &Confusion, unit: &str) {
     let _ = write!(s, "| intended \\ read |");
     for col in 0..READ_COLUMNS {
         let _ = write!(s, " {} |", read_name(col));
     }
-    let _ = writeln!(s, " judged steps |");
+    let _ = writeln!(s, " {unit} |");
     let _ = writeln!(s, "|---|{}---|", "---:|".repeat(READ_COLUMNS));
     for (row, e) in c.counts.iter().zip(CLASSES) {
         let _ = write!(s, "| {} |", e.name());
@@ -147,7 +156,7 @@ pub fn faces_markdown(
             pooled.add(&pick(t));
         }
         let _ = writeln!(s, "## {title} (scope `{scope}`), all settings\n");
-        matrix_markdown(&mut s, &pooled);
+        matrix_markdown(&mut s, &pooled, "judged steps");
         let _ = writeln!(
             s,
             "\naccuracy {:.3} ({} of {})\n",
@@ -165,24 +174,30 @@ pub fn faces_markdown(
     );
     let _ = writeln!(s, "| setting | accuracy (all) | accuracy (critical) | judged in period | happy → | fear → | neutral → | signal kept |");
     let _ = writeln!(s, "|---|---:|---:|---:|---:|---:|---:|---:|");
-    for (setting, t) in tallies {
+    // Setting none judges no step (nothing to count).
+    for (setting, t) in tallies.iter().filter(|(_, t)| t.all.total() > 0) {
         let r = t.critical.reward_by_intent();
         let _ = writeln!(
             s,
-            "| {setting} | {:.3} | {:.3} | {} | {:+.3} | {:+.3} | {:+.3} | {:.3} |",
-            t.all.accuracy(),
-            t.critical.accuracy(),
+            "| {setting} | {} | {} | {} | {} | {} | {} | {} |",
+            num(t.all.accuracy(), 3, false),
+            num(t.critical.accuracy(), 3, false),
             t.critical.total(),
-            r[0].0,
-            r[1].0,
-            r[2].0,
-            t.critical.signal_fraction()
+            num(r[0].0, 3, true),
+            num(r[1].0, 3, true),
+            num(r[2].0, 3, true),
+            num(t.critical.signal_fraction(), 3, false)
         );
     }
+    let _ = writeln!(
+        s,
+        "\n(— : no judged step of that kind; under the `potential` oracle rule, the \
+         calibrated default, the oracle never intends neutral.)"
+    );
     if let Some(set) = set {
         let c = set.confusion();
         let _ = writeln!(s, "\n## The face set, each image once\n");
-        matrix_markdown(&mut s, &c);
+        matrix_markdown(&mut s, &c, "images");
         let _ = writeln!(
             s,
             "\naccuracy {:.3} ({} of {} images); classified once when the set was opened: \

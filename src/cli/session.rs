@@ -1,5 +1,6 @@
 //! Commands that join a running session or measure one: `affectrl affect` (a
-//! replacement affect process), `affectrl view` and `affectrl bench latency`.
+//! replacement affect process; `affectrl affect check`, the setup check without a
+//! session), `affectrl view` and `affectrl bench latency`.
 
 use super::ExitStatus;
 use crate::bench::{latency, table, LatencyOptions};
@@ -33,10 +34,13 @@ pub struct ViewArgs {
 }
 
 #[derive(Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct AffectArgs {
+    #[command(subcommand)]
+    pub command: Option<AffectCommand>,
     /// The session id (printed by `affectrl run` at the start).
-    #[arg(long)]
-    pub session: String,
+    #[arg(long, required = true)]
+    pub session: Option<String>,
     /// The new source: oracle, noisy-oracle, replay:FILE, camera[:INDEX], video:FILE,
     /// images:DIR or python:MODULE:FUNCTION (noisy-oracle takes its parameters from the
     /// session's config).
@@ -48,6 +52,40 @@ pub struct AffectArgs {
     /// For python:MODULE:FUNCTION: the frames (camera:0, video:FILE, images:DIR).
     #[arg(long)]
     pub frames: Option<String>,
+}
+
+#[derive(Subcommand)]
+pub enum AffectCommand {
+    /// Check the camera and the classifier before a session (no session needed): read
+    /// frames through the embedded classifier, print per frame the face box, the
+    /// dominant expression and the intensities, and at the end the frame rate and the
+    /// per-stage latency; optionally save every frame annotated.
+    Check(CheckArgs),
+}
+
+#[derive(Args)]
+pub struct CheckArgs {
+    /// Where frames come from: camera[:INDEX], video:FILE, images:DIR (or
+    /// python:MODULE:FUNCTION with --input).
+    #[arg(long)]
+    pub source: String,
+    /// For python:MODULE:FUNCTION: the frames (camera:0, video:FILE, images:DIR).
+    #[arg(long)]
+    pub input: Option<String>,
+    /// Stop after this many frames (a camera runs until Ctrl-C otherwise).
+    #[arg(long, value_name = "N")]
+    pub max_frames: Option<u64>,
+    /// Save every frame with its face box and reading drawn into this folder
+    /// (frame-NNNNNN.jpg).
+    #[arg(long, value_name = "DIR")]
+    pub annotate: Option<PathBuf>,
+    /// Deliver video and image frames at their own pace (as a camera would), not as
+    /// fast as they classify.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Print only the summary, not a line per frame.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -74,11 +112,56 @@ pub enum BenchCommand {
     },
 }
 
+/// `affectrl affect check --source S`: the setup check, no session.
+pub fn check(args: CheckArgs) -> anyhow::Result<ExitStatus> {
+    let spec = affect_proc::SourceSpec::parse(&args.source)?;
+    let frames = args
+        .input
+        .as_deref()
+        .map(affect_proc::FrameSpec::parse)
+        .transpose()?;
+    if let Some(dir) = &args.annotate {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, std::sync::atomic::Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    let live = affect_proc::LiveOptions {
+        frames,
+        realtime: args.realtime,
+        max_frames: args.max_frames,
+        annotate: args.annotate.clone(),
+        stop: Some(stop),
+        ..Default::default()
+    };
+    let quiet = args.quiet;
+    let summary = affect_proc::setup_check::run_check(&spec, &live, |s| {
+        if !quiet {
+            println!("{}", affect_proc::setup_check::frame_line(s));
+        }
+    })?;
+    print!("{}", affect_proc::setup_check::summary_text(&summary));
+    if let Some(dir) = &args.annotate {
+        println!("annotated frames → {}", dir.display());
+    }
+    Ok(match summary.end {
+        affect_proc::live::LiveEnd::Failed(_) => 2,
+        _ => 0,
+    })
+}
+
 /// `affectrl affect --session ID --source S`: a replacement affect process.
 pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
+    if let Some(AffectCommand::Check(c)) = args.command {
+        return check(c);
+    }
+    let Some(session_id) = args.session else {
+        anyhow::bail!("affectrl affect needs --session ID (or the check subcommand)");
+    };
     ipc::init_iox_logging();
     ipc::install_stop_handler()?;
-    let session = ipc::Session::new(&args.session)?;
+    let session = ipc::Session::new(&session_id)?;
     let info = session.read_info()?;
     let config = ipc::load_config(&session, None)?;
     let frames = args
@@ -100,7 +183,7 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
     };
     eprintln!(
         "affectrl: affect source {} takes over session {} ({} agents)",
-        args.source, args.session, info.agents
+        args.source, session_id, info.agents
     );
     let (end, s) = publish(&session, &config, &options)?;
     let how = match end {

@@ -8,7 +8,7 @@ use super::{FrameTiming, LiveSample, SampleStatus};
 use affectrl_shared::messages::{Affect, Expression};
 use std::sync::atomic::{fence, AtomicU64, Ordering};
 
-const WORDS: usize = 12;
+const WORDS: usize = 13;
 
 pub(crate) struct LatestCell {
     /// 2 × number of stores completed; odd while a store is in progress.
@@ -43,6 +43,10 @@ fn encode(s: &LiveSample) -> [u64; WORDS] {
         pack2(s.timing.classify_ms, s.timing.total_ms),
         s.frame_ns,
         s.ready_ns,
+        s.face_box
+            .iter()
+            .enumerate()
+            .fold(0u64, |w, (k, &v)| w | (u64::from(v) << (16 * k))),
     ]
 }
 
@@ -75,6 +79,7 @@ fn decode(w: [u64; WORDS]) -> LiveSample {
         status: SampleStatus::from_u8((w[7] >> 48) as u8),
         frame_ns: w[10],
         ready_ns: w[11],
+        face_box: std::array::from_fn(|k| (w[12] >> (16 * k)) as u16),
     }
 }
 
@@ -157,6 +162,7 @@ mod tests {
             },
             frame_ns: n + 1,
             ready_ns: n + 2,
+            face_box: [n as u16, (n >> 3) as u16, 640, u16::MAX],
         }
     }
 

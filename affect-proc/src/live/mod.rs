@@ -145,6 +145,11 @@ pub struct LiveOptions {
     pub detect_width: u32,
     /// `affectrl_face.Classifier(num_threads=...)` (LiteRT threads).
     pub num_threads: u32,
+    /// Save every classified frame with its face box and reading drawn on it
+    /// (`affectrl_face.annotate`) into this folder, as `frame-NNNNNN.jpg` (frame
+    /// number); built-in classifier only. A frame that cannot be written ends the
+    /// source with [`LiveEnd::Failed`] naming the file.
+    pub annotate: Option<PathBuf>,
 }
 
 impl Default for LiveOptions {
@@ -161,6 +166,7 @@ impl Default for LiveOptions {
             warn_interval: Duration::from_secs(5),
             detect_width: 320,
             num_threads: 1,
+            annotate: None,
         }
     }
 }
@@ -211,6 +217,9 @@ pub struct LiveSample {
     pub frame_ns: u64,
     /// [`monotonic_ns`] when the sample was published.
     pub ready_ns: u64,
+    /// The face box (x, y, width, height) in frame pixels, clamped to 65535; all 0
+    /// without a face or from a user classifier (which reports no box).
+    pub face_box: [u16; 4],
 }
 
 /// Why a live source ended.
@@ -575,6 +584,12 @@ fn frames_of(spec: &SourceSpec, options: &LiveOptions) -> Result<FrameSpec, Live
             "image fps {} must be a positive number",
             options.image_fps
         )));
+    }
+    if options.annotate.is_some() && matches!(spec, SourceSpec::Python(_)) {
+        return Err(err(
+            "annotated frames need the built-in classifier (a user classifier reports no face box)"
+                .into(),
+        ));
     }
     match (spec.frames(), &options.frames) {
         (Some(f), None) => Ok(f),

@@ -654,6 +654,7 @@ enum Outcome {
         intensities: [f32; Expression::COUNT],
         detect_ms: f32,
         classify_ms: f32,
+        face_box: [u16; 4],
     },
     Invalid(String, f32),
     Exception(String, f32),
@@ -758,9 +759,43 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
                 return LiveEnd::Stopped;
             }
             let frame_ns = monotonic_ns();
-            let outcome = self.classify(&frame);
+            let (outcome, result) = self.classify(&frame);
             self.publish(frame_number, timestamp_s, read_ms, frame_ns, outcome);
+            // After publishing: drawing and writing the frame is not part of its latency.
+            if let (Some(dir), Some(r)) = (&self.options.annotate, result) {
+                if let Err(why) = self.annotate(dir, frame_number, &frame, &r) {
+                    return LiveEnd::Failed(why);
+                }
+            }
         }
+    }
+
+    /// Save `frame` with the classifier's result `r` drawn on it into `dir`.
+    fn annotate(
+        &self,
+        dir: &Path,
+        frame_number: u64,
+        frame: &Bound<'py, PyAny>,
+        r: &Bound<'py, PyAny>,
+    ) -> Result<(), String> {
+        let py = self.py;
+        let path = dir.join(format!("frame-{frame_number:06}.jpg"));
+        py.import("affectrl_face.annotate")
+            .and_then(|m| {
+                m.call_method1(
+                    intern!(py, "save"),
+                    (frame, r, path.to_string_lossy().as_ref()),
+                )
+            })
+            .map(|_| ())
+            .map_err(|e| {
+                format!(
+                    "{}: saving the annotated frame {}: {}",
+                    self.frames_spec,
+                    path.display(),
+                    describe(py, &e)
+                )
+            })
     }
 
     fn read_error(&self, e: &PyErr) -> String {
@@ -808,15 +843,19 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
         })
     }
 
-    fn classify(&self, frame: &Bound<'py, PyAny>) -> Outcome {
+    /// The outcome, and the built-in classifier's result dict (for annotating).
+    fn classify(&self, frame: &Bound<'py, PyAny>) -> (Outcome, Option<Bound<'py, PyAny>>) {
         let py = self.py;
-        match &self.s.classify {
+        let outcome = match &self.s.classify {
             Classify::Builtin(clf) => {
                 let t = Instant::now();
-                match clf.call_method1(intern!(py, "classify"), (frame,)) {
-                    Ok(r) => builtin_result(py, &r),
-                    Err(e) => Outcome::Exception(describe(py, &e), t.elapsed().as_secs_f32() * 1e3),
-                }
+                return match clf.call_method1(intern!(py, "classify"), (frame,)) {
+                    Ok(r) => (builtin_result(py, &r), Some(r)),
+                    Err(e) => (
+                        Outcome::Exception(describe(py, &e), t.elapsed().as_secs_f32() * 1e3),
+                        None,
+                    ),
+                };
             }
             Classify::User(f) => {
                 // The contract: the frame is read-only for the user's function.
@@ -834,12 +873,14 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
                             intensities,
                             detect_ms: 0.0,
                             classify_ms: ms,
+                            face_box: [0; 4],
                         },
                         Err(problem) => Outcome::Invalid(problem, ms),
                     },
                 }
             }
-        }
+        };
+        (outcome, None)
     }
 
     fn publish(
@@ -866,16 +907,19 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
             source: self.kind as u8,
             _pad: [0; 2],
         };
+        let mut sample_box = [0u16; 4];
         let (status, detect_ms, classify_ms) = match outcome {
             Outcome::Classified {
                 face,
                 intensities,
                 detect_ms,
                 classify_ms,
+                face_box,
             } => {
                 if face {
                     affect.face = 1;
                     affect.intensities = intensities;
+                    sample_box = face_box;
                     self.shared.faces.fetch_add(1, Ordering::Relaxed);
                 } else {
                     self.shared.no_face.fetch_add(1, Ordering::Relaxed);
@@ -905,6 +949,7 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
             status,
             frame_ns,
             ready_ns,
+            face_box: sample_box,
         };
         self.shared.latest.store(&sample);
         self.shared.frames.fetch_add(1, Ordering::Relaxed);
@@ -1027,12 +1072,22 @@ fn builtin_result(py: Python<'_>, r: &Bound<'_, PyAny>) -> Outcome {
         Ok(m) => mapping_values(py, &m),
         Err(_) => Err("Classifier.classify returned no 'intensities'".to_string()),
     };
+    // (x, y, w, h) in frame pixels, or None; anything else is no box.
+    let face_box = r
+        .get_item("box")
+        .and_then(|b| b.extract::<Option<(i64, i64, i64, i64)>>())
+        .ok()
+        .flatten()
+        .map_or([0; 4], |(x, y, w, h)| {
+            [x, y, w, h].map(|v| v.clamp(0, i64::from(u16::MAX)) as u16)
+        });
     match values.and_then(|v| check::intensities(&v)) {
         Ok(intensities) => Outcome::Classified {
             face,
             intensities,
             detect_ms,
             classify_ms,
+            face_box,
         },
         Err(problem) => Outcome::Invalid(problem, classify_ms),
     }
