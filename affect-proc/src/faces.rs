@@ -81,7 +81,7 @@ impl Reading {
         self.to_affect(0, &View::default()).dominant()
     }
 
-    fn to_affect(&self, seq: u64, view: &View) -> Affect {
+    fn to_affect(self, seq: u64, view: &View) -> Affect {
         Affect {
             seq,
             agent: if view.agent == ALL_AGENTS {

@@ -23,7 +23,7 @@ enum Event {
     RunDone {
         setting: Setting,
         steps: u64,
-        faces: Option<FacesTally>,
+        faces: Option<Box<FacesTally>>,
     },
     Failed(String),
 }
@@ -100,7 +100,7 @@ pub fn run_sweep(
                     Ok(summary) => Event::RunDone {
                         setting: job.setting,
                         steps: summary.steps,
-                        faces: summary.faces,
+                        faces: summary.faces.map(Box::new),
                     },
                     Err(_) if stop.load(Ordering::Relaxed) => return,
                     Err(e) => {
