@@ -211,7 +211,7 @@ pub enum OracleRule {
 #[serde(deny_unknown_fields)]
 pub struct AffectConfig {
     /// `oracle`, `noisy-oracle`, `replay:FILE`, `camera[:INDEX]`, `video:FILE`,
-    /// `images:DIR`, `python:MODULE:FUNCTION`.
+    /// `images:DIR`, `python:MODULE:FUNCTION`, `faces:DIR`.
     pub source: String,
     /// The scripted oracle's rule. (choice)
     pub oracle_rule: OracleRule,

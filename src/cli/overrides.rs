@@ -51,7 +51,8 @@ pub struct ConfigArgs {
     #[arg(long)]
     pub seed: Option<u64>,
     /// The affect source (overrides affect.source): oracle, noisy-oracle, replay:FILE,
-    /// camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION. The live sources
+    /// camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION, faces:DIR (the
+    /// oracle's judgements shown as face images to the classifier). These last five
     /// need the venv build (see README, "The process trio").
     #[arg(long)]
     pub affect: Option<String>,

@@ -42,7 +42,7 @@ pub struct AffectArgs {
     #[arg(long, required = true)]
     pub session: Option<String>,
     /// The new source: oracle, noisy-oracle, replay:FILE, camera[:INDEX], video:FILE,
-    /// images:DIR or python:MODULE:FUNCTION (noisy-oracle takes its parameters from the
+    /// images:DIR, python:MODULE:FUNCTION or faces:DIR (noisy-oracle takes its parameters from the
     /// session's config).
     #[arg(long, default_value = "oracle")]
     pub source: String,

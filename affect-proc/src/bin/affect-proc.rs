@@ -19,7 +19,8 @@ use std::sync::Arc;
 /// (or this binary with `--retire-others`).
 ///
 /// Sources: oracle, noisy-oracle (its parameters in the config's [affect]),
-/// replay:FILE, camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION.
+/// replay:FILE, camera[:INDEX], video:FILE, images:DIR, python:MODULE:FUNCTION,
+/// faces:DIR.
 ///
 /// Exit status: 0 when stopped (by the launcher, SIGTERM or SIGINT) or retired by a
 /// replacement, 2 on an error.
