@@ -46,6 +46,7 @@ use crate::record::{RecordWriter, ViewKey};
 use crate::source::AffectSource;
 use affectrl_ipc::{
     self as ipc, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
+    Waiter,
 };
 use affectrl_shared::config::Config;
 use affectrl_shared::messages::{Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg};
@@ -274,6 +275,7 @@ pub fn publish(
     let mut rejections = Rejections::new("affect-proc");
     let mut summary = PublishSummary::default();
     let mut last_check = Instant::now();
+    let mut waiter = Waiter::new(config.ipc.wait);
     let end = 'serve: loop {
         if ipc::stop_requested() {
             break PublishEnd::Stopped;
@@ -352,10 +354,26 @@ pub fn publish(
                 break PublishEnd::SessionGone;
             }
         }
-        match wake_listener.timed_wait(|_| {}, Duration::from_millis(250)) {
-            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(IpcError(format!("waiting for views: {e:?}"))),
-        }
+        // Whatever ends the wait (a view, a control message, the slice, a signal), the
+        // loop looks again from the top.
+        let _ = ipc::wait_for(
+            &mut waiter,
+            &wake_listener,
+            Duration::from_millis(250),
+            || {
+                let mut pending = control_sub
+                    .has_samples()
+                    .map_err(ipc::err("looking for control messages"))?;
+                for port in &ports {
+                    pending = pending
+                        || port
+                            .views
+                            .has_samples()
+                            .map_err(ipc::err("looking for views"))?;
+                }
+                Ok(pending.then_some(()))
+            },
+        )?;
     };
     summary.rejected = rejections.total();
     summary.rejections = rejections.summary();

@@ -33,7 +33,7 @@ use crate::experiment_loop::{
 };
 use affectrl_ipc::{
     self as ipc, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
-    Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode,
+    Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode, Waiter,
 };
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
@@ -81,7 +81,7 @@ pub struct StepClient<'n> {
     client: Client,
     requests: Notifier,
     responses: Listener,
-    wait: WaitMode,
+    waiter: Waiter,
     next_seq: u64,
     /// After this long without an answer, check that the world is alive.
     pub idle_check: Duration,
@@ -119,7 +119,7 @@ impl<'n> StepClient<'n> {
             client,
             requests,
             responses,
-            wait,
+            waiter: Waiter::new(wait),
             next_seq: 1,
             idle_check: Duration::from_secs(1),
         })
@@ -174,7 +174,7 @@ impl<'n> StepClient<'n> {
         let slice = Duration::from_millis(100).min(self.idle_check);
         let mut waited = Instant::now();
         let answer = loop {
-            let got = ipc::wait_for(self.wait, &self.responses, slice, || {
+            let got = ipc::wait_for(&mut self.waiter, &self.responses, slice, || {
                 pending
                     .receive()
                     .map(|r| r.map(|r| *r.payload()))
@@ -285,6 +285,7 @@ pub const DETERMINISTIC_STALL: Duration = Duration::from_secs(60);
 pub struct AffectInbox {
     service: PubSub<AffectMsg>,
     listener: Listener,
+    waiter: Waiter,
     state: InboxState,
     /// Crossing steps that got no answer in time (or found no affect process).
     pub timeouts: u64,
@@ -295,7 +296,12 @@ pub struct AffectInbox {
 }
 
 impl AffectInbox {
-    pub fn open(node: &IoxNode, session: &Session, agent: u32) -> Result<AffectInbox, IpcError> {
+    pub fn open(
+        node: &IoxNode,
+        session: &Session,
+        agent: u32,
+        wait: WaitMode,
+    ) -> Result<AffectInbox, IpcError> {
         let service = ipc::affect_service(node, session, agent)?;
         let event = ipc::affect_event(node, session, agent)?;
         let subscriber = service
@@ -309,6 +315,7 @@ impl AffectInbox {
         Ok(AffectInbox {
             service,
             listener,
+            waiter: Waiter::new(wait),
             state: InboxState {
                 agent,
                 subscriber,
@@ -401,7 +408,9 @@ impl AffectInbox {
             }
             let slice = (limit - waited).min(Duration::from_millis(100));
             let state = &mut self.state;
-            let got = ipc::wait_for(WaitMode::Block, &self.listener, slice, || state.drain(want))?;
+            let got = ipc::wait_for(&mut self.waiter, &self.listener, slice, || {
+                state.drain(want)
+            })?;
             match got {
                 Ok(m) => return Ok(self.accept(&m)),
                 Err(WaitEnd::Stopped) => return Err(DriveError::Stopped),
@@ -612,7 +621,7 @@ pub fn drive(
     let node_owned = session.node(&format!("agent{k}"))?;
     let node = &node_owned;
     let mut steps_client = StepClient::open(node, session, k, options.wait)?;
-    let mut inbox = AffectInbox::open(node, session, k)?;
+    let mut inbox = AffectInbox::open(node, session, k, options.wait)?;
     let results = ipc::results_service(node, session)?;
     let results_event = ipc::results_event(node, session)?;
     let records: Publisher<TrialRecordMsg> = results

@@ -16,7 +16,7 @@
 //! |---|---|
 //! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config |
 //! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
-//! | `wait.rs` | [`WaitMode`], [`wait_for`], [`notify`], [`wait_until`] |
+//! | `wait.rs` | [`WaitMode`], [`Waiter`], [`wait_for`], [`notify`], [`wait_until`] |
 //! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
 //! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`launcher_holds_lock`], [`sweep_stale_sessions`]) |
 //! | `alloc.rs` | [`CountingAlloc`], the counting global allocator |
@@ -55,7 +55,7 @@ pub use session::{
 pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
 };
-pub use wait::{notify, wait_for, wait_until, WaitEnd, WaitMode};
+pub use wait::{notify, wait_for, wait_until, WaitEnd, WaitMode, Waiter, AUTO_MAX_SPIN};
 
 /// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
 /// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.

@@ -1,5 +1,6 @@
-//! Waiting for a peer: the wait strategies ([`WaitMode`]), the receive side of "data
-//! first, then notify" ([`wait_for`]), [`notify`] and [`wait_until`].
+//! Waiting for a peer: the wait strategies ([`WaitMode`]) and their state ([`Waiter`]),
+//! the receive side of "data first, then notify" ([`wait_for`]), [`notify`] and
+//! [`wait_until`].
 
 use crate::{err, stop_requested, IpcError, Listener, Notifier, Result};
 use std::time::{Duration, Instant};
@@ -15,20 +16,148 @@ pub enum WaitEnd {
     Stopped,
 }
 
+/// Longest spin of [`WaitMode::Auto`]: a blocking wake-up costs 4-45 µs on this kind of
+/// machine (the most when the other core idles), so spinning longer than that for a
+/// peer that may not answer soon buys nothing.
+pub const AUTO_MAX_SPIN: Duration = Duration::from_micros(50);
+/// Answer times [`WaitMode::Auto`] remembers.
+const HISTORY: usize = 32;
+/// How often [`WaitMode::Auto`] re-reads how many processes want to run.
+const CROWD_CHECK: Duration = Duration::from_millis(4);
+/// A peer slower than the cap is still probed with a full spin now and then, so the
+/// waiter notices when it becomes fast again.
+const PROBE_EVERY: u32 = 64;
+
+/// One side's wait state: the mode, and for [`WaitMode::Auto`] the peer's recent answer
+/// times, the spin budget they give, and whether the machine is crowded. One per
+/// listener; allocates nothing after [`Waiter::new`].
+pub struct Waiter {
+    mode: WaitMode,
+    /// The peer's recent answer times (ns, from the start of a wait to the data).
+    recent: [u32; HISTORY],
+    filled: usize,
+    next: usize,
+    waits: u32,
+    budget: Duration,
+    crowded: bool,
+    crowd_checked: Option<Instant>,
+    cores: u32,
+    /// `/proc/loadavg` kept open (read with `pread`, no allocation); `None` if absent.
+    loadavg: Option<std::fs::File>,
+    /// Counters for reports and tests: waits answered while spinning, waits that blocked.
+    pub spun: u64,
+    pub blocked: u64,
+}
+
+impl Waiter {
+    pub fn new(mode: WaitMode) -> Waiter {
+        Waiter {
+            mode,
+            recent: [0; HISTORY],
+            filled: 0,
+            next: 0,
+            waits: 0,
+            budget: AUTO_MAX_SPIN,
+            crowded: false,
+            crowd_checked: None,
+            cores: std::thread::available_parallelism().map_or(1, |n| n.get() as u32),
+            loadavg: std::fs::File::open("/proc/loadavg").ok(),
+            spun: 0,
+            blocked: 0,
+        }
+    }
+
+    pub fn mode(&self) -> WaitMode {
+        self.mode
+    }
+
+    /// The current spin budget of [`WaitMode::Auto`].
+    pub fn budget(&self) -> Duration {
+        self.budget
+    }
+
+    /// Whether more processes wanted to run than there are cores at the last check.
+    pub fn crowded(&self) -> bool {
+        self.crowded
+    }
+
+    /// Remember one answer time and recompute the budget every 8 waits: the 90th
+    /// percentile of the recent answers plus a quarter and 1 µs, or 0 (block at once)
+    /// when that exceeds [`AUTO_MAX_SPIN`], except for a full probe every 64th wait.
+    fn record(&mut self, took: Duration) {
+        self.recent[self.next] = took.as_nanos().min(u128::from(u32::MAX)) as u32;
+        self.next = (self.next + 1) % HISTORY;
+        self.filled = (self.filled + 1).min(HISTORY);
+        self.waits = self.waits.wrapping_add(1);
+        if self.waits.is_multiple_of(8) || self.filled < 8 {
+            let mut sorted = self.recent;
+            let sorted = &mut sorted[..self.filled];
+            sorted.sort_unstable();
+            let p90 = Duration::from_nanos(u64::from(sorted[(sorted.len() * 9) / 10]));
+            let want = p90 + p90 / 4 + Duration::from_micros(1);
+            self.budget = if want <= AUTO_MAX_SPIN {
+                want
+            } else {
+                Duration::ZERO
+            };
+        }
+    }
+
+    fn budget_now(&self) -> Duration {
+        if self.budget.is_zero() && self.waits.is_multiple_of(PROBE_EVERY) {
+            AUTO_MAX_SPIN
+        } else {
+            self.budget
+        }
+    }
+
+    /// Re-read the number of runnable processes (`/proc/loadavg`'s 4th field) at most
+    /// every [`CROWD_CHECK`].
+    fn check_crowd(&mut self, now: Instant) {
+        if self
+            .crowd_checked
+            .is_some_and(|t| now.duration_since(t) < CROWD_CHECK)
+        {
+            return;
+        }
+        self.crowd_checked = Some(now);
+        if let Some(running) = self.loadavg.as_ref().and_then(read_running) {
+            self.crowded = running > self.cores;
+        }
+    }
+}
+
+/// The running-process count of `/proc/loadavg` ("0.52 0.58 0.59 3/178 4242").
+fn read_running(f: &std::fs::File) -> Option<u32> {
+    use std::os::unix::fs::FileExt;
+    let mut buf = [0u8; 128];
+    let n = f.read_at(&mut buf, 0).ok()?;
+    parse_running(&buf[..n])
+}
+
+fn parse_running(text: &[u8]) -> Option<u32> {
+    let field = text.split(|&b| b == b' ').nth(3)?;
+    let running = field.split(|&b| b == b'/').next()?;
+    std::str::from_utf8(running).ok()?.parse().ok()
+}
+
 /// Wait for `poll` to yield a value: the receive side of the protocol "data first, then
 /// notify". `poll` is called before every wait; the listener is only waited on when it
 /// returned `None`. Returns `Err(WaitEnd)` after one `slice` without data or on a stop
 /// signal. Allocates nothing.
 pub fn wait_for<T>(
-    mode: WaitMode,
+    waiter: &mut Waiter,
     listener: &Listener,
     slice: Duration,
     mut poll: impl FnMut() -> Result<Option<T>>,
 ) -> Result<std::result::Result<T, WaitEnd>> {
     if let Some(v) = poll()? {
+        if waiter.mode == WaitMode::Auto {
+            waiter.record(Duration::ZERO);
+        }
         return Ok(Ok(v));
     }
-    match mode {
+    match waiter.mode {
         WaitMode::Poll => {
             let start = Instant::now();
             let mut n = 0u32;
@@ -58,12 +187,46 @@ pub fn wait_for<T>(
                     core::hint::spin_loop();
                 }
                 if let Some(v) = poll()? {
+                    waiter.spun += 1;
                     return Ok(Ok(v));
                 }
             }
+            waiter.blocked += 1;
             block(listener, slice, poll)
         }
-        WaitMode::Block => block(listener, slice, poll),
+        WaitMode::Auto => {
+            let start = Instant::now();
+            waiter.check_crowd(start);
+            let budget = waiter.budget_now();
+            let crowded = waiter.crowded;
+            let mut now = start;
+            while now.duration_since(start) < budget {
+                if crowded {
+                    // The peer may be waiting for this core.
+                    std::thread::yield_now();
+                } else {
+                    for _ in 0..8 {
+                        core::hint::spin_loop();
+                    }
+                }
+                if let Some(v) = poll()? {
+                    waiter.spun += 1;
+                    waiter.record(start.elapsed());
+                    return Ok(Ok(v));
+                }
+                now = Instant::now();
+            }
+            waiter.blocked += 1;
+            let got = block(listener, slice, poll)?;
+            if got.is_ok() {
+                waiter.record(start.elapsed());
+            }
+            Ok(got)
+        }
+        WaitMode::Block => {
+            waiter.blocked += 1;
+            block(listener, slice, poll)
+        }
     }
 }
 
@@ -116,4 +279,46 @@ pub fn wait_until(timeout: Duration, what: &str, mut ready: impl FnMut() -> bool
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_running_count_is_read_from_loadavg_text() {
+        assert_eq!(parse_running(b"0.52 0.58 0.59 3/178 4242\n"), Some(3));
+        assert_eq!(parse_running(b"0.52 0.58 0.59 17/178 4242"), Some(17));
+        assert_eq!(parse_running(b"garbage"), None);
+        // This machine has a /proc/loadavg, and at least this process runs.
+        let f = std::fs::File::open("/proc/loadavg").unwrap();
+        assert!(read_running(&f).unwrap() >= 1);
+    }
+
+    #[test]
+    fn the_auto_budget_follows_the_peers_recent_answer_times() {
+        let mut w = Waiter::new(WaitMode::Auto);
+        assert_eq!(w.budget(), AUTO_MAX_SPIN, "starts with a full spin");
+        for _ in 0..HISTORY {
+            w.record(Duration::from_micros(4));
+        }
+        // p90 4 µs + 1 µs + 1 µs.
+        assert_eq!(w.budget(), Duration::from_micros(6));
+        for _ in 0..HISTORY {
+            w.record(Duration::from_micros(200));
+        }
+        assert_eq!(w.budget(), Duration::ZERO, "a slow peer: block at once");
+        // ... except a full spin every PROBE_EVERY waits, to notice a fast peer again.
+        let probes = (0..PROBE_EVERY)
+            .filter(|_| {
+                w.waits = w.waits.wrapping_add(1);
+                w.budget_now() == AUTO_MAX_SPIN
+            })
+            .count();
+        assert_eq!(probes, 1);
+        for _ in 0..HISTORY {
+            w.record(Duration::from_micros(10));
+        }
+        assert_eq!(w.budget(), Duration::from_nanos(13_500));
+    }
 }

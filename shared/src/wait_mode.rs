@@ -6,8 +6,13 @@ use std::str::FromStr;
 /// How a process waits for its peer's next message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WaitMode {
-    /// Block in `Listener::timed_wait` (no CPU while waiting; the default).
+    /// The default: poll for as long as the peer has recently taken to answer (a high
+    /// percentile of its recent answer times, at most a cap), yielding the CPU between
+    /// polls while more processes want to run than there are cores, then block. A peer
+    /// that takes longer than the cap is waited for by blocking at once.
     #[default]
+    Auto,
+    /// Block in `Listener::timed_wait` (no CPU while waiting).
     Block,
     /// Poll this many times, then block. After a successful spin the notification is left
     /// pending ("lazy drain"), which makes the peer's next notify nearly free.
@@ -20,13 +25,14 @@ impl FromStr for WaitMode {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
         match s {
+            "auto" => Ok(WaitMode::Auto),
             "block" => Ok(WaitMode::Block),
             "poll" => Ok(WaitMode::Poll),
             "spin" => Ok(WaitMode::Spin(1000)),
             _ => match s.strip_prefix("spin:").map(str::parse::<u32>) {
                 Some(Ok(n)) if n > 0 => Ok(WaitMode::Spin(n)),
                 _ => Err(format!(
-                    "wait mode {s:?}: expected block, spin, spin:N (N > 0 tries) or poll"
+                    "wait mode {s:?}: expected auto, block, spin, spin:N (N > 0 tries) or poll"
                 )),
             },
         }
@@ -36,6 +42,7 @@ impl FromStr for WaitMode {
 impl std::fmt::Display for WaitMode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
+            WaitMode::Auto => f.write_str("auto"),
             WaitMode::Block => f.write_str("block"),
             WaitMode::Spin(n) => write!(f, "spin:{n}"),
             WaitMode::Poll => f.write_str("poll"),
@@ -49,13 +56,20 @@ mod tests {
 
     #[test]
     fn wait_modes_parse() {
+        assert_eq!("auto".parse::<WaitMode>().unwrap(), WaitMode::Auto);
+        assert_eq!(WaitMode::default(), WaitMode::Auto);
         assert_eq!("block".parse::<WaitMode>().unwrap(), WaitMode::Block);
         assert_eq!("spin".parse::<WaitMode>().unwrap(), WaitMode::Spin(1000));
         assert_eq!("spin:50".parse::<WaitMode>().unwrap(), WaitMode::Spin(50));
         assert_eq!("poll".parse::<WaitMode>().unwrap(), WaitMode::Poll);
         assert!("spin:0".parse::<WaitMode>().is_err());
         assert!("fast".parse::<WaitMode>().is_err());
-        for m in [WaitMode::Block, WaitMode::Spin(7), WaitMode::Poll] {
+        for m in [
+            WaitMode::Auto,
+            WaitMode::Block,
+            WaitMode::Spin(7),
+            WaitMode::Poll,
+        ] {
             assert_eq!(m.to_string().parse::<WaitMode>().unwrap(), m);
         }
     }

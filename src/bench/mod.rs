@@ -1,4 +1,6 @@
-//! `affectrl bench latency`: the world↔agent step round trip over iceoryx2 for each wait
+//! `affectrl bench latency` (here) and `affectrl bench throughput` ([`throughput`]).
+//!
+//! `bench latency`: the world↔agent step round trip over iceoryx2 for each wait
 //! strategy, the affect process's publish→receive latency, the same step in-process, and
 //! a Unix-domain-socket round trip of the same bytes as the baseline, in one run on this
 //! machine. One table printed, the same numbers written as JSON.
@@ -7,6 +9,8 @@
 //! `affect-proc`) started from the directory of the current executable; this process
 //! plays the agent with the same `StepClient` the agent process uses. Heap allocations
 //! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
+
+pub mod throughput;
 
 use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};
 use affectrl_shared::config::Config;
@@ -30,6 +34,8 @@ pub struct LatencyOptions {
     pub warmup: usize,
     /// The iceoryx2 wait strategies to measure (both sides use the same).
     pub modes: Vec<WaitMode>,
+    /// The wait strategies of the affect hops (affect-proc and this process).
+    pub affect_modes: Vec<WaitMode>,
     /// Affect samples measured.
     pub affect_samples: usize,
     pub bin_dir: Option<PathBuf>,
@@ -40,7 +46,13 @@ impl Default for LatencyOptions {
         LatencyOptions {
             steps: 20_000,
             warmup: 2_000,
-            modes: vec![WaitMode::Block, WaitMode::Spin(1000), WaitMode::Poll],
+            modes: vec![
+                WaitMode::Auto,
+                WaitMode::Block,
+                WaitMode::Spin(1000),
+                WaitMode::Poll,
+            ],
+            affect_modes: vec![WaitMode::Auto, WaitMode::Block],
             affect_samples: 2_000,
             bin_dir: None,
         }
@@ -70,6 +82,47 @@ pub struct Report {
     pub act_bytes: usize,
     pub transition_bytes: usize,
     pub rows: Vec<Row>,
+    /// The issue-8 goal ratios this run's rows give (p50 over p50).
+    pub ratios: Vec<Ratio>,
+}
+
+/// One ratio of two rows' p50.
+#[derive(Debug, Clone, Serialize)]
+pub struct Ratio {
+    pub what: String,
+    pub value: f64,
+}
+
+/// The goal ratios of issue 8 that the rows allow: the default wait's step round trip
+/// against busy polling and against the Unix socket, and the judged step (view → affect
+/// → answer) with the default wait against the busy-poll step round trip.
+pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
+    let p50 = |prefix: &str| {
+        rows.iter()
+            .find(|r| r.name.starts_with(prefix))
+            .map(|r| r.p50_us)
+    };
+    let auto = p50("step round trip, iceoryx2, wait auto");
+    let poll = p50("step round trip, iceoryx2, wait poll");
+    let uds = p50("step round trip, Unix-domain socket");
+    let judged = p50("view → affect-proc (oracle) → answer, wait auto");
+    let mut out = Vec::new();
+    let mut add = |what: &str, a: Option<f64>, b: Option<f64>| {
+        if let (Some(a), Some(b)) = (a, b) {
+            out.push(Ratio {
+                what: what.into(),
+                value: a / b,
+            });
+        }
+    };
+    add("step round trip p50: wait auto / wait poll", auto, poll);
+    add("step round trip p50: wait auto / Unix socket", auto, uds);
+    add(
+        "judged step p50 (view → affect → answer, auto) / step round trip p50 (poll)",
+        judged,
+        poll,
+    );
+    out
 }
 
 fn row(name: impl Into<String>, mut ns: Vec<u64>, allocs: Option<f64>) -> Row {
@@ -112,6 +165,9 @@ pub fn table(report: &Report) -> String {
             r.allocs_per_op
                 .map_or("-".to_string(), |a| format!("{a:.2}"))
         );
+    }
+    for r in &report.ratios {
+        s += &format!("{:<80} {:>7.2}×\n", r.what, r.value);
     }
     s
 }
@@ -341,12 +397,27 @@ fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>
     ])
 }
 
-fn affect_latency(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>> {
+fn affect_latency(
+    bins: &Path,
+    config: &Config,
+    mode: WaitMode,
+    opts: &LatencyOptions,
+) -> anyhow::Result<Vec<Row>> {
     let mut bench = Bench::new(config, 1)?;
     let id = bench.session.id().to_string();
+    let mode_s = mode.to_string();
     bench.spawn(
         &bins.join("affect-proc"),
-        &["--session", &id, "--agents", "1", "--source", "oracle"],
+        &[
+            "--session",
+            &id,
+            "--agents",
+            "1",
+            "--source",
+            "oracle",
+            "--wait",
+            &mode_s,
+        ],
     )?;
     let s = &bench.session;
     let node = s.node("world0")?;
@@ -381,6 +452,7 @@ fn affect_latency(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow
     let mut round = Vec::with_capacity(opts.affect_samples);
     let mut one_way = Vec::with_capacity(opts.affect_samples);
     let warm = opts.affect_samples / 10;
+    let mut waiter = ipc::Waiter::new(mode);
     for i in 0..(warm + opts.affect_samples) as u64 {
         let t0 = Instant::now();
         view_pub
@@ -401,7 +473,7 @@ fn affect_latency(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow
             .map_err(ipc::err("publishing a view"))?;
         ipc::notify(&wake)?;
         let got = ipc::wait_for(
-            WaitMode::Block,
+            &mut waiter,
             &affect_listener,
             Duration::from_secs(5),
             || {
@@ -422,16 +494,20 @@ fn affect_latency(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow
         }
     }
     Ok(vec![
-        row("affect publish → agent receive (one way)", one_way, None),
         row(
-            "view → affect-proc (oracle) → answer (round trip)",
+            format!("affect publish → agent receive, wait {mode}"),
+            one_way,
+            None,
+        ),
+        row(
+            format!("view → affect-proc (oracle) → answer, wait {mode}"),
             round,
             None,
         ),
     ])
 }
 
-fn loadavg() -> String {
+pub(crate) fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
         .unwrap_or_default()
@@ -454,8 +530,10 @@ pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow:
     for &mode in &opts.modes {
         push(iox_round_trip(&bins, &config, mode, opts)?, &mut rows);
     }
-    for r in affect_latency(&bins, &config, opts)? {
-        push(r, &mut rows);
+    for &mode in &opts.affect_modes {
+        for r in affect_latency(&bins, &config, mode, opts)? {
+            push(r, &mut rows);
+        }
     }
     Ok(Report {
         host: crate::results::hostname(),
@@ -463,6 +541,7 @@ pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow:
         loadavg: loadavg(),
         act_bytes: std::mem::size_of::<Act>(),
         transition_bytes: std::mem::size_of::<Transition>(),
+        ratios: ratios(&rows),
         rows,
     })
 }

@@ -1,11 +1,13 @@
 //! Commands that join a running session or measure one: `affectrl affect` (a
 //! replacement affect process; `affectrl affect check`, the setup check without a
-//! session), `affectrl view` and `affectrl bench latency`.
+//! session), `affectrl view` and `affectrl bench` (latency, throughput).
 
 use super::ExitStatus;
+use crate::bench::throughput::{throughput, throughput_table, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affect_proc::publish::{publish, PublishEnd, PublishOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
+use affectrl_shared::config::Setting;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -100,14 +102,47 @@ pub enum BenchCommand {
         /// Round trips before measuring.
         #[arg(long, default_value_t = 2_000)]
         warmup: usize,
-        /// Wait strategies to measure (block, spin:N, poll).
-        #[arg(long, value_delimiter = ',', default_value = "block,spin:1000,poll")]
+        /// Wait strategies of the step round trip (auto, block, spin:N, poll).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "auto,block,spin:1000,poll"
+        )]
         modes: Vec<WaitMode>,
+        /// Wait strategies of the affect hops.
+        #[arg(long, value_delimiter = ',', default_value = "auto,block")]
+        affect_modes: Vec<WaitMode>,
         /// Affect samples measured.
         #[arg(long, default_value_t = 2_000)]
         affect_samples: usize,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-latency.json")]
+        json: PathBuf,
+    },
+    /// Steps/s of the same runs in-process (per thread count) and over the process trio
+    /// (per number of agents and wait strategy), in one run; prints one table and writes
+    /// it as JSON.
+    Throughput {
+        /// The setting run (none, a, b, c).
+        #[arg(long, default_value = "b")]
+        setting: Setting,
+        /// Runs per case (at least the largest --agents, so every agent plays).
+        #[arg(long, default_value_t = 16)]
+        runs: u32,
+        /// Trials per run.
+        #[arg(long, default_value_t = 5)]
+        trials: u32,
+        /// In-process thread counts.
+        #[arg(long, value_delimiter = ',', default_value = "1,2")]
+        threads: Vec<usize>,
+        /// Trio sizes (--agents N).
+        #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
+        agents: Vec<u32>,
+        /// Trio wait strategies (auto, block, spin:N, poll).
+        #[arg(long, value_delimiter = ',', default_value = "auto,block,spin:1000")]
+        modes: Vec<WaitMode>,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-throughput.json")]
         json: PathBuf,
     },
 }
@@ -211,28 +246,69 @@ pub fn view(a: ViewArgs) -> anyhow::Result<ExitStatus> {
     Ok(0)
 }
 
-/// `affectrl bench latency`.
+/// `affectrl bench latency` and `affectrl bench throughput`.
 pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
-    let BenchCommand::Latency {
-        steps,
-        warmup,
-        modes,
-        affect_samples,
-        json,
-    } = command;
-    let opts = LatencyOptions {
-        steps,
-        warmup,
-        modes,
-        affect_samples,
-        bin_dir: None,
-    };
     ipc::init_iox_logging();
-    let report = latency(&opts, |r| {
-        eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
-    })?;
-    print!("{}", table(&report));
-    std::fs::write(&json, serde_json::to_string_pretty(&report)? + "\n")
+    let (text, json_text, json) = match command {
+        BenchCommand::Latency {
+            steps,
+            warmup,
+            modes,
+            affect_modes,
+            affect_samples,
+            json,
+        } => {
+            let opts = LatencyOptions {
+                steps,
+                warmup,
+                modes,
+                affect_modes,
+                affect_samples,
+                bin_dir: None,
+            };
+            let report = latency(&opts, |r| {
+                eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
+            })?;
+            (table(&report), serde_json::to_string_pretty(&report)?, json)
+        }
+        BenchCommand::Throughput {
+            setting,
+            runs,
+            trials,
+            threads,
+            agents,
+            modes,
+            json,
+        } => {
+            if let Some(&n) = agents.iter().max() {
+                if n > runs {
+                    anyhow::bail!("--agents {n} needs at least {n} runs (--runs {runs})");
+                }
+            }
+            let opts = ThroughputOptions {
+                setting,
+                runs,
+                trials,
+                threads,
+                agents,
+                modes,
+                bin_dir: None,
+            };
+            let report = throughput(&opts, |c| {
+                eprintln!(
+                    "measured: {} threads {} agents {} wait {}: {:.0} steps/s",
+                    c.kind, c.threads, c.agents, c.wait, c.steps_per_s
+                )
+            })?;
+            (
+                throughput_table(&report),
+                serde_json::to_string_pretty(&report)?,
+                json,
+            )
+        }
+    };
+    print!("{text}");
+    std::fs::write(&json, json_text + "\n")
         .with_context(|| format!("writing {}", json.display()))?;
     println!("→ {}", json.display());
     Ok(0)

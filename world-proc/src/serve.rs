@@ -16,7 +16,7 @@
 //! world is left as it was.
 
 use crate::world::World;
-use affectrl_ipc::{self as ipc, IpcError, Rejections, Session, WaitEnd, WaitMode};
+use affectrl_ipc::{self as ipc, IpcError, Rejections, Session, WaitEnd, WaitMode, Waiter};
 use affectrl_shared::config::Config;
 use affectrl_shared::messages::{
     Act, ActKind, PoseMsg, Transition, View, ViewMsg, STATUS_OK, STATUS_REJECTED,
@@ -288,8 +288,9 @@ pub fn serve(
     let mut idle_since = Instant::now();
     let mut served_any = false;
     let mut allocations_at_first = None;
+    let mut waiter = Waiter::new(options.wait);
     let end = loop {
-        let got = ipc::wait_for(options.wait, &requests, slice, || {
+        let got = ipc::wait_for(&mut waiter, &requests, slice, || {
             server.receive().map_err(ipc::err("receiving an act"))
         })?;
         match got {

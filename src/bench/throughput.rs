@@ -1,0 +1,229 @@
+//! `affectrl bench throughput`: steps per second of the same experiment in-process (on 1
+//! and 2 threads) and over the process trio (for each number of agents and each wait
+//! strategy), in one run on this machine. One table printed, the same numbers written
+//! as JSON.
+//!
+//! Every case runs the same runs and trials of one setting into a fresh results folder
+//! under a scratch directory (removed at the end): in-process through the sweep that
+//! `affectrl run --in-process --threads T` uses, the trio through the launcher that
+//! `affectrl run --agents N --wait W` uses. Steps/s of the trio count from "every port
+//! connected" to the last record (the launcher's `wall_s`, as in `meta.json`), so the
+//! process start-up is not in it; in-process counts the whole sweep.
+
+use crate::results::ResultsDir;
+use crate::runs::launcher::{launch, LaunchOptions};
+use crate::runs::sweep::{all_jobs, run_sweep, NoProgress};
+use affectrl_ipc::WaitMode;
+use affectrl_shared::config::{Config, Setting};
+use anyhow::Context;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+
+/// Options of `affectrl bench throughput`.
+#[derive(Debug, Clone)]
+pub struct ThroughputOptions {
+    pub setting: Setting,
+    pub runs: u32,
+    pub trials: u32,
+    /// In-process thread counts.
+    pub threads: Vec<usize>,
+    /// Trio sizes (`--agents N`).
+    pub agents: Vec<u32>,
+    /// Trio wait strategies.
+    pub modes: Vec<WaitMode>,
+    pub bin_dir: Option<PathBuf>,
+}
+
+impl Default for ThroughputOptions {
+    fn default() -> Self {
+        ThroughputOptions {
+            setting: Setting::B,
+            runs: 16,
+            trials: 5,
+            threads: vec![1, 2],
+            agents: vec![1, 2, 4, 8, 16],
+            modes: vec![WaitMode::Auto, WaitMode::Block, WaitMode::Spin(1000)],
+            bin_dir: None,
+        }
+    }
+}
+
+/// One measured case.
+#[derive(Debug, Clone, Serialize)]
+pub struct Case {
+    /// `in-process` or `trio`.
+    pub kind: String,
+    /// In-process threads (trio: 0).
+    pub threads: usize,
+    /// Trio agents (in-process: 0).
+    pub agents: u32,
+    /// Trio wait strategy (in-process: empty).
+    pub wait: String,
+    pub steps: u64,
+    pub wall_s: f64,
+    pub steps_per_s: f64,
+    /// Steps/s over in-process on one thread, and on two threads (if measured).
+    pub vs_in_process_1: Option<f64>,
+    pub vs_in_process_2: Option<f64>,
+    /// `/proc/loadavg` (1, 5, 15 min) when the case ended.
+    pub loadavg: String,
+}
+
+/// The whole report.
+#[derive(Debug, Clone, Serialize)]
+pub struct ThroughputReport {
+    pub host: String,
+    pub cpus: usize,
+    pub setting: String,
+    pub runs: u32,
+    pub trials: u32,
+    pub loadavg_start: String,
+    pub cases: Vec<Case>,
+}
+
+fn loadavg() -> String {
+    super::loadavg()
+}
+
+/// Run every case; `progress` gets each as it is measured.
+pub fn throughput(
+    opts: &ThroughputOptions,
+    mut progress: impl FnMut(&Case),
+) -> anyhow::Result<ThroughputReport> {
+    let scratch =
+        std::env::temp_dir().join(format!("affectrl-bench-throughput-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
+    let result = measure(opts, &scratch, &mut progress);
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
+}
+
+fn measure(
+    opts: &ThroughputOptions,
+    scratch: &std::path::Path,
+    progress: &mut impl FnMut(&Case),
+) -> anyhow::Result<ThroughputReport> {
+    let mut config = Config::default();
+    config.experiment.setting = opts.setting;
+    config.experiment.runs = opts.runs;
+    config.experiment.trials = opts.trials;
+    config.validate()?;
+    let loadavg_start = loadavg();
+    let mut cases: Vec<Case> = Vec::new();
+    let stop = AtomicBool::new(false);
+    let mut base: [Option<f64>; 2] = [None, None];
+    let mut finish = |mut c: Case, cases: &mut Vec<Case>, base: &[Option<f64>; 2]| {
+        c.vs_in_process_1 = base[0].map(|b| c.steps_per_s / b);
+        c.vs_in_process_2 = base[1].map(|b| c.steps_per_s / b);
+        c.loadavg = loadavg();
+        progress(&c);
+        cases.push(c);
+    };
+    for &threads in &opts.threads {
+        let out = scratch.join(format!("in-process-{threads}"));
+        let mut results = ResultsDir::open(&out, &config, &[opts.setting])?;
+        let jobs = all_jobs(&[opts.setting], opts.runs);
+        let s = run_sweep(
+            &config,
+            &jobs,
+            threads,
+            &mut results,
+            &mut NoProgress,
+            &stop,
+        )?;
+        results.finish(s.steps, s.wall_s)?;
+        let c = Case {
+            kind: "in-process".into(),
+            threads,
+            agents: 0,
+            wait: String::new(),
+            steps: s.steps,
+            wall_s: s.wall_s,
+            steps_per_s: s.steps_per_s(),
+            vs_in_process_1: None,
+            vs_in_process_2: None,
+            loadavg: String::new(),
+        };
+        match threads {
+            1 => base[0] = Some(c.steps_per_s),
+            2 => base[1] = Some(c.steps_per_s),
+            _ => {}
+        }
+        finish(c, &mut cases, &base);
+    }
+    for &agents in &opts.agents {
+        for &mode in &opts.modes {
+            let mut c = config.clone();
+            c.ipc.wait = mode;
+            let out = scratch.join(format!("trio-{agents}-{mode}").replace(':', "-"));
+            let s = launch(&LaunchOptions {
+                config: c,
+                out,
+                agents,
+                session: None,
+                bin_dir: opts.bin_dir.clone(),
+            })
+            .with_context(|| format!("the trio with {agents} agents, wait {mode}"))?;
+            let case = Case {
+                kind: "trio".into(),
+                threads: 0,
+                agents,
+                wait: mode.to_string(),
+                steps: s.steps,
+                wall_s: s.wall_s,
+                steps_per_s: s.steps_per_s(),
+                vs_in_process_1: None,
+                vs_in_process_2: None,
+                loadavg: String::new(),
+            };
+            finish(case, &mut cases, &base);
+        }
+    }
+    // Every case plays the same runs: the same steps, or something differs.
+    if let Some(odd) = cases.iter().find(|c| c.steps != cases[0].steps) {
+        anyhow::bail!(
+            "{} (threads {}, agents {}, wait {}) took {} steps, {} took {}: the cases do not play the same runs",
+            odd.kind, odd.threads, odd.agents, odd.wait, odd.steps, cases[0].kind, cases[0].steps
+        );
+    }
+    Ok(ThroughputReport {
+        host: crate::results::hostname(),
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        setting: opts.setting.to_string(),
+        runs: opts.runs,
+        trials: opts.trials,
+        loadavg_start,
+        cases,
+    })
+}
+
+/// The table as text.
+pub fn throughput_table(r: &ThroughputReport) -> String {
+    let mut s = format!(
+        "throughput on {} ({} CPUs, load at start {}), setting {}, {} runs × {} trials\n",
+        r.host, r.cpus, r.loadavg_start, r.setting, r.runs, r.trials
+    );
+    s += &format!(
+        "{:<34} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
+        "what", "steps", "s", "steps/s", "/ in-1", "/ in-2", "load after"
+    );
+    let ratio = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+    for c in &r.cases {
+        let what = match c.kind.as_str() {
+            "trio" => format!("trio, {} agents, wait {}", c.agents, c.wait),
+            _ => format!("in-process, {} thread(s)", c.threads),
+        };
+        s += &format!(
+            "{:<34} {:>10} {:>8.2} {:>11.0} {:>9} {:>9}  {}\n",
+            what,
+            c.steps,
+            c.wall_s,
+            c.steps_per_s,
+            ratio(c.vs_in_process_1),
+            ratio(c.vs_in_process_2),
+            c.loadavg
+        );
+    }
+    s
+}
