@@ -29,7 +29,8 @@ const CROWD_CHECK: Duration = Duration::from_millis(4);
 const PROBE_EVERY: u32 = 64;
 
 /// One side's wait state: the mode, and for [`WaitMode::Auto`] the peer's recent answer
-/// times, the spin budget they give, and whether the machine is crowded. One per
+/// times, the spin budget they give, and whether the machine is crowded (more processes
+/// runnable than cores + 1, read from `/proc/loadavg` every 4 ms: then it blocks at once). One per
 /// listener; allocates nothing after [`Waiter::new`].
 pub struct Waiter {
     mode: WaitMode,
@@ -76,7 +77,7 @@ impl Waiter {
         self.budget
     }
 
-    /// Whether more processes wanted to run than there are cores at the last check.
+    /// Whether more processes wanted to run than cores + 1 at the last check.
     pub fn crowded(&self) -> bool {
         self.crowded
     }
@@ -121,8 +122,10 @@ impl Waiter {
             return;
         }
         self.crowd_checked = Some(now);
+        // The count includes this process and a peer that is answering; one more (a
+        // launcher's timer, a shell) is no crowd yet.
         if let Some(running) = self.loadavg.as_ref().and_then(read_running) {
-            self.crowded = running > self.cores;
+            self.crowded = running > self.cores + 1;
         }
     }
 }
@@ -197,17 +200,19 @@ pub fn wait_for<T>(
         WaitMode::Auto => {
             let start = Instant::now();
             waiter.check_crowd(start);
-            let budget = waiter.budget_now();
-            let crowded = waiter.crowded;
+            // Crowded: block at once. Spinning would keep the peer from a core, and
+            // yielding hands the core to whatever else runs for a whole time slice
+            // (beside two busy processes: p99 12 ms); a blocked waiter is woken with
+            // priority instead.
+            let budget = if waiter.crowded {
+                Duration::ZERO
+            } else {
+                waiter.budget_now()
+            };
             let mut now = start;
             while now.duration_since(start) < budget {
-                if crowded {
-                    // The peer may be waiting for this core.
-                    std::thread::yield_now();
-                } else {
-                    for _ in 0..8 {
-                        core::hint::spin_loop();
-                    }
+                for _ in 0..8 {
+                    core::hint::spin_loop();
                 }
                 if let Some(v) = poll()? {
                     waiter.spun += 1;

@@ -302,7 +302,7 @@ pub struct ExperimentConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IpcConfig {
-    /// How world, agent and affect process wait: auto (poll as long as the peer recently took, yielding when the cores are busy, then block), block, spin:N (N polls, then block) or poll (busy; a core per process).
+    /// How world, agent and affect process wait: auto (poll as long as the peer recently took, then block; block at once when the cores are busy), block, spin:N (N polls, then block) or poll (busy; a core per process).
     #[serde(serialize_with = "wait_to_text", deserialize_with = "wait_from_text")]
     pub wait: WaitMode,
     /// Longest wait (ms) for a live source's judgement of a step; then it counts as

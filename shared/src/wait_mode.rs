@@ -7,9 +7,9 @@ use std::str::FromStr;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WaitMode {
     /// The default: poll for as long as the peer has recently taken to answer (a high
-    /// percentile of its recent answer times, at most a cap), yielding the CPU between
-    /// polls while more processes want to run than there are cores, then block. A peer
-    /// that takes longer than the cap is waited for by blocking at once.
+    /// percentile of its recent answer times, at most a cap), then block. A peer that
+    /// takes longer than the cap, or a machine with more runnable processes than cores
+    /// (+ 1), is waited for by blocking at once.
     #[default]
     Auto,
     /// Block in `Listener::timed_wait` (no CPU while waiting).
