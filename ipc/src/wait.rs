@@ -29,8 +29,9 @@ const CROWD_CHECK: Duration = Duration::from_millis(4);
 const PROBE_EVERY: u32 = 64;
 
 /// One side's wait state: the mode, and for [`WaitMode::Auto`] the peer's recent answer
-/// times, the spin budget they give, and whether the machine is crowded (more processes
-/// runnable than cores + 1, read from `/proc/loadavg` every 4 ms: then it blocks at once). One per
+/// times, the spin budget they give, and whether the machine is crowded (on average more
+/// processes runnable than cores + 1, read from `/proc/loadavg` every 4 ms: then it
+/// blocks at once). One per
 /// listener; allocates nothing after [`Waiter::new`].
 pub struct Waiter {
     mode: WaitMode,
@@ -41,6 +42,8 @@ pub struct Waiter {
     waits: u32,
     budget: Duration,
     crowded: bool,
+    /// Runnable processes, averaged over the last checks (weight 1/8 each).
+    running_avg: Option<f32>,
     crowd_checked: Option<Instant>,
     cores: u32,
     /// `/proc/loadavg` kept open (read with `pread`, no allocation); `None` if absent.
@@ -60,6 +63,7 @@ impl Waiter {
             waits: 0,
             budget: AUTO_MAX_SPIN,
             crowded: false,
+            running_avg: None,
             crowd_checked: None,
             cores: std::thread::available_parallelism().map_or(1, |n| n.get() as u32),
             loadavg: std::fs::File::open("/proc/loadavg").ok(),
@@ -77,7 +81,7 @@ impl Waiter {
         self.budget
     }
 
-    /// Whether more processes wanted to run than cores + 1 at the last check.
+    /// Whether on average more processes wanted to run than cores + 1 at the last checks.
     pub fn crowded(&self) -> bool {
         self.crowded
     }
@@ -122,11 +126,23 @@ impl Waiter {
             return;
         }
         self.crowd_checked = Some(now);
-        // The count includes this process and a peer that is answering; one more (a
-        // launcher's timer, a shell) is no crowd yet.
+        // The count includes this process and a peer that is answering; one more now
+        // and then (a launcher's timer, a shell) is no crowd: the average over ~30 ms
+        // must exceed cores + 1.
         if let Some(running) = self.loadavg.as_ref().and_then(read_running) {
-            self.crowded = running > self.cores + 1;
+            self.note_running(running);
         }
+    }
+}
+
+impl Waiter {
+    fn note_running(&mut self, running: u32) {
+        let avg = match self.running_avg {
+            None => running as f32,
+            Some(a) => a + (running as f32 - a) / 8.0,
+        };
+        self.running_avg = Some(avg);
+        self.crowded = avg > (self.cores + 1) as f32;
     }
 }
 
@@ -298,6 +314,26 @@ mod tests {
         // This machine has a /proc/loadavg, and at least this process runs.
         let f = std::fs::File::open("/proc/loadavg").unwrap();
         assert!(read_running(&f).unwrap() >= 1);
+    }
+
+    #[test]
+    fn a_crowd_is_more_runnable_processes_than_cores_plus_one_on_average() {
+        let mut w = Waiter::new(WaitMode::Auto);
+        w.cores = 2;
+        // This process and its peer, now and then one more: no crowd.
+        for r in [2, 2, 3, 2, 2, 3, 2, 2, 2, 3] {
+            w.note_running(r);
+        }
+        assert!(!w.crowded());
+        // Two busy processes beside the pair: a crowd within a few checks.
+        for _ in 0..12 {
+            w.note_running(4);
+        }
+        assert!(w.crowded());
+        for _ in 0..30 {
+            w.note_running(2);
+        }
+        assert!(!w.crowded());
     }
 
     #[test]
