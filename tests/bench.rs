@@ -1,0 +1,124 @@
+//! `affectrl bench throughput` and `bench latency` run for real (small sizes): every
+//! case is measured against real child processes and reported in the table and JSON.
+//! No figure is asserted (performance is measured, never tested), only that each case
+//! ran and, for throughput, that every case played the same steps.
+
+mod common;
+
+use common::{affectrl, ensure_children, Scratch};
+use std::process::Command;
+
+#[test]
+fn bench_throughput_measures_in_process_and_every_trio_case_with_the_same_steps() {
+    ensure_children();
+    let scratch = Scratch::new("bench-throughput");
+    let json = scratch.path("t.json");
+    let out = Command::new(affectrl())
+        .args([
+            "bench",
+            "throughput",
+            "--runs",
+            "2",
+            "--trials",
+            "2",
+            "--threads",
+            "1,2",
+            "--agents",
+            "1,2",
+            "--modes",
+            "auto,block",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for row in [
+        "in-process, 1 thread(s)",
+        "in-process, 2 thread(s)",
+        "trio, 1 agents, wait auto",
+        "trio, 1 agents, wait block",
+        "trio, 2 agents, wait auto",
+        "trio, 2 agents, wait block",
+    ] {
+        assert!(stdout.contains(row), "no row {row:?} in\n{stdout}");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let cases = report["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 6);
+    let steps: Vec<u64> = cases.iter().map(|c| c["steps"].as_u64().unwrap()).collect();
+    assert!(steps[0] > 0);
+    assert!(steps.iter().all(|&s| s == steps[0]), "{steps:?}");
+    // Ratios are against the in-process rows of the same run.
+    let trio = &cases[2];
+    let ratio = trio["vs_in_process_1"].as_f64().unwrap();
+    let expected =
+        trio["steps_per_s"].as_f64().unwrap() / cases[0]["steps_per_s"].as_f64().unwrap();
+    assert!((ratio - expected).abs() < 1e-9 * expected.max(1.0));
+}
+
+#[test]
+fn bench_throughput_refuses_more_agents_than_runs() {
+    let out = Command::new(affectrl())
+        .args(["bench", "throughput", "--runs", "2", "--agents", "4"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--agents 4 needs at least 4 runs"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn bench_latency_measures_the_default_wait_beside_the_socket_and_prints_the_ratios() {
+    ensure_children();
+    let scratch = Scratch::new("bench-latency");
+    let json = scratch.path("l.json");
+    let out = Command::new(affectrl())
+        .args([
+            "bench",
+            "latency",
+            "--steps",
+            "300",
+            "--warmup",
+            "50",
+            "--affect-samples",
+            "50",
+            "--modes",
+            "auto,poll",
+            "--affect-modes",
+            "auto",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for row in [
+        "step round trip, Unix-domain socket (baseline)",
+        "step round trip, iceoryx2, wait auto",
+        "step round trip, iceoryx2, wait poll",
+        "view → affect-proc (oracle) → answer, wait auto",
+        "step round trip p50: wait auto / wait poll",
+        "step round trip p50: wait auto / Unix socket",
+        "judged step p50",
+    ] {
+        assert!(stdout.contains(row), "no row {row:?} in\n{stdout}");
+    }
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["ratios"].as_array().unwrap().len(), 3);
+}
