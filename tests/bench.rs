@@ -78,7 +78,7 @@ fn bench_throughput_refuses_more_agents_than_runs() {
 }
 
 #[test]
-fn bench_latency_measures_the_default_wait_beside_the_socket_and_prints_the_ratios() {
+fn bench_latency_measures_the_auto_wait_beside_the_socket_and_prints_the_ratios() {
     ensure_children();
     let scratch = Scratch::new("bench-latency");
     let json = scratch.path("l.json");

@@ -6,13 +6,13 @@ use std::str::FromStr;
 /// How a process waits for its peer's next message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WaitMode {
-    /// The default: poll for as long as the peer has recently taken to answer (a high
-    /// percentile of its recent answer times, at most a cap), then block. A peer that
-    /// takes longer than the cap, or a machine with more runnable processes than cores
-    /// (+ 1), is waited for by blocking at once.
-    #[default]
+    /// Poll for as long as the peer has recently taken to answer (a high percentile of
+    /// its recent answer times, at most a cap), then block. A peer that takes longer
+    /// than the cap, or a machine with more runnable processes than cores (+ 1), is
+    /// waited for by blocking at once.
     Auto,
-    /// Block in `Listener::timed_wait` (no CPU while waiting).
+    /// Block in `Listener::timed_wait` (no CPU while waiting; the default).
+    #[default]
     Block,
     /// Poll this many times, then block. After a successful spin the notification is left
     /// pending ("lazy drain"), which makes the peer's next notify nearly free.
@@ -57,7 +57,7 @@ mod tests {
     #[test]
     fn wait_modes_parse() {
         assert_eq!("auto".parse::<WaitMode>().unwrap(), WaitMode::Auto);
-        assert_eq!(WaitMode::default(), WaitMode::Auto);
+        assert_eq!(WaitMode::default(), WaitMode::Block);
         assert_eq!("block".parse::<WaitMode>().unwrap(), WaitMode::Block);
         assert_eq!("spin".parse::<WaitMode>().unwrap(), WaitMode::Spin(1000));
         assert_eq!("spin:50".parse::<WaitMode>().unwrap(), WaitMode::Spin(50));

@@ -93,9 +93,9 @@ pub struct Ratio {
     pub value: f64,
 }
 
-/// The goal ratios of issue 8 that the rows allow: the default wait's step round trip
+/// The goal ratios of issue 8 that the rows allow: the `auto` wait's step round trip
 /// against busy polling and against the Unix socket, and the judged step (view → affect
-/// → answer) with the default wait against the busy-poll step round trip.
+/// → answer) with `auto` against the busy-poll step round trip.
 pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
     let p50 = |prefix: &str| {
         rows.iter()
