@@ -27,6 +27,12 @@ command -v "$python" >/dev/null 2>&1 \
     || die "$python not found on PATH; install Python 3.11+ (Debian: apt-get install python3 python3-venv)"
 
 want="$(cd "$pydir" && sha256sum requirements.txt requirements-nodeps.txt requirements-test.txt)"
+# --- iceoryx2 clients (issue 11): the upstream bindings and affectrl_ipc ----------
+clients_req="$pydir/requirements-clients.txt"
+[ -f "$clients_req" ] || die "requirement file $clients_req is missing"
+want="$want
+$(cd "$pydir" && sha256sum requirements-clients.txt)"
+# --- end of the iceoryx2 clients block ----------------------------------------------
 
 # Fast path: stamp matches and the venv's interpreter still runs.
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && "$venv/bin/python" -c '' >/dev/null 2>&1; then
@@ -64,6 +70,18 @@ if ! out="$("${pip[@]}" install --no-deps -r "$pydir/requirements-nodeps.txt" 2>
 fi
 printf '%s\n' "$out" | grep -v -e '^$' -e "requires .*, which is not installed" \
     -e "pip's dependency resolver does not currently" >&2 || true
+
+# --- iceoryx2 clients (issue 11) ---------------------------------------------------
+# The upstream bindings (pinned to the Rust side's iceoryx2) and the package
+# directory on the venv's path, so `import affectrl_ipc` (and affectrl_face) works in
+# any interpreter of the venv, from any directory.
+"${pip[@]}" install -r "$clients_req" </dev/null \
+    || die "pip install of requirements-clients.txt (iceoryx2) failed (see above)"
+site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+printf '%s\n' "$pydir" > "$site/affectrl-python.pth"
+"$venv/bin/python" -c 'import iceoryx2, affectrl_ipc' \
+    || die "iceoryx2 or affectrl_ipc does not import in $venv (see above)"
+# --- end of the iceoryx2 clients block ----------------------------------------------
 
 # Check that what the classifier needs is really there, without importing fer.
 "$venv/bin/python" - <<'PY' || die "the installed environment is incomplete (see above)"

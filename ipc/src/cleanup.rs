@@ -131,6 +131,36 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
     Ok(removed)
 }
 
+/// [`remove_session`] for the launcher at the very end of its session, after its own
+/// processes have ended and clients had their grace: nodes still alive (clients that
+/// did not leave: a notebook, a tool) do not keep the session. Its files are unlinked;
+/// a client's mappings stay valid until it drops them, and the Python client never
+/// creates a port or node in a session that is not running, so nothing comes back.
+/// Returns what was removed and the nodes that were still alive.
+pub fn remove_ended_session(session: &Session) -> Result<(Removed, Vec<NodeInfo>)> {
+    session.check_owned()?;
+    let mut removed = Removed::default();
+    let mut stayed = Vec::new();
+    if session.dir().join("iox").exists() {
+        stayed = list_nodes(session.iox_config())
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|n| n.alive && n.pid != std::process::id() as i32)
+            .collect();
+        removed.dead_nodes = remove_dead_nodes(session.iox_config());
+    }
+    for f in shm_files(session.prefix()) {
+        if std::fs::remove_file(&f).is_ok() {
+            removed.shm_files += 1;
+        }
+    }
+    if session.dir().exists() {
+        std::fs::remove_dir_all(session.dir())
+            .map_err(err(format!("removing {}", session.dir().display())))?;
+    }
+    Ok((removed, stayed))
+}
+
 /// Hold `launcher.lock` of a session while the returned file is open.
 pub fn lock_session(session: &Session) -> Result<std::fs::File> {
     let path = session.lock_file();

@@ -14,10 +14,11 @@
 //!
 //! | file | job |
 //! |---|---|
-//! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config |
+//! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config and its `config/iceoryx2.toml` for upstream tools |
 //! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
 //! | `wait.rs` | [`WaitMode`], [`wait_for`], [`notify`], [`wait_until`] |
 //! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
+//! | `discovery.rs` | the sessions under the base directory, their nodes and services ([`list_sessions`], [`list_services`]), read-only |
 //! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`launcher_holds_lock`], [`sweep_stale_sessions`]) |
 //! | `alloc.rs` | [`CountingAlloc`], the counting global allocator |
 //! | `rejections.rs` | [`Rejections`], counted and rate-limited rejections of malformed messages |
@@ -28,6 +29,7 @@
 mod alloc;
 mod cleanup;
 pub mod cli;
+mod discovery;
 mod error;
 mod rejections;
 mod services;
@@ -38,8 +40,9 @@ mod wait;
 pub use alloc::{allocations, CountingAlloc};
 pub use cleanup::{
     launcher_holds_lock, leftovers, list_nodes, lock_session, node_alive, remove_dead_nodes,
-    remove_session, sweep_stale_sessions, NodeInfo, Removed,
+    remove_ended_session, remove_session, sweep_stale_sessions, NodeInfo, Removed,
 };
+pub use discovery::{list_services, list_sessions, ServiceInfo, SessionListing};
 pub use error::{err, IpcError, Result};
 pub use rejections::Rejections;
 pub use services::{
@@ -50,7 +53,8 @@ pub use services::{
 };
 pub use session::{
     base_dir, check_private_dir, check_session_id, ensure_base_dir, init_iox_logging, load_config,
-    new_session_id, shm_namespace, Session, SessionInfo, MAX_SESSION_ID, PATH_BUDGET, SHM_DIR,
+    new_session_id, process_alive, shm_namespace, Session, SessionInfo, IOX_CONFIG_DIR,
+    IOX_CONFIG_FILE, MAX_SESSION_ID, PATH_BUDGET, SHM_DIR,
 };
 pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,

@@ -4,7 +4,10 @@
 //! # Layout of a session `ID` (letters and digits, at most 12)
 //! - `BASE/ID/`: the session directory, mode 0700, holding `config.toml` (the experiment
 //!   config every process reads), `session.json` ([`SessionInfo`]), `launcher.lock` (held
-//!   by a running launcher) and `iox/`, the iceoryx2 root. `BASE` ([`base_dir`]) is the
+//!   by a running launcher), `ready` (written once every process is connected: clients
+//!   join after it), `config/iceoryx2.toml` (the session's iceoryx2 config, where
+//!   upstream tools such as `iox2` and the Python bindings find it when run from the
+//!   session folder) and `iox/`, the iceoryx2 root. `BASE` ([`base_dir`]) is the
 //!   user's own: `AFFECTRL_IPC_DIR`, else `$XDG_RUNTIME_DIR/affectrl`, else
 //!   `/tmp/affectrl-UID`; it must be owned by the current user and not writable by
 //!   others, or nothing starts ([`ensure_base_dir`]).
@@ -194,6 +197,24 @@ pub fn ensure_base_dir() -> Result<PathBuf> {
     Ok(base)
 }
 
+/// The folder (in the session folder) and name of the iceoryx2 config file, as upstream
+/// iceoryx2 0.10 looks for it relative to the working directory.
+pub const IOX_CONFIG_DIR: &str = "config";
+pub const IOX_CONFIG_FILE: &str = "iceoryx2.toml";
+
+/// Is process `pid` alive (signal 0 reaches it, or it exists under another user)?
+pub fn process_alive(pid: u32) -> bool {
+    let Ok(pid) = i32::try_from(pid) else {
+        return false;
+    };
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: kill with signal 0 only checks that the process exists.
+    let rc = unsafe { libc::kill(pid, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
 /// Where iceoryx2 keeps its shared-memory segments.
 pub const SHM_DIR: &str = "/dev/shm";
 
@@ -252,6 +273,49 @@ impl Session {
 
     pub fn lock_file(&self) -> PathBuf {
         self.dir.join("launcher.lock")
+    }
+
+    /// `BASE/ID/ready`: written by the launcher once every process of the session is
+    /// connected. Clients join only after it exists: the launcher and the agents count
+    /// subscribers to see whether their peers are there, so a client subscribing earlier
+    /// could be taken for one.
+    pub fn ready_file(&self) -> PathBuf {
+        self.dir.join("ready")
+    }
+
+    /// `BASE/ID/config/iceoryx2.toml`: the session's iceoryx2 config (prefix, root and
+    /// every default) where upstream tools look for one, `./config/iceoryx2.toml`: run
+    /// `iox2` from the session folder and it sees this session.
+    pub fn iox_config_file(&self) -> PathBuf {
+        self.dir.join(IOX_CONFIG_DIR).join(IOX_CONFIG_FILE)
+    }
+
+    /// The session's iceoryx2 config as TOML, in the format iceoryx2 0.10 reads
+    /// (`Config::from_file`).
+    pub fn iox_config_toml(&self) -> Result<String> {
+        toml::to_string(&self.config).map_err(err("writing the iceoryx2 config as TOML"))
+    }
+
+    /// Write [`Session::iox_config_file`] (the launcher does, after creating the folder).
+    pub fn write_iox_config(&self) -> Result<()> {
+        use std::os::unix::fs::DirBuilderExt;
+        let dir = self.dir.join(IOX_CONFIG_DIR);
+        match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(IpcError(format!("creating {}: {e}", dir.display()))),
+        }
+        let path = self.iox_config_file();
+        std::fs::write(&path, self.iox_config_toml()?)
+            .map_err(|e| IpcError(format!("writing {}: {e}", path.display())))
+    }
+
+    /// Is the session running: `session.json` names a launcher that holds the lock?
+    pub fn is_running(&self) -> bool {
+        crate::launcher_holds_lock(self)
+            && self
+                .read_info()
+                .is_ok_and(|i| process_alive(i.launcher_pid))
     }
 
     /// Create the session directory (0700) in the checked base directory. An existing
@@ -381,6 +445,26 @@ mod tests {
         assert!(e.contains("not a directory"), "{e}");
         std::fs::remove_file(&link).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_written_iceoryx2_config_reads_back_as_the_sessions_own() {
+        use iceoryx2::prelude::FilePath;
+        let id = format!("cf{}", std::process::id() % 1_000_000);
+        let s = Session::new(&id).unwrap();
+        s.create_dir().unwrap();
+        s.write_iox_config().unwrap();
+        let path = s.iox_config_file();
+        assert!(path.ends_with(format!("{id}/config/iceoryx2.toml")));
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains(&format!("prefix = \"{}\"", s.prefix())),
+            "{text}"
+        );
+        let file = FilePath::new(path.to_str().unwrap().as_bytes()).unwrap();
+        let read = IoxConfig::from_file(&file).unwrap();
+        assert_eq!(&read, s.iox_config());
+        std::fs::remove_dir_all(s.dir()).unwrap();
     }
 
     #[test]

@@ -9,6 +9,7 @@
 pub mod config;
 pub mod config_docs;
 pub mod geometry;
+pub mod layout;
 pub mod map;
 pub mod messages;
 pub mod seed;

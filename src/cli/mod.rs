@@ -6,6 +6,7 @@
 //! - [`experiments`]: `run` (in-process or over the process trio) and `reproduce`.
 //! - [`folders`]: `plot`, `merge` and `faces-benefit` of results folders.
 //! - [`session`]: `affect` (swap the affect source), `view`, `bench latency`.
+//! - [`sessions`]: `session list`, `session config ID`, `session layouts` (for clients).
 //! - [`world`]: `world percept` and `world show`.
 //!
 //! The IPC options (`--wait`, the timeouts, `--session`, `--agents`) are
@@ -15,6 +16,7 @@ pub mod experiments;
 pub mod folders;
 pub mod overrides;
 pub mod session;
+pub mod sessions;
 pub mod world;
 
 use clap::{Parser, Subcommand};
@@ -74,6 +76,13 @@ pub enum Command {
     /// trial and step, the social period, the newest expression and its intensities.
     /// Read-only; q or Ctrl-C quits.
     View(session::ViewArgs),
+    /// Find and describe sessions for clients and upstream tools (docs/clients.md):
+    /// `session list`, `session config ID` (its iceoryx2 config), `session layouts`
+    /// (every message's memory layout as JSON).
+    Session {
+        #[command(subcommand)]
+        command: sessions::SessionCommand,
+    },
 }
 
 /// Run one parsed command line.
@@ -94,6 +103,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
         Command::Affect(args) => session::affect(args),
         Command::Bench { command } => session::bench(command),
         Command::View(args) => session::view(args),
+        Command::Session { command } => sessions::session(command),
         Command::World { command } => world::world(command),
     }
 }

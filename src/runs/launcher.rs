@@ -168,6 +168,12 @@ struct AgentTrack {
     total_steps: u64,
 }
 
+/// How long clients (viewers, notebooks, tools) get after the end of a session to drop
+/// their nodes before the session is removed anyway. A client that reads `control` sees
+/// `Stop` at once; one that watches the launcher sees it gone within its poll period
+/// (the viewer: 0.5 s; `affectrl_ipc`: 0.2 s).
+const CLIENT_GRACE: Duration = Duration::from_secs(3);
+
 /// How the session ended (before cleanup).
 enum Ending {
     Finished,
@@ -243,6 +249,8 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     }
     session.create_dir()?;
     let lock = ipc::lock_session(&session)?;
+    // For upstream tools and clients: `cd BASE/ID && iox2 service list`.
+    session.write_iox_config()?;
     std::fs::write(session.config_file(), config.to_toml())
         .with_context(|| format!("writing {}", session.config_file().display()))?;
     std::fs::write(
@@ -268,9 +276,10 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
-    // A viewer (or another client) leaves within a frame of the end it sees: give such
-    // nodes a moment before removing, so the session is not left behind for a sweep.
-    let deadline = Instant::now() + Duration::from_secs(3);
+    // Clients (viewers, recorders, notebooks, tools: every node that is not the
+    // launcher's) saw `Control::Stop` or see the launcher leave; they get
+    // CLIENT_GRACE to drop their nodes. One that stays does not keep the session.
+    let deadline = Instant::now() + CLIENT_GRACE;
     while Instant::now() < deadline
         && ipc::list_nodes(session.iox_config())
             .is_ok_and(|nodes| nodes.iter().any(|n| n.alive && n.name != "launcher"))
@@ -278,8 +287,18 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
         std::thread::sleep(Duration::from_millis(20));
     }
     // Removed while the lock is held, so no other launcher's sweep races with it.
-    if let Err(e) = ipc::remove_session(&session) {
-        eprintln!("affectrl: could not remove session {id}: {e}");
+    match ipc::remove_ended_session(&session) {
+        Ok((_, stayed)) => {
+            for n in stayed {
+                eprintln!(
+                    "affectrl: client {} (pid {}) was still attached to session {id} {:.0} s after its end; removed the session anyway (that client's ports no longer reach anything)",
+                    n.name,
+                    n.pid,
+                    CLIENT_GRACE.as_secs_f64()
+                );
+            }
+        }
+        Err(e) => eprintln!("affectrl: could not remove session {id}: {e}"),
     }
     drop(lock);
     let (ending, mut summary) = outcome?;
@@ -479,6 +498,9 @@ fn run_session(
         }
     }
     summary.startup_s = spawned.elapsed().as_secs_f64();
+    // Clients (viewers, notebooks, an external affect source) join from now on.
+    std::fs::write(session.ready_file(), format!("{}\n", std::process::id()))
+        .with_context(|| format!("writing {}", session.ready_file().display()))?;
     eprintln!(
         "affectrl: session {id}: {n} world/agent pairs and one affect process connected in {:.0} ms",
         summary.startup_s * 1e3

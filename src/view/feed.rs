@@ -18,7 +18,8 @@
 
 use super::screen::{Screen, Status, TrialDone, WorldInfo};
 use affectrl_ipc::{
-    self as ipc, launcher_holds_lock, IoxNode, IpcError, PubSub, Session, SessionInfo, Subscriber,
+    self as ipc, launcher_holds_lock, process_alive, IoxNode, IpcError, PubSub, Session,
+    SessionInfo, Subscriber,
 };
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, TrialRecordMsg, ViewMsg, RECORD_DONE,
@@ -84,19 +85,6 @@ pub struct Feed {
     last_check: Instant,
     /// (when, view seq) at the start of the current rate window.
     rate_mark: Option<(Instant, u64)>,
-}
-
-/// Is process `pid` alive (signal 0 reaches it, or it exists under another user)?
-pub fn process_alive(pid: u32) -> bool {
-    let Ok(pid) = i32::try_from(pid) else {
-        return false;
-    };
-    if pid <= 0 {
-        return false;
-    }
-    // SAFETY: kill with signal 0 only checks that the process exists.
-    let rc = unsafe { libc::kill(pid, 0) };
-    rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 /// Open an existing pub-sub service without changing or checking its limits; `None` if

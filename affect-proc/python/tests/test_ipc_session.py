@@ -1,0 +1,190 @@
+"""affectrl_ipc against a real session: ``affectrl run`` over iceoryx2 with its real
+world, agent and affect processes, read and served from this Python process through
+the upstream ``iceoryx2`` bindings.
+"""
+
+import os
+import time
+
+from ipc_helpers import ROOT, Session, affectrl, trials_without_wall, wait_for  # noqa: F401
+
+import pytest
+
+from affectrl_ipc import AffectSource, Client, SessionError, messages as m  # noqa: E402
+from affectrl_ipc.oracle import Oracle  # noqa: E402
+from affectrl_ipc.session import base_dir  # noqa: E402
+
+# Setting b, a critical period in trials 2-6: judged steps matter to the numbers.
+CFG_B = """
+[world]
+max_steps = 2000
+[experiment]
+setting = "b"
+trials = 8
+runs = {runs}
+seed = 11
+[social.b]
+first = 2
+last = 6
+magnitude = 2.0
+learned = false
+"""
+
+
+@pytest.fixture()
+def scratch(tmp_path):
+    return tmp_path
+
+
+def sid(tag):
+    return f"p{tag}{os.getpid() % 100000}"
+
+
+def shm_files(prefix):
+    return [f for f in os.listdir("/dev/shm") if f.startswith(prefix)]
+
+
+def session_prefix(client):
+    with open(client.iox_config_file()) as f:
+        for line in f:
+            if line.strip().startswith("prefix"):
+                return line.split("=", 1)[1].strip().strip('"')
+    raise AssertionError("no prefix in the session's iceoryx2.toml")
+
+
+def test_a_client_reads_a_live_session_and_sees_its_end(scratch):
+    out = str(scratch / "out")
+    s = Session(sid("rd"), out, config_text=CFG_B.format(runs=2))
+    try:
+        c = Client(s.sid, name="pytest", wait=60)
+        prefix = session_prefix(c)
+        assert c.agents == 1 and c.dir == os.path.join(base_dir(), s.sid)
+        watch, affect, results = c.watch(0), c.affect(0), c.results()
+        c.control()
+        views, answers, records = [], [], []
+        deadline = time.monotonic() + 120
+        while not c.ended():
+            assert time.monotonic() < deadline, "the session did not end"
+            views += watch.take()
+            answers += affect.take()
+            records += results.take()
+            time.sleep(0.002)
+        assert c.end_reason == "control: stop", c.end_reason
+    finally:
+        code, err = s.wait()
+    assert code == 0, err
+    # Decoded and valid: steps in order, answers of known kinds naming judged steps.
+    assert views and all(m.view_msg_error(v) is None for v in views)
+    seqs = [v.view.seq for v in views]
+    assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
+    assert answers and all(m.affect_msg_error(a) is None for a in answers)
+    assert {a.kind for a in answers} <= {m.AFFECT_JUDGEMENT, m.AFFECT_ABSTAIN}
+    assert all(a.affect.source == 0 for a in answers if a.kind == m.AFFECT_JUDGEMENT)
+    # The trial records are the rows of trials.csv, in order, then one "done".
+    trials = [r for r in records if r.kind == m.RECORD_TRIAL]
+    assert [r.kind for r in records].count(m.RECORD_DONE) == 1
+    rows = trials_without_wall(out)[1:]
+    assert len(trials) == len(rows) == 16
+    for r, row in zip(trials, rows):
+        cols = row.split(",")
+        assert (int(cols[1]), int(cols[2]), int(cols[3])) == (r.run, r.trial, r.steps), row
+        assert m.trial_record_error(r, 8, 2000) is None
+    # Nothing of the session is left: the client dropped its node at the end.
+    assert not os.path.exists(c.dir), os.listdir(c.dir)
+    assert shm_files(prefix) == []
+
+
+def test_a_session_that_is_not_running_is_one_line():
+    with pytest.raises(SessionError) as e:
+        Client("nosuch1", wait=0)
+    assert "session nosuch1 is not running" in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+def test_a_client_that_outlives_its_session_leaves_nothing_behind(scratch):
+    out = str(scratch / "out")
+    s = Session(sid("ol"), out, runs=1, trials=3)
+    try:
+        c = Client(s.sid, name="idle", wait=60)
+        prefix = session_prefix(c)
+        c.watch(0)
+        # The client never looks at the session while it ends: it keeps its node.
+        code, err = s.wait()
+    finally:
+        s.kill()
+    assert code == 0, err
+    assert "client idle" in err, err
+    assert not os.path.exists(c.dir)
+    assert shm_files(prefix) == []
+    # Still attached after the end: a new port is refused, nothing is created.
+    assert c.ended() and c.end_reason.startswith("launcher gone")
+    with pytest.raises(SessionError):
+        c.affect(0)
+    c.close()
+    assert not os.path.exists(c.dir)
+    assert shm_files(prefix) == []
+
+
+def test_an_external_python_oracle_reproduces_the_in_process_numbers(scratch):
+    cfg = scratch / "b.toml"
+    cfg.write_text(CFG_B.format(runs=3))
+    ref = str(scratch / "ref")
+    r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
+    assert r.returncode == 0, r.stderr
+
+    out = str(scratch / "ipc")
+    s = Session(sid("ex"), out, config_text=CFG_B.format(runs=3))
+    try:
+        source = AffectSource(s.sid, judge=None, wait=60, handle_signals=False)
+        source.judge = Oracle(source.client.config)
+        summary = source.serve()
+        code, err = s.wait()
+    finally:
+        s.kill()
+    assert code == 0, err
+    assert summary.end == "stopped", summary.line()
+    assert summary.views > 0 and summary.judgements > 0, summary.line()
+    assert summary.rejected == {}, summary.line()
+    assert "was retired by a replacement" in err, err
+    assert trials_without_wall(out) == trials_without_wall(ref)
+
+
+def test_the_external_source_hands_back_to_a_built_in_one(scratch):
+    cfg = scratch / "b.toml"
+    cfg.write_text(CFG_B.format(runs=3))
+    ref = str(scratch / "ref")
+    r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
+    assert r.returncode == 0, r.stderr
+    out = str(scratch / "ipc")
+    s = Session(sid("hb"), out, config_text=CFG_B.format(runs=3))
+    taker = None
+    try:
+        source = AffectSource(s.sid, judge=None, wait=60, handle_signals=False)
+        oracle = Oracle(source.client.config)
+        judged = []
+
+        def judge(msg):
+            nonlocal taker
+            judged.append(msg.view.seq)
+            if len(judged) == 20:
+                # Hand back: the built-in oracle takes over as `affectrl affect` does.
+                import subprocess
+                from ipc_helpers import bin_dir
+                taker = subprocess.Popen(
+                    [os.path.join(bin_dir(), "affectrl"), "affect", "--session", s.sid, "--source", "oracle"],
+                    stderr=subprocess.PIPE, text=True,
+                )
+            return oracle(msg)
+
+        source.judge = judge
+        summary = source.serve()
+        code, err = s.wait()
+    finally:
+        s.kill()
+    assert code == 0, err
+    assert taker is not None, "the session ended before 20 judged steps"
+    taker_err = taker.communicate(timeout=30)[1]
+    assert summary.end == "retired by another replacement", summary.line()
+    assert summary.views >= 20
+    assert "takes over session" in taker_err, taker_err
+    assert trials_without_wall(out) == trials_without_wall(ref)
