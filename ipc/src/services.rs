@@ -11,7 +11,7 @@
 //! | `affectrl/ID/affect/wake` | event: a view or control message is waiting | worlds, launcher → affect |
 //! | `affectrl/ID/K/affect` | pub-sub `AffectMsg`, and event | affect → agent |
 //! | `affectrl/ID/results` | pub-sub `TrialRecordMsg`, and event | agents → launcher |
-//! | `affectrl/ID/control` | pub-sub `Control` | launcher, affect → affect |
+//! | `affectrl/ID/control` | pub-sub `Control` | launcher, affect → affect, clients |
 //!
 //! Every process opens every service it uses through the functions here, with
 //! `open_or_create` and identical limits, so start order does not matter.
@@ -74,8 +74,14 @@ impl Session {
 
 // ----- services: one builder each, the same limits on every side ------------------------
 
-const PAIR_NODES: usize = 8;
-const SESSION_NODES: usize = MAX_AGENTS as usize + 8;
+/// Clients that can read a session at once besides its own processes: a viewer, a
+/// recorder and two notebooks on `watch`, `view`, `affect` and `results` (each its own
+/// node), plus one spare. The memory this costs is in docs/clients.md.
+pub const CLIENT_SLOTS: usize = 5;
+/// Nodes of a pair's services: world, agent, launcher, the old and the new affect
+/// process during a swap, and the clients.
+const PAIR_NODES: usize = 5 + CLIENT_SLOTS;
+const SESSION_NODES: usize = MAX_AGENTS as usize + 8 + CLIENT_SLOTS;
 
 /// The step service of agent `k` (request-response): one world, one agent, one request in
 /// flight.
@@ -118,13 +124,13 @@ pub fn step_response_event(node: &IoxNode, s: &Session, agent: u32) -> Result<Ev
 }
 
 /// Views of agent `k` for the affect process (the world publishes; the old and the new
-/// affect process may both subscribe during a swap; one more for a recorder or viewer).
+/// affect process may both subscribe during a swap; and the clients).
 pub fn view_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<ViewMsg>> {
     let name = s.view_name(agent)?;
     node.service_builder(&name)
         .publish_subscribe::<ViewMsg>()
         .max_publishers(2)
-        .max_subscribers(4)
+        .max_subscribers(2 + CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
         .subscriber_max_buffer_size(64)
         .history_size(0)
@@ -140,7 +146,7 @@ pub fn watch_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<V
     node.service_builder(&s.watch_name(agent)?)
         .publish_subscribe::<ViewMsg>()
         .max_publishers(1)
-        .max_subscribers(4)
+        .max_subscribers(CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
         .subscriber_max_buffer_size(256)
         .history_size(0)
@@ -160,12 +166,13 @@ pub fn wake_event(node: &IoxNode, s: &Session) -> Result<EventService> {
     )
 }
 
-/// Affect samples for agent `k` (old and new affect process during a swap, plus a tool).
+/// Affect samples for agent `k` (published by the old and the new affect process during a
+/// swap, plus one; read by the agent and the clients).
 pub fn affect_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<AffectMsg>> {
     node.service_builder(&s.affect_name(agent)?)
         .publish_subscribe::<AffectMsg>()
         .max_publishers(3)
-        .max_subscribers(2)
+        .max_subscribers(1 + CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
         .subscriber_max_buffer_size(16)
         .history_size(0)
@@ -183,12 +190,12 @@ pub fn affect_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventServ
 /// before one is lost (a loss is detected by the record's sequence number).
 pub const RESULTS_BUFFER: usize = 1024;
 
-/// Trial records (every agent publishes; the launcher subscribes).
+/// Trial records (every agent publishes; the launcher and the clients subscribe).
 pub fn results_service(node: &IoxNode, s: &Session) -> Result<PubSub<TrialRecordMsg>> {
     node.service_builder(&s.results_name()?)
         .publish_subscribe::<TrialRecordMsg>()
         .max_publishers(MAX_AGENTS as usize + 2)
-        .max_subscribers(2)
+        .max_subscribers(1 + CLIENT_SLOTS)
         .max_nodes(SESSION_NODES)
         .subscriber_max_buffer_size(RESULTS_BUFFER)
         .history_size(0)
@@ -208,12 +215,12 @@ pub fn results_event(node: &IoxNode, s: &Session) -> Result<EventService> {
     )
 }
 
-/// Control messages to the affect processes.
+/// Control messages to the affect processes and the clients (`Stop`: the session ends).
 pub fn control_service(node: &IoxNode, s: &Session) -> Result<PubSub<Control>> {
     node.service_builder(&s.control_name()?)
         .publish_subscribe::<Control>()
         .max_publishers(4)
-        .max_subscribers(6)
+        .max_subscribers(4 + 2 * CLIENT_SLOTS)
         .max_nodes(SESSION_NODES)
         .subscriber_max_buffer_size(8)
         .history_size(0)

@@ -238,10 +238,10 @@ class Client:
             return f"session {self.id}: {self.iox_config_file()} does not exist"
         return None
 
-    def ended(self):
+    def ended(self, now=False):
         """Has the session ended? ``Control::Stop`` arrived (when :meth:`control` is
         open), or the launcher is gone or the session folder removed (checked at most
-        every 0.2 s). Once ended, every port and the node are closed, so the launcher
+        every 0.2 s, or at once with ``now``). Once ended, every port and the node are closed, so the launcher
         can remove the session."""
         if self._stopped:
             return True
@@ -253,9 +253,9 @@ class Client:
                 if c.kind == m.CONTROL_STOP:
                     self._stopped, self.end_reason = True, "control: stop"
         if not self._stopped:
-            now = time.monotonic()
-            if now - self._last_check >= 0.2:
-                self._last_check = now
+            force, t = now, time.monotonic()
+            if force or t - self._last_check >= 0.2:
+                self._last_check = t
                 if not os.path.exists(os.path.join(self.dir, "session.json")):
                     self._stopped, self.end_reason = True, "launcher gone (the session was removed)"
                 elif not (
@@ -280,6 +280,8 @@ class Client:
         try:
             factory = self._node.service_builder(_service_name(service)).publish_subscribe(message_type).open()
         except Exception as e:  # noqa: BLE001
+            if self.ended(now=True):
+                raise SessionError(f"session {self.id} has ended ({self.end_reason}); the client is closed") from None
             raise SessionError(_open_error_line(service, e)) from None
         try:
             builder = factory.subscriber_builder()

@@ -4,6 +4,9 @@ the upstream ``iceoryx2`` bindings.
 """
 
 import os
+import re
+import subprocess
+import sys
 import time
 
 from ipc_helpers import ROOT, Session, affectrl, trials_without_wall, wait_for  # noqa: F401
@@ -54,7 +57,7 @@ def session_prefix(client):
 
 def test_a_client_reads_a_live_session_and_sees_its_end(scratch):
     out = str(scratch / "out")
-    s = Session(sid("rd"), out, config_text=CFG_B.format(runs=2))
+    s = Session(sid("rd"), out, config_text=CFG_B.format(runs=10))
     try:
         c = Client(s.sid, name="pytest", wait=60)
         prefix = session_prefix(c)
@@ -80,14 +83,17 @@ def test_a_client_reads_a_live_session_and_sees_its_end(scratch):
     assert answers and all(m.affect_msg_error(a) is None for a in answers)
     assert {a.kind for a in answers} <= {m.AFFECT_JUDGEMENT, m.AFFECT_ABSTAIN}
     assert all(a.affect.source == 0 for a in answers if a.kind == m.AFFECT_JUDGEMENT)
-    # The trial records are the rows of trials.csv, in order, then one "done".
+    # The trial records are rows of trials.csv: those since the client joined (records
+    # sent before are not kept), consecutive, up to the last row, then one "done".
     trials = [r for r in records if r.kind == m.RECORD_TRIAL]
-    assert [r.kind for r in records].count(m.RECORD_DONE) == 1
-    rows = trials_without_wall(out)[1:]
-    assert len(trials) == len(rows) == 16
-    for r, row in zip(trials, rows):
-        cols = row.split(",")
-        assert (int(cols[1]), int(cols[2]), int(cols[3])) == (r.run, r.trial, r.steps), row
+    assert [r.kind for r in records].count(m.RECORD_DONE) == 1 and records[-1].kind == m.RECORD_DONE
+    assert [r.seq for r in records] == list(range(records[0].seq, records[0].seq + len(records)))
+    rows = {tuple(int(x) for x in row.split(",")[1:3]): row for row in trials_without_wall(out)[1:]}
+    assert len(rows) == 10 * 8 and trials and (trials[-1].run, trials[-1].trial) == (9, 8)
+    for r in trials:
+        cols = rows[(r.run, r.trial)].split(",")
+        assert (int(cols[3]), int(cols[4]), int(cols[5]), int(cols[6])) == (
+            r.steps, r.censored, r.social_steps, r.missing_affect), cols
         assert m.trial_record_error(r, 8, 2000) is None
     # Nothing of the session is left: the client dropped its node at the end.
     assert not os.path.exists(c.dir), os.listdir(c.dir)
@@ -103,7 +109,7 @@ def test_a_session_that_is_not_running_is_one_line():
 
 def test_a_client_that_outlives_its_session_leaves_nothing_behind(scratch):
     out = str(scratch / "out")
-    s = Session(sid("ol"), out, runs=1, trials=3)
+    s = Session(sid("ol"), out, config_text=CFG_B.format(runs=4))
     try:
         c = Client(s.sid, name="idle", wait=60)
         prefix = session_prefix(c)
@@ -145,6 +151,10 @@ def test_an_external_python_oracle_reproduces_the_in_process_numbers(scratch):
     assert summary.end == "stopped", summary.line()
     assert summary.views > 0 and summary.judgements > 0, summary.line()
     assert summary.rejected == {}, summary.line()
+    # It answered most judged steps (affect-proc only those before the takeover).
+    judged = int(re.search(r"(\d+) judged steps", err).group(1))
+    builtin = int(re.search(r"affect-proc: retired by a replacement; (\d+) views", err).group(1))
+    assert summary.views + builtin >= judged and summary.views >= judged // 2, (summary.line(), err)
     assert "was retired by a replacement" in err, err
     assert trials_without_wall(out) == trials_without_wall(ref)
 
@@ -187,4 +197,42 @@ def test_the_external_source_hands_back_to_a_built_in_one(scratch):
     assert summary.end == "retired by another replacement", summary.line()
     assert summary.views >= 20
     assert "takes over session" in taker_err, taker_err
+    assert trials_without_wall(out) == trials_without_wall(ref)
+
+
+def test_a_viewer_a_recorder_and_two_notebooks_fit_and_change_no_number(scratch):
+    cfg = scratch / "b.toml"
+    cfg.write_text(CFG_B.format(runs=6))
+    ref = str(scratch / "ref")
+    r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
+    assert r.returncode == 0, r.stderr
+    out = str(scratch / "ipc")
+    s = Session(sid("sl"), out, config_text=CFG_B.format(runs=6))
+    clients = []
+    try:
+        for name in ("viewer", "recorder", "nb1", "nb2", "spare"):
+            c = Client(s.sid, name=name, wait=60)
+            readers = [c.watch(0), c.view(0), c.affect(0), c.results(), c.control()]
+            clients.append((c, readers))
+        # One more finds every slot of `watch` taken: one line, no iceoryx2 dump.
+        p = subprocess.run(
+            [sys.executable, "-c", f"from affectrl_ipc import Client; Client({s.sid!r}, name='late').watch(0)"],
+            capture_output=True, text=True, timeout=60,
+            env={**os.environ, "PYTHONPATH": os.path.join(ROOT, "affect-proc", "python")},
+        )
+        assert p.returncode != 0
+        last = p.stderr.strip().splitlines()[-1]
+        assert last.startswith("affectrl_ipc.session.SessionError: ") and "no free subscriber slot (5 of at most 5 taken)" in last, p.stderr
+        assert "Traceback" in p.stderr and len(p.stderr.splitlines()) < 15, p.stderr
+        got = {name: 0 for name in ("watch", "view", "affect", "results")}
+        while not all(c.ended() for c, _ in clients):
+            for c, readers in clients:
+                for rd in readers[:4]:
+                    got[rd.kind] += len(rd.take())
+            time.sleep(0.005)
+        code, err = s.wait()
+    finally:
+        s.kill()
+    assert code == 0, err
+    assert all(v > 0 for v in got.values()), got
     assert trials_without_wall(out) == trials_without_wall(ref)
