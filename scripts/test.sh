@@ -6,7 +6,8 @@
 #   3. every Rust test (unit tests, and integration tests that start real processes
 #      over real iceoryx2 and a real embedded Python; `--all-features` turns on
 #      affect-proc's opt-in `python` feature),
-#   4. the Python classifier's tests on real face images,
+#   4. the Python tests: the classifier on real face images, and affectrl_ipc against
+#      real sessions with the upstream iceoryx2 bindings,
 #   5. docs/slurm-reproduce.sh on a real one-node Slurm (scripts/test-slurm.sh; needs
 #      root: installs slurm-wlm and munge when missing), with the binary step 3 built.
 set -euo pipefail
@@ -40,10 +41,12 @@ echo "== cargo clippy"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
 echo "== cargo test"
 cargo test --workspace --all-features
-echo "== python tests"
-"$AFFECTRL_VENV/bin/python" -m pytest affect-proc/python/tests -q
-echo "== slurm (docs/slurm-reproduce.sh on a one-node cluster)"
 # `cargo test` built the command in the test profile (opt-level 2): no second build.
 target="${CARGO_TARGET_DIR:-target}"
 [[ "$target" == /* ]] || target="$root/$target"
+echo "== python tests"
+# The affectrl_ipc tests (test_ipc_*.py) run real sessions with the binaries `cargo
+# test` built, through the upstream iceoryx2 bindings setup-python.sh installed.
+AFFECTRL_BIN_DIR="$target/debug" "$AFFECTRL_VENV/bin/python" -m pytest affect-proc/python/tests -q
+echo "== slurm (docs/slurm-reproduce.sh on a one-node cluster)"
 AFFECTRL="$target/debug/affectrl" bash scripts/test-slurm.sh
