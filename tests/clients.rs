@@ -67,7 +67,9 @@ fn a_running_session_is_listed_with_its_nodes_services_and_iceoryx2_config() {
         assert!(ours.contains(&format!("{node} (pid ")), "{node}: {ours}");
     }
     assert!(ours.contains("services (11):"), "{ours}");
-    for service in ["0/watch", "0/view", "0/affect", "0/step", "results", "control"] {
+    for service in [
+        "0/watch", "0/view", "0/affect", "0/step", "results", "control",
+    ] {
         assert!(
             ours.contains(&format!("affectrl/{id}/{service} ")),
             "{service}: {ours}"
@@ -78,10 +80,7 @@ fn a_running_session_is_listed_with_its_nodes_services_and_iceoryx2_config() {
         "{ours}"
     );
     assert!(
-        ours.contains(&format!(
-            "at most {} subscribers",
-            1 + ipc::CLIENT_SLOTS
-        )),
+        ours.contains(&format!("at most {} subscribers", 1 + ipc::CLIENT_SLOTS)),
         "{ours}"
     );
 

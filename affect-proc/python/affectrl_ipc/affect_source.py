@@ -258,9 +258,12 @@ class AffectSource:
                     if self._launcher_gone():
                         s.end = "the session ended"
                         break
-                self._wake_listener.timed_wait_all(iox.Duration.from_millis(250)) if hasattr(
-                    self._wake_listener, "timed_wait_all"
-                ) else self._wake_listener.timed_wait(iox.Duration.from_millis(250))
+                # Woken by the worlds (a view) or by a control message; drained by the
+                # call itself (it returns the event ids that arrived).
+                try:
+                    self._wake_listener.timed_wait(iox.Duration.from_millis(250))
+                except Exception:  # noqa: BLE001 (InterruptSignal: a stop signal; seen above)
+                    pass
         finally:
             self.close()
         return s

@@ -236,3 +236,27 @@ def test_a_viewer_a_recorder_and_two_notebooks_fit_and_change_no_number(scratch)
     assert code == 0, err
     assert all(v > 0 for v in got.values()), got
     assert trials_without_wall(out) == trials_without_wall(ref)
+
+
+def test_the_live_plot_example_draws_the_trials_of_a_running_session(scratch):
+    out = str(scratch / "out")
+    s = Session(sid("lp"), out, config_text=CFG_B.format(runs=10))
+    try:
+        p = subprocess.run(
+            [sys.executable, os.path.join(ROOT, "affect-proc", "python", "examples", "live_steps.py"),
+             "--session", s.sid, "--wait", "60"],
+            capture_output=True, text=True, timeout=180,
+        )
+        code, err = s.wait()
+    finally:
+        s.kill()
+    assert code == 0, err
+    assert p.returncode == 0, p.stderr
+    lines = p.stdout.splitlines()
+    drawn = [ln for ln in lines if ln.startswith("run ")]
+    assert drawn and "session ended; mean steps per trial:" in lines, p.stdout
+    rows = {tuple(int(x) for x in row.split(",")[1:3]): int(row.split(",")[3]) for row in trials_without_wall(out)[1:]}
+    for ln in drawn:
+        f = ln.split()
+        assert rows[(int(f[1]), int(f[3]))] == int(f[4]), ln
+    assert drawn[-1].split()[1:4:2] == ["9", "8"], drawn[-1]
