@@ -6,14 +6,17 @@
 //! 2. Open the results folder (finished runs are kept and skipped) and split the runs
 //!    still to do over the pairs: the i-th goes to pair i mod N (seeds are per run, so
 //!    any split gives the same numbers).
-//! 3. Create the session (its directory, `config.toml`, `session.json`, a lock), spawn
+//! 3. Create the session (its directory, `config.toml`, `session.json`, a lock, and
+//!    `config/iceoryx2.toml` for clients and upstream tools), spawn
 //!    the children from the directory of the current executable (each dies with the
-//!    launcher: PR_SET_PDEATHSIG), and wait until every port is connected.
+//!    launcher: PR_SET_PDEATHSIG), and wait until every port is connected; then write
+//!    `ready` (clients join after it).
 //! 4. Receive `TrialRecordMsg`s (validated: agent, run, trial in order, sequence number)
 //!    and append each to trials.csv at once (flushed; synced when a run is complete).
 //! 5. End everything cleanly when all agents are done, on SIGINT/SIGTERM (forwarded to
 //!    the children as SIGTERM), or when a child dies, with one line naming the child and
-//!    its exit status. Then remove the session's shared memory and directory.
+//!    its exit status. Then give clients (viewers, notebooks, tools) up to 3 s to leave
+//!    and remove the session's shared memory and directory, also if one stayed.
 
 use crate::results::ResultsDir;
 use crate::results::TrialRecord;
