@@ -129,11 +129,14 @@ class Reader:
         self._subscriber = subscriber
         self.message_type = message_type
         self._size = ctypes.sizeof(message_type)
+        # What arrived before the port was closed (at the end), still to be taken.
+        self._left = []
 
     def take(self, limit=4096):
         """Every message that arrived since the last call (oldest first), at most
-        ``limit``; each sample is copied and released at once."""
-        out = []
+        ``limit``; each sample is copied and released at once. After the end the
+        messages that had arrived before it are still returned, once."""
+        out, self._left = self._left[:limit], self._left[limit:]
         sub = self._subscriber
         if sub is None:
             return out
@@ -146,7 +149,9 @@ class Reader:
         return out
 
     def close(self):
+        """Keep what has arrived (for :meth:`take`), then drop the port."""
         if self._subscriber is not None:
+            self._left = self.take(limit=1 << 30)
             self._subscriber.delete()
             self._subscriber = None
 

@@ -37,6 +37,7 @@ def records(session, wait=30.0, poll=0.05):
                 if r.kind == m.RECORD_TRIAL:
                     yield r
             if c.ended():
+                # What arrived before the end is kept for one more take().
                 for r in results.take():
                     if r.kind == m.RECORD_TRIAL:
                         yield r
