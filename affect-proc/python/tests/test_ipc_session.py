@@ -165,12 +165,12 @@ def test_an_external_python_oracle_reproduces_the_in_process_numbers(scratch):
 
 def test_the_external_source_hands_back_to_a_built_in_one(scratch):
     cfg = scratch / "b.toml"
-    cfg.write_text(CFG_B.format(runs=3))
+    cfg.write_text(CFG_B.format(runs=5))
     ref = str(scratch / "ref")
     r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
     assert r.returncode == 0, r.stderr
     out = str(scratch / "ipc")
-    s = Session(sid("hb"), out, config_text=CFG_B.format(runs=3))
+    s = Session(sid("hb"), out, config_text=CFG_B.format(runs=5))
     taker = None
     try:
         source = AffectSource(s.sid, judge=None, wait=60, handle_signals=False)
