@@ -72,13 +72,15 @@ printf '%s\n' "$out" | grep -v -e '^$' -e "requires .*, which is not installed" 
     -e "pip's dependency resolver does not currently" >&2 || true
 
 # --- iceoryx2 clients (issue 11) ---------------------------------------------------
-# The upstream bindings (pinned to the Rust side's iceoryx2) and the package
-# directory on the venv's path, so `import affectrl_ipc` (and affectrl_face) works in
-# any interpreter of the venv, from any directory.
+# The upstream bindings (pinned to the Rust side's iceoryx2), and affectrl_ipc linked
+# into site-packages (a symlink: edits in the repo are live), so `import affectrl_ipc`
+# works in any interpreter of the venv, from any directory. Only the package is
+# linked, not its directory: the embedded interpreter puts affect-proc/python at the
+# front of sys.path itself.
 "${pip[@]}" install -r "$clients_req" </dev/null \
     || die "pip install of requirements-clients.txt (iceoryx2) failed (see above)"
 site="$("$venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
-printf '%s\n' "$pydir" > "$site/affectrl-python.pth"
+ln -sfn "$pydir/affectrl_ipc" "$site/affectrl_ipc"
 "$venv/bin/python" -c 'import iceoryx2, affectrl_ipc' \
     || die "iceoryx2 or affectrl_ipc does not import in $venv (see above)"
 # --- end of the iceoryx2 clients block ----------------------------------------------
