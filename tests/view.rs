@@ -27,8 +27,8 @@ trials = 120
 runs = 1
 
 [social.a]
-first = 10
-last = 100
+first = 2
+last = 119
 magnitude = 0.5
 learned = false
 ";
@@ -122,7 +122,7 @@ fn maze_rows(screen: &str) -> Vec<String> {
 }
 
 /// The checks every live screen with an expression passes.
-fn assert_live_screen(screen: &str, id: &str, trials: u32) {
+fn assert_live_screen(screen: &str, id: &str, trials: u32) -> u32 {
     assert!(
         screen.contains(&format!("session {id}  agent 0")),
         "{screen}"
@@ -172,6 +172,7 @@ fn assert_live_screen(screen: &str, id: &str, trials: u32) {
         1,
         "one dominant expression marked:\n{screen}"
     );
+    trial
 }
 
 #[test]
@@ -240,13 +241,20 @@ fn text_mode_follows_a_session_from_waiting_to_ended_and_changes_nothing() {
         .map(|(_, s)| *s)
         .collect();
     assert!(!live.is_empty(), "no live frame with an expression");
+    // The critical period covers trials 2-119, nearly every step: however the viewer's
+    // frames fall (a loaded machine may starve it), the frames inside it show it on.
+    let mut inside = 0;
     for s in &live {
-        assert_live_screen(s, &id, 120);
+        let trial = assert_live_screen(s, &id, 120);
+        if (3..=118).contains(&trial) {
+            inside += 1;
+            assert!(
+                s.contains("social period  ON"),
+                "trial {trial} is inside the critical period (2-119):\n{s}"
+            );
+        }
     }
-    assert!(
-        live.iter().any(|s| s.contains("social period  ON")),
-        "the critical period (trials 10-100) never showed as on"
-    );
+    assert!(inside > 0, "no live frame inside trials 3-118");
     let (head, last) = frames.last().unwrap();
     assert!(head.ends_with("ended"), "{head}\n{last}");
     assert!(
