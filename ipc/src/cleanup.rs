@@ -119,15 +119,7 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
         }
         removed.dead_nodes = remove_dead_nodes(session.iox_config());
     }
-    for f in shm_files(session.prefix()) {
-        if std::fs::remove_file(&f).is_ok() {
-            removed.shm_files += 1;
-        }
-    }
-    if session.dir().exists() {
-        std::fs::remove_dir_all(session.dir())
-            .map_err(err(format!("removing {}", session.dir().display())))?;
-    }
+    remove_files(session, &mut removed)?;
     Ok(removed)
 }
 
@@ -149,6 +141,12 @@ pub fn remove_ended_session(session: &Session) -> Result<(Removed, Vec<NodeInfo>
             .collect();
         removed.dead_nodes = remove_dead_nodes(session.iox_config());
     }
+    remove_files(session, &mut removed)?;
+    Ok((removed, stayed))
+}
+
+/// The last step of both removals: the session's `/dev/shm` files and its directory.
+fn remove_files(session: &Session, removed: &mut Removed) -> Result<()> {
     for f in shm_files(session.prefix()) {
         if std::fs::remove_file(&f).is_ok() {
             removed.shm_files += 1;
@@ -158,7 +156,7 @@ pub fn remove_ended_session(session: &Session) -> Result<(Removed, Vec<NodeInfo>
         std::fs::remove_dir_all(session.dir())
             .map_err(err(format!("removing {}", session.dir().display())))?;
     }
-    Ok((removed, stayed))
+    Ok(())
 }
 
 /// Hold `launcher.lock` of a session while the returned file is open.

@@ -593,30 +593,21 @@ fn run_session(
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        // Wait for replacement affect processes (not our children) to leave the session.
-        let _ = ipc::wait_until(
-            Duration::from_secs(2),
-            "the affect processes to end",
-            || {
-                ipc::list_nodes(session.iox_config())
-                    .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
-                    .unwrap_or(true)
-            },
-        );
     } else {
         for p in procs.iter_mut().filter(|p| p.status.is_none()) {
             signal(&p.child, libc::SIGTERM);
         }
-        let _ = ipc::wait_until(
-            Duration::from_secs(2),
-            "a replacement affect process to end",
-            || {
-                ipc::list_nodes(session.iox_config())
-                    .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
-                    .unwrap_or(true)
-            },
-        );
     }
+    // Wait for replacement affect processes (not our children) to leave the session.
+    let _ = ipc::wait_until(
+        Duration::from_secs(2),
+        "the affect processes to end",
+        || {
+            ipc::list_nodes(session.iox_config())
+                .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
+                .unwrap_or(true)
+        },
+    );
     drop(control);
     Ok((ending, summary))
 }
