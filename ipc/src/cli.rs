@@ -24,8 +24,9 @@ pub struct IpcArgs {
     /// session.json).
     #[arg(long, value_name = "N")]
     pub agents: Option<u32>,
-    /// IPC: how world and agent wait for each other: block, spin, spin:N (N polls, then
-    /// block) or poll (busy; a core per process). Overrides ipc.wait (default block).
+    /// IPC: how world, agent and affect process wait for each other: auto, block, spin,
+    /// spin:N (N polls, then block) or poll (busy; a core per process). Overrides
+    /// ipc.wait (default auto).
     #[arg(long, value_name = "MODE")]
     pub wait: Option<WaitMode>,
     /// IPC: longest wait (ms) for a live source's judgement of a step; then it counts

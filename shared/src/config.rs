@@ -302,7 +302,7 @@ pub struct ExperimentConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IpcConfig {
-    /// How world, agent and affect process wait: block (the default), auto (poll as long as the peer recently took, then block; block at once when the cores are busy), spin:N (N polls, then block) or poll (busy; a core per process).
+    /// How world, agent and affect process wait: auto (the default: poll as long as the peer recently took, then block; block at once when the cores are busy), block (block at once), spin:N (N polls, then block) or poll (busy; a core per process).
     #[serde(serialize_with = "wait_to_text", deserialize_with = "wait_from_text")]
     pub wait: WaitMode,
     /// Longest wait (ms) for a live source's judgement of a step; then it counts as
@@ -439,7 +439,7 @@ impl Config {
                 seed: 1,
             },
             ipc: IpcConfig {
-                wait: WaitMode::Block,
+                wait: WaitMode::Auto,
                 affect_timeout_ms: 2000,
                 connect_timeout_ms: 30_000,
                 on_affect_exit: OnAffectExit::Stop,

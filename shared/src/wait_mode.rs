@@ -9,10 +9,11 @@ pub enum WaitMode {
     /// Poll for as long as the peer has recently taken to answer (a high percentile of
     /// its recent answer times, at most a cap), then block. A peer that takes longer
     /// than the cap, or a machine with more runnable processes than cores (+ 1), is
-    /// waited for by blocking at once.
-    Auto,
-    /// Block in `Listener::timed_wait` (no CPU while waiting; the default).
+    /// waited for by blocking at once. The default: on an idle machine it answers like
+    /// busy polling, beside busy processes it blocks (docs/ipc.md, "Waiting").
     #[default]
+    Auto,
+    /// Block in `Listener::timed_wait` at once (no CPU while waiting).
     Block,
     /// Poll this many times, then block. After a successful spin the notification is left
     /// pending ("lazy drain"), which makes the peer's next notify nearly free.
@@ -57,7 +58,7 @@ mod tests {
     #[test]
     fn wait_modes_parse() {
         assert_eq!("auto".parse::<WaitMode>().unwrap(), WaitMode::Auto);
-        assert_eq!(WaitMode::default(), WaitMode::Block);
+        assert_eq!(WaitMode::default(), WaitMode::Auto);
         assert_eq!("block".parse::<WaitMode>().unwrap(), WaitMode::Block);
         assert_eq!("spin".parse::<WaitMode>().unwrap(), WaitMode::Spin(1000));
         assert_eq!("spin:50".parse::<WaitMode>().unwrap(), WaitMode::Spin(50));
