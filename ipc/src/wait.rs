@@ -86,24 +86,31 @@ impl Waiter {
         self.crowded
     }
 
-    /// Remember one answer time and recompute the budget every 8 waits: the 90th
-    /// percentile of the recent answers plus a quarter and 1 µs, or 0 (block at once)
-    /// when that exceeds [`AUTO_MAX_SPIN`], except for a full probe every 64th wait.
+    /// Remember one answer time and recompute the budget every 8 waits: long enough to
+    /// have caught every recent answer that came within [`AUTO_MAX_SPIN`] (the slowest
+    /// of them plus a quarter and 1 µs), or 0 (block at once) when more than a quarter
+    /// of the recent answers took longer, except for a full probe every 64th wait.
+    ///
+    /// Not a percentile: a blocked wait costs 4-45 µs here, more than any spin within
+    /// the cap, so the answers just beyond a 90th percentile (an agent's longer learning
+    /// steps) would each pay a wake-up; and one slow answer (a trial's end) must not
+    /// stop the spinning.
     fn record(&mut self, took: Duration) {
         self.recent[self.next] = took.as_nanos().min(u128::from(u32::MAX)) as u32;
         self.next = (self.next + 1) % HISTORY;
         self.filled = (self.filled + 1).min(HISTORY);
         self.waits = self.waits.wrapping_add(1);
         if self.waits.is_multiple_of(8) || self.filled < 8 {
-            let mut sorted = self.recent;
-            let sorted = &mut sorted[..self.filled];
-            sorted.sort_unstable();
-            let p90 = Duration::from_nanos(u64::from(sorted[(sorted.len() * 9) / 10]));
-            let want = p90 + p90 / 4 + Duration::from_micros(1);
-            self.budget = if want <= AUTO_MAX_SPIN {
-                want
-            } else {
-                Duration::ZERO
+            let cap = AUTO_MAX_SPIN.as_nanos() as u32;
+            let recent = &self.recent[..self.filled];
+            let fast = recent.iter().filter(|&&t| t <= cap).count();
+            let slowest_fast = recent.iter().copied().filter(|&t| t <= cap).max();
+            self.budget = match slowest_fast {
+                Some(t) if fast * 4 >= self.filled * 3 => {
+                    let t = Duration::from_nanos(u64::from(t));
+                    (t + t / 4 + Duration::from_micros(1)).min(AUTO_MAX_SPIN)
+                }
+                _ => Duration::ZERO,
             };
         }
     }
@@ -343,7 +350,7 @@ mod tests {
         for _ in 0..HISTORY {
             w.record(Duration::from_micros(4));
         }
-        // p90 4 µs + 1 µs + 1 µs.
+        // The slowest 4 µs + 1 µs + 1 µs.
         assert_eq!(w.budget(), Duration::from_micros(6));
         for _ in 0..HISTORY {
             w.record(Duration::from_micros(200));
@@ -361,5 +368,37 @@ mod tests {
             w.record(Duration::from_micros(10));
         }
         assert_eq!(w.budget(), Duration::from_nanos(13_500));
+        // Close to the cap: capped, not zero.
+        for _ in 0..HISTORY {
+            w.record(Duration::from_micros(45));
+        }
+        assert_eq!(w.budget(), AUTO_MAX_SPIN);
+    }
+
+    #[test]
+    fn the_auto_budget_catches_the_peers_slower_answers_and_ignores_a_rare_slow_one() {
+        let mut w = Waiter::new(WaitMode::Auto);
+        // An agent that mostly answers in 3 µs and now and then, learning more, in
+        // 8 µs (fewer than one in ten: beyond a 90th percentile); once a trial's end of
+        // 5 ms.
+        for i in 0..HISTORY {
+            w.record(Duration::from_micros(if i % 16 == 3 { 8 } else { 3 }));
+        }
+        w.record(Duration::from_millis(5));
+        for _ in 0..7 {
+            w.record(Duration::from_micros(3));
+        }
+        // 8 µs + 2 µs + 1 µs: the 8 µs answers are caught spinning, and the 5 ms one
+        // does not make it block.
+        assert_eq!(w.budget(), Duration::from_micros(11));
+        // More than a quarter slow: block at once.
+        for i in 0..HISTORY {
+            w.record(if i % 3 == 0 {
+                Duration::from_millis(5)
+            } else {
+                Duration::from_micros(3)
+            });
+        }
+        assert_eq!(w.budget(), Duration::ZERO);
     }
 }
