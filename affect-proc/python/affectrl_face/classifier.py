@@ -1,5 +1,6 @@
-"""Face detection (OpenCV Haar cascade) and expression classification (fer's
-quantised FER2013 model run by LiteRT), fully offline, CPU only."""
+"""Face detection (MediaPipe's BlazeFace on LiteRT by default, or OpenCV's Haar
+cascade) and expression classification (fer's quantised FER2013 model run by
+LiteRT), fully offline, CPU only."""
 
 from __future__ import annotations
 
@@ -16,9 +17,15 @@ EXPRESSIONS: Tuple[str, ...] = ("angry", "disgust", "fear", "happy", "sad", "sur
 
 MODEL_INPUT_SIZE = 64  # the model takes a 64x64x1 float32 image in [-1, 1]
 
+#: The face detectors ``Classifier(detector=...)`` takes: BlazeFace's short-range
+#: model (the default), its full-range model, OpenCV's Haar frontal-face cascade.
+DETECTORS: Tuple[str, ...] = ("blazeface", "blazeface-full", "haar")
+DEFAULT_DETECTOR = "blazeface"
+
 
 class ModelFileError(RuntimeError):
-    """The Haar cascade or the fer model file cannot be found or loaded."""
+    """A face detection model (BlazeFace, the Haar cascade) or the fer model file
+    cannot be found or loaded."""
 
 
 def find_fer_model() -> str:
@@ -99,9 +106,9 @@ def letterbox(image: np.ndarray, size: int, fill: Optional[float] = None) -> np.
 
 
 class Classifier:
-    """Finds the most confident frontal face in a frame and rates its expression.
+    """Finds the most confident face in a frame and rates its expression.
 
-    >>> c = Classifier()
+    >>> c = Classifier()                # BlazeFace; Classifier(detector="haar") for the cascade
     >>> r = c.classify(frame)          # frame: HxWx3 uint8 BGR (or HxW grey)
     >>> r["face"], r["box"], r["intensities"]["happy"]
 
@@ -110,25 +117,42 @@ class Classifier:
     "detect_ms": float, "classify_ms": float}``; the box is in the coordinates of
     the frame given; with no face, ``intensities`` are all 0.
 
-    Parameters: ``detect_width`` (detection runs on a copy this wide, or the frame
-    itself when it is narrower), ``num_threads`` (LiteRT threads; OpenCV is set to
-    one thread), ``margin`` (fraction of the face box added on each side of the
-    crop, as fer's 10-pixel offsets do), Haar ``scale_factor``, ``min_neighbors``
-    and ``min_face`` (smallest face side, in pixels of the detection copy).
+    Parameters: ``detector`` (one of ``DETECTORS``: ``blazeface``, BlazeFace's
+    short-range model, the default; ``blazeface-full``, its full-range model;
+    ``haar``, OpenCV's frontal-face cascade), ``num_threads`` (LiteRT threads, for
+    the detector and the expression model; OpenCV is set to one thread), ``margin``
+    (fraction of the face box added on each side of the crop, as fer's 10-pixel
+    offsets do). BlazeFace: ``min_score`` (least detection score: 0.65, above
+    MediaPipe's 0.5, which finds faces on 4 of the 95 frames of py-feat's
+    no_face.mp4, scoring at most 0.615), ``box_scale`` and ``box_shift`` (its box,
+    about brows to chin, is moved down by ``box_shift`` of its height, up when
+    negative, and scaled by ``box_scale`` about its centre, so that the crop frames
+    the face as a Haar box does: 1.15 and -0.15 are the means over the five test
+    photos of the Haar box's size and centre against BlazeFace's; fer's model was
+    made with Haar crops). Haar: ``detect_width`` (detection runs on a copy this
+    wide, or the frame itself when it is narrower), ``scale_factor``,
+    ``min_neighbors`` and ``min_face`` (smallest face side, in pixels of the
+    detection copy).
     """
 
     def __init__(
         self,
         *,
+        detector: str = DEFAULT_DETECTOR,
         detect_width: int = 320,
         num_threads: int = 1,
         margin: float = 0.1,
         scale_factor: float = 1.1,
         min_neighbors: int = 5,
         min_face: int = 24,
+        min_score: float = 0.65,
+        box_scale: float = 1.15,
+        box_shift: float = -0.15,
         model_path: Optional[str] = None,
         cascade_path: Optional[str] = None,
     ) -> None:
+        if detector not in DETECTORS:
+            raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {detector!r}")
         if detect_width < 32:
             raise ValueError(f"detect_width must be at least 32, got {detect_width}")
         if num_threads < 1:
@@ -137,17 +161,36 @@ class Classifier:
             raise ValueError(f"margin must be in [0, 1], got {margin}")
         if scale_factor <= 1.0:
             raise ValueError(f"scale_factor must be > 1, got {scale_factor}")
+        if not 0.5 <= box_scale <= 2.0:
+            raise ValueError(f"box_scale must be in [0.5, 2], got {box_scale}")
+        if not -0.5 <= box_shift <= 0.5:
+            raise ValueError(f"box_shift must be in [-0.5, 0.5], got {box_shift}")
         cv2.setNumThreads(1)
+        self.detector = detector
         self.detect_width = int(detect_width)
         self.margin = float(margin)
         self.scale_factor = float(scale_factor)
         self.min_neighbors = int(min_neighbors)
         self.min_face = int(min_face)
+        self.box_scale = float(box_scale)
+        self.box_shift = float(box_shift)
 
-        self.cascade_path = cascade_path or find_haar_cascade()
-        self._cascade = cv2.CascadeClassifier(self.cascade_path)
-        if self._cascade.empty():
-            raise ModelFileError(f"cannot load Haar cascade {self.cascade_path}")
+        self.cascade_path: Optional[str] = None
+        self._cascade = None
+        self._blazeface = None
+        if detector == "haar":
+            self.cascade_path = cascade_path or find_haar_cascade()
+            self._cascade = cv2.CascadeClassifier(self.cascade_path)
+            if self._cascade.empty():
+                raise ModelFileError(f"cannot load Haar cascade {self.cascade_path}")
+        else:
+            from .blazeface import BlazeFace
+
+            self._blazeface = BlazeFace(
+                "full" if detector == "blazeface-full" else "short",
+                min_score=min_score,
+                num_threads=int(num_threads),
+            )
 
         from ai_edge_litert.interpreter import Interpreter
 
@@ -170,8 +213,32 @@ class Classifier:
 
     # -- detection -------------------------------------------------------------
 
-    def detect(self, grey: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
-        """Most confident face box (x, y, w, h) in a 2-D uint8 image, or None."""
+    def detect(self, image: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
+        """Most confident face box (x, y, w, h) in a uint8 image (HxW grey or HxWx3
+        BGR), clamped to the image, or None. BlazeFace boxes are scaled by
+        ``box_scale``; Haar runs on the grey image."""
+        if self._blazeface is not None:
+            return self._detect_blazeface(image)
+        grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        return self._detect_haar(grey)
+
+    def _detect_blazeface(self, image: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
+        found = self._blazeface.detect(image)
+        if not found:
+            return None
+        h, w = image.shape[:2]
+        x, y, bw, bh = found[0].box
+        cx, cy = x + bw / 2.0, y + bh / 2.0 + self.box_shift * bh
+        bw, bh = bw * self.box_scale, bh * self.box_scale
+        x0 = max(0, round(cx - bw / 2.0))
+        y0 = max(0, round(cy - bh / 2.0))
+        x1 = min(w, round(cx + bw / 2.0))
+        y1 = min(h, round(cy + bh / 2.0))
+        if x1 <= x0 or y1 <= y0:
+            return None
+        return (x0, y0, x1 - x0, y1 - y0)
+
+    def _detect_haar(self, grey: np.ndarray) -> Optional[Tuple[int, int, int, int]]:
         h, w = grey.shape
         scale = min(1.0, self.detect_width / w)
         small = grey
@@ -245,7 +312,7 @@ class Classifier:
         frame = validate_frame(frame)
         t0 = time.perf_counter()
         grey = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
-        box = self.detect(grey)
+        box = self._detect_blazeface(frame) if self._blazeface is not None else self._detect_haar(grey)
         t1 = time.perf_counter()
         if box is None or box[2] < 1 or box[3] < 1:
             return {

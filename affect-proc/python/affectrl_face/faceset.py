@@ -206,7 +206,9 @@ def build(out: str, *, difficulty: float, per_class: int = 40, seed: int = 1) ->
     if os.path.exists(out) and os.listdir(out):
         raise FileExistsError(f"{out} exists and is not empty; choose a new folder")
     bases = base_images()
-    detector = Classifier()
+    # The occlusion boxes come from the Haar cascade whatever the default detector,
+    # so a set does not change with it.
+    detector = Classifier(detector="haar")
     faces: Dict[str, List[Optional[Tuple[int, int, int, int]]]] = {}
     for cls in CLASSES:
         faces[cls] = []

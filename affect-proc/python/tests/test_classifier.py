@@ -31,9 +31,11 @@ from affectrl_face import (  # noqa: E402
 from affectrl_face import example_user_classifier  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def clf():
-    return Classifier()
+@pytest.fixture(scope="module", params=["blazeface", "haar"])
+def clf(request):
+    """Every test with the classifier runs with both detectors: the default
+    (BlazeFace) and the Haar cascade it replaced."""
+    return Classifier(detector=request.param)
 
 
 def read_image(name):
@@ -97,8 +99,13 @@ def test_greyscale_input_reads_like_colour(clf):
     grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
     rc, rg = clf.classify(frame), clf.classify(grey)
     check_result_shape(rg, grey)
-    assert rg["face"] and rg["box"] == rc["box"]
-    assert dominant(rg["intensities"]) == pytest.approx(dominant(rc["intensities"]))
+    assert rg["face"]
+    if clf.detector == "haar":  # the cascade runs on grey anyway
+        assert rg["box"] == rc["box"]
+    else:  # BlazeFace sees colour: the same box within 5 % of its side
+        assert all(abs(a - b) <= 0.05 * rc["box"][2] for a, b in zip(rg["box"], rc["box"])), (rg["box"], rc["box"])
+    name, value = dominant(rc["intensities"])
+    assert dominant(rg["intensities"]) == pytest.approx((name, value), abs=0.0 if clf.detector == "haar" else 0.02)
 
 
 def test_box_is_in_original_coordinates(clf):
