@@ -7,6 +7,8 @@
 #
 #   bash scripts/faces-sweep.sh [RUNS] [OUT]        # defaults: 20, results/faces
 #   LEVELS="0 0.5 1" PER_CLASS=40 bash scripts/faces-sweep.sh
+#   DETECTOR=haar bash scripts/faces-sweep.sh        # the classifier's face detector
+#                                                    # (default: affect.detector, blazeface)
 #
 # Needs the venv (`bash scripts/setup-python.sh`, which scripts/test.sh runs) and builds
 # the venv build of affectrl. Resumable: finished folders are kept, a rerun completes
@@ -18,6 +20,9 @@ OUT=${2:-results/faces}
 LEVELS=${LEVELS:-"0 0.4 0.7 1"}
 PER_CLASS=${PER_CLASS:-40}
 SEED=${SEED:-1}
+DETECTOR=${DETECTOR:-}
+detector=()
+[ -z "$DETECTOR" ] || detector=(--detector "$DETECTOR")
 VENV=${AFFECTRL_VENV:-$PWD/.venv}
 PY="$VENV/bin/python"
 [ -x "$PY" ] || { echo "faces-sweep: no venv at $VENV; run bash scripts/setup-python.sh" >&2; exit 2; }
@@ -30,7 +35,7 @@ for d in $LEVELS; do
     set_dir="$OUT/sets/d$d"
     [ -f "$set_dir/manifest.json" ] || "$PY" affect-proc/python/make_face_set.py "$set_dir" \
         --difficulty "$d" --per-class "$PER_CLASS" --seed "$SEED"
-    AFFECTRL_VENV="$VENV" "$BIN" reproduce --runs "$RUNS" --affect "faces:$set_dir" --out "$OUT/d$d"
+    AFFECTRL_VENV="$VENV" "$BIN" reproduce --runs "$RUNS" --affect "faces:$set_dir" "${detector[@]}" --out "$OUT/d$d"
     dirs+=("$OUT/d$d")
 done
 "$BIN" reproduce --runs "$RUNS" --out "$OUT/oracle"

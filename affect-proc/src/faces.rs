@@ -10,12 +10,13 @@
 //! not judged. Other subfolders (e.g. `DIR/sad`) are ignored; a missing or empty
 //! class folder is one error naming it.
 //!
-//! **Determinism.** The classifier is a pure function of the image (Haar detection and
-//! the LiteRT model on one thread, no state between frames), so every image of the set
-//! is classified once, when the set is first opened in a process (one call into Python
-//! for the whole set, [`crate::live::classify_files`]), and a judged step looks its
-//! reading up: the answer is the one showing the image again would give, the per-step
-//! path allocates nothing and takes no lock, and every process that reads the same set
+//! **Determinism.** The classifier is a pure function of the image (BlazeFace or Haar
+//! detection, `affect.detector`, and the LiteRT model on one thread, no state between
+//! frames), so every image of the set is classified once, when the set is first opened
+//! in a process (one call into Python for the whole set,
+//! [`crate::live::classify_files`]), and a judged step looks its reading up: the
+//! answer is the one showing the image again would give, the per-step path allocates
+//! nothing and takes no lock, and every process that reads the same set
 //! with the same classifier gets the same numbers (in-process and over the trio). The
 //! set is read once per process and shared by all its runs ([`FaceSet::cached`]).
 //!
@@ -25,6 +26,7 @@
 use crate::live::{classify_files, LiveError, LiveOptions};
 use crate::oracle::Oracle;
 use crate::source::AffectSource;
+use affectrl_shared::config::FaceDetector;
 use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ALL_AGENTS};
 use affectrl_shared::seed::{run_seed, Stream};
 use rand::Rng;
@@ -325,7 +327,13 @@ impl FaceSet {
     /// The set of `dir`, read and classified once per process for the same files and
     /// classifier options; later calls share it (a sweep's threads and runs).
     pub fn cached(dir: &Path, options: &LiveOptions) -> Result<Arc<FaceSet>, FacesError> {
-        type Key = (PathBuf, Vec<(PathBuf, u64, Option<SystemTime>)>, u32, u32);
+        type Key = (
+            PathBuf,
+            Vec<(PathBuf, u64, Option<SystemTime>)>,
+            FaceDetector,
+            u32,
+            u32,
+        );
         static CACHE: Mutex<Vec<(Key, Arc<FaceSet>)>> = Mutex::new(Vec::new());
         let files = FaceSet::list(dir)?;
         let listing = files
@@ -341,6 +349,7 @@ impl FaceSet {
         let key: Key = (
             canonical,
             listing,
+            options.detector,
             options.detect_width,
             options.num_threads,
         );

@@ -14,16 +14,17 @@ use affectrl_shared::source_spec::SourceSpec;
 use std::fmt::Write as _;
 use std::time::{Duration, Instant};
 
-/// p50, p95 and the largest of one stage, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+/// p50, p95, p99 and the largest of one stage, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct StageStats {
     pub p50: f64,
     pub p95: f64,
+    pub p99: f64,
     pub max: f64,
 }
 
 impl StageStats {
-    fn of(values: &mut [f32]) -> StageStats {
+    pub fn of(values: &mut [f32]) -> StageStats {
         if values.is_empty() {
             return StageStats::default();
         }
@@ -32,6 +33,7 @@ impl StageStats {
         StageStats {
             p50: at(0.5),
             p95: at(0.95),
+            p99: at(0.99),
             max: at(1.0),
         }
     }
@@ -196,7 +198,7 @@ mod tests {
     fn stage_stats_are_order_statistics() {
         let mut v: Vec<f32> = (1..=100).rev().map(|x| x as f32).collect();
         let s = StageStats::of(&mut v);
-        assert_eq!((s.p50, s.p95, s.max), (51.0, 95.0, 100.0));
+        assert_eq!((s.p50, s.p95, s.p99, s.max), (51.0, 95.0, 99.0, 100.0));
         assert_eq!(StageStats::of(&mut []), StageStats::default());
     }
 }

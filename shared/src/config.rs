@@ -206,6 +206,44 @@ pub enum OracleRule {
     Potential,
 }
 
+/// The face detector of the built-in face classifier (`affectrl_face.Classifier(detector=...)`,
+/// affect-proc/python/README.md): MediaPipe's BlazeFace short-range model (the default),
+/// its full-range model, or OpenCV's Haar frontal-face cascade (the detector before
+/// issue 12's item 6).
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaceDetector {
+    #[default]
+    Blazeface,
+    BlazefaceFull,
+    Haar,
+}
+
+impl FaceDetector {
+    pub const ALL: [FaceDetector; 3] = [
+        FaceDetector::Blazeface,
+        FaceDetector::BlazefaceFull,
+        FaceDetector::Haar,
+    ];
+
+    /// The name `affectrl_face.Classifier(detector=...)` takes (and the config's).
+    pub fn name(self) -> &'static str {
+        match self {
+            FaceDetector::Blazeface => "blazeface",
+            FaceDetector::BlazefaceFull => "blazeface-full",
+            FaceDetector::Haar => "haar",
+        }
+    }
+}
+
+impl std::fmt::Display for FaceDetector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// The affect source and the tutor's imperfections.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -224,6 +262,9 @@ pub struct AffectConfig {
     pub error_probability: f64,
     /// noisy-oracle: a judgement arrives this many steps late.
     pub delay_steps: u32,
+    /// The face detector of the built-in classifier (camera, video:FILE, images:DIR,
+    /// faces:DIR). (choice)
+    pub detector: FaceDetector,
 }
 
 /// Longest `affect.social_step_s`: a person's pace, not a pause (and a value a
@@ -431,6 +472,7 @@ impl Config {
                 miss_probability: 0.2,
                 error_probability: 0.1,
                 delay_steps: 0,
+                detector: FaceDetector::Blazeface,
             },
             experiment: ExperimentConfig {
                 setting: Setting::None,

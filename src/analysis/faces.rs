@@ -11,7 +11,7 @@ use crate::analysis::report::write_atomic;
 use crate::analysis::stats::{analyse, BlockKind};
 use crate::results::{read_trials_checked, CONFIG_FILE, TRIALS_FILE};
 use affect_proc::faces::{Confusion, FaceSet, FacesTally, CLASSES, NO_FACE, READ_COLUMNS};
-use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::config::{Config, FaceDetector, Setting};
 use affectrl_shared::messages::Expression;
 use affectrl_shared::source_spec::SourceSpec;
 use anyhow::{anyhow, bail, Context};
@@ -119,6 +119,7 @@ pub struct Speed {
 /// once) and the speeds when given.
 pub fn faces_markdown(
     source: &str,
+    detector: FaceDetector,
     tallies: &BTreeMap<Setting, FacesTally>,
     runs_counted: usize,
     resumed: usize,
@@ -126,7 +127,10 @@ pub fn faces_markdown(
     speed: Option<Speed>,
 ) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "# What the classifier read: `{source}`\n");
+    let _ = writeln!(
+        s,
+        "# What the classifier read: `{source}` (face detector `{detector}`)\n"
+    );
     let _ = writeln!(
         s,
         "Counted over the {runs_counted} runs this `reproduce` ran{}. Intended: the oracle's \
@@ -228,6 +232,7 @@ pub fn faces_markdown(
 pub fn write_faces_report(
     dir: &Path,
     source: &str,
+    detector: FaceDetector,
     tallies: &BTreeMap<Setting, FacesTally>,
     runs_counted: usize,
     resumed: usize,
@@ -239,7 +244,7 @@ pub fn write_faces_report(
     let md = dir.join(FACES_MD);
     write_atomic(
         &md,
-        &faces_markdown(source, tallies, runs_counted, resumed, set, speed),
+        &faces_markdown(source, detector, tallies, runs_counted, resumed, set, speed),
     )?;
     Ok(vec![csv, md])
 }
@@ -456,8 +461,12 @@ mod tests {
         std::fs::write(&path, "h\nb,all,happy,grumpy,1\n").unwrap();
         let e = read_faces_csv(&path).unwrap_err().to_string();
         assert!(e.contains("line 2"), "{e}");
-        let md = faces_markdown("faces:x", &m, 1, 0, None, None);
+        let md = faces_markdown("faces:x", FaceDetector::Haar, &m, 1, 0, None, None);
         assert!(md.contains("| happy | 0 | 0 | 0 | 7 |"), "{md}");
+        assert!(
+            md.starts_with("# What the classifier read: `faces:x` (face detector `haar`)"),
+            "{md}"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

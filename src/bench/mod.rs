@@ -1,4 +1,5 @@
-//! `affectrl bench latency` (here) and `affectrl bench throughput` ([`throughput`]).
+//! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]) and
+//! `affectrl bench faces` ([`faces`]).
 //!
 //! `bench latency`: the world↔agent step round trip over iceoryx2 for each wait
 //! strategy, the affect process's publish→receive latency, the same step in-process, and
@@ -10,6 +11,7 @@
 //! plays the agent with the same `StepClient` the agent process uses. Heap allocations
 //! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
 
+pub mod faces;
 pub mod throughput;
 
 use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};

@@ -1,7 +1,7 @@
 //! The config overrides of the command line: one struct, flattened into `run`,
 //! `reproduce` and `config`, so each knob is spelled and documented once.
 
-use affectrl_shared::config::{Config, Preset, Setting};
+use affectrl_shared::config::{Config, FaceDetector, Preset, Setting};
 use affectrl_shared::{ConfigError, Map};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -56,6 +56,10 @@ pub struct ConfigArgs {
     /// need the venv build (see README, "The process trio").
     #[arg(long)]
     pub affect: Option<String>,
+    /// The built-in classifier's face detector (overrides affect.detector): blazeface
+    /// (default), blazeface-full or haar.
+    #[arg(long, value_enum)]
+    pub detector: Option<FaceDetector>,
     /// A map file in the text format (overrides world.map).
     #[arg(long)]
     pub map: Option<PathBuf>,
@@ -88,6 +92,9 @@ impl ConfigArgs {
         }
         if let Some(source) = &self.affect {
             config.affect.source = source.clone();
+        }
+        if let Some(d) = self.detector {
+            config.affect.detector = d;
         }
         config.validate()?;
         Ok(config)

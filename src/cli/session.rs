@@ -3,11 +3,12 @@
 //! session), `affectrl view` and `affectrl bench` (latency, throughput).
 
 use super::ExitStatus;
+use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
 use crate::bench::throughput::{throughput, throughput_table, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affect_proc::publish::{publish, PublishEnd, PublishOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
-use affectrl_shared::config::Setting;
+use affectrl_shared::config::{FaceDetector, Setting};
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
@@ -88,6 +89,9 @@ pub struct CheckArgs {
     /// Print only the summary, not a line per frame.
     #[arg(long)]
     pub quiet: bool,
+    /// The built-in classifier's face detector: blazeface, blazeface-full or haar.
+    #[arg(long, value_enum, default_value_t = FaceDetector::default())]
+    pub detector: FaceDetector,
 }
 
 #[derive(Subcommand)]
@@ -117,6 +121,36 @@ pub enum BenchCommand {
         affect_samples: usize,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-latency.json")]
+        json: PathBuf,
+    },
+    /// The classifier path's speed per face detector: a face set classified (images/s),
+    /// judged steps/s of in-process runs with `--affect faces:DIR`, and frames/s and
+    /// per-stage latency of a video through the live path; prints two tables and writes
+    /// them as JSON. Needs the venv build.
+    Faces {
+        /// The face set (make one with affect-proc/python/make_face_set.py).
+        #[arg(long, value_name = "DIR")]
+        set: PathBuf,
+        /// Face detectors measured, in order.
+        #[arg(long, value_delimiter = ',', default_value = "blazeface,blazeface-full,haar")]
+        detectors: Vec<FaceDetector>,
+        /// The video of the live path (default: py-feat's WolfgangLanger_Pexels.mp4).
+        #[arg(long, value_name = "FILE")]
+        video: Option<PathBuf>,
+        /// Frames read on the live path.
+        #[arg(long, default_value_t = 200)]
+        frames: u64,
+        /// The setting of the judged-steps runs (none, a, b, c).
+        #[arg(long, default_value = "c")]
+        setting: Setting,
+        /// Runs of the judged-steps sweep.
+        #[arg(long, default_value_t = 4)]
+        runs: u32,
+        /// Trials per run.
+        #[arg(long, default_value_t = 50)]
+        trials: u32,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-faces.json")]
         json: PathBuf,
     },
     /// Steps/s of the same runs in-process (per thread count) and over the process trio
@@ -168,6 +202,7 @@ pub fn check(args: CheckArgs) -> anyhow::Result<ExitStatus> {
         max_frames: args.max_frames,
         annotate: args.annotate.clone(),
         stop: Some(stop),
+        detector: args.detector,
         ..Default::default()
     };
     let quiet = args.quiet;
@@ -213,7 +248,7 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
         live: affect_proc::LiveOptions {
             frames,
             realtime: true,
-            ..Default::default()
+            ..affect_proc::LiveOptions::for_config(&config)
         },
     };
     eprintln!(
@@ -302,6 +337,37 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             })?;
             (
                 throughput_table(&report),
+                serde_json::to_string_pretty(&report)?,
+                json,
+            )
+        }
+        BenchCommand::Faces {
+            set,
+            detectors,
+            video,
+            frames,
+            setting,
+            runs,
+            trials,
+            json,
+        } => {
+            let opts = FacesBenchOptions {
+                set,
+                detectors,
+                video,
+                frames,
+                setting,
+                runs,
+                trials,
+            };
+            let report = faces_bench(&opts, |c| {
+                eprintln!(
+                    "measured: {}: {:.1} images/s, {:.0} judged steps/s, {:.1} frames/s",
+                    c.detector, c.images_per_s, c.judged_per_s, c.frames_per_s
+                )
+            })?;
+            (
+                faces_table(&report),
                 serde_json::to_string_pretty(&report)?,
                 json,
             )

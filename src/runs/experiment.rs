@@ -82,7 +82,7 @@ impl Environment for LocalEnvironment {
             let source = self.opener.open(
                 &self.config,
                 start.run,
-                &affect_proc::LiveOptions::default(),
+                &affect_proc::LiveOptions::for_config(&self.config),
             )?;
             if let Some(t) = self.sources[slot]
                 .replace((start.run, source))

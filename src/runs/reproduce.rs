@@ -117,12 +117,13 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     if !sweep.faces.is_empty() {
         // The set this process read (the cache gives the same one back).
         let set = match config.affect.source_spec()? {
-            SourceSpec::Faces(d) => Some(FaceSet::cached(&d, &LiveOptions::default())?),
+            SourceSpec::Faces(d) => Some(FaceSet::cached(&d, &LiveOptions::for_config(config))?),
             _ => None,
         };
         let files = write_faces_report(
             &dir,
             &config.affect.source,
+            config.affect.detector,
             &sweep.faces,
             sweep.runs,
             resumed,

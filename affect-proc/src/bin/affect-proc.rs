@@ -87,7 +87,7 @@ fn main() {
                 frames,
                 realtime: true,
                 stop: Some(stop.clone()),
-                ..LiveOptions::default()
+                ..LiveOptions::for_config(&config)
             },
         };
         let out = publish::publish(&session, &config, &options);

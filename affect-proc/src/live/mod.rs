@@ -66,6 +66,7 @@ pub use check::{intensities as check_intensities, RateLimit, Value, REQUIRED, TO
 pub use env::{find_package_dir, find_venv, Venv, SETUP_HINT};
 
 use crate::source::AffectSource;
+use affectrl_shared::config::{Config, FaceDetector};
 use affectrl_shared::messages::{Affect, SourceKind, View};
 use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
 use latest::LatestCell;
@@ -141,7 +142,10 @@ pub struct LiveOptions {
     pub stop: Option<Arc<AtomicBool>>,
     /// Least time between two warnings about bad classifier output.
     pub warn_interval: Duration,
-    /// `affectrl_face.Classifier(detect_width=...)`.
+    /// `affectrl_face.Classifier(detector=...)`: the face detector (config
+    /// `affect.detector`; see [`LiveOptions::for_config`]).
+    pub detector: FaceDetector,
+    /// `affectrl_face.Classifier(detect_width=...)` (the Haar detector's).
     pub detect_width: u32,
     /// `affectrl_face.Classifier(num_threads=...)` (LiteRT threads).
     pub num_threads: u32,
@@ -164,9 +168,21 @@ impl Default for LiveOptions {
             stream_capacity: 256,
             stop: None,
             warn_interval: Duration::from_secs(5),
+            detector: FaceDetector::default(),
             detect_width: 320,
             num_threads: 1,
             annotate: None,
+        }
+    }
+}
+
+impl LiveOptions {
+    /// The defaults with what the experiment config says about the classifier
+    /// (`affect.detector`).
+    pub fn for_config(config: &Config) -> LiveOptions {
+        LiveOptions {
+            detector: config.affect.detector,
+            ..LiveOptions::default()
         }
     }
 }
@@ -546,7 +562,7 @@ pub struct ClassifiedFiles {
 }
 
 /// Classify image files once each with the built-in `affectrl_face.Classifier`
-/// (`options.detect_width`, `options.num_threads`), in one call into the embedded
+/// (`options.detector`, `options.detect_width`, `options.num_threads`), in one call into the embedded
 /// Python: the face set of the `faces:DIR` source. `what` names the set in errors. A
 /// file that does not decode is one error naming it; [`LiveError::Busy`] while a live
 /// source runs in this process.

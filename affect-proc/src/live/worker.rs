@@ -474,7 +474,8 @@ fn setup<'py>(
             let t = Instant::now();
             let kwargs = PyDict::new(py);
             kwargs
-                .set_item("detect_width", options.detect_width)
+                .set_item("detector", options.detector.name())
+                .and_then(|_| kwargs.set_item("detect_width", options.detect_width))
                 .and_then(|_| kwargs.set_item("num_threads", options.num_threads))
                 .map_err(internal)?;
             let clf = face
@@ -1127,7 +1128,8 @@ pub(super) fn classify_files(
             let faces = py.import("affectrl_face.faces").map_err(internal)?;
             let kwargs = PyDict::new(py);
             kwargs
-                .set_item("detect_width", opts.detect_width)
+                .set_item("detector", opts.detector.name())
+                .and_then(|_| kwargs.set_item("detect_width", opts.detect_width))
                 .and_then(|_| kwargs.set_item("num_threads", opts.num_threads))
                 .map_err(internal)?;
             let r = faces
