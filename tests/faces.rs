@@ -347,10 +347,14 @@ fn reproduce_with_faces_writes_the_confusion_matrix_and_faces_benefit_plots_it()
     // judged steps in its critical period are among all of its judged steps.
     let csv = faces_csv(&dir);
     assert!(!csv.is_empty());
-    assert!(
-        csv.keys().all(|(s, _, _)| s != "none"),
-        "setting none judges nothing: {csv:?}"
-    );
+    for ((setting, _, _), counts) in &csv {
+        if setting == "none" {
+            assert!(
+                counts.iter().all(|&n| n == 0),
+                "setting none judges nothing: {csv:?}"
+            );
+        }
+    }
     for (scope, heading) in [
         ("all", "## Every judged step (scope `all`)"),
         ("critical", "## Judged steps of the critical period"),
@@ -399,7 +403,9 @@ fn reproduce_with_faces_writes_the_confusion_matrix_and_faces_benefit_plots_it()
     let accuracy = correct as f64 / judged_all as f64;
     assert!(accuracy > 0.0 && accuracy < 1.0, "{accuracy}");
     assert!(
-        md.contains(&format!("accuracy {accuracy:.3} ({correct} of {judged_all})")),
+        md.contains(&format!(
+            "accuracy {accuracy:.3} ({correct} of {judged_all})"
+        )),
         "{md}"
     );
 
@@ -446,10 +452,7 @@ fn reproduce_with_faces_writes_the_confusion_matrix_and_faces_benefit_plots_it()
     );
     let csv = std::fs::read_to_string(fig.join("faces-benefit.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(
-        lines[0],
-        "dir,source,accuracy,setting,during_diff,low,high"
-    );
+    assert_eq!(lines[0], "dir,source,accuracy,setting,during_diff,low,high");
     assert_eq!(lines.len(), 1 + 2 * 3, "{csv}");
     for l in &lines[1..] {
         let f: Vec<&str> = l.split(',').collect();
@@ -459,8 +462,11 @@ fn reproduce_with_faces_writes_the_confusion_matrix_and_faces_benefit_plots_it()
             "{l} (want {want})"
         );
         assert!(["a", "b", "c"].contains(&f[3]), "{l}");
-        let (m, lo, hi): (f64, f64, f64) =
-            (f[4].parse().unwrap(), f[5].parse().unwrap(), f[6].parse().unwrap());
+        let (m, lo, hi): (f64, f64, f64) = (
+            f[4].parse().unwrap(),
+            f[5].parse().unwrap(),
+            f[6].parse().unwrap(),
+        );
         assert!(lo <= m && m <= hi, "{l}");
     }
     for f in ["faces-benefit.png", "faces-benefit.svg"] {

@@ -2,7 +2,7 @@
 """Per-frame latency of affectrl_face.Classifier on a video.
 
     .venv/bin/python affect-proc/python/bench_classifier.py [VIDEO] [--frames N]
-        [--detect-width 320] [--threads 1] [--warmup 5]
+        [--detector blazeface] [--detect-width 320] [--threads 1] [--warmup 5]
 
 VIDEO defaults to py-feat's WolfgangLanger_Pexels.mp4 (640x360, 472 frames).
 Prints p50/p99/max of detection and classification time per frame (classify
@@ -36,7 +36,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("video", nargs="?", help="video file (default: py-feat WolfgangLanger_Pexels.mp4)")
     ap.add_argument("--frames", type=int, default=0, help="stop after N frames (0: whole video)")
-    ap.add_argument("--detect-width", type=int, default=320)
+    ap.add_argument("--detector", default="blazeface", help="blazeface (default), blazeface-full or haar")
+    ap.add_argument("--detect-width", type=int, default=320, help="Haar's detection width")
     ap.add_argument("--threads", type=int, default=1, help="LiteRT threads")
     ap.add_argument("--warmup", type=int, default=5, help="frames classified before timing")
     args = ap.parse_args(argv)
@@ -47,7 +48,7 @@ def main(argv=None):
         args.video = testdata.wolfgang_langer_mp4()
 
     t = time.perf_counter()
-    clf = Classifier(detect_width=args.detect_width, num_threads=args.threads)
+    clf = Classifier(detector=args.detector, detect_width=args.detect_width, num_threads=args.threads)
     init_ms = (time.perf_counter() - t) * 1e3
 
     src = FrameSource.open("video:" + args.video)
@@ -79,7 +80,7 @@ def main(argv=None):
     h, w = frame.shape[:2]
     timed = len(detect)
     print(f"video {args.video} ({w}x{h}), {timed} frames timed after {args.warmup} warm-up")
-    print(f"classifier init {init_ms:.0f} ms; detect width {args.detect_width}, LiteRT threads {args.threads}")
+    print(f"classifier init {init_ms:.0f} ms; detector {args.detector}, detect width {args.detect_width}, LiteRT threads {args.threads}")
     print(stats("decode", decode))
     print(stats("detect", detect))
     print(stats("classify", classify))

@@ -181,8 +181,7 @@ pub fn faces_bench(
         Some(v) => v.clone(),
         None => default_video()?,
     };
-    let scratch =
-        std::env::temp_dir().join(format!("affectrl-bench-faces-{}", std::process::id()));
+    let scratch = std::env::temp_dir().join(format!("affectrl-bench-faces-{}", std::process::id()));
     std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
     let mut cases = Vec::new();
     let result = (|| {

@@ -132,7 +132,11 @@ pub enum BenchCommand {
         #[arg(long, value_name = "DIR")]
         set: PathBuf,
         /// Face detectors measured, in order.
-        #[arg(long, value_delimiter = ',', default_value = "blazeface,blazeface-full,haar")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "blazeface,blazeface-full,haar"
+        )]
         detectors: Vec<FaceDetector>,
         /// The video of the live path (default: py-feat's WolfgangLanger_Pexels.mp4).
         #[arg(long, value_name = "FILE")]

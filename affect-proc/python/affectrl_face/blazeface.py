@@ -149,7 +149,7 @@ class BlazeFace:
         num_threads: int = 1,
         model_path: Optional[str] = None,
     ) -> None:
-        from .classifier import ModelFileError
+        from .classifier import ModelFileError, load_interpreter
 
         if model not in MODELS:
             raise ValueError(f"BlazeFace model must be one of {', '.join(MODELS)}, got {model!r}")
@@ -163,13 +163,7 @@ class BlazeFace:
         spec = MODELS[model]
         self.size = spec.input_size
         self.model_path = model_path or find_model(model)
-        from ai_edge_litert.interpreter import Interpreter
-
-        try:
-            self._interp = Interpreter(model_path=self.model_path, num_threads=int(num_threads))
-            self._interp.allocate_tensors()
-        except Exception as e:  # LiteRT raises ValueError/RuntimeError with its own text
-            raise ModelFileError(f"cannot load face detection model {self.model_path}: {e}") from e
+        self._interp = load_interpreter(self.model_path, num_threads, "face detection model")
         inp = self._interp.get_input_details()[0]
         n = sum(side * side * k for side, k in spec.grids)
         outs = {tuple(o["shape"]): o["index"] for o in self._interp.get_output_details()}

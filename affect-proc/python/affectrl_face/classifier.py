@@ -61,6 +61,19 @@ def find_haar_cascade(name: str = "haarcascade_frontalface_default.xml") -> str:
     return path
 
 
+def load_interpreter(path: str, num_threads: int, what: str):
+    """A LiteRT interpreter for the model file ``path`` with its tensors allocated;
+    ``ModelFileError`` naming ``what`` and the file if it cannot be loaded."""
+    from ai_edge_litert.interpreter import Interpreter
+
+    try:
+        interp = Interpreter(model_path=path, num_threads=int(num_threads))
+        interp.allocate_tensors()
+    except Exception as e:  # LiteRT raises ValueError/RuntimeError with its own text
+        raise ModelFileError(f"cannot load {what} {path}: {e}") from e
+    return interp
+
+
 def validate_frame(frame: Any) -> np.ndarray:
     """Check that ``frame`` is an HxWx3 (BGR) or HxW (grey) uint8 numpy array and
     return it (C-contiguous); raise ValueError naming what is wrong otherwise."""
@@ -192,14 +205,8 @@ class Classifier:
                 num_threads=int(num_threads),
             )
 
-        from ai_edge_litert.interpreter import Interpreter
-
         self.model_path = model_path or find_fer_model()
-        try:
-            self._interp = Interpreter(model_path=self.model_path, num_threads=int(num_threads))
-            self._interp.allocate_tensors()
-        except Exception as e:  # LiteRT raises ValueError/RuntimeError with its own text
-            raise ModelFileError(f"cannot load expression model {self.model_path}: {e}") from e
+        self._interp = load_interpreter(self.model_path, num_threads, "expression model")
         inp = self._interp.get_input_details()[0]
         out = self._interp.get_output_details()[0]
         if tuple(inp["shape"]) != (1, MODEL_INPUT_SIZE, MODEL_INPUT_SIZE, 1) or tuple(out["shape"]) != (1, len(EXPRESSIONS)):
