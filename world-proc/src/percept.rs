@@ -16,26 +16,10 @@ const PAD: i32 = 4;
 /// Cells the precomputed windows reach from a sample point's cell in each direction. The
 /// config keeps kernel_cutoff ≤ 2 × cell_size, so a point sees no cell further away.
 const WINDOW_REACH: i32 = 2;
-const WINDOW_CELLS: usize = 25;
-/// Window cells, padded to a whole number of vectors for the minimum search.
-const WINDOW_LANES: usize = 32;
-/// The feature of the padding lanes: none.
-const NO_FEATURE: u8 = u8::MAX;
-/// Column and row offset of each window lane (the padding lanes repeat the centre).
-const WINDOW_COL: [i32; WINDOW_LANES] = window_offsets(true);
-const WINDOW_ROW: [i32; WINDOW_LANES] = window_offsets(false);
-
-const fn window_offsets(col: bool) -> [i32; WINDOW_LANES] {
-    let side = 2 * WINDOW_REACH + 1;
-    let mut o = [0; WINDOW_LANES];
-    let mut i = 0;
-    while i < WINDOW_CELLS {
-        let (r, c) = (i as i32 / side, i as i32 % side);
-        o[i] = if col { c } else { r } - WINDOW_REACH;
-        i += 1;
-    }
-    o
-}
+/// Rows (and columns) of a window.
+const WINDOW_SIDE: usize = 5;
+/// A window row's columns, padded to one 8-lane vector for the minimum search.
+const ROW_LANES: usize = 8;
 
 /// The map's features on a padded grid, for lookups without bounds checks, and for each
 /// grid cell which cells of its 5 × 5 neighbourhood hold each feature (issue 13: that part
@@ -45,10 +29,23 @@ pub struct FeatureGrid {
     width: i32,
     height: i32,
     features: Vec<Feature>,
-    /// windows[cell][(dr + 2)·5 + (dc + 2)] is the feature of cell (col + dc, row + dr)
-    /// (off-grid cells are wall); lanes past the 25th hold `NO_FEATURE`.
-    windows: Vec<[u8; WINDOW_LANES]>,
+    /// windows[cell].absent[f][dr + 2][dc + 2] is 0 if cell (col + dc, row + dr) holds
+    /// feature f (off-grid cells are wall), else +∞; the padding lanes of a row are +∞.
+    /// Adding it to a squared distance keeps the distance exactly (d² + 0 = d²) or
+    /// removes it.
+    windows: Vec<Window>,
 }
+
+/// One grid cell's window: the +∞/0 lanes of each feature, and which features occur.
+#[derive(Debug, Clone)]
+struct Window {
+    absent: [[[f32; ROW_LANES]; WINDOW_SIDE]; FEATURES],
+    /// Bit f: some cell of the window holds feature f.
+    present: u8,
+}
+
+/// Path, wall, food.
+const FEATURES: usize = 3;
 
 impl FeatureGrid {
     pub fn new(map: &Map) -> FeatureGrid {
@@ -73,9 +70,17 @@ impl FeatureGrid {
         let mut windows = Vec::with_capacity((width * height) as usize);
         for row in -PAD..height - PAD {
             for col in -PAD..width - PAD {
-                let mut window = [NO_FEATURE; WINDOW_LANES];
-                for (i, f) in window.iter_mut().enumerate().take(WINDOW_CELLS) {
-                    *f = grid.feature(col + WINDOW_COL[i], row + WINDOW_ROW[i]) as u8;
+                let mut window = Window {
+                    absent: [[[f32::INFINITY; ROW_LANES]; WINDOW_SIDE]; FEATURES],
+                    present: 0,
+                };
+                for r in 0..WINDOW_SIDE {
+                    for c in 0..WINDOW_SIDE {
+                        let (dc, dr) = (c as i32 - WINDOW_REACH, r as i32 - WINDOW_REACH);
+                        let f = grid.feature(col + dc, row + dr) as usize;
+                        window.absent[f][r][c] = 0.0;
+                        window.present |= 1 << f;
+                    }
                 }
                 windows.push(window);
             }
@@ -95,9 +100,9 @@ impl FeatureGrid {
         }
     }
 
-    /// The features of the window around map cell (col, row), if it is on the grid.
+    /// The window around map cell (col, row), if it is on the grid.
     #[inline]
-    fn window(&self, col: i32, row: i32) -> Option<&[u8; WINDOW_LANES]> {
+    fn window(&self, col: i32, row: i32) -> Option<&Window> {
         let (c, r) = (col + PAD, row + PAD);
         if c < 0 || r < 0 || c >= self.width || r >= self.height {
             None
@@ -141,8 +146,10 @@ fn percept_with(
 
 /// Smallest squared distance from (px, py) to a centre of each feature within the cutoff
 /// (∞ if none), from the point cell's precomputed window: the same squared distances as
-/// `nearest_direct`, without branches, so the search vectorises. The minimum does not
-/// depend on the order cells are visited in, so the result is bit-identical.
+/// `nearest_direct`, without branches per cell, so the search vectorises. The minimum
+/// does not depend on the order cells are visited in, and the smallest distance of a
+/// feature is within the cutoff exactly when some distance of it is, so the result is
+/// bit-identical.
 #[inline(always)]
 fn nearest(grid: &FeatureGrid, params: &WorldParams, reach: i32, px: f32, py: f32) -> [f32; 3] {
     let cs = params.cell_size;
@@ -153,37 +160,40 @@ fn nearest(grid: &FeatureGrid, params: &WorldParams, reach: i32, px: f32, py: f3
         Some(w) if reach <= WINDOW_REACH => w,
         _ => return nearest_direct(grid, params, reach, px, py),
     };
-    let mut d2 = [0.0f32; WINDOW_LANES];
-    for (i, d2) in d2.iter_mut().enumerate() {
-        let dx = px - (cs * (pc + WINDOW_COL[i]) as f32 + cs / 2.0);
-        let dy = py - (cs * (pr + WINDOW_ROW[i]) as f32 + cs / 2.0);
-        *d2 = dx * dx + dy * dy;
-    }
-    let mut best = [f32::INFINITY; 3];
-    for (f, best) in best.iter_mut().enumerate() {
-        let mut m = [f32::INFINITY; WINDOW_LANES];
-        for ((m, &d2), &feature) in m.iter_mut().zip(&d2).zip(window) {
-            let seen = usize::from(feature) == f && d2 <= cutoff2;
-            *m = if seen { d2 } else { f32::INFINITY };
+    // d² = dx² + dy² of the centre of window cell (dc, dr), as `nearest_direct` computes
+    // it, for one 8-lane row of columns per window row (the last 3 lanes are padding).
+    let centre = |p: i32, d: usize| cs * (p + d as i32 - WINDOW_REACH) as f32 + cs / 2.0;
+    let dx2: [f32; ROW_LANES] = std::array::from_fn(|c| {
+        let dx = px - centre(pc, c);
+        dx * dx
+    });
+    let d2: [[f32; ROW_LANES]; WINDOW_SIDE] = std::array::from_fn(|r| {
+        let dy = py - centre(pr, r);
+        let dy2 = dy * dy;
+        std::array::from_fn(|c| dx2[c] + dy2)
+    });
+    let mut best = [f32::INFINITY; FEATURES];
+    for (f, (best, absent)) in best.iter_mut().zip(&window.absent).enumerate() {
+        if window.present & (1 << f) == 0 {
+            continue;
         }
-        *best = min_of(m);
-    }
-    best
-}
-
-/// The smallest of 32 values (none is NaN), by halving.
-#[inline(always)]
-fn min_of(mut m: [f32; WINDOW_LANES]) -> f32 {
-    let mut width = WINDOW_LANES / 2;
-    while width > 0 {
-        for i in 0..width {
-            if m[i + width] < m[i] {
-                m[i] = m[i + width];
+        let mut m = [f32::INFINITY; ROW_LANES];
+        for (row, absent) in d2.iter().zip(absent) {
+            for ((m, &d2), &absent) in m.iter_mut().zip(row).zip(absent) {
+                let d2 = d2 + absent;
+                if d2 < *m {
+                    *m = d2;
+                }
             }
         }
-        width /= 2;
+        let nearest = m
+            .iter()
+            .fold(f32::INFINITY, |a, &b| if b < a { b } else { a });
+        if nearest <= cutoff2 {
+            *best = nearest;
+        }
     }
-    m[0]
+    best
 }
 
 /// `nearest` cell by cell over the square of `reach` cells around the point's cell: the
