@@ -37,6 +37,9 @@ pub(crate) const fn bit(slot: usize) -> Nets {
 const BLOCK: usize = 128;
 /// The smallest block: one AVX-512 vector.
 const LANES: usize = 16;
+/// Slots per group of `forward_nets`: three slots of 24 rows keep nine AVX vectors of
+/// accumulators in registers.
+const GROUP: usize = 3;
 
 /// The activations of every slot at one state.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,40 +143,77 @@ impl<const H: usize> Stack<H> {
             sigmoid_into(&h, &mut hidden[start..start + 1]);
             start += 1;
         }
-        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: twelve add chains side by side
-        // in registers (the unused R slot costs one chain and stays 0).
+        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: the products as whole
+        // vectors, then twelve add chains side by side in registers (the unused R slot
+        // costs one chain and stays 0).
+        let mut products = [[0.0f32; H]; SLOTS];
+        for ((p, h), w2) in products
+            .as_flattened_mut()
+            .iter_mut()
+            .zip(acts.hidden.as_flattened())
+            .zip(self.w2.as_flattened())
+        {
+            *p = h * w2;
+        }
         let mut output = self.b2;
         for j in 0..H {
-            for (k, o) in output.iter_mut().enumerate() {
-                *o += acts.hidden[k][j] * self.w2[k][j];
+            for (o, p) in output.iter_mut().zip(&products) {
+                *o += p[j];
             }
         }
         acts.output = output;
     }
 
-    /// Output of one slot from its hidden layer (the add chain of `Mlp::forward`).
-    #[inline(always)]
-    fn output(&self, slot: usize, hidden: &[f32; H]) -> f32 {
-        let mut output = self.b2[slot];
-        for (&h, &w) in hidden.iter().zip(&self.w2[slot]) {
-            output += h * w;
-        }
-        output
-    }
-
-    /// The slots in `nets` at `x`, each on its own rows.
+    /// The slots in `nets` at `x`, each on its own rows, a few at a time so that their
+    /// add chains (one per row and one per output, each in the order of `Mlp::forward`)
+    /// run side by side instead of one slot waiting for the previous one's.
     pub fn forward_nets(&self, nets: Nets, x: &Percept, acts: &mut Acts<H>) {
+        let mut slots = [0usize; SLOTS];
+        let mut count = 0;
         let mut left = nets;
         while left != 0 {
-            let slot = left.trailing_zeros() as usize;
+            slots[count] = left.trailing_zeros() as usize;
             left &= left - 1;
-            let a = first_layer::<H, H>(&self.w1, slot * H, &self.b1[slot], x);
-            let mut h = [0.0f32; H];
-            sigmoid_into(&a, &mut h);
-            // Slots are independent: the next one's loads and products overlap this
-            // one's add chain.
-            acts.output[slot] = self.output(slot, &h);
-            acts.hidden[slot] = h;
+            count += 1;
+        }
+        let mut done = 0;
+        while count - done >= GROUP {
+            let group: [usize; GROUP] = std::array::from_fn(|k| slots[done + k]);
+            self.forward_group(group, x, acts);
+            done += GROUP;
+        }
+        match count - done {
+            2 => self.forward_group([slots[done], slots[done + 1]], x, acts),
+            1 => self.forward_group([slots[done]], x, acts),
+            _ => {}
+        }
+    }
+
+    /// The G slots in `slots` (distinct) at `x`.
+    #[inline(always)]
+    fn forward_group<const G: usize>(&self, slots: [usize; G], x: &Percept, acts: &mut Acts<H>) {
+        let mut hidden = first_layer_group(&self.w1, slots, &self.b1, x);
+        // All G·H rows at once: whole vectors of sigmoids.
+        for h in hidden.as_flattened_mut() {
+            *h = sigmoid(*h);
+        }
+        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: the products as whole
+        // vectors, then G add chains side by side.
+        let mut products = [[0.0f32; H]; G];
+        for ((p, h), &slot) in products.iter_mut().zip(&hidden).zip(&slots) {
+            for ((p, &h), &w) in p.iter_mut().zip(h).zip(&self.w2[slot]) {
+                *p = h * w;
+            }
+        }
+        let mut output: [f32; G] = std::array::from_fn(|k| self.b2[slots[k]]);
+        for j in 0..H {
+            for (o, p) in output.iter_mut().zip(&products) {
+                *o += p[j];
+            }
+        }
+        for ((&slot, h), o) in slots.iter().zip(&hidden).zip(output) {
+            acts.hidden[slot] = *h;
+            acts.output[slot] = o;
         }
     }
 
@@ -256,6 +296,54 @@ fn first_layer<const H: usize, const N: usize>(
     out[at1..].copy_from_slice(&a1[..N - at1]);
     out
 }
+
+/// The first layer of the G slots in `slots` before the sigmoid: for each row b + Σ_c
+/// w1[c]·x[c], one multiply and one add per input in order c = 0..24 (as
+/// `Mlp::forward`), the rows of all G slots side by side: runs of 8 lanes, then single
+/// lanes (H = 12).
+#[inline(always)]
+fn first_layer_group<const H: usize, const G: usize>(
+    w1: &W1<H>,
+    slots: [usize; G],
+    b1: &[[f32; H]; SLOTS],
+    x: &Percept,
+) -> [[f32; H]; G] {
+    const { assert!(H <= 8 * MAX_RUNS_8) };
+    let n8 = H / 8;
+    let at1 = 8 * n8;
+    let mut a8 = [[F8::splat(0.0); MAX_RUNS_8]; G];
+    let mut a1 = [[0.0f32; 8]; G];
+    for ((a8, a1), &slot) in a8.iter_mut().zip(&mut a1).zip(&slots) {
+        let b = &b1[slot];
+        for (v, a) in a8.iter_mut().enumerate().take(n8) {
+            *a = F8::load(&b[8 * v..]);
+        }
+        a1[..H - at1].copy_from_slice(&b[at1..]);
+    }
+    for (column, &xc) in w1.iter().zip(x) {
+        let x8 = F8::splat(xc);
+        for ((a8, a1), &slot) in a8.iter_mut().zip(&mut a1).zip(&slots) {
+            let col = &column[slot];
+            for (v, a) in a8.iter_mut().enumerate().take(n8) {
+                *a = a.add(F8::load(&col[8 * v..]).mul(x8));
+            }
+            for (a, &w) in a1.iter_mut().zip(&col[at1..]) {
+                *a += w * xc;
+            }
+        }
+    }
+    let mut out = [[0.0f32; H]; G];
+    for ((o, a8), a1) in out.iter_mut().zip(&a8).zip(&a1) {
+        for (v, a) in a8.iter().enumerate().take(n8) {
+            a.store(&mut o[8 * v..]);
+        }
+        o[at1..].copy_from_slice(&a1[..H - at1]);
+    }
+    out
+}
+
+/// Runs of 8 rows in a slot of the largest hidden size (48).
+const MAX_RUNS_8: usize = 6;
 
 /// w1[c][off..off+N] −= d·x[c] for every input c (as `Mlp::train_with`).
 #[inline(always)]
