@@ -11,7 +11,7 @@ use crate::analysis::report::write_atomic;
 use crate::analysis::stats::{analyse, BlockKind};
 use crate::results::{read_trials_checked, CONFIG_FILE, TRIALS_FILE};
 use affect_proc::faces::{Confusion, FaceSet, FacesTally, CLASSES, NO_FACE, READ_COLUMNS};
-use affectrl_shared::config::{Config, FaceDetector, Setting};
+use affectrl_shared::config::{AffectConfig, Config, FaceDetector, Setting};
 use affectrl_shared::messages::Expression;
 use affectrl_shared::source_spec::SourceSpec;
 use anyhow::{anyhow, bail, Context};
@@ -231,8 +231,7 @@ pub fn faces_markdown(
 /// Write `faces.csv` and `faces.md` into a results folder.
 pub fn write_faces_report(
     dir: &Path,
-    source: &str,
-    detector: FaceDetector,
+    affect: &AffectConfig,
     tallies: &BTreeMap<Setting, FacesTally>,
     runs_counted: usize,
     resumed: usize,
@@ -244,7 +243,15 @@ pub fn write_faces_report(
     let md = dir.join(FACES_MD);
     write_atomic(
         &md,
-        &faces_markdown(source, detector, tallies, runs_counted, resumed, set, speed),
+        &faces_markdown(
+            &affect.source,
+            affect.detector,
+            tallies,
+            runs_counted,
+            resumed,
+            set,
+            speed,
+        ),
     )?;
     Ok(vec![csv, md])
 }

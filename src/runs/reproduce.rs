@@ -122,8 +122,7 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
         };
         let files = write_faces_report(
             &dir,
-            &config.affect.source,
-            config.affect.detector,
+            &config.affect,
             &sweep.faces,
             sweep.runs,
             resumed,
