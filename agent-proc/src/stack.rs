@@ -427,6 +427,22 @@ mod tests {
             stack.forward_all(&x, &mut all);
             let mut each = Acts::<H>::default();
             stack.forward_nets(stack.all(), &x, &mut each);
+            // A random subset too (groups of three and tails of one and two slots):
+            // its slots as above, the others left alone.
+            let subset: Nets = rng.random::<u16>() & stack.all();
+            let mut some = Acts::<H>::default();
+            stack.forward_nets(subset, &x, &mut some);
+            for slot in 0..SLOTS {
+                let want = if subset & bit(slot) != 0 {
+                    each.output[slot]
+                } else {
+                    0.0
+                };
+                assert!(
+                    same_bits(some.output[slot], want),
+                    "H={H} subset slot {slot}"
+                );
+            }
             for (slot, mlp) in mlps.iter().enumerate() {
                 let want = mlp.forward(&Input::from_column_slice(&x));
                 for j in 0..H {
