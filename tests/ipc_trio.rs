@@ -1,5 +1,5 @@
 //! The process trio over real iceoryx2 with real processes: identical numbers in-process
-//! and over IPC for 1, 2 and 4 pairs, SIGKILL of each child, a stale session cleaned at
+//! and over IPC for 1, 2 and 4 agents in batches and split over pairs, SIGKILL of each child, a stale session cleaned at
 //! the next start, two sessions side by side, malformed messages, another OS user, and
 //! swapping the affect source while the agents run.
 //!
@@ -174,18 +174,28 @@ fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String
     Running::start(&args, false).finish(Duration::from_secs(120))
 }
 
+/// `N` agents stepped in batches by one world and one agent process, or `N/P`: N agents
+/// split over P world/agent process pairs (`N/N`: one pair per agent).
+fn layout(case: &str) -> (&str, &str) {
+    case.split_once('/').unwrap_or((case, "1"))
+}
+
 #[test]
-fn same_numbers_in_process_and_over_ipc_for_every_setting_1_2_and_4_pairs_and_the_noisy_tutor() {
+fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_pairs_and_the_noisy_tutor(
+) {
     let t = Scratch::new("identical");
-    let all: &[&str] = &["1", "2", "4"];
-    for (name, text, pairs) in [
+    let all: &[&str] = &["1", "2", "4", "4/2", "2/2"];
+    for (i, (name, text, cases)) in [
         ("none", CFG_NONE, &["1", "2"][..]),
         ("a", CFG_A, &["2"][..]),
         ("b", CFG_B, all),
         ("c", CFG_C, all),
         ("n", CFG_NOISY, &["2"][..]),
         ("nd", CFG_NOISY_DELAY, &["1", "2"][..]),
-    ] {
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let config = t.config(&format!("{name}.toml"), text);
         let reference = t.path(&format!("{name}-in-process"));
         run_in_process(&config, &reference);
@@ -200,17 +210,36 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_1_2_and_4_pairs_and_th
             name != "none",
             "setting {name}: social steps {social} (none gives none, the others some)"
         );
-        for &agents in pairs {
-            let id = session_id(&format!("i{name}{agents}"));
-            let out = t.path(&format!("{name}-ipc-{agents}"));
-            let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", agents]);
-            assert!(ok, "setting {name}, {agents} agents:\n{stderr}");
+        for &case in cases {
+            let (agents, pairs) = layout(case);
+            let id = session_id(&format!("i{i}{agents}{pairs}"));
+            let out = t.path(&format!("{name}-ipc-{agents}-{pairs}"));
+            let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", agents, "--pairs", pairs]);
+            assert!(ok, "setting {name}, {case}:\n{stderr}");
             assert_eq!(
                 trials_without_wall(&out),
                 want,
-                "setting {name}, {agents} agents: trials.csv differs from in-process\n{stderr}"
+                "setting {name}, {case}: trials.csv differs from in-process\n{stderr}"
             );
             assert!(no_timeouts(&stderr), "{stderr}");
+            // The layout asked for: P world processes, each serving its block of agents,
+            // and as many agent processes.
+            let (n, p): (u32, u32) = (agents.parse().unwrap(), pairs.parse().unwrap());
+            let served: Vec<&str> = stderr
+                .lines()
+                .filter(|l| l.starts_with("world-proc ") && l.contains("; served "))
+                .collect();
+            let per_pair = format!("steps of {} agents,", n / p);
+            assert!(
+                served.len() == p as usize && served.iter().all(|l| l.contains(&per_pair)),
+                "setting {name}, {case}: want {p} world processes of {} agents each:\n{stderr}",
+                n / p
+            );
+            let agent_lines = stderr
+                .lines()
+                .filter(|l| l.starts_with("agent-proc ") && l.contains(": done: "))
+                .count();
+            assert_eq!(agent_lines, p as usize, "setting {name}, {case}:\n{stderr}");
             assert_clean(&id);
         }
     }
@@ -617,7 +646,7 @@ fn malformed_acts_are_rejected_by_the_world() {
         .unwrap();
     let node = session.node("agent0").unwrap();
     let mut client =
-        agent_proc::drive::StepClient::open(&node, &session, 0, ipc::WaitMode::Block).unwrap();
+        agent_proc::drive::StepClient::open(&node, &session, 0, 1, ipc::WaitMode::Block).unwrap();
     wait_for("world-proc", Duration::from_secs(20), || {
         client.world_connected()
     });

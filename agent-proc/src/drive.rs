@@ -2,6 +2,15 @@
 //! [`Environment`] of the one experiment loop ([`crate::experiment_loop`]), and one
 //! `TrialRecordMsg` per trial published to the launcher.
 //!
+//! # Batches
+//! One agent process drives the N agents of its pair as the N slots of one loop; each
+//! step of the loop is one request of the step service with a slice of acts (an entry
+//! per slot that resets or steps, naming its agent, with that agent's own sequence
+//! number) loaned in shared memory and written in place, and one response with the
+//! slice of their transitions in the same order, read in place. Resets are entries of
+//! the batch like steps, so each agent resets on its own. Views and affect answers stay
+//! per agent (`affectrl/ID/K/view`, `affectrl/ID/K/affect`).
+//!
 //! # Judged steps
 //! The world flags the steps that cross a social cell's border (`Transition::crossing`)
 //! and publishes their view; the loop asks for the judgement of exactly those steps in a
@@ -29,18 +38,17 @@
 
 use crate::agent::Judgement;
 use crate::experiment_loop::{
-    Environment, ExperimentLoop, LoopError, Start, StepOutcome, TrialDone, TrialStart,
+    Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
 };
 use affectrl_ipc::{
-    self as ipc, Client, EventService, IoxNode, IpcError, Listener, Notifier, PubSub, Publisher,
-    Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode, Waiter,
+    self as ipc, Client, EventService, IoxNode, Ipc, IpcError, Listener, Notifier, PubSub,
+    Publisher, Rejections, Session, StepService, Subscriber, WaitEnd, WaitMode, Waiter,
 };
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
     Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg, ViewMsg,
     RECORD_DONE, RECORD_TRIAL, STATUS_OK,
 };
-use affectrl_shared::Action;
 use iceoryx2::prelude::PortFactory;
 use std::time::{Duration, Instant};
 
@@ -71,35 +79,42 @@ impl From<IpcError> for DriveError {
     }
 }
 
-/// The agent side of the step service: send an act, wait for its transition.
+/// The agent side of a pair's step service: send a batch of acts (one per agent that
+/// resets or steps), wait for the batch of their transitions.
 pub struct StepClient<'n> {
     node: &'n IoxNode,
     session: Session,
-    agent: u32,
+    /// The pair's first agent and its number of agents.
+    first: u32,
+    count: u32,
     service: StepService,
     request_event: EventService,
     client: Client,
     requests: Notifier,
     responses: Listener,
     waiter: Waiter,
-    next_seq: u64,
+    /// The next `Act::seq` of each agent of the pair.
+    next_seq: Vec<u64>,
     /// After this long without an answer, check that the world is alive.
     pub idle_check: Duration,
 }
 
 impl<'n> StepClient<'n> {
-    /// Open the step services of agent `agent` on `node`.
+    /// Open the step services of the pair of agents `first..first + count` on `node`.
     pub fn open(
         node: &'n IoxNode,
         session: &Session,
-        agent: u32,
+        first: u32,
+        count: u32,
         wait: WaitMode,
     ) -> Result<StepClient<'n>, IpcError> {
-        let service = ipc::step_service(node, session, agent)?;
-        let request_event = ipc::step_request_event(node, session, agent)?;
-        let resp_event = ipc::step_response_event(node, session, agent)?;
+        let count = count.max(1);
+        let service = ipc::step_service(node, session, first)?;
+        let request_event = ipc::step_request_event(node, session, first)?;
+        let resp_event = ipc::step_response_event(node, session, first)?;
         let client = service
             .client_builder()
+            .initial_max_slice_len(count as usize)
             .create()
             .map_err(ipc::err("creating the step client"))?;
         let requests = request_event
@@ -113,14 +128,15 @@ impl<'n> StepClient<'n> {
         Ok(StepClient {
             node,
             session: session.clone(),
-            agent,
+            first,
+            count,
             service,
             request_event,
             client,
             requests,
             responses,
             waiter: Waiter::new(wait),
-            next_seq: 1,
+            next_seq: vec![1; count as usize],
             idle_check: Duration::from_secs(1),
         })
     }
@@ -131,61 +147,138 @@ impl<'n> StepClient<'n> {
             && self.request_event.dynamic_config().number_of_listeners() > 0
     }
 
-    /// Send `act` (its `seq`, `agent` and `t_send_ns` are set here) and wait for the
-    /// answer. The answer is checked: same seq and agent, status OK, every field valid.
-    pub fn request(&mut self, mut act: Act) -> Result<Transition, DriveError> {
-        act.seq = self.next_seq;
-        act.agent = self.agent;
-        act.t_send_ns = ipc::monotonic_ns();
-        let answer = self.round_trip(act)?;
-        if answer.seq != act.seq || answer.agent != self.agent {
-            return Err(DriveError::Failed(format!(
-                "world answered seq {} agent {} to act seq {} of agent {}",
-                answer.seq, answer.agent, act.seq, self.agent
-            )));
-        }
-        if answer.status != STATUS_OK {
-            return Err(DriveError::Failed(format!(
-                "world-proc {} rejected act seq {} (see its log)",
-                self.agent, act.seq
-            )));
-        }
-        answer.validate().map_err(|why| {
-            DriveError::Failed(format!("bad transition for act seq {}: {why}", act.seq))
-        })?;
+    /// Send one act for the pair's first agent and wait for its answer (checked like
+    /// every entry of [`StepClient::batch`]).
+    pub fn request(&mut self, act: Act) -> Result<Transition, DriveError> {
+        let mut answer = Transition::default();
+        self.batch(
+            1,
+            |_| (0, act),
+            |_, t| {
+                answer = *t;
+                Ok(())
+            },
+        )?;
         Ok(answer)
     }
 
-    /// Send `act` exactly as given and wait for whatever answer comes (no checks; for
-    /// tests that inject bad acts).
+    /// One batch of `n` acts: `act(i)` gives entry i's slot of the pair and its act (its
+    /// `seq`, `agent` and `t_send_ns` are set here); each answer is checked (same seq
+    /// and agent, status OK, every field valid) and handed to `answer(i, transition)`,
+    /// read in place from shared memory. Allocates nothing.
+    pub fn batch(
+        &mut self,
+        n: usize,
+        mut act: impl FnMut(usize) -> (usize, Act),
+        mut answer: impl FnMut(usize, &Transition) -> Result<(), DriveError>,
+    ) -> Result<(), DriveError> {
+        let t_send_ns = ipc::monotonic_ns();
+        let (first, count) = (self.first, self.count as usize);
+        let next_seq = &mut self.next_seq;
+        let mut bad_slot = None;
+        let request = self
+            .client
+            .loan_slice_uninit(n)
+            .map_err(|e| DriveError::Failed(format!("loaning a batch of {n} acts: {e:?}")))?
+            .write_from_fn(|i| {
+                let (slot, mut a) = act(i);
+                if slot >= count {
+                    bad_slot = Some(slot);
+                    return a;
+                }
+                a.seq = next_seq[slot];
+                next_seq[slot] += 1;
+                a.agent = first + slot as u32;
+                a.t_send_ns = t_send_ns;
+                a
+            });
+        if let Some(slot) = bad_slot {
+            return Err(DriveError::Failed(format!(
+                "slot {slot} is not one of this pair's {count} agents"
+            )));
+        }
+        let pending = request
+            .send()
+            .map_err(|e| DriveError::Failed(format!("sending a batch of acts: {e:?}")))?;
+        let answers = self.wait_answer(&pending)?;
+        let sent: &[Act] = pending.payload();
+        let got: &[Transition] = answers.payload();
+        if got.len() != sent.len() {
+            return Err(DriveError::Failed(format!(
+                "world answered a batch of {} acts with {} transitions",
+                sent.len(),
+                got.len()
+            )));
+        }
+        for (i, (a, t)) in sent.iter().zip(got).enumerate() {
+            if t.seq != a.seq || t.agent != a.agent {
+                return Err(DriveError::Failed(format!(
+                    "world answered seq {} agent {} to act seq {} of agent {}",
+                    t.seq, t.agent, a.seq, a.agent
+                )));
+            }
+            if t.status != STATUS_OK {
+                return Err(DriveError::Failed(format!(
+                    "world-proc {} rejected act seq {} of agent {} (see its log)",
+                    self.first, a.seq, a.agent
+                )));
+            }
+            t.validate().map_err(|why| {
+                DriveError::Failed(format!(
+                    "bad transition for act seq {} of agent {}: {why}",
+                    a.seq, a.agent
+                ))
+            })?;
+            answer(i, t)?;
+        }
+        Ok(())
+    }
+
+    /// Send `act` exactly as given, as a batch of one, and wait for whatever answer
+    /// comes (no checks; for tests that inject bad acts).
     pub fn round_trip(&mut self, act: Act) -> Result<Transition, DriveError> {
         let pending = self
             .client
-            .send_copy(act)
+            .loan_slice_uninit(1)
+            .map_err(|e| DriveError::Failed(format!("loaning an act: {e:?}")))?
+            .write_from_fn(|_| act)
+            .send()
             .map_err(|e| DriveError::Failed(format!("sending an act: {e:?}")))?;
+        let answer = self.wait_answer(&pending)?;
+        let t = answer.payload().first().copied().ok_or_else(|| {
+            DriveError::Failed("world answered an act with an empty batch".into())
+        })?;
+        if let Some(slot) = act.agent.checked_sub(self.first) {
+            if let Some(seq) = self.next_seq.get_mut(slot as usize) {
+                *seq = (*seq).max(act.seq + 1);
+            }
+        }
+        Ok(t)
+    }
+
+    /// Wake the world for a sent batch and wait for its answer.
+    fn wait_answer(&mut self, pending: &PendingBatch) -> Result<AnswerBatch, DriveError> {
         if pending.number_of_server_connections() == 0 {
             return Err(DriveError::Failed(format!(
                 "no world-proc {} is connected to the step service",
-                self.agent
+                self.first
             )));
         }
         ipc::notify(&self.requests)?;
-        self.next_seq = self.next_seq.max(act.seq + 1);
         let slice = Duration::from_millis(100).min(self.idle_check);
         let mut waited = Instant::now();
-        let answer = loop {
+        loop {
             let got = ipc::wait_for(&mut self.waiter, &self.responses, slice, || {
                 pending
                     .receive()
-                    .map(|r| r.map(|r| *r.payload()))
-                    .map_err(ipc::err("receiving a transition"))
+                    .map_err(ipc::err("receiving a batch of transitions"))
             })?;
             match got {
-                Ok(t) => break t,
+                Ok(t) => return Ok(t),
                 Err(WaitEnd::Stopped) => return Err(DriveError::Stopped),
                 Err(WaitEnd::Slice) => {
                     if waited.elapsed() >= self.idle_check {
-                        let world = format!("world{}", self.agent);
+                        let world = format!("world{}", self.first);
                         if !ipc::node_alive(self.session.iox_config(), &world) {
                             self.node.try_cleanup_dead_nodes();
                             return Err(DriveError::WorldGone);
@@ -194,11 +287,12 @@ impl<'n> StepClient<'n> {
                     }
                 }
             }
-        };
-        drop(pending);
-        Ok(answer)
+        }
     }
 }
+
+type PendingBatch = iceoryx2::pending_response::PendingResponse<Ipc, [Act], (), [Transition], ()>;
+type AnswerBatch = iceoryx2::response::Response<Ipc, [Transition], ()>;
 
 /// What the agent expects an answer for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -437,16 +531,27 @@ impl AffectInbox {
     }
 }
 
-/// The world and the affect process of one pair, over iceoryx2: the environment of the
-/// experiment loop (one slot).
+/// Where one slot (one agent of the pair) is in its trial, as the world was told.
+#[derive(Debug, Clone, Copy, Default)]
+struct SlotTrial {
+    run: u32,
+    trial: u32,
+    step: u32,
+    social_on: u8,
+}
+
+/// The world process and the affect process's answers for the agents of one pair, over
+/// iceoryx2: the environment of the experiment loop (one slot per agent). Each loop
+/// step is one batch (one request of N acts, one response of N transitions); a slot's
+/// judgement is its own agent's affect answer.
 pub struct IpcEnvironment<'a, 'n> {
     pub client: &'a mut StepClient<'n>,
-    pub inbox: &'a mut AffectInbox,
+    /// One inbox per slot (agent `first + slot`).
+    pub inboxes: &'a mut [AffectInbox],
     pub node: &'n IoxNode,
-    pub run: u32,
-    pub trial: u32,
-    pub step: u32,
-    pub social_on: u8,
+    slots: Vec<SlotTrial>,
+    /// The slots in the current batch, in entry order (made once: no allocation).
+    entries: Vec<usize>,
     pub affect_timeout: Duration,
     /// Pace of a step in a social cell during a critical period with a live source.
     pub social_step: Duration,
@@ -458,96 +563,141 @@ pub struct IpcEnvironment<'a, 'n> {
     pub paced_steps: u64,
 }
 
+impl<'a, 'n> IpcEnvironment<'a, 'n> {
+    pub fn new(
+        client: &'a mut StepClient<'n>,
+        inboxes: &'a mut [AffectInbox],
+        node: &'n IoxNode,
+        affect_timeout: Duration,
+        social_step: Duration,
+        live_configured: bool,
+    ) -> IpcEnvironment<'a, 'n> {
+        let n = inboxes.len();
+        IpcEnvironment {
+            client,
+            inboxes,
+            node,
+            slots: vec![SlotTrial::default(); n],
+            entries: Vec::with_capacity(n),
+            affect_timeout,
+            social_step,
+            live_configured,
+            crossings: 0,
+            paced_steps: 0,
+        }
+    }
+
+    fn live(&self, slot: usize) -> bool {
+        self.live_configured || is_live(self.inboxes[slot].last_source)
+    }
+}
+
 impl Environment for IpcEnvironment<'_, '_> {
     type Error = DriveError;
 
-    fn reset(&mut self, _slot: usize, start: TrialStart) -> Result<Start, DriveError> {
-        let TrialStart { run, trial, .. } = start;
-        self.run = run;
-        self.trial = trial;
-        self.step = 0;
-        self.social_on = u8::from(start.social_on);
-        let reset = self.client.request(Act {
-            run,
-            trial,
-            step: 0,
-            kind: ActKind::Reset as u8,
-            social_on: self.social_on,
-            ..Default::default()
-        })?;
-        if (reset.run, reset.trial, reset.step) != (run, trial, 0) {
-            return Err(DriveError::Failed(format!(
-                "world answered a reset of run {run} trial {trial} with run {} trial {} step {}",
-                reset.run, reset.trial, reset.step
-            )));
-        }
-        Ok(Start {
-            percept: reset.percept,
-            pose: reset.pose,
-        })
-    }
-
-    fn step(
-        &mut self,
-        actions: &[Option<Action>],
-        outcomes: &mut [StepOutcome],
-    ) -> Result<(), DriveError> {
-        let Some(action) = actions.first().copied().flatten() else {
-            return Ok(());
-        };
+    fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), DriveError> {
         if ipc::stop_requested() {
             return Err(DriveError::Stopped);
         }
+        self.entries.clear();
+        for (k, act) in acts.iter().enumerate() {
+            let slot = &mut self.slots[k];
+            match *act {
+                SlotAct::Idle => continue,
+                SlotAct::Reset(start) => {
+                    *slot = SlotTrial {
+                        run: start.run,
+                        trial: start.trial,
+                        step: 0,
+                        social_on: u8::from(start.social_on),
+                    };
+                }
+                SlotAct::Step(_) => slot.step += 1,
+            }
+            self.entries.push(k);
+        }
+        if self.entries.is_empty() {
+            return Ok(());
+        }
         let started = Instant::now();
-        self.step += 1;
-        let (run, trial, step) = (self.run, self.trial, self.step);
-        let t = self.client.request(Act {
-            run,
-            trial,
-            step,
-            kind: ActKind::Step as u8,
-            action: action as u8,
-            social_on: self.social_on,
-            ..Default::default()
-        })?;
-        if (t.run, t.trial, t.step) != (run, trial, step) {
-            return Err(DriveError::Failed(format!(
-                "world answered step {step} of run {run} trial {trial} with run {} trial {} step {}",
-                t.run, t.trial, t.step
-            )));
-        }
-        if t.crossing == 1 && t.view_seq == 0 {
-            return Err(DriveError::Failed(format!(
-                "world flagged step {step} as crossing but published no view"
-            )));
-        }
-        // A live source: the world slows while the agent is in a social cell during a
-        // critical period, so a person can react (SPEC §3 "Live source").
-        if self.social_on == 1
-            && t.in_social == 1
-            && (self.live_configured || is_live(self.inbox.last_source))
-        {
-            self.paced_steps += 1;
+        let (entries, slots) = (&self.entries, &self.slots);
+        let mut pace = false;
+        let inboxes = &*self.inboxes;
+        let live_configured = self.live_configured;
+        let mut paced = 0u64;
+        self.client.batch(
+            entries.len(),
+            |i| {
+                let k = entries[i];
+                let s = slots[k];
+                let (kind, action) = match acts[k] {
+                    SlotAct::Step(a) => (ActKind::Step, a as u8),
+                    _ => (ActKind::Reset, 0),
+                };
+                (
+                    k,
+                    Act {
+                        run: s.run,
+                        trial: s.trial,
+                        step: s.step,
+                        kind: kind as u8,
+                        action,
+                        social_on: s.social_on,
+                        ..Default::default()
+                    },
+                )
+            },
+            |i, t| {
+                let k = entries[i];
+                let s = slots[k];
+                if (t.run, t.trial, t.step) != (s.run, s.trial, s.step) {
+                    return Err(DriveError::Failed(format!(
+                        "world answered step {} of run {} trial {} of agent {} with run {} trial {} step {}",
+                        s.step, s.run, s.trial, t.agent, t.run, t.trial, t.step
+                    )));
+                }
+                if t.crossing == 1 && t.view_seq == 0 {
+                    return Err(DriveError::Failed(format!(
+                        "world flagged step {} of agent {} as crossing but published no view",
+                        s.step, t.agent
+                    )));
+                }
+                // A live source: the world slows while the agent is in a social cell
+                // during a critical period, so a person can react (SPEC §3 "Live
+                // source"). One paced agent paces its whole batch.
+                if s.step > 0
+                    && s.social_on == 1
+                    && t.in_social == 1
+                    && (live_configured || is_live(inboxes[k].last_source))
+                {
+                    paced += 1;
+                    pace = true;
+                }
+                outcomes[k] = StepOutcome {
+                    percept: t.percept,
+                    pose: t.pose,
+                    reward: t.reward,
+                    food: t.food == 1,
+                    capped: t.capped == 1,
+                    step: t.step,
+                    crossing: t.crossing == 1,
+                    in_social: t.in_social == 1,
+                    view_seq: t.view_seq,
+                };
+                Ok(())
+            },
+        )?;
+        self.paced_steps += paced;
+        if pace {
             let left = self.social_step.saturating_sub(started.elapsed());
             if !left.is_zero() {
                 std::thread::sleep(left);
             }
         }
-        outcomes[0] = StepOutcome {
-            percept: t.percept,
-            pose: t.pose,
-            reward: t.reward,
-            food: t.food == 1,
-            capped: t.capped == 1,
-            step: t.step,
-            crossing: t.crossing == 1,
-            in_social: t.in_social == 1,
-            view_seq: t.view_seq,
-        };
         Ok(())
     }
 
-    fn judge(&mut self, _slot: usize, view: &ViewMsg) -> Result<Judgement, DriveError> {
+    fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, DriveError> {
         self.crossings += 1;
         let want = ViewKey {
             view_seq: view.view.seq,
@@ -555,20 +705,23 @@ impl Environment for IpcEnvironment<'_, '_> {
             trial: view.view.trial,
             step: view.view.step,
         };
-        let patience = if self.live_configured || is_live(self.inbox.last_source) {
+        let patience = if self.live(slot) {
             Patience::Live(self.affect_timeout)
         } else {
             Patience::Deterministic(DETERMINISTIC_STALL.max(self.affect_timeout))
         };
-        self.inbox.judgement(self.node, want, patience)
+        self.inboxes[slot].judgement(self.node, want, patience)
     }
 }
 
 /// Options of the agent process.
 #[derive(Debug, Clone)]
 pub struct DriveOptions {
+    /// The pair's first agent (names its services and nodes).
     pub agent: u32,
-    /// The runs this agent plays, in order.
+    /// The pair's agents, `agent..agent + agents`: the slots of its experiment loop.
+    pub agents: u32,
+    /// The runs the pair plays; each free slot takes the next.
     pub runs: Vec<u32>,
     pub wait: WaitMode,
     /// Longest wait for the answer to a crossing view.
@@ -609,19 +762,23 @@ fn is_live(kind: Option<SourceKind>) -> bool {
     )
 }
 
-/// Play `options.runs` of `config`'s setting against world `options.agent` of `session`.
+/// Play `options.runs` of `config`'s setting against the world process of the pair of
+/// agents `options.agent..options.agent + options.agents` of `session`.
 pub fn drive(
     session: &Session,
     config: &Config,
     options: &DriveOptions,
 ) -> Result<DriveSummary, DriveError> {
-    let k = options.agent;
+    let first = options.agent;
+    let count = options.agents.max(1);
     let setting = config.experiment.setting;
     let social = setting != Setting::None;
-    let node_owned = session.node(&format!("agent{k}"))?;
+    let node_owned = session.node(&format!("agent{first}"))?;
     let node = &node_owned;
-    let mut steps_client = StepClient::open(node, session, k, options.wait)?;
-    let mut inbox = AffectInbox::open(node, session, k, options.wait)?;
+    let mut steps_client = StepClient::open(node, session, first, count, options.wait)?;
+    let mut inboxes = (first..first + count)
+        .map(|k| AffectInbox::open(node, session, k, options.wait))
+        .collect::<Result<Vec<_>, _>>()?;
     let results = ipc::results_service(node, session)?;
     let results_event = ipc::results_event(node, session)?;
     let records: Publisher<TrialRecordMsg> = results
@@ -632,12 +789,14 @@ pub fn drive(
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the results notifier"))?;
-    let views = ipc::view_service(node, session, k)?;
+    let views = (first..first + count)
+        .map(|k| ipc::view_service(node, session, k))
+        .collect::<Result<Vec<_>, _>>()?;
 
     // Wait for the peers: the world, the launcher, and (social settings) the affect process.
     ipc::wait_until(
         options.connect_timeout,
-        &format!("world-proc {k} to connect"),
+        &format!("world-proc {first} to connect"),
         || steps_client.world_connected(),
     )
     .map_err(|e| match e {
@@ -663,14 +822,17 @@ pub fn drive(
     }
     if social {
         let ok = ipc::wait_until(options.connect_timeout, "an affect process", || {
-            inbox.publishers() > 0 && views.dynamic_config().number_of_subscribers() > 0
+            inboxes.iter().all(|i| i.publishers() > 0)
+                && views
+                    .iter()
+                    .all(|v| v.dynamic_config().number_of_subscribers() > 0)
         });
         if ipc::stop_requested() {
             return Err(DriveError::Stopped);
         }
         if ok.is_err() {
             affectrl_ipc::say!(
-                "agent-proc {k}: no affect process connected within {:?}; judged steps count as missing until one does",
+                "agent-proc {first}: no affect process connected within {:?}; judged steps count as missing until one does",
                 options.connect_timeout
             );
         }
@@ -678,8 +840,9 @@ pub fn drive(
 
     let started = Instant::now();
     let mut summary = DriveSummary::default();
-    let mut record_seq = 0u64;
-    let mut total_steps = 0u64;
+    // Per agent of the pair: its records' sequence numbers and its steps so far.
+    let mut record_seq = vec![0u64; count as usize];
+    let mut total_steps = vec![0u64; count as usize];
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
     let live_configured = config.affect.source_spec().is_ok_and(|s| s.is_live());
     let allocations_at_start = ipc::allocations();
@@ -690,30 +853,26 @@ pub fn drive(
         ipc::notify(&records_notifier)?;
         Ok(())
     };
-    let mut env = IpcEnvironment {
-        client: &mut steps_client,
-        inbox: &mut inbox,
+    let mut env = IpcEnvironment::new(
+        &mut steps_client,
+        &mut inboxes,
         node,
-        run: 0,
-        trial: 0,
-        step: 0,
-        social_on: 0,
-        affect_timeout: options.affect_timeout,
+        options.affect_timeout,
         social_step,
         live_configured,
-        crossings: 0,
-        paced_steps: 0,
-    };
-    let mut experiment = ExperimentLoop::new(config, setting, &options.runs, 1).with_first_agent(k);
+    );
+    let mut experiment =
+        ExperimentLoop::new(config, setting, &options.runs, count as usize).with_first_agent(first);
     let mut runs_done = 0u32;
     let result = experiment.run(&mut env, |done: &TrialDone| {
-        total_steps += u64::from(done.outcome.steps);
-        record_seq += 1;
+        let k = done.slot;
+        total_steps[k] += u64::from(done.outcome.steps);
+        record_seq[k] += 1;
         publish(TrialRecordMsg {
-            seq: record_seq,
+            seq: record_seq[k],
             wall_s: done.wall_s,
-            total_steps,
-            agent: k,
+            total_steps: total_steps[k],
+            agent: first + k as u32,
             run: done.run,
             trial: done.trial,
             steps: done.outcome.steps,
@@ -736,29 +895,37 @@ pub fn drive(
         Err(e @ LoopError::Diverged { .. }) => return Err(DriveError::Failed(e.to_string())),
     }
     summary.runs = runs_done;
-    inbox.drain_remaining()?;
-    summary.steps = total_steps;
+    for inbox in &mut inboxes {
+        inbox.drain_remaining()?;
+    }
+    summary.steps = total_steps.iter().sum();
     summary.wall_s = started.elapsed().as_secs_f64();
     let allocations = ipc::allocations() - allocations_at_start;
-    summary.allocations_per_step = allocations as f64 / total_steps.max(1) as f64;
-    record_seq += 1;
-    publish(TrialRecordMsg {
-        seq: record_seq,
-        total_steps,
-        agent: k,
-        kind: RECORD_DONE,
-        setting: setting_index(setting),
-        wall_s: summary.wall_s,
-        ..Default::default()
-    })?;
+    summary.allocations_per_step = allocations as f64 / summary.steps.max(1) as f64;
+    for k in 0..count as usize {
+        record_seq[k] += 1;
+        publish(TrialRecordMsg {
+            seq: record_seq[k],
+            total_steps: total_steps[k],
+            agent: first + k as u32,
+            kind: RECORD_DONE,
+            setting: setting_index(setting),
+            wall_s: summary.wall_s,
+            ..Default::default()
+        })?;
+    }
     // The world ends with its agent.
     steps_client.request(Act {
         kind: ActKind::Quit as u8,
         ..Default::default()
     })?;
-    summary.affect_timeouts = inbox.timeouts;
-    summary.affect_late = inbox.late();
-    summary.affect_rejected = inbox.rejections().total();
-    summary.rejections = inbox.rejections().summary();
+    let mut rejections = Rejections::new(format!("agent-proc {first}"));
+    for inbox in &inboxes {
+        summary.affect_timeouts += inbox.timeouts;
+        summary.affect_late += inbox.late();
+        rejections.absorb(inbox.rejections());
+    }
+    summary.affect_rejected = rejections.total();
+    summary.rejections = rejections.summary();
     Ok(summary)
 }

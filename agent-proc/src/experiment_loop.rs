@@ -5,12 +5,17 @@
 //! It is a vectorised loop (the Gymnasium `VectorEnv` / EnvPool shape): it advances
 //! K slots in lock step, each playing its own run (a learner seeded from (seed, run)),
 //! each resetting on its own when its trial ends and taking the next queued run when
-//! its run ends. K = 1 is one run after the other. A step of the loop is, per active
-//! slot: `select(s)`; then one [`Environment::step`] for all slots; then, per slot,
-//! the judgement of the step (asked of the environment only for the steps an affect
+//! its run ends. K = 1 is one run after the other. A step of the loop is one
+//! [`Environment::step`] for all slots with one [`SlotAct`] each: `Reset` for a slot
+//! whose trial starts (a reset is an entry of the batch, so one batched message over
+//! IPC carries the resets and the steps of the other slots), `Step(select(s))` for a
+//! slot in a trial, `Idle` for a slot without a run; then, per stepped slot, the
+//! judgement of the step (asked of the environment only for the steps an affect
 //! source judges: those that cross the border of a social cell, in a social setting),
 //! `learn`, the counts, and at the end of a trial the divergence check, the record,
-//! and the next trial's `begin_trial` and reset.
+//! and the next trial's `begin_trial` (its reset is an entry of the next batch).
+//! Every slot's world, affect source and learner are its own, so when a slot resets
+//! relative to the others never changes a number.
 //!
 //! The loop knows no transport: in-process the environment is the world library and
 //! an affect source, over IPC it is the world process and the affect process's
@@ -35,18 +40,21 @@ pub struct TrialStart {
     pub social_on: bool,
 }
 
-/// The state a reset puts a slot in.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Start {
-    /// s of the first step.
-    pub percept: Percept,
-    pub pose: PoseMsg,
+/// What one slot does in one [`Environment::step`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum SlotAct {
+    /// Nothing (no run left for this slot).
+    Idle,
+    /// Start this trial: the outcome is the start state (percept and pose, step 0).
+    Reset(TrialStart),
+    /// Take this action.
+    Step(Action),
 }
 
-/// What one step did in one slot.
+/// What one step (or reset) did in one slot.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct StepOutcome {
-    /// s'.
+    /// s' (after a reset: s of the trial's first step).
     pub percept: Percept,
     /// The pose after the step.
     pub pose: PoseMsg,
@@ -68,15 +76,9 @@ pub struct StepOutcome {
 /// K worlds and whatever judges their steps, stepped together.
 pub trait Environment {
     type Error;
-    /// Start `start.trial` of `start.run` in `slot`.
-    fn reset(&mut self, slot: usize, start: TrialStart) -> Result<Start, Self::Error>;
-    /// Take `actions[k]` in every slot `k` that has one and write its outcome to
-    /// `outcomes[k]` (slots without an action are left alone).
-    fn step(
-        &mut self,
-        actions: &[Option<Action>],
-        outcomes: &mut [StepOutcome],
-    ) -> Result<(), Self::Error>;
+    /// Do `acts[k]` in every slot `k` (reset it or step it) and write its outcome to
+    /// `outcomes[k]`; `Idle` slots are left alone.
+    fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), Self::Error>;
     /// The judgement of a step that crossed a social border (`view.crossing == 1`)
     /// in a social setting, in step order per slot.
     fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, Self::Error>;
@@ -136,6 +138,8 @@ struct Slot {
     s: Percept,
     pose: PoseMsg,
     social_on: bool,
+    /// The trial `trial` has begun and its reset is due in the next batch.
+    reset_due: bool,
     social_steps: u32,
     missing_affect: u32,
     started: Instant,
@@ -153,7 +157,7 @@ pub struct ExperimentLoop {
     first_agent: u32,
     queue: VecDeque<u32>,
     slots: Vec<Option<Slot>>,
-    actions: Vec<Option<Action>>,
+    acts: Vec<SlotAct>,
     outcomes: Vec<StepOutcome>,
     steps: u64,
 }
@@ -172,7 +176,7 @@ impl ExperimentLoop {
             first_agent: 0,
             queue: runs.iter().copied().collect(),
             slots: (0..slots).map(|_| None).collect(),
-            actions: vec![None; slots],
+            acts: vec![SlotAct::Idle; slots],
             outcomes: vec![StepOutcome::default(); slots],
             steps: 0,
         }
@@ -213,12 +217,10 @@ impl ExperimentLoop {
         Ok(())
     }
 
-    /// Start the next trial (or the next run) in `k`. Allocates only when a run starts.
-    fn start_trial<E: Environment>(
-        &mut self,
-        env: &mut E,
-        k: usize,
-    ) -> Result<(), LoopError<E::Error>> {
+    /// Begin the next trial of `k`'s run, or take the next queued run when its run is
+    /// over (or it has none); its reset goes into the next batch. Allocates only when
+    /// a run starts.
+    fn begin_next_trial(&mut self, k: usize) {
         if self.slots[k]
             .as_ref()
             .is_some_and(|s| s.trial >= self.trials)
@@ -227,7 +229,7 @@ impl ExperimentLoop {
         }
         if self.slots[k].is_none() {
             let Some(run) = self.queue.pop_front() else {
-                return Ok(());
+                return;
             };
             let learner = new_learner(&self.config, self.setting, self.config.experiment.seed, run);
             self.slots[k] = Some(Slot {
@@ -237,60 +239,68 @@ impl ExperimentLoop {
                 s: Percept::default(),
                 pose: PoseMsg::default(),
                 social_on: false,
+                reset_due: false,
                 social_steps: 0,
                 missing_affect: 0,
                 started: Instant::now(),
             });
         }
-        let slot = self.slots[k].as_mut().expect("a run is in the slot");
+        let Some(slot) = self.slots[k].as_mut() else {
+            return;
+        };
         slot.trial += 1;
         slot.learner.begin_trial(slot.trial);
         slot.social_on = self.schedule.in_critical_period(slot.trial);
-        let start = env
-            .reset(
-                k,
-                TrialStart {
-                    run: slot.run,
-                    trial: slot.trial,
-                    social_on: slot.social_on,
-                },
-            )
-            .map_err(LoopError::Env)?;
-        slot.s = start.percept;
-        slot.pose = start.pose;
-        slot.social_steps = 0;
-        slot.missing_affect = 0;
-        slot.started = Instant::now();
-        Ok(())
+        slot.reset_due = true;
     }
 
-    /// One step of every active slot (starting runs in free slots first). Returns
-    /// false, having done nothing, when every run is done.
+    /// One step of the loop: one batch with an entry per slot (a reset where a trial
+    /// starts, a step elsewhere). Returns false, having done nothing, when every run
+    /// is done.
     pub fn step<E: Environment>(
         &mut self,
         env: &mut E,
         sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
     ) -> Result<bool, LoopError<E::Error>> {
+        let mut any = false;
         for k in 0..self.slots.len() {
             if self.slots[k].is_none() {
-                self.start_trial(env, k)?;
+                self.begin_next_trial(k);
             }
-        }
-        let mut any = false;
-        for (action, slot) in self.actions.iter_mut().zip(&mut self.slots) {
-            *action = slot.as_mut().map(|s| s.learner.select(&s.s));
-            any |= action.is_some();
+            self.acts[k] = match self.slots[k].as_mut() {
+                None => SlotAct::Idle,
+                Some(s) if s.reset_due => SlotAct::Reset(TrialStart {
+                    run: s.run,
+                    trial: s.trial,
+                    social_on: s.social_on,
+                }),
+                Some(s) => SlotAct::Step(s.learner.select(&s.s)),
+            };
+            any |= self.acts[k] != SlotAct::Idle;
         }
         if !any {
             return Ok(false);
         }
-        env.step(&self.actions, &mut self.outcomes)
+        env.step(&self.acts, &mut self.outcomes)
             .map_err(LoopError::Env)?;
         for k in 0..self.slots.len() {
-            let (Some(action), Some(slot)) = (self.actions[k], self.slots[k].as_mut()) else {
+            let Some(slot) = self.slots[k].as_mut() else {
                 continue;
             };
             let out = self.outcomes[k];
+            let action = match self.acts[k] {
+                SlotAct::Idle => continue,
+                SlotAct::Reset(_) => {
+                    slot.s = out.percept;
+                    slot.pose = out.pose;
+                    slot.reset_due = false;
+                    slot.social_steps = 0;
+                    slot.missing_affect = 0;
+                    slot.started = Instant::now();
+                    continue;
+                }
+                SlotAct::Step(action) => action,
+            };
             self.steps += 1;
             let judgement = if self.social && out.crossing {
                 let view = ViewMsg {
@@ -344,7 +354,7 @@ impl ExperimentLoop {
                     wall_s: slot.started.elapsed().as_secs_f64(),
                 };
                 sink(&done).map_err(LoopError::Env)?;
-                self.start_trial(env, k)?;
+                self.begin_next_trial(k);
             }
         }
         Ok(true)
@@ -388,48 +398,49 @@ mod tests {
     impl Environment for Fake {
         type Error = String;
 
-        fn reset(&mut self, slot: usize, start: TrialStart) -> Result<Start, String> {
-            self.calls.push(format!(
-                "reset {slot} run {} trial {} social {}",
-                start.run, start.trial, start.social_on
-            ));
-            self.step_in_trial[slot] = 0;
-            Ok(Start {
-                percept: [0.5; 24],
-                pose: PoseMsg::default(),
-            })
-        }
-
-        fn step(
-            &mut self,
-            actions: &[Option<Action>],
-            outcomes: &mut [StepOutcome],
-        ) -> Result<(), String> {
+        fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), String> {
             self.steps += 1;
             if self.fail_at_step == Some(self.steps) {
                 return Err("the world died".into());
             }
-            let active: Vec<usize> = (0..actions.len())
-                .filter(|k| actions[*k].is_some())
-                .collect();
-            self.calls.push(format!("step {active:?}"));
-            for k in active {
-                self.step_in_trial[k] += 1;
-                let step = self.step_in_trial[k];
-                let crossing = step.is_multiple_of(3);
-                if crossing {
-                    self.view_seq[k] += 1;
+            let (mut resets, mut stepped) = (Vec::new(), Vec::new());
+            for (k, act) in acts.iter().enumerate() {
+                match *act {
+                    SlotAct::Idle => {}
+                    SlotAct::Reset(start) => {
+                        self.calls.push(format!(
+                            "reset {k} run {} trial {} social {}",
+                            start.run, start.trial, start.social_on
+                        ));
+                        resets.push(k);
+                        self.step_in_trial[k] = 0;
+                        outcomes[k] = StepOutcome {
+                            percept: [0.5; 24],
+                            ..Default::default()
+                        };
+                    }
+                    SlotAct::Step(_) => {
+                        stepped.push(k);
+                        self.step_in_trial[k] += 1;
+                        let step = self.step_in_trial[k];
+                        let crossing = step.is_multiple_of(3);
+                        if crossing {
+                            self.view_seq[k] += 1;
+                        }
+                        let trial_len = (self.len)(k, 0);
+                        outcomes[k] = StepOutcome {
+                            percept: [0.25; 24],
+                            step,
+                            food: step >= trial_len,
+                            crossing,
+                            view_seq: if crossing { self.view_seq[k] } else { 0 },
+                            ..Default::default()
+                        };
+                    }
                 }
-                let trial_len = (self.len)(k, 0);
-                outcomes[k] = StepOutcome {
-                    percept: [0.25; 24],
-                    step,
-                    food: step >= trial_len,
-                    crossing,
-                    view_seq: if crossing { self.view_seq[k] } else { 0 },
-                    ..Default::default()
-                };
             }
+            self.calls
+                .push(format!("batch resets {resets:?} steps {stepped:?}"));
             Ok(())
         }
 
@@ -485,10 +496,22 @@ mod tests {
             .all(|d| d.outcome.steps == if d.slot == 0 { 4 } else { 7 }));
         assert_eq!(lp.steps(), 4 * 3 * 2 + 7 * 3);
         assert!(lp.finished());
-        // One step call advances all active slots together: both while slot 1 plays
-        // run 5 (21 steps), then slot 0 alone for the rest of run 6.
-        assert_eq!(env.calls.iter().filter(|c| *c == "step [0, 1]").count(), 21);
-        assert_eq!(env.calls.iter().filter(|c| *c == "step [0]").count(), 3);
+        // One batch advances all slots together, a reset being an entry of the batch:
+        // slot 0 resets every 5 batches (ticks 0, 5, ..., 25), slot 1 every 8 (0, 8,
+        // 16) and is idle from tick 24 on, when its run 5 is over; 30 batches in all.
+        let batches = |what: &str| {
+            env.calls
+                .iter()
+                .filter(|c| *c == &format!("batch {what}"))
+                .count()
+        };
+        assert_eq!(batches("resets [0, 1] steps []"), 1);
+        assert_eq!(batches("resets [] steps [0, 1]"), 17);
+        assert_eq!(batches("resets [0] steps [1]"), 4);
+        assert_eq!(batches("resets [1] steps [0]"), 2);
+        assert_eq!(batches("resets [] steps [0]"), 5);
+        assert_eq!(batches("resets [0] steps []"), 1);
+        assert_eq!(env.steps, 30);
         assert!(env
             .calls
             .contains(&"reset 1 run 5 trial 3 social false".to_string()));

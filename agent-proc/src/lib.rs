@@ -17,6 +17,7 @@ mod wide;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
 pub use experiment_loop::{
-    Environment, ExperimentLoop, LoopError, Start, StepOutcome, TrialDone, TrialOutcome, TrialStart,
+    Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone, TrialOutcome,
+    TrialStart,
 };
 pub use schedule::{Schedule, SocialPhase};

@@ -19,9 +19,10 @@ pub struct IpcArgs {
     /// fresh one; the processes: required.
     #[arg(long, value_name = "ID")]
     pub session: Option<String>,
-    /// IPC: world/agent pairs, one affect process for all (`affectrl run`: default 1,
-    /// the runs are split over them; affect-proc: default from the session's
-    /// session.json).
+    /// IPC: agents (`affectrl run`: default 1, the runs are split over them, stepped in
+    /// batches by one world and one agent process unless `--pairs` says more;
+    /// world-proc/agent-proc: the agents of this pair from `--agent` on, default 1;
+    /// affect-proc: all agents of the session, default from its session.json).
     #[arg(long, value_name = "N")]
     pub agents: Option<u32>,
     /// IPC: how world and agent wait for each other: block, spin, spin:N (N polls, then

@@ -55,6 +55,17 @@ impl Rejections {
         }
     }
 
+    /// Add `other`'s counts to these (one summary over several counters).
+    pub fn absorb(&mut self, other: &Rejections) {
+        self.total += other.total;
+        for &(what, n) in &other.counts {
+            match self.counts.iter_mut().find(|(w, _)| *w == what) {
+                Some((_, m)) => *m += n,
+                None => self.counts.push((what, n)),
+            }
+        }
+    }
+
     pub fn total(&self) -> u64 {
         self.total
     }
@@ -94,5 +105,13 @@ mod tests {
         assert_eq!(r.total(), 21);
         assert_eq!(r.count("view"), 20);
         assert_eq!(r.summary(), "rejected 21 messages (view 20, affect 1)");
+        let mut other = Rejections::new("other");
+        other.reject("act", || "bad".into());
+        other.reject("view", || "bad".into());
+        r.absorb(&other);
+        assert_eq!(
+            r.summary(),
+            "rejected 23 messages (view 21, affect 1, act 1)"
+        );
     }
 }

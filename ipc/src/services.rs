@@ -1,11 +1,11 @@
 //! The services of a session: their names, one builder per service with the limits
 //! both sides pass, and the typed port aliases.
 //!
-//! # Services (`K` is the agent index 0..N)
+//! # Services (`K` is the agent index 0..N; `G` the first agent of a world/agent process pair)
 //! | name | pattern | from → to |
 //! |---|---|---|
-//! | `affectrl/ID/K/step` | request-response `Act` → `Transition`, and event "request ready" | agent → world |
-//! | `affectrl/ID/K/step/resp` | event "response ready" | world → agent |
+//! | `affectrl/ID/G/step` | request-response `[Act]` → `[Transition]` (one entry per agent of the pair that resets or steps), and event "request ready" | agent → world |
+//! | `affectrl/ID/G/step/resp` | event "response ready" | world → agent |
 //! | `affectrl/ID/K/view` | pub-sub `ViewMsg`: the steps crossing a social cell's border | world → affect |
 //! | `affectrl/ID/K/watch` | pub-sub `ViewMsg`: every step, while someone subscribes | world → viewers |
 //! | `affectrl/ID/affect/wake` | event: a view or control message is waiting | worlds, launcher → affect |
@@ -25,15 +25,17 @@ use iceoryx2::service::port_factory::{event, publish_subscribe, request_response
 pub type Ipc = ipc::Service;
 pub type IoxConfig = iceoryx2::config::Config;
 pub type IoxNode = Node<Ipc>;
-pub type StepService = request_response::PortFactory<Ipc, Act, (), Transition, ()>;
+/// A batch of acts (one per agent of the pair that resets or steps) and the batch of
+/// their transitions, in the same order: slice payloads in shared memory.
+pub type StepService = request_response::PortFactory<Ipc, [Act], (), [Transition], ()>;
 pub type EventService = event::PortFactory<Ipc>;
 pub type PubSub<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
 pub type Listener = iceoryx2::port::listener::Listener<Ipc>;
 pub type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
 pub type Publisher<T> = iceoryx2::port::publisher::Publisher<Ipc, T, ()>;
 pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<Ipc, T, ()>;
-pub type Client = iceoryx2::port::client::Client<Ipc, Act, (), Transition, ()>;
-pub type Server = iceoryx2::port::server::Server<Ipc, Act, (), Transition, ()>;
+pub type Client = iceoryx2::port::client::Client<Ipc, [Act], (), [Transition], ()>;
+pub type Server = iceoryx2::port::server::Server<Ipc, [Act], (), [Transition], ()>;
 
 /// Most agents (world/agent pairs) one session can have.
 pub const MAX_AGENTS: u32 = 32;
@@ -83,11 +85,13 @@ pub const CLIENT_SLOTS: usize = 5;
 const PAIR_NODES: usize = 5 + CLIENT_SLOTS;
 const SESSION_NODES: usize = MAX_AGENTS as usize + 8 + CLIENT_SLOTS;
 
-/// The step service of agent `k` (request-response): one world, one agent, one request in
-/// flight.
+/// The step service of the pair whose first agent is `agent` (request-response with
+/// slice payloads: a batch of acts, a batch of transitions): one world process, one
+/// agent process, one request in flight. Each side sets its longest batch on its port
+/// (`initial_max_slice_len`, the pair's agents).
 pub fn step_service(node: &IoxNode, s: &Session, agent: u32) -> Result<StepService> {
     node.service_builder(&s.step_name(agent)?)
-        .request_response::<Act, Transition>()
+        .request_response::<[Act], [Transition]>()
         .max_servers(1)
         .max_clients(1)
         .max_active_requests_per_client(1)

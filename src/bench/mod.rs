@@ -286,7 +286,7 @@ fn iox_round_trip(
         &["--session", &id, "--agent", "0", "--wait", &mode_s],
     )?;
     let node = bench.session.node("agent0")?;
-    let mut client = StepClient::open(&node, &bench.session, 0, mode)?;
+    let mut client = StepClient::open(&node, &bench.session, 0, 1, mode)?;
     ipc::wait_until(Duration::from_secs(10), "world-proc to connect", || {
         client.world_connected()
     })?;

@@ -161,6 +161,7 @@ fn measure(
                 config: c,
                 out,
                 agents,
+                pairs: 1,
                 session: None,
                 bin_dir: opts.bin_dir.clone(),
             })

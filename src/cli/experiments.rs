@@ -31,6 +31,11 @@ pub struct RunArgs {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub ipc: IpcArgs,
+    /// IPC: split the `--agents` over this many world/agent process pairs (default 1:
+    /// one world process and one agent process step all agents in batches; `--pairs N`
+    /// with `--agents N` is one pair per agent, which spreads the learners over cores).
+    #[arg(long, value_name = "P")]
+    pub pairs: Option<u32>,
 }
 
 #[derive(Args)]
@@ -68,7 +73,10 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 /// `affectrl run`: over the process trio, or in this process with `--in-process`.
 pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
-    let ipc_flags = args.ipc.given();
+    let mut ipc_flags = args.ipc.given();
+    if args.pairs.is_some() {
+        ipc_flags.push("--pairs");
+    }
     if args.in_process && !ipc_flags.is_empty() {
         bail!(
             "{} {} only to the process trio; drop {} or drop --in-process",
@@ -137,6 +145,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         config,
         out: args.out.clone(),
         agents: args.ipc.agents.unwrap_or(1),
+        pairs: args.pairs.unwrap_or(1),
         session: args.ipc.session.clone(),
         bin_dir: None,
     };
@@ -144,12 +153,13 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
     println!("{}", summary_line(&records, trials));
     println!(
-        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} world/agent pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
         summary.runs,
         summary.steps,
         summary.wall_s,
         summary.steps_per_s(),
         summary.agents,
+        summary.pairs,
         summary.session,
         summary.startup_s * 1e3,
         args.out.display()

@@ -6,9 +6,8 @@ use affect_proc::{AffectSource, FacesTally};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{PoseMsg, ViewMsg};
 use affectrl_shared::source_spec::SourceSpec;
-use affectrl_shared::Action;
 use agent_proc::{
-    Environment, ExperimentLoop, Judgement, LoopError, Start, StepOutcome, TrialStart,
+    Environment, ExperimentLoop, Judgement, LoopError, SlotAct, StepOutcome, TrialStart,
 };
 use world_proc::World;
 
@@ -68,12 +67,9 @@ impl LocalEnvironment {
     pub fn world(&self, slot: usize) -> &World {
         &self.worlds[slot]
     }
-}
 
-impl Environment for LocalEnvironment {
-    type Error = anyhow::Error;
-
-    fn reset(&mut self, slot: usize, start: TrialStart) -> anyhow::Result<Start> {
+    /// Start `start`'s trial in `slot` (a new run opens its own affect source).
+    fn reset(&mut self, slot: usize, start: TrialStart) -> anyhow::Result<StepOutcome> {
         if self.sources[slot]
             .as_ref()
             .is_none_or(|(run, _)| *run != start.run)
@@ -95,36 +91,42 @@ impl Environment for LocalEnvironment {
         }
         let world = &mut self.worlds[slot];
         let percept = world.reset();
-        Ok(Start {
+        Ok(StepOutcome {
             percept,
             pose: PoseMsg::from(world.pose()),
+            ..Default::default()
         })
     }
+}
 
-    fn step(
-        &mut self,
-        actions: &[Option<Action>],
-        outcomes: &mut [StepOutcome],
-    ) -> anyhow::Result<()> {
-        for (k, action) in actions.iter().enumerate() {
-            let Some(action) = *action else { continue };
-            let out = self.worlds[k].step(action);
-            let view_seq = if out.crossing {
-                self.view_seq[k] += 1;
-                self.view_seq[k]
-            } else {
-                0
-            };
-            outcomes[k] = StepOutcome {
-                percept: out.percept,
-                pose: PoseMsg::from(out.after),
-                reward: out.reward,
-                food: out.food,
-                capped: out.capped,
-                step: out.step,
-                crossing: out.crossing,
-                in_social: out.in_social,
-                view_seq,
+impl Environment for LocalEnvironment {
+    type Error = anyhow::Error;
+
+    fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> anyhow::Result<()> {
+        for (k, act) in acts.iter().enumerate() {
+            outcomes[k] = match *act {
+                SlotAct::Idle => continue,
+                SlotAct::Reset(start) => self.reset(k, start)?,
+                SlotAct::Step(action) => {
+                    let out = self.worlds[k].step(action);
+                    let view_seq = if out.crossing {
+                        self.view_seq[k] += 1;
+                        self.view_seq[k]
+                    } else {
+                        0
+                    };
+                    StepOutcome {
+                        percept: out.percept,
+                        pose: PoseMsg::from(out.after),
+                        reward: out.reward,
+                        food: out.food,
+                        capped: out.capped,
+                        step: out.step,
+                        crossing: out.crossing,
+                        in_social: out.in_social,
+                        view_seq,
+                    }
+                }
             };
         }
         Ok(())

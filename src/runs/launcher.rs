@@ -1,11 +1,13 @@
 //! `affectrl run` over IPC: start the process trio (`world-proc` and `agent-proc` per
 //! pair, one `affect-proc`), supervise it, and stream the trial records into the results
-//! folder.
+//! folder. By default one pair serves all N agents, stepping them in batches; `--pairs
+//! P` splits the agents over P pairs (P = N is one pair per agent).
 //!
 //! 1. Remove what killed sessions left behind (`ipc::sweep_stale_sessions`).
-//! 2. Open the results folder (finished runs are kept and skipped) and split the runs
-//!    still to do over the pairs: the i-th goes to pair i mod N (seeds are per run, so
-//!    any split gives the same numbers).
+//! 2. Open the results folder (finished runs are kept and skipped), split the agents
+//!    over the pairs (consecutive blocks) and the runs still to do over the pairs: the
+//!    i-th goes to pair i mod P, where each free agent of the pair takes the next
+//!    (seeds are per run, so any split gives the same numbers).
 //! 3. Create the session (its directory, `config.toml`, `session.json`, a lock, and
 //!    `config/iceoryx2.toml` for clients and upstream tools), spawn
 //!    the children from the directory of the current executable (each dies with the
@@ -20,6 +22,7 @@
 
 use crate::results::ResultsDir;
 use crate::results::TrialRecord;
+use crate::runs::sweep::{NoProgress, Progress};
 use affectrl_ipc::{self as ipc, IoxNode, Session, SessionInfo};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
@@ -38,8 +41,11 @@ pub use affectrl_shared::config::OnAffectExit;
 pub struct LaunchOptions {
     pub config: Config,
     pub out: PathBuf,
-    /// World/agent pairs.
+    /// Agents (runs played at once).
     pub agents: u32,
+    /// World/agent process pairs the agents are split over (1: one world process and one
+    /// agent process step all agents in batches; `agents`: one pair per agent).
+    pub pairs: u32,
     /// Session id (default: a fresh one).
     pub session: Option<String>,
     /// Where the child binaries are (default: next to the current executable, or
@@ -52,6 +58,7 @@ pub struct LaunchOptions {
 pub struct LaunchSummary {
     pub session: String,
     pub agents: u32,
+    pub pairs: u32,
     pub runs: usize,
     pub trials: u64,
     pub steps: u64,
@@ -67,15 +74,32 @@ impl LaunchSummary {
     }
 }
 
+/// A child's role; a pair is named by its index.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Role {
-    World(u32),
-    Agent(u32),
+    World(usize),
+    Agent(usize),
     Affect,
+}
+
+/// One world/agent process pair: its agents `first..first + count` and the runs it plays.
+#[derive(Debug, Clone)]
+struct Pair {
+    first: u32,
+    count: u32,
+    runs: Vec<u32>,
+}
+
+impl Pair {
+    fn agents(&self) -> std::ops::Range<u32> {
+        self.first..self.first + self.count
+    }
 }
 
 struct Proc {
     role: Role,
+    /// The first agent of its pair (names it).
+    first: u32,
     child: Child,
     status: Option<ExitStatus>,
     exited_at: Option<Instant>,
@@ -86,8 +110,8 @@ struct Proc {
 impl Proc {
     fn name(&self) -> String {
         match self.role {
-            Role::World(k) => format!("world-proc {k}"),
-            Role::Agent(k) => format!("agent-proc {k}"),
+            Role::World(_) => format!("world-proc {}", self.first),
+            Role::Agent(_) => format!("agent-proc {}", self.first),
             Role::Affect => "affect-proc".to_string(),
         }
     }
@@ -162,10 +186,10 @@ fn signal(child: &Child, sig: i32) {
 
 /// Expected next record of one agent.
 struct AgentTrack {
-    runs: Vec<u32>,
-    /// Index into `runs` and the next trial.
-    run_index: usize,
-    next_trial: u32,
+    /// Its pair (index into `pairs`).
+    pair: usize,
+    /// The run it plays and its next trial (None between runs).
+    current: Option<(u32, u32)>,
     next_seq: u64,
     done: bool,
     total_steps: u64,
@@ -177,8 +201,9 @@ struct AgentTrack {
 /// (the viewer: 0.5 s; `affectrl_ipc`: 0.2 s).
 const CLIENT_GRACE: Duration = Duration::from_secs(3);
 
-/// How the session ended (before cleanup).
-enum Ending {
+/// How a session ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ending {
     Finished,
     Interrupted(i32),
     Failed(String),
@@ -187,6 +212,63 @@ enum Ending {
 /// Run the experiment of `options.config` over IPC. Returns when the session is over
 /// and its shared memory removed.
 pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
+    let config = &options.config;
+    config.validate()?;
+    let setting = config.experiment.setting;
+    let mut results = ResultsDir::open(&options.out, config, &[setting])?;
+    let todo: Vec<u32> = (0..config.experiment.runs)
+        .filter(|r| !results.done.contains(&(setting, *r)))
+        .collect();
+    if todo.is_empty() {
+        results.finish(0, 0.0)?;
+        return Ok(LaunchSummary {
+            session: options.session.clone().unwrap_or_default(),
+            agents: 0,
+            pairs: 0,
+            runs: 0,
+            trials: 0,
+            steps: 0,
+            wall_s: 0.0,
+            startup_s: 0.0,
+            rejected: 0,
+        });
+    }
+    let (ending, summary) = launch_into(options, &mut results, &todo, &mut NoProgress)?;
+    match ending {
+        Ending::Finished => {
+            results.finish(summary.steps, summary.wall_s)?;
+            Ok(summary)
+        }
+        Ending::Interrupted(sig) => {
+            results.sync()?;
+            bail!(
+                "interrupted by signal {sig} after {} trials; the finished trials are in {}; rerun the same command to resume",
+                summary.trials,
+                options.out.display()
+            )
+        }
+        Ending::Failed(line) => {
+            results.sync()?;
+            bail!(
+                "{line}; {} trials finished in this session are in {}; rerun the same command to resume",
+                summary.trials,
+                options.out.display()
+            )
+        }
+    }
+}
+
+/// One session over IPC playing `todo` (runs of `options.config`'s setting) into
+/// `results`, which the caller opened and finishes; each trial also goes to
+/// `progress`. Returns how the session ended once it is over and its shared memory
+/// removed (`Interrupted` after SIGINT/SIGTERM/SIGHUP: the stop flag of
+/// `ipc::stop_requested` stays set).
+pub fn launch_into(
+    options: &LaunchOptions,
+    results: &mut ResultsDir,
+    todo: &[u32],
+    progress: &mut dyn Progress,
+) -> anyhow::Result<(Ending, LaunchSummary)> {
     let config = &options.config;
     config.validate()?;
     let live = config.affect.source_spec()?.is_live();
@@ -200,7 +282,6 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
             affect_timeout.as_millis()
         );
     }
-    let setting = config.experiment.setting;
     let bins = bin_dir(options.bin_dir.as_deref())?;
     ipc::install_stop_handler()?;
     for (id, removed) in ipc::sweep_stale_sessions() {
@@ -209,25 +290,8 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
             removed.dead_nodes, removed.shm_files
         );
     }
-    let mut results = ResultsDir::open(&options.out, config, &[setting])?;
-    let todo: Vec<u32> = (0..config.experiment.runs)
-        .filter(|r| !results.done.contains(&(setting, *r)))
-        .collect();
     let id = options.session.clone().unwrap_or_else(ipc::new_session_id);
     let session = Session::new(&id)?;
-    if todo.is_empty() {
-        results.finish(0, 0.0)?;
-        return Ok(LaunchSummary {
-            session: id,
-            agents: 0,
-            runs: 0,
-            trials: 0,
-            steps: 0,
-            wall_s: 0.0,
-            startup_s: 0.0,
-            rejected: 0,
-        });
-    }
     if options.agents == 0 || options.agents > ipc::MAX_AGENTS {
         bail!(
             "--agents {} must be in 1..={}",
@@ -236,16 +300,14 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
         );
     }
     let n = options.agents.min(todo.len() as u32);
-    let assigned: Vec<Vec<u32>> = (0..n)
-        .map(|k| {
-            todo.iter()
-                .copied()
-                .enumerate()
-                .filter(|(i, _)| *i as u32 % n == k)
-                .map(|(_, r)| r)
-                .collect()
-        })
-        .collect();
+    if options.pairs == 0 || options.pairs > options.agents {
+        bail!(
+            "--pairs {} must be in 1..={} (--agents)",
+            options.pairs,
+            options.agents
+        );
+    }
+    let pairs = split_pairs(n, options.pairs.min(n), todo);
 
     if session.dir().exists() {
         ipc::remove_session(&session).with_context(|| format!("session {id} exists"))?;
@@ -269,13 +331,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let started = Instant::now();
     let mut procs: Vec<Proc> = Vec::new();
     let outcome = run_session(
-        options,
-        &session,
-        &bins,
-        n,
-        &assigned,
-        &mut procs,
-        &mut results,
+        options, &session, &bins, &pairs, &mut procs, results, progress,
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
@@ -306,28 +362,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     drop(lock);
     let (ending, mut summary) = outcome?;
     summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
-    match ending {
-        Ending::Finished => {
-            results.finish(summary.steps, summary.wall_s)?;
-            Ok(summary)
-        }
-        Ending::Interrupted(sig) => {
-            results.sync()?;
-            bail!(
-                "interrupted by signal {sig} after {} trials; the finished trials are in {}; rerun the same command to resume",
-                summary.trials,
-                options.out.display()
-            )
-        }
-        Ending::Failed(line) => {
-            results.sync()?;
-            bail!(
-                "{line}; {} trials finished in this session are in {}; rerun the same command to resume",
-                summary.trials,
-                options.out.display()
-            )
-        }
-    }
+    Ok((ending, summary))
 }
 
 /// SIGTERM every live child, wait up to `grace`, then SIGKILL and reap.
@@ -369,16 +404,40 @@ fn stop_children(procs: &mut [Proc], grace: Duration) {
     }
 }
 
+/// `n` agents in `p` pairs of consecutive agents (the first `n mod p` pairs one more),
+/// the i-th of `todo` to pair i mod p.
+fn split_pairs(n: u32, p: u32, todo: &[u32]) -> Vec<Pair> {
+    let mut first = 0;
+    (0..p)
+        .map(|g| {
+            let count = n / p + u32::from(g < n % p);
+            let pair = Pair {
+                first,
+                count,
+                runs: todo
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| *i as u32 % p == g)
+                    .map(|(_, r)| *r)
+                    .collect(),
+            };
+            first += count;
+            pair
+        })
+        .collect()
+}
+
 fn run_session(
     options: &LaunchOptions,
     session: &Session,
     bins: &Path,
-    n: u32,
-    assigned: &[Vec<u32>],
+    pairs: &[Pair],
     procs: &mut Vec<Proc>,
     results: &mut ResultsDir,
+    progress: &mut dyn Progress,
 ) -> anyhow::Result<(Ending, LaunchSummary)> {
     let config = &options.config;
+    let n: u32 = pairs.iter().map(|p| p.count).sum();
     let connect_timeout = Duration::from_millis(config.ipc.connect_timeout_ms);
     let id = session.id().to_string();
     let node: IoxNode = session.node("launcher")?;
@@ -402,28 +461,33 @@ fn run_session(
         .create()
         .map_err(ipc::err("creating the wake notifier"))?;
 
-    let common = |k: u32| {
+    let common = |pair: &Pair| {
         vec![
             "--session".to_string(),
             id.clone(),
             "--agent".to_string(),
-            k.to_string(),
+            pair.first.to_string(),
+            "--agents".to_string(),
+            pair.count.to_string(),
         ]
     };
     let spawned = Instant::now();
-    let mut spawn_one = |role: Role, bin: &str, args: Vec<String>| -> anyhow::Result<()> {
-        let child = spawn(&bins.join(bin), &args).with_context(|| format!("starting {bin}"))?;
-        procs.push(Proc {
-            role,
-            child,
-            status: None,
-            exited_at: None,
-            settled: false,
-        });
-        Ok(())
-    };
+    let mut spawn_one =
+        |role: Role, first: u32, bin: &str, args: Vec<String>| -> anyhow::Result<()> {
+            let child = spawn(&bins.join(bin), &args).with_context(|| format!("starting {bin}"))?;
+            procs.push(Proc {
+                role,
+                first,
+                child,
+                status: None,
+                exited_at: None,
+                settled: false,
+            });
+            Ok(())
+        };
     spawn_one(
         Role::Affect,
+        0,
         "affect-proc",
         vec![
             "--session".into(),
@@ -432,17 +496,18 @@ fn run_session(
             n.to_string(),
         ],
     )?;
-    for k in 0..n {
-        spawn_one(Role::World(k), "world-proc", common(k))?;
-        let mut a = common(k);
-        let runs: Vec<String> = assigned[k as usize].iter().map(|r| r.to_string()).collect();
+    for (g, pair) in pairs.iter().enumerate() {
+        spawn_one(Role::World(g), pair.first, "world-proc", common(pair))?;
+        let mut a = common(pair);
+        let runs: Vec<String> = pair.runs.iter().map(|r| r.to_string()).collect();
         a.extend(["--runs".to_string(), runs.join(",")]);
-        spawn_one(Role::Agent(k), "agent-proc", a)?;
+        spawn_one(Role::Agent(g), pair.first, "agent-proc", a)?;
     }
 
     let mut summary = LaunchSummary {
         session: id.clone(),
         agents: n,
+        pairs: pairs.len() as u32,
         runs: 0,
         trials: 0,
         steps: 0,
@@ -452,41 +517,46 @@ fn run_session(
     };
 
     // Every port connected?
+    let mut steps = Vec::new();
     let mut services = Vec::new();
-    for k in 0..n {
-        services.push((
-            k,
-            ipc::step_service(&node, session, k)?,
-            ipc::view_service(&node, session, k)?,
-            ipc::affect_service(&node, session, k)?,
-        ));
+    for pair in pairs {
+        steps.push((pair.first, ipc::step_service(&node, session, pair.first)?));
+        for k in pair.agents() {
+            services.push((
+                pair.first,
+                ipc::view_service(&node, session, k)?,
+                ipc::affect_service(&node, session, k)?,
+            ));
+        }
     }
     let missing = || -> Option<String> {
-        for (k, step, view, affect) in &services {
+        for (first, step) in &steps {
             let s = step.dynamic_config();
             if s.number_of_servers() == 0 {
-                return Some(format!("world-proc {k}"));
+                return Some(format!("world-proc {first}"));
             }
             if s.number_of_clients() == 0 {
-                return Some(format!("agent-proc {k}"));
+                return Some(format!("agent-proc {first}"));
             }
+        }
+        for (first, view, affect) in &services {
             if view.dynamic_config().number_of_subscribers() == 0
                 || affect.dynamic_config().number_of_publishers() == 0
             {
                 return Some("affect-proc".to_string());
             }
             if affect.dynamic_config().number_of_subscribers() == 0 {
-                return Some(format!("agent-proc {k}"));
+                return Some(format!("agent-proc {first}"));
             }
         }
-        (results_service.dynamic_config().number_of_publishers() < n as usize)
+        (results_service.dynamic_config().number_of_publishers() < pairs.len())
             .then(|| "an agent-proc's results port".to_string())
     };
     loop {
         if ipc::stop_requested() {
             return Ok((Ending::Interrupted(ipc::stop_signal()), summary));
         }
-        if let Some(end) = check_children(procs, &[], options, &node, session) {
+        if let Some(end) = check_children(procs, &[], pairs, options, &node, session) {
             return Ok((end, summary));
         }
         match missing() {
@@ -505,41 +575,50 @@ fn run_session(
     std::fs::write(session.ready_file(), format!("{}\n", std::process::id()))
         .with_context(|| format!("writing {}", session.ready_file().display()))?;
     eprintln!(
-        "affectrl: session {id}: {n} world/agent pairs and one affect process connected in {:.0} ms",
+        "affectrl: session {id}: {n} agents in {} world/agent process pair{} and one affect process connected in {:.0} ms",
+        pairs.len(),
+        if pairs.len() == 1 { "" } else { "s" },
         summary.startup_s * 1e3
     );
 
     let running = Instant::now();
+    let runs_total: usize = pairs.iter().map(|p| p.runs.len()).sum();
     let trials = config.experiment.trials;
     let max_steps = config.world.max_steps;
     let setting = config.experiment.setting;
-    let mut tracks: Vec<AgentTrack> = assigned
+    let mut tracks: Vec<AgentTrack> = pairs
         .iter()
-        .map(|runs| AgentTrack {
-            runs: runs.clone(),
-            run_index: 0,
-            next_trial: 1,
-            next_seq: 1,
-            done: false,
-            total_steps: 0,
+        .enumerate()
+        .flat_map(|(g, pair)| {
+            pair.agents().map(move |_| AgentTrack {
+                pair: g,
+                current: None,
+                next_seq: 1,
+                done: false,
+                total_steps: 0,
+            })
         })
         .collect();
+    // The runs each pair has not started yet.
+    let mut unstarted: Vec<Vec<u32>> = pairs.iter().map(|p| p.runs.clone()).collect();
     let mut rejections = ipc::Rejections::new("affectrl");
     let ending = loop {
         // Records first: a child that ended may have left its last ones.
         while let Some(sample) = records.receive().map_err(ipc::err("receiving a record"))? {
             let m: TrialRecordMsg = *sample;
             drop(sample);
-            match accept(&m, &mut tracks, trials, max_steps, setting) {
+            match accept(&m, &mut tracks, &mut unstarted, trials, max_steps, setting) {
                 Err(why) => rejections.reject("record", || why),
                 Ok(None) => {}
                 Ok(Some(record)) => {
                     results.append(&record)?;
+                    progress.trial_done(&record);
                     summary.trials += 1;
                     summary.steps += u64::from(record.steps);
                     if record.trial == trials {
                         results.sync()?;
                         summary.runs += 1;
+                        progress.run_done(summary.runs, runs_total, summary.steps);
                     }
                 }
             }
@@ -548,7 +627,7 @@ fn run_session(
             break Ending::Interrupted(ipc::stop_signal());
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
-        if let Some(end) = check_children(procs, &done, options, &node, session) {
+        if let Some(end) = check_children(procs, &done, pairs, options, &node, session) {
             break end;
         }
         if done.len() == n as usize {
@@ -612,11 +691,13 @@ fn run_session(
     Ok((ending, summary))
 }
 
-/// Check a record against what this agent must send next; a trial record is returned
-/// for the results folder, `Ok(None)` for "done".
+/// Check a record against what this agent must send next (a trial of the run it
+/// plays, in order, or trial 1 of a run its pair has not started); a trial record is
+/// returned for the results folder, `Ok(None)` for "done".
 fn accept(
     m: &TrialRecordMsg,
     tracks: &mut [AgentTrack],
+    unstarted: &mut [Vec<u32>],
     trials: u32,
     max_steps: u32,
     setting: Setting,
@@ -635,22 +716,25 @@ fn accept(
     if track.done {
         return Err(format!("agent {}: record after its last", m.agent));
     }
+    let pool = &mut unstarted[track.pair];
     if m.kind == RECORD_DONE {
-        if track.run_index != track.runs.len() {
+        if let Some((run, trial)) = track.current {
             return Err(format!(
-                "agent {}: done after {} of its {} runs",
-                m.agent,
-                track.run_index,
-                track.runs.len()
+                "agent {}: done in run {run} before trial {trial}",
+                m.agent
             ));
         }
         track.next_seq += 1;
         track.done = true;
+        let pair = track.pair;
+        if !pool.is_empty() && tracks.iter().filter(|t| t.pair == pair).all(|t| t.done) {
+            return Err(format!(
+                "agent {}: its pair is done with runs {pool:?} not played",
+                m.agent
+            ));
+        }
         return Ok(None);
     }
-    let Some(&run) = track.runs.get(track.run_index) else {
-        return Err(format!("agent {}: a trial after all its runs", m.agent));
-    };
     if Setting::ALL[usize::from(m.setting)] != setting {
         return Err(format!(
             "agent {}: setting {} is not the session's {setting}",
@@ -658,20 +742,36 @@ fn accept(
             Setting::ALL[usize::from(m.setting)]
         ));
     }
-    if (m.run, m.trial) != (run, track.next_trial) {
+    let (run, trial) = match track.current {
+        Some(at) => at,
+        None => match pool.iter().position(|r| *r == m.run) {
+            Some(_) if m.trial == 1 => (m.run, 1),
+            Some(_) => {
+                return Err(format!(
+                    "agent {}: run {} starts with trial {}",
+                    m.agent, m.run, m.trial
+                ))
+            }
+            None => {
+                return Err(format!(
+                    "agent {}: run {} is not one its pair has still to play",
+                    m.agent, m.run
+                ))
+            }
+        },
+    };
+    if (m.run, m.trial) != (run, trial) {
         return Err(format!(
-            "agent {}: run {} trial {}, expected run {run} trial {}",
-            m.agent, m.run, m.trial, track.next_trial
+            "agent {}: run {} trial {}, expected run {run} trial {trial}",
+            m.agent, m.run, m.trial
         ));
+    }
+    if trial == 1 {
+        pool.retain(|r| *r != run);
     }
     track.next_seq += 1;
     track.total_steps += u64::from(m.steps);
-    if m.trial == trials {
-        track.run_index += 1;
-        track.next_trial = 1;
-    } else {
-        track.next_trial += 1;
-    }
+    track.current = (m.trial < trials).then_some((run, trial + 1));
     Ok(Some(TrialRecord {
         setting,
         run: m.run,
@@ -688,15 +788,17 @@ fn accept(
 fn check_children(
     procs: &mut [Proc],
     done: &[u32],
+    pairs: &[Pair],
     options: &LaunchOptions,
     node: &IoxNode,
     session: &Session,
 ) -> Option<Ending> {
+    let pair_done = |g: usize| pairs[g].agents().all(|k| done.contains(&k));
     let all_done = !procs.is_empty()
         && procs
             .iter()
             .filter_map(|p| match p.role {
-                Role::Agent(k) => Some(done.contains(&k)),
+                Role::Agent(g) => Some(pair_done(g)),
                 _ => None,
             })
             .all(|d| d);
@@ -715,8 +817,7 @@ fn check_children(
             continue;
         };
         let expected = match p.role {
-            Role::Agent(k) => status.success() && done.contains(&k),
-            Role::World(k) => status.success() && done.contains(&k),
+            Role::Agent(g) | Role::World(g) => status.success() && pair_done(g),
             Role::Affect => all_done,
         };
         if expected {

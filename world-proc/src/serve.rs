@@ -1,19 +1,23 @@
-//! The world as a process: serve one agent's `Act`s over iceoryx2 (request-response
-//! `affectrl/ID/K/step` plus the two step events), and publish a `ViewMsg` to the affect
-//! process for every step that crosses a social cell's border (`affectrl/ID/K/view`,
-//! waking it through `affectrl/ID/affect/wake`). While a watcher (a viewer, a recorder)
-//! subscribes to `affectrl/ID/K/watch`, every step's `ViewMsg` goes there too (no
-//! event; the watcher polls, the newest few are kept).
+//! The world as a process: serve the `Act`s of the agents of one world/agent process
+//! pair over iceoryx2 (request-response `affectrl/ID/G/step` with slice payloads, one
+//! batch of acts → one batch of transitions per step of the agent's loop, plus the two
+//! step events), and publish a `ViewMsg` to the affect process for every step that
+//! crosses a social cell's border (`affectrl/ID/K/view` of that step's agent K, waking it
+//! through `affectrl/ID/affect/wake` once per batch). While a watcher (a viewer, a
+//! recorder) subscribes to `affectrl/ID/K/watch`, every step of agent K goes there too
+//! (no event; the watcher polls, the newest few are kept).
 //!
-//! [`StepHandler`] is the transport-free part (validate an act, step the `World`, build
-//! the answer and the view); [`serve`] runs it over iceoryx2 and [`serve_uds`] over a
-//! Unix-domain socket (the latency baseline of `affectrl bench latency`).
+//! [`StepHandler`] is the transport-free part for one agent (validate an act, step its
+//! `World`, build the answer and the view); [`serve`] runs one per agent of the pair
+//! over iceoryx2 and [`serve_uds`] one over a Unix-domain socket (the latency baseline
+//! of `affectrl bench latency`).
 //!
-//! Every act is checked before it touches the world: an unknown kind, an action out of
-//! range, another agent's index, a sequence number other than the next one, a step of a
-//! trial that was not started or is over, or a step number that does not follow: such an
-//! act is answered with `STATUS_REJECTED`, counted and logged (rate-limited), and the
-//! world is left as it was.
+//! Every act is checked before it touches a world: an unknown kind, an action out of
+//! range, an agent this process does not serve, a sequence number other than that
+//! agent's next one, a step of a trial that was not started or is over, or a step
+//! number that does not follow: such an act is answered with `STATUS_REJECTED`,
+//! counted and logged (rate-limited), and the world is left as it was. A batch longer
+//! than the pair's agents is answered with one rejected entry.
 
 use crate::world::World;
 use affectrl_ipc::{self as ipc, IpcError, Rejections, Session, WaitEnd, WaitMode, Waiter};
@@ -224,7 +228,10 @@ impl StepHandler {
 /// Options of the world process.
 #[derive(Debug, Clone)]
 pub struct ServeOptions {
+    /// The first agent of the pair (names its services and nodes).
     pub agent: u32,
+    /// The agents served, `agent..agent + agents` (one world each).
+    pub agents: u32,
     pub wait: WaitMode,
     /// After this long without an act, check that the agent is still alive.
     pub idle_check: Duration,
@@ -241,24 +248,39 @@ pub enum ServeEnd {
     AgentGone,
 }
 
-/// Serve agent `options.agent` of `session` until it quits, dies, or a signal arrives.
-/// Returns how it ended, the handler (counts, rejections) and the heap allocations
-/// made while serving (0 unless the binary counts them).
+/// What serving did, over every agent of the pair.
+#[derive(Debug)]
+pub struct Served {
+    pub end: ServeEnd,
+    pub steps: u64,
+    pub views: u64,
+    /// Every rejected act (of every agent's world, and batches too long).
+    pub rejections: Rejections,
+    /// Heap allocations made while serving (0 unless the binary counts them).
+    pub allocations: u64,
+}
+
+/// Serve agents `options.agent..options.agent + options.agents` of `session` until their
+/// agent process quits, dies, or a signal arrives.
 pub fn serve(
     session: &Session,
     config: &Config,
     options: &ServeOptions,
-) -> Result<(ServeEnd, StepHandler, u64), IpcError> {
-    let k = options.agent;
-    let mut handler = StepHandler::new(config, k)?;
-    let node = session.node(&format!("world{k}"))?;
-    let step = ipc::step_service(&node, session, k)?;
-    let req_event = ipc::step_request_event(&node, session, k)?;
-    let resp_event = ipc::step_response_event(&node, session, k)?;
-    let views = ipc::view_service(&node, session, k)?;
+) -> Result<Served, IpcError> {
+    let first = options.agent;
+    let count = options.agents.max(1);
+    let mut handlers = (first..first + count)
+        .map(|k| StepHandler::new(config, k))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut batch_rejections = Rejections::new(format!("world-proc {first}"));
+    let node = session.node(&format!("world{first}"))?;
+    let step = ipc::step_service(&node, session, first)?;
+    let req_event = ipc::step_request_event(&node, session, first)?;
+    let resp_event = ipc::step_response_event(&node, session, first)?;
     let wake = ipc::wake_event(&node, session)?;
     let server = step
         .server_builder()
+        .initial_max_slice_len(count as usize)
         .create()
         .map_err(ipc::err("creating the step server"))?;
     let requests = req_event
@@ -269,21 +291,35 @@ pub fn serve(
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the response notifier"))?;
-    let view_pub = views
-        .publisher_builder()
-        .create()
-        .map_err(ipc::err("creating the view publisher"))?;
     let wake_notifier = wake
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the wake notifier"))?;
-    let watch = ipc::watch_service(&node, session, k)?;
-    let watch_pub = watch
-        .publisher_builder()
-        .create()
-        .map_err(ipc::err("creating the watch publisher"))?;
+    let mut view_pubs = Vec::with_capacity(count as usize);
+    let mut watches = Vec::with_capacity(count as usize);
+    for k in first..first + count {
+        let views = ipc::view_service(&node, session, k)?;
+        view_pubs.push(
+            views
+                .publisher_builder()
+                .create()
+                .map_err(ipc::err(format!(
+                    "creating the view publisher of agent {k}"
+                )))?,
+        );
+        let watch = ipc::watch_service(&node, session, k)?;
+        let watch_pub = watch
+            .publisher_builder()
+            .create()
+            .map_err(ipc::err(format!(
+                "creating the watch publisher of agent {k}"
+            )))?;
+        watches.push((watch, watch_pub));
+    }
+    // The watch view of each agent's step in the current batch (sent after the answer).
+    let mut watched: Vec<Option<ViewMsg>> = vec![None; count as usize];
 
-    let agent_name = format!("agent{k}");
+    let agent_name = format!("agent{first}");
     let slice = Duration::from_millis(100).min(options.idle_check);
     let mut idle_since = Instant::now();
     let mut served_any = false;
@@ -291,36 +327,85 @@ pub fn serve(
     let mut waiter = Waiter::new(options.wait);
     let end = loop {
         let got = ipc::wait_for(&mut waiter, &requests, slice, || {
-            server.receive().map_err(ipc::err("receiving an act"))
+            server
+                .receive()
+                .map_err(ipc::err("receiving a batch of acts"))
         })?;
         match got {
             Ok(request) => {
                 served_any = true;
                 allocations_at_first.get_or_insert_with(ipc::allocations);
-                let act: Act = *request.payload();
-                let done = handler.handle(&act);
-                if let Some(v) = done.view {
-                    view_pub
-                        .send_copy(v)
-                        .map_err(ipc::err("publishing a view"))?;
+                let acts: &[Act] = request.payload();
+                let mut quit = false;
+                let mut views_sent = false;
+                let mut failed = None;
+                let response = if acts.len() > count as usize {
+                    let n = acts.len();
+                    batch_rejections.reject("act", || {
+                        format!("a batch of {n} acts; this world serves {count} agents")
+                    });
+                    let answer = Transition {
+                        seq: acts[0].seq,
+                        t_send_ns: acts[0].t_send_ns,
+                        agent: first,
+                        status: STATUS_REJECTED,
+                        ..Default::default()
+                    };
+                    request
+                        .loan_slice_uninit(1)
+                        .map_err(ipc::err("loaning an answer"))?
+                        .write_from_fn(|_| answer)
+                } else {
+                    request
+                        .loan_slice_uninit(acts.len())
+                        .map_err(ipc::err("loaning a batch of answers"))?
+                        .write_from_fn(|i| {
+                            let act = &acts[i];
+                            // An agent this process does not serve goes to the first
+                            // world, which rejects it (its agent index differs).
+                            let k = act
+                                .agent
+                                .checked_sub(first)
+                                .filter(|k| *k < count)
+                                .unwrap_or(0) as usize;
+                            let done = handlers[k].handle(act);
+                            if let Some(v) = done.view {
+                                if let Err(e) = view_pubs[k].send_copy(v) {
+                                    failed = Some(format!("publishing a view: {e:?}"));
+                                }
+                                views_sent = true;
+                            }
+                            if done.watch.is_some() {
+                                watched[k] = done.watch;
+                            }
+                            quit |= done.quit;
+                            done.answer
+                        })
+                };
+                if let Some(why) = failed {
+                    return Err(IpcError(why));
+                }
+                if views_sent {
                     ipc::notify(&wake_notifier)?;
                 }
-                request
-                    .send_copy(done.answer)
-                    .map_err(ipc::err("answering an act"))?;
+                response
+                    .send()
+                    .map_err(ipc::err("answering a batch of acts"))?;
                 drop(request);
                 ipc::notify(&responses)?;
                 // Every step for watchers, after the answer (off the agent's round trip),
                 // and only while one subscribes (a 10 ns check otherwise).
-                if let Some(w) = done.watch {
-                    if watch.dynamic_config().number_of_subscribers() > 0 {
-                        watch_pub
-                            .send_copy(w)
-                            .map_err(ipc::err("publishing a watch view"))?;
+                for (w, (watch, watch_pub)) in watched.iter_mut().zip(&watches) {
+                    if let Some(v) = w.take() {
+                        if watch.dynamic_config().number_of_subscribers() > 0 {
+                            watch_pub
+                                .send_copy(v)
+                                .map_err(ipc::err("publishing a watch view"))?;
+                        }
                     }
                 }
                 idle_since = Instant::now();
-                if done.quit {
+                if quit {
                     break ServeEnd::Quit;
                 }
             }
@@ -340,7 +425,16 @@ pub fn serve(
         }
     };
     let allocations = ipc::allocations() - allocations_at_first.unwrap_or_else(ipc::allocations);
-    Ok((end, handler, allocations))
+    for h in &handlers {
+        batch_rejections.absorb(&h.rejections);
+    }
+    Ok(Served {
+        end,
+        steps: handlers.iter().map(|h| h.steps).sum(),
+        views: handlers.iter().map(|h| h.views).sum(),
+        rejections: batch_rejections,
+        allocations,
+    })
 }
 
 /// `size_of::<Act>()`: the request on the Unix-socket baseline.

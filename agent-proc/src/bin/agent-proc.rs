@@ -1,5 +1,5 @@
-//! `agent-proc`: the learning agent of one world/agent pair, over iceoryx2. A thin shell
-//! over `agent_proc::drive`.
+//! `agent-proc`: the learning agents of one world/agent process pair, over iceoryx2. A
+//! thin shell over `agent_proc::drive`.
 
 use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
@@ -11,13 +11,15 @@ use std::time::Duration;
 #[global_allocator]
 static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 
-/// Learn in the world of one pair of a session (SPEC §2-3).
+/// Learn in the worlds of one world/agent process pair of a session (SPEC §2-3).
 ///
-/// Plays the given runs of the config's setting against `world-proc --agent K` of the
-/// same session (`affectrl/ID/K/step`), takes the affect process's judgements of the
-/// steps that cross a social cell's border (`affectrl/ID/K/affect`), and publishes one
-/// record per finished trial to the launcher (`affectrl/ID/results`). Normally started
-/// by `affectrl run`.
+/// Plays the given runs of the config's setting with agents K..K+N (`--agent K --agents
+/// N`, one slot of the experiment loop each; a free slot takes the next run) against
+/// `world-proc --agent K --agents N` of the same session, one batch of acts per step
+/// (`affectrl/ID/K/step`), takes the affect process's judgements of the steps that
+/// cross a social cell's border (`affectrl/ID/J/affect` of each agent J), and publishes
+/// one record per finished trial to the launcher (`affectrl/ID/results`). Normally
+/// started by `affectrl run`.
 ///
 /// Exit status: 0 when all runs are done, 1 when stopped by a signal (SIGTERM, SIGINT)
 /// before that, 3 when the world's process died, 2 on an error.
@@ -26,7 +28,7 @@ static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 struct Args {
     #[command(flatten)]
     ipc: IpcArgs,
-    /// Index of this agent's pair (0..N).
+    /// The first agent of this pair (0..N); `--agents` says how many (default 1).
     #[arg(long, default_value_t = 0)]
     agent: u32,
     /// Experiment config (default: the session's config.toml, written by the launcher).
@@ -53,6 +55,7 @@ fn main() {
             .unwrap_or_else(|| (0..config.experiment.runs).collect());
         let options = DriveOptions {
             agent: args.agent,
+            agents: args.ipc.agents.unwrap_or(1),
             runs,
             wait: config.ipc.wait,
             affect_timeout: Duration::from_millis(config.ipc.affect_timeout_ms),

@@ -11,12 +11,14 @@ use world_proc::serve::{self, ServeEnd, ServeOptions};
 #[global_allocator]
 static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 
-/// Serve the grid world of SPEC §1 to one agent of a session.
+/// Serve the grid world of SPEC §1 to the agents of one world/agent process pair.
 ///
-/// Answers the agent's acts on `affectrl/ID/K/step` (request-response) and publishes
-/// the steps that cross a social cell's border to the affect process
-/// (`affectrl/ID/K/view`). Normally started by `affectrl run`; run it by hand with the
-/// same `--session` and `--agent` as an `agent-proc` to debug one process.
+/// Serves agents K..K+N (`--agent K --agents N`, one world each) and answers their
+/// agent process's batches of acts on `affectrl/ID/K/step` (request-response, one batch
+/// of acts → one batch of transitions), and publishes the steps that cross a social
+/// cell's border to the affect process (`affectrl/ID/J/view` of the step's agent J).
+/// Normally started by `affectrl run`; run it by hand with the same `--session`,
+/// `--agent` and `--agents` as an `agent-proc` to debug one process.
 ///
 /// Exit status: 0 when the agent quit or a signal (SIGTERM, SIGINT) stopped it, 3 when
 /// the agent's process died, 2 on an error.
@@ -25,7 +27,7 @@ static ALLOCATOR: ipc::CountingAlloc = ipc::CountingAlloc;
 struct Args {
     #[command(flatten)]
     ipc: IpcArgs,
-    /// Index of the agent this world serves (0..N).
+    /// The first agent this process serves (0..N); `--agents` says how many (default 1).
     #[arg(long, default_value_t = 0)]
     agent: u32,
     /// Experiment config (default: the session's config.toml, written by the launcher).
@@ -59,21 +61,24 @@ fn main() {
         }
         let options = ServeOptions {
             agent: args.agent,
+            agents: args.ipc.agents.unwrap_or(1),
             wait: config.ipc.wait,
             idle_check: Duration::from_millis(args.idle_check_ms.max(10)),
         };
-        let (end, h, allocations) = serve::serve(&session, &config, &options)?;
+        let served = serve::serve(&session, &config, &options)?;
+        let end = served.end;
         let how = match end {
             ServeEnd::Quit => "the agent quit",
             ServeEnd::Stopped => "stopped by a signal",
             ServeEnd::AgentGone => "the agent's process died",
         };
         affectrl_ipc::say!(
-            "{name}: {how}; served {} steps, published {} views; {}; {:.2} heap allocations per step",
-            h.steps,
-            h.views,
-            h.rejections.summary(),
-            allocations as f64 / h.steps.max(1) as f64
+            "{name}: {how}; served {} steps of {} agents, published {} views; {}; {:.2} heap allocations per step",
+            served.steps,
+            options.agents,
+            served.views,
+            served.rejections.summary(),
+            served.allocations as f64 / served.steps.max(1) as f64
         );
         Ok(if end == ServeEnd::AgentGone { 3 } else { 0 })
     })();
