@@ -1,7 +1,10 @@
 //! `affectrl reproduce`, `plot` and `merge` run as a user runs them: the real binary on
 //! a tiny config (12 trials, a step cap of 1000, critical periods moved into range),
 //! checked for its files, for resuming after SIGKILL and Ctrl-C, and for shards that
-//! merge into exactly the unsharded numbers.
+//! merge into exactly the unsharded numbers; and `reproduce --ipc` over the process
+//! trio, which must give the same trials, also resumed after Ctrl-C and in shards.
+
+mod common;
 
 use std::fs;
 use std::path::{Path, PathBuf};
@@ -325,6 +328,115 @@ fn two_shards_merged_equal_the_unsharded_sweep() {
     args.extend(["--shard", "1/2"]);
     let e = fails(affectrl(&args));
     assert!(e.contains("holds shard 0/2"), "{e}");
+}
+
+/// `reproduce --ipc` with `extra` flags: the sweep over the process trio, one session
+/// per setting with its own id.
+fn ipc_reproduce_args<'a>(
+    config: &'a str,
+    out: &'a str,
+    id: &'a str,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "reproduce",
+        "--ipc",
+        "--config",
+        config,
+        "--runs",
+        RUNS,
+        "--out",
+        out,
+        "--session",
+        id,
+        "--affect-timeout-ms",
+        "20000",
+    ];
+    args.extend_from_slice(extra);
+    args
+}
+
+#[test]
+fn reproduce_over_the_trio_gives_the_in_process_trials_batched_and_in_pairs() {
+    common::ensure_children();
+    let dir = scratch("ipc");
+    let config = config_file(&dir, "");
+    let config = config.to_str().unwrap();
+    for (name, extra) in [
+        ("batched", &["--agents", "4"][..]),
+        ("pairs", &["--agents", "4", "--pairs", "2"][..]),
+    ] {
+        let out = dir.join(name);
+        let id = common::session_id(&format!("rp{}", &name[..1]));
+        let stdout = ok(affectrl(&ipc_reproduce_args(
+            config,
+            out.to_str().unwrap(),
+            &id,
+            extra,
+        )));
+        assert!(stdout.contains("over the process trio"), "{stdout}");
+        assert_eq!(
+            trials_without_wall_time(&out),
+            trials_without_wall_time(reference()),
+            "{name}"
+        );
+        assert_eq!(
+            fs::read(out.join("summary.csv")).unwrap(),
+            fs::read(reference().join("summary.csv")).unwrap(),
+            "{name}"
+        );
+        common::assert_clean(&id);
+    }
+    // One shard over the trio holds exactly the in-process runs of that shard.
+    let out = dir.join("shard");
+    let id = common::session_id("rps");
+    let stdout = ok(affectrl(&ipc_reproduce_args(
+        config,
+        out.to_str().unwrap(),
+        &id,
+        &["--agents", "2", "--shard", "1/2"],
+    )));
+    assert!(stdout.contains("affectrl merge"), "{stdout}");
+    let want: String = trials_without_wall_time(reference())
+        .lines()
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || l.split(',').nth(1).unwrap().parse::<u32>().unwrap() % 2 == 1)
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    assert_eq!(trials_without_wall_time(&out), want);
+    common::assert_clean(&id);
+}
+
+#[test]
+fn reproduce_over_the_trio_stops_on_ctrl_c_and_a_rerun_resumes() {
+    common::ensure_children();
+    let dir = scratch("ipc-ctrl-c");
+    let config = config_file(&dir, "");
+    let out = dir.join("results");
+    let id = common::session_id("rpc");
+    let args = ipc_reproduce_args(
+        config.to_str().unwrap(),
+        out.to_str().unwrap(),
+        &id,
+        &["--agents", "2"],
+    );
+    // 25 rows: with two runs in flight at most 22 rows are of unfinished runs, so at
+    // least one run is complete on disk.
+    let status = interrupt_after(&args, &out, 2, "INT");
+    assert_eq!(status.code(), Some(130), "interrupted exit status");
+    let on_disk = rows(&out);
+    assert!(
+        on_disk < 4 * 8 * 12,
+        "stopped before the end ({on_disk} rows)"
+    );
+    common::assert_clean(&id);
+    let stdout = ok(affectrl(&args));
+    assert!(!stdout.contains("(0 resumed"), "{stdout}");
+    assert_eq!(
+        trials_without_wall_time(&out),
+        trials_without_wall_time(reference())
+    );
+    common::assert_clean(&id);
 }
 
 #[test]

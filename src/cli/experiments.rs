@@ -51,6 +51,14 @@ pub struct ReproduceArgs {
     /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
     #[arg(long, value_parser = Shard::parse)]
     pub shard: Option<Shard>,
+    /// Run over the process trio (one session per setting; the same trials.csv).
+    #[arg(long)]
+    pub ipc: bool,
+    #[command(flatten)]
+    pub ipc_args: IpcArgs,
+    /// IPC: split the `--agents` over this many world/agent process pairs (default 1).
+    #[arg(long, value_name = "P")]
+    pub pairs: Option<u32>,
 }
 
 fn threads(explicit: Option<usize>) -> usize {
@@ -203,17 +211,50 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     if args.config.setting.is_some() {
         bail!("reproduce runs every setting (none, a, b, c); for one setting use `affectrl run --setting S`");
     }
+    let mut ipc_flags = args.ipc_args.given();
+    if args.pairs.is_some() {
+        ipc_flags.push("--pairs");
+    }
+    if !args.ipc && !ipc_flags.is_empty() {
+        bail!(
+            "{} {} only to `reproduce --ipc`; add --ipc or drop {}",
+            ipc_flags.join(", "),
+            if ipc_flags.len() == 1 {
+                "applies"
+            } else {
+                "apply"
+            },
+            if ipc_flags.len() == 1 { "it" } else { "them" }
+        );
+    }
+    if args.ipc && args.threads.is_some() {
+        bail!("--threads applies only to in-process reproduce (with --ipc, --agents N sets how many run at once)");
+    }
     let mut config = args.config.load()?;
     config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
+    args.ipc_args.apply(&mut config.ipc);
     config.validate()?;
+    let ipc = args.ipc.then(|| reproduce::IpcSweep {
+        agents: args.ipc_args.agents.unwrap_or(1),
+        pairs: args.pairs.unwrap_or(1),
+        session: args.ipc_args.session.clone(),
+        bin_dir: None,
+    });
     let opts = reproduce::Options {
         config,
         out: args.out,
         threads: threads(args.threads),
         shard: args.shard,
         progress: true,
+        ipc,
     };
-    let stop = stop_flag()?;
+    // Over the trio the launcher's own signal handler stops a session (and leaves the
+    // stop flag of `affectrl_ipc::stop_requested` set); in-process, Ctrl-C sets this.
+    let stop = if opts.ipc.is_some() {
+        Arc::new(AtomicBool::new(false))
+    } else {
+        stop_flag()?
+    };
     let outcome = reproduce::reproduce(&opts, &stop)?;
     print!("{}", reproduce::outcome_text(&opts, &outcome));
     Ok(match outcome {

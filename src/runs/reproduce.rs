@@ -8,6 +8,11 @@
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 //!
+//! With `--ipc` the runs go over the process trio instead ([`ipc_sweep`]): one session
+//! per setting (none, a, b, c, in that order; the agents of a session step in batches),
+//! into the same results folder, with the same progress, resume and shards, and the
+//! same trials.csv as in-process (the wall-time column aside).
+//!
 //! With `--affect faces:DIR` it also writes `faces.csv` and `faces.md`: the confusion
 //! matrix of intended vs read expression and the effective social reward, over the
 //! runs it ran (`analysis::faces`).
@@ -17,8 +22,9 @@ use crate::analysis::report::{read_meta, write_report, Report};
 use crate::analysis::stats::Verdict;
 use crate::progress::Reporter;
 use crate::results::shard::Shard;
-use crate::results::ResultsDir;
-use crate::runs::sweep::{run_sweep, Job, SweepSummary};
+use crate::results::{ResultsDir, TrialRecord};
+use crate::runs::launcher::{launch_into, Ending, LaunchOptions};
+use crate::runs::sweep::{run_sweep, Job, Progress, SweepSummary};
 use affect_proc::{FaceSet, LiveOptions};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::source_spec::SourceSpec;
@@ -26,6 +32,7 @@ use anyhow::bail;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
 
 /// Runs per setting unless `--runs` says otherwise (the chapter's non-social count).
 pub const DEFAULT_RUNS: u32 = 200;
@@ -40,6 +47,21 @@ pub struct Options {
     pub shard: Option<Shard>,
     /// Show progress on stderr: a bar on a terminal, else a line every 30 s (`progress`).
     pub progress: bool,
+    /// Over the process trio instead of in this process.
+    pub ipc: Option<IpcSweep>,
+}
+
+/// How `reproduce --ipc` runs its sessions (the config's `[ipc]` says how they wait).
+#[derive(Debug, Clone)]
+pub struct IpcSweep {
+    /// Agents of each session (`--agents`).
+    pub agents: u32,
+    /// World/agent process pairs of each session (`--pairs`).
+    pub pairs: u32,
+    /// Session id of every session, one after the other (default: a fresh one each).
+    pub session: Option<String>,
+    /// Where the child binaries are (default: next to the current executable).
+    pub bin_dir: Option<PathBuf>,
 }
 
 /// How a reproduction ended.
@@ -72,6 +94,12 @@ pub fn reproduction_jobs(runs: u32) -> Vec<Job> {
 pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     let config = &opts.config;
     config.validate()?;
+    if opts.ipc.is_some() && matches!(config.affect.source_spec()?, SourceSpec::Faces(_)) {
+        bail!(
+            "reproduce --ipc with affect.source = {:?}: the faces report (faces.csv, faces.md) is counted in-process only; drop --ipc",
+            config.affect.source
+        );
+    }
     if let Some(meta) = read_meta(&opts.out)? {
         let had = meta.shard;
         if had != opts.shard {
@@ -100,9 +128,13 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
         .count();
     let todo = jobs.len() - resumed;
     let mut bar = Reporter::new(opts.progress, todo, config.experiment.trials, resumed);
-    let sweep = run_sweep(config, &jobs, opts.threads, &mut results, &mut bar, stop)?;
+    let sweep = match &opts.ipc {
+        None => run_sweep(config, &jobs, opts.threads, &mut results, &mut bar, stop)?,
+        Some(plan) => ipc_sweep(config, &jobs, plan, &mut results, &mut bar)?,
+    };
     bar.finish();
-    if stop.load(Ordering::SeqCst) && sweep.runs < todo {
+    let stopped = stop.load(Ordering::SeqCst) || affectrl_ipc::stop_requested();
+    if stopped && sweep.runs < todo {
         return Ok(Outcome::Interrupted {
             runs_done: resumed + sweep.runs,
             runs_left: todo - sweep.runs,
@@ -143,6 +175,92 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
     })
 }
 
+/// Progress of one session of an IPC sweep, counted into the whole sweep's.
+struct SessionProgress<'a> {
+    inner: &'a mut dyn Progress,
+    runs_before: usize,
+    steps_before: u64,
+    runs_total: usize,
+}
+
+impl Progress for SessionProgress<'_> {
+    fn run_done(&mut self, runs_done: usize, _runs_total: usize, steps: u64) {
+        self.inner.run_done(
+            self.runs_before + runs_done,
+            self.runs_total,
+            self.steps_before + steps,
+        );
+    }
+    fn trial_done(&mut self, record: &TrialRecord) {
+        self.inner.trial_done(record);
+    }
+}
+
+/// The jobs not yet on disk, over the process trio: one session per setting (in the
+/// order of `Setting::ALL`) playing that setting's runs. Stops after a session that
+/// was interrupted (the stop flag of `affectrl_ipc::stop_requested` is then set) and
+/// fails with the line of a session that failed; finished runs stay on disk either way.
+pub fn ipc_sweep(
+    config: &Config,
+    jobs: &[Job],
+    plan: &IpcSweep,
+    results: &mut ResultsDir,
+    progress: &mut dyn Progress,
+) -> anyhow::Result<SweepSummary> {
+    let started = Instant::now();
+    let todo: Vec<Job> = jobs
+        .iter()
+        .copied()
+        .filter(|j| !results.done.contains(&(j.setting, j.run)))
+        .collect();
+    let mut progress = SessionProgress {
+        inner: progress,
+        runs_before: 0,
+        steps_before: 0,
+        runs_total: todo.len(),
+    };
+    for setting in Setting::ALL {
+        let runs: Vec<u32> = todo
+            .iter()
+            .filter(|j| j.setting == setting)
+            .map(|j| j.run)
+            .collect();
+        if runs.is_empty() || affectrl_ipc::stop_requested() {
+            continue;
+        }
+        let mut session_config = config.clone();
+        session_config.experiment.setting = setting;
+        let options = LaunchOptions {
+            config: session_config,
+            out: results.path().to_path_buf(),
+            agents: plan.agents,
+            pairs: plan.pairs,
+            session: plan.session.clone(),
+            bin_dir: plan.bin_dir.clone(),
+        };
+        let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
+        progress.runs_before += summary.runs;
+        progress.steps_before += summary.steps;
+        match ending {
+            Ending::Finished => {}
+            Ending::Interrupted(_) => break,
+            Ending::Failed(line) => {
+                results.sync()?;
+                bail!(
+                    "setting {setting}: {line}; the finished runs are in {}; rerun the same command to resume",
+                    results.path().display()
+                );
+            }
+        }
+    }
+    Ok(SweepSummary {
+        runs: progress.runs_before,
+        steps: progress.steps_before,
+        wall_s: started.elapsed().as_secs_f64(),
+        faces: Default::default(),
+    })
+}
+
 /// A few lines for the terminal: the verdicts and where the files are.
 pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
     let mut s = String::new();
@@ -162,15 +280,21 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
             resumed,
             report,
         } => {
+            let how = match &opts.ipc {
+                None => format!("{} threads", opts.threads),
+                Some(p) => format!(
+                    "over the process trio, {} agents in {} world/agent process pairs per setting",
+                    p.agents, p.pairs
+                ),
+            };
             let _ = writeln!(
                 s,
-                "{} runs ({} resumed from disk), {} steps in {:.1} s: {:.0} steps/s ({} threads)",
+                "{} runs ({} resumed from disk), {} steps in {:.1} s: {:.0} steps/s ({how})",
                 sweep.runs + resumed,
                 resumed,
                 sweep.steps,
                 sweep.wall_s,
                 sweep.steps_per_s(),
-                opts.threads
             );
             match report {
                 None => {
