@@ -41,17 +41,22 @@ fn bench_throughput_measures_in_process_and_every_trio_case_with_the_same_steps(
     for row in [
         "in-process, 1 thread(s)",
         "in-process, 2 thread(s)",
-        "trio, 1 agents, wait auto",
-        "trio, 1 agents, wait block",
-        "trio, 2 agents, wait auto",
-        "trio, 2 agents, wait block",
+        "trio, 1 agents, batched, wait auto",
+        "trio, 1 agents, batched, wait block",
+        "trio, 2 agents, batched, wait auto",
+        "trio, 2 agents, batched, wait block",
+        "trio, 2 agents, 2 pairs, wait auto",
+        "trio, 2 agents, 2 pairs, wait block",
     ] {
         assert!(stdout.contains(row), "no row {row:?} in\n{stdout}");
     }
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let cases = report["cases"].as_array().unwrap();
-    assert_eq!(cases.len(), 6);
+    assert_eq!(cases.len(), 8);
+    // One agent in pairs is the batched case, run once.
+    let pairs: Vec<u64> = cases.iter().map(|c| c["pairs"].as_u64().unwrap()).collect();
+    assert_eq!(pairs, [0, 0, 1, 1, 1, 1, 2, 2]);
     let steps: Vec<u64> = cases.iter().map(|c| c["steps"].as_u64().unwrap()).collect();
     assert!(steps[0] > 0);
     assert!(steps.iter().all(|&s| s == steps[0]), "{steps:?}");

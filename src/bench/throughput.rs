@@ -1,12 +1,14 @@
 //! `affectrl bench throughput`: steps per second of the same experiment in-process (on 1
-//! and 2 threads) and over the process trio (for each number of agents and each wait
-//! strategy), in one run on this machine. One table printed, the same numbers written
-//! as JSON.
+//! and 2 threads) and over the process trio (for each number of agents, each layout and
+//! each wait strategy), in one run on this machine. One table printed, the same numbers
+//! written as JSON.
 //!
 //! Every case runs the same runs and trials of one setting into a fresh results folder
 //! under a scratch directory (removed at the end): in-process through the sweep that
 //! `affectrl run --in-process --threads T` uses, the trio through the launcher that
-//! `affectrl run --agents N --wait W` uses. Steps/s of the trio count from "every port
+//! `affectrl run --agents N --wait W` uses, batched (one world process and one agent
+//! process for all N agents, `--pairs 1`) and one pair per agent (`--pairs N`; for N = 1
+//! the two layouts are the same and only the batched row is run). Steps/s of the trio count from "every port
 //! connected" to the last record (the launcher's `wall_s`, as in `meta.json`), so the
 //! process start-up is not in it; in-process counts the whole sweep.
 
@@ -32,7 +34,27 @@ pub struct ThroughputOptions {
     pub agents: Vec<u32>,
     /// Trio wait strategies.
     pub modes: Vec<WaitMode>,
+    /// Trio layouts.
+    pub layouts: Vec<Layout>,
     pub bin_dir: Option<PathBuf>,
+}
+
+/// How the trio's agents are spread over world/agent process pairs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layout {
+    /// One world process and one agent process step all agents (`--pairs 1`).
+    Batched,
+    /// One world/agent process pair per agent (`--pairs N`).
+    Pairs,
+}
+
+impl Layout {
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Batched => "batched",
+            Layout::Pairs => "pairs",
+        }
+    }
 }
 
 impl Default for ThroughputOptions {
@@ -44,6 +66,7 @@ impl Default for ThroughputOptions {
             threads: vec![1, 2],
             agents: vec![1, 2, 4, 8, 16],
             modes: vec![WaitMode::Auto, WaitMode::Block, WaitMode::Spin(1000)],
+            layouts: vec![Layout::Batched, Layout::Pairs],
             bin_dir: None,
         }
     }
@@ -58,6 +81,8 @@ pub struct Case {
     pub threads: usize,
     /// Trio agents (in-process: 0).
     pub agents: u32,
+    /// Trio world/agent process pairs (in-process: 0).
+    pub pairs: u32,
     /// Trio wait strategy (in-process: empty).
     pub wait: String,
     pub steps: u64,
@@ -137,6 +162,7 @@ fn measure(
             kind: "in-process".into(),
             threads,
             agents: 0,
+            pairs: 0,
             wait: String::new(),
             steps: s.steps,
             wall_s: s.wall_s,
@@ -153,39 +179,49 @@ fn measure(
         finish(c, &mut cases, &base);
     }
     for &agents in &opts.agents {
-        for &mode in &opts.modes {
-            let mut c = config.clone();
-            c.ipc.wait = mode;
-            let out = scratch.join(format!("trio-{agents}-{mode}").replace(':', "-"));
-            let s = launch(&LaunchOptions {
-                config: c,
-                out,
-                agents,
-                pairs: 1,
-                session: None,
-                bin_dir: opts.bin_dir.clone(),
-            })
-            .with_context(|| format!("the trio with {agents} agents, wait {mode}"))?;
-            let case = Case {
-                kind: "trio".into(),
-                threads: 0,
-                agents,
-                wait: mode.to_string(),
-                steps: s.steps,
-                wall_s: s.wall_s,
-                steps_per_s: s.steps_per_s(),
-                vs_in_process_1: None,
-                vs_in_process_2: None,
-                loadavg: String::new(),
+        for &layout in &opts.layouts {
+            let pairs = match layout {
+                Layout::Batched => 1,
+                Layout::Pairs if agents == 1 && opts.layouts.contains(&Layout::Batched) => continue,
+                Layout::Pairs => agents,
             };
-            finish(case, &mut cases, &base);
+            for &mode in &opts.modes {
+                let mut c = config.clone();
+                c.ipc.wait = mode;
+                let out = scratch.join(format!("trio-{agents}-{pairs}-{mode}").replace(':', "-"));
+                let s = launch(&LaunchOptions {
+                    config: c,
+                    out,
+                    agents,
+                    pairs,
+                    session: None,
+                    bin_dir: opts.bin_dir.clone(),
+                })
+                .with_context(|| {
+                    format!("the trio with {agents} agents in {pairs} pairs, wait {mode}")
+                })?;
+                let case = Case {
+                    kind: "trio".into(),
+                    threads: 0,
+                    agents,
+                    pairs,
+                    wait: mode.to_string(),
+                    steps: s.steps,
+                    wall_s: s.wall_s,
+                    steps_per_s: s.steps_per_s(),
+                    vs_in_process_1: None,
+                    vs_in_process_2: None,
+                    loadavg: String::new(),
+                };
+                finish(case, &mut cases, &base);
+            }
         }
     }
     // Every case plays the same runs: the same steps, or something differs.
     if let Some(odd) = cases.iter().find(|c| c.steps != cases[0].steps) {
         anyhow::bail!(
-            "{} (threads {}, agents {}, wait {}) took {} steps, {} took {}: the cases do not play the same runs",
-            odd.kind, odd.threads, odd.agents, odd.wait, odd.steps, cases[0].kind, cases[0].steps
+            "{} (threads {}, agents {}, pairs {}, wait {}) took {} steps, {} took {}: the cases do not play the same runs",
+            odd.kind, odd.threads, odd.agents, odd.pairs, odd.wait, odd.steps, cases[0].kind, cases[0].steps
         );
     }
     Ok(ThroughputReport {
@@ -206,17 +242,26 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
         r.host, r.cpus, r.loadavg_start, r.setting, r.runs, r.trials
     );
     s += &format!(
-        "{:<34} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
+        "{:<44} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
         "what", "steps", "s", "steps/s", "/ in-1", "/ in-2", "load after"
     );
     let ratio = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
     for c in &r.cases {
         let what = match c.kind.as_str() {
-            "trio" => format!("trio, {} agents, wait {}", c.agents, c.wait),
+            "trio" => format!(
+                "trio, {} agents, {}, wait {}",
+                c.agents,
+                if c.pairs == 1 {
+                    "batched".to_string()
+                } else {
+                    format!("{} pairs", c.pairs)
+                },
+                c.wait
+            ),
             _ => format!("in-process, {} thread(s)", c.threads),
         };
         s += &format!(
-            "{:<34} {:>10} {:>8.2} {:>11.0} {:>9} {:>9}  {}\n",
+            "{:<44} {:>10} {:>8.2} {:>11.0} {:>9} {:>9}  {}\n",
             what,
             c.steps,
             c.wall_s,

@@ -3,7 +3,7 @@
 //! session), `affectrl view` and `affectrl bench` (latency, throughput).
 
 use super::ExitStatus;
-use crate::bench::throughput::{throughput, throughput_table, ThroughputOptions};
+use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affect_proc::publish::{publish, PublishEnd, PublishOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
@@ -120,8 +120,8 @@ pub enum BenchCommand {
         json: PathBuf,
     },
     /// Steps/s of the same runs in-process (per thread count) and over the process trio
-    /// (per number of agents and wait strategy), in one run; prints one table and writes
-    /// it as JSON.
+    /// (per number of agents, layout and wait strategy), in one run; prints one table
+    /// and writes it as JSON.
     Throughput {
         /// The setting run (none, a, b, c).
         #[arg(long, default_value = "b")]
@@ -141,6 +141,15 @@ pub enum BenchCommand {
         /// Trio wait strategies (auto, block, spin:N, poll).
         #[arg(long, value_delimiter = ',', default_value = "auto,block,spin:1000")]
         modes: Vec<WaitMode>,
+        /// Trio layouts: batched (one world and one agent process for all agents,
+        /// `--pairs 1`) and pairs (one world/agent process pair per agent, `--pairs N`).
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "batched,pairs"
+        )]
+        layouts: Vec<Layout>,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-throughput.json")]
         json: PathBuf,
@@ -278,6 +287,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             threads,
             agents,
             modes,
+            layouts,
             json,
         } => {
             if let Some(&n) = agents.iter().max() {
@@ -292,12 +302,13 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 threads,
                 agents,
                 modes,
+                layouts,
                 bin_dir: None,
             };
             let report = throughput(&opts, |c| {
                 eprintln!(
-                    "measured: {} threads {} agents {} wait {}: {:.0} steps/s",
-                    c.kind, c.threads, c.agents, c.wait, c.steps_per_s
+                    "measured: {} threads {} agents {} pairs {} wait {}: {:.0} steps/s",
+                    c.kind, c.threads, c.agents, c.pairs, c.wait, c.steps_per_s
                 )
             })?;
             (
