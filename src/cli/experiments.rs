@@ -79,23 +79,42 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
+/// The IPC flags given (`--pairs` among them); [`refuse_ipc_flags`] names them where
+/// they do not apply.
+fn ipc_flags(ipc: &IpcArgs, pairs: Option<u32>) -> Vec<&'static str> {
+    let mut flags = ipc.given();
+    if pairs.is_some() {
+        flags.push("--pairs");
+    }
+    flags
+}
+
+/// "`--wait, --pairs apply only to TARGET; FIX`", FIX made from "it" or "them".
+fn refuse_ipc_flags(
+    flags: &[&str],
+    target: &str,
+    fix: impl Fn(&str) -> String,
+) -> anyhow::Result<()> {
+    if flags.is_empty() {
+        return Ok(());
+    }
+    let one = flags.len() == 1;
+    bail!(
+        "{} {} only to {target}; {}",
+        flags.join(", "),
+        if one { "applies" } else { "apply" },
+        fix(if one { "it" } else { "them" })
+    )
+}
+
 /// `affectrl run`: over the process trio, or in this process with `--in-process`.
 pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
-    let mut ipc_flags = args.ipc.given();
-    if args.pairs.is_some() {
-        ipc_flags.push("--pairs");
-    }
-    if args.in_process && !ipc_flags.is_empty() {
-        bail!(
-            "{} {} only to the process trio; drop {} or drop --in-process",
-            ipc_flags.join(", "),
-            if ipc_flags.len() == 1 {
-                "applies"
-            } else {
-                "apply"
-            },
-            if ipc_flags.len() == 1 { "it" } else { "them" }
-        );
+    if args.in_process {
+        refuse_ipc_flags(
+            &ipc_flags(&args.ipc, args.pairs),
+            "the process trio",
+            |it| format!("drop {it} or drop --in-process"),
+        )?;
     }
     if !args.in_process && args.threads.is_some() {
         bail!("--threads applies only to --in-process runs (over the trio, --agents N sets how many run at once)");
@@ -211,21 +230,12 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     if args.config.setting.is_some() {
         bail!("reproduce runs every setting (none, a, b, c); for one setting use `affectrl run --setting S`");
     }
-    let mut ipc_flags = args.ipc_args.given();
-    if args.pairs.is_some() {
-        ipc_flags.push("--pairs");
-    }
-    if !args.ipc && !ipc_flags.is_empty() {
-        bail!(
-            "{} {} only to `reproduce --ipc`; add --ipc or drop {}",
-            ipc_flags.join(", "),
-            if ipc_flags.len() == 1 {
-                "applies"
-            } else {
-                "apply"
-            },
-            if ipc_flags.len() == 1 { "it" } else { "them" }
-        );
+    if !args.ipc {
+        refuse_ipc_flags(
+            &ipc_flags(&args.ipc_args, args.pairs),
+            "`reproduce --ipc`",
+            |it| format!("add --ipc or drop {it}"),
+        )?;
     }
     if args.ipc && args.threads.is_some() {
         bail!("--threads applies only to in-process reproduce (with --ipc, --agents N sets how many run at once)");

@@ -69,6 +69,21 @@ pub struct LaunchSummary {
 }
 
 impl LaunchSummary {
+    /// Nothing done yet.
+    fn empty(session: String, agents: u32, pairs: u32) -> LaunchSummary {
+        LaunchSummary {
+            session,
+            agents,
+            pairs,
+            runs: 0,
+            trials: 0,
+            steps: 0,
+            wall_s: 0.0,
+            startup_s: 0.0,
+            rejected: 0,
+        }
+    }
+
     pub fn steps_per_s(&self) -> f64 {
         self.steps as f64 / self.wall_s.max(1e-9)
     }
@@ -221,17 +236,11 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
         .collect();
     if todo.is_empty() {
         results.finish(0, 0.0)?;
-        return Ok(LaunchSummary {
-            session: options.session.clone().unwrap_or_default(),
-            agents: 0,
-            pairs: 0,
-            runs: 0,
-            trials: 0,
-            steps: 0,
-            wall_s: 0.0,
-            startup_s: 0.0,
-            rejected: 0,
-        });
+        return Ok(LaunchSummary::empty(
+            options.session.clone().unwrap_or_default(),
+            0,
+            0,
+        ));
     }
     let (ending, summary) = launch_into(options, &mut results, &todo, &mut NoProgress)?;
     match ending {
@@ -504,17 +513,7 @@ fn run_session(
         spawn_one(Role::Agent(g), pair.first, "agent-proc", a)?;
     }
 
-    let mut summary = LaunchSummary {
-        session: id.clone(),
-        agents: n,
-        pairs: pairs.len() as u32,
-        runs: 0,
-        trials: 0,
-        steps: 0,
-        wall_s: 0.0,
-        startup_s: 0.0,
-        rejected: 0,
-    };
+    let mut summary = LaunchSummary::empty(id.clone(), n, pairs.len() as u32);
 
     // Every port connected?
     let mut steps = Vec::new();
