@@ -19,6 +19,7 @@
 use crate::{err, Result, Session};
 use affectrl_shared::messages::{Act, AffectMsg, Control, Transition, TrialRecordMsg, ViewMsg};
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::{EventOpenError, EventOpenOrCreateError};
 use iceoryx2::service::port_factory::{event, publish_subscribe, request_response};
 
 /// The iceoryx2 service type of every port (single-threaded ports, no mutex).
@@ -108,13 +109,31 @@ fn event_service(
     listeners: usize,
     nodes: usize,
 ) -> Result<EventService> {
-    node.service_builder(name)
-        .event()
-        .max_notifiers(notifiers)
-        .max_listeners(listeners)
-        .max_nodes(nodes)
-        .open_or_create()
-        .map_err(err(format!("opening event service {}", name.as_str())))
+    // Two processes opening a new service at once: the one that finds it half created
+    // gets `DoesNotExist` from `open_or_create` (seen with an agent and the affect
+    // process starting together); it is there a moment later.
+    let mut tries = 0;
+    loop {
+        match node
+            .service_builder(name)
+            .event()
+            .max_notifiers(notifiers)
+            .max_listeners(listeners)
+            .max_nodes(nodes)
+            .open_or_create()
+        {
+            Ok(service) => return Ok(service),
+            Err(EventOpenOrCreateError::EventOpenError(EventOpenError::DoesNotExist))
+                if tries < 100 =>
+            {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
+            Err(e) => {
+                return Err(err(format!("opening event service {}", name.as_str()))(e));
+            }
+        }
+    }
 }
 
 /// "A request is waiting" (agent → world).
