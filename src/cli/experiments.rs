@@ -31,6 +31,11 @@ pub struct RunArgs {
     pub threads: Option<usize>,
     #[command(flatten)]
     pub ipc: IpcArgs,
+    /// IPC: split the `--agents` over this many world/agent process pairs (default 1:
+    /// one world process and one agent process step all agents in batches; `--pairs N`
+    /// with `--agents N` is one pair per agent, which spreads the learners over cores).
+    #[arg(long, value_name = "P")]
+    pub pairs: Option<u32>,
 }
 
 #[derive(Args)]
@@ -46,6 +51,14 @@ pub struct ReproduceArgs {
     /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
     #[arg(long, value_parser = Shard::parse)]
     pub shard: Option<Shard>,
+    /// Run over the process trio (one session per setting; the same trials.csv).
+    #[arg(long)]
+    pub ipc: bool,
+    #[command(flatten)]
+    pub ipc_args: IpcArgs,
+    /// IPC: split the `--agents` over this many world/agent process pairs (default 1).
+    #[arg(long, value_name = "P")]
+    pub pairs: Option<u32>,
 }
 
 fn threads(explicit: Option<usize>) -> usize {
@@ -66,20 +79,42 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
     Ok(stop)
 }
 
+/// The IPC flags given (`--pairs` among them); [`refuse_ipc_flags`] names them where
+/// they do not apply.
+fn ipc_flags(ipc: &IpcArgs, pairs: Option<u32>) -> Vec<&'static str> {
+    let mut flags = ipc.given();
+    if pairs.is_some() {
+        flags.push("--pairs");
+    }
+    flags
+}
+
+/// "`--wait, --pairs apply only to TARGET; FIX`", FIX made from "it" or "them".
+fn refuse_ipc_flags(
+    flags: &[&str],
+    target: &str,
+    fix: impl Fn(&str) -> String,
+) -> anyhow::Result<()> {
+    if flags.is_empty() {
+        return Ok(());
+    }
+    let one = flags.len() == 1;
+    bail!(
+        "{} {} only to {target}; {}",
+        flags.join(", "),
+        if one { "applies" } else { "apply" },
+        fix(if one { "it" } else { "them" })
+    )
+}
+
 /// `affectrl run`: over the process trio, or in this process with `--in-process`.
 pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
-    let ipc_flags = args.ipc.given();
-    if args.in_process && !ipc_flags.is_empty() {
-        bail!(
-            "{} {} only to the process trio; drop {} or drop --in-process",
-            ipc_flags.join(", "),
-            if ipc_flags.len() == 1 {
-                "applies"
-            } else {
-                "apply"
-            },
-            if ipc_flags.len() == 1 { "it" } else { "them" }
-        );
+    if args.in_process {
+        refuse_ipc_flags(
+            &ipc_flags(&args.ipc, args.pairs),
+            "the process trio",
+            |it| format!("drop {it} or drop --in-process"),
+        )?;
     }
     if !args.in_process && args.threads.is_some() {
         bail!("--threads applies only to --in-process runs (over the trio, --agents N sets how many run at once)");
@@ -137,6 +172,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         config,
         out: args.out.clone(),
         agents: args.ipc.agents.unwrap_or(1),
+        pairs: args.pairs.unwrap_or(1),
         session: args.ipc.session.clone(),
         bin_dir: None,
     };
@@ -144,12 +180,13 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
     println!("{}", summary_line(&records, trials));
     println!(
-        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} world/agent pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
         summary.runs,
         summary.steps,
         summary.wall_s,
         summary.steps_per_s(),
         summary.agents,
+        summary.pairs,
         summary.session,
         summary.startup_s * 1e3,
         args.out.display()
@@ -193,17 +230,41 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     if args.config.setting.is_some() {
         bail!("reproduce runs every setting (none, a, b, c); for one setting use `affectrl run --setting S`");
     }
+    if !args.ipc {
+        refuse_ipc_flags(
+            &ipc_flags(&args.ipc_args, args.pairs),
+            "`reproduce --ipc`",
+            |it| format!("add --ipc or drop {it}"),
+        )?;
+    }
+    if args.ipc && args.threads.is_some() {
+        bail!("--threads applies only to in-process reproduce (with --ipc, --agents N sets how many run at once)");
+    }
     let mut config = args.config.load()?;
     config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
+    args.ipc_args.apply(&mut config.ipc);
     config.validate()?;
+    let ipc = args.ipc.then(|| reproduce::IpcSweep {
+        agents: args.ipc_args.agents.unwrap_or(1),
+        pairs: args.pairs.unwrap_or(1),
+        session: args.ipc_args.session.clone(),
+        bin_dir: None,
+    });
     let opts = reproduce::Options {
         config,
         out: args.out,
         threads: threads(args.threads),
         shard: args.shard,
         progress: true,
+        ipc,
     };
-    let stop = stop_flag()?;
+    // Over the trio the launcher's own signal handler stops a session (and leaves the
+    // stop flag of `affectrl_ipc::stop_requested` set); in-process, Ctrl-C sets this.
+    let stop = if opts.ipc.is_some() {
+        Arc::new(AtomicBool::new(false))
+    } else {
+        stop_flag()?
+    };
     let outcome = reproduce::reproduce(&opts, &stop)?;
     print!("{}", reproduce::outcome_text(&opts, &outcome));
     Ok(match outcome {
