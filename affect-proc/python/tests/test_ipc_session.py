@@ -113,7 +113,9 @@ def test_a_session_that_is_not_running_is_one_line():
 
 def test_a_client_that_outlives_its_session_leaves_nothing_behind(scratch):
     out = str(scratch / "out")
-    s = Session(sid("ol"), out, config_text=CFG_B.format(runs=4))
+    # 40 runs: long enough (seconds, with the default wait at ~100k steps/s) that the
+    # client is attached and watching before the agents finish; 4 runs ended first.
+    s = Session(sid("ol"), out, config_text=CFG_B.format(runs=40))
     try:
         c = Client(s.sid, name="idle", wait=60)
         prefix = session_prefix(c)
