@@ -95,6 +95,30 @@ pub struct Case {
     pub loadavg: String,
 }
 
+impl Case {
+    /// A measured case; the ratios and the load are filled in by `finish`.
+    fn measured(
+        kind: &str,
+        (threads, agents, pairs): (usize, u32, u32),
+        wait: String,
+        (steps, wall_s, steps_per_s): (u64, f64, f64),
+    ) -> Case {
+        Case {
+            kind: kind.into(),
+            threads,
+            agents,
+            pairs,
+            wait,
+            steps,
+            wall_s,
+            steps_per_s,
+            vs_in_process_1: None,
+            vs_in_process_2: None,
+            loadavg: String::new(),
+        }
+    }
+}
+
 /// The whole report.
 #[derive(Debug, Clone, Serialize)]
 pub struct ThroughputReport {
@@ -158,19 +182,12 @@ fn measure(
             &stop,
         )?;
         results.finish(s.steps, s.wall_s)?;
-        let c = Case {
-            kind: "in-process".into(),
-            threads,
-            agents: 0,
-            pairs: 0,
-            wait: String::new(),
-            steps: s.steps,
-            wall_s: s.wall_s,
-            steps_per_s: s.steps_per_s(),
-            vs_in_process_1: None,
-            vs_in_process_2: None,
-            loadavg: String::new(),
-        };
+        let c = Case::measured(
+            "in-process",
+            (threads, 0, 0),
+            String::new(),
+            (s.steps, s.wall_s, s.steps_per_s()),
+        );
         match threads {
             1 => base[0] = Some(c.steps_per_s),
             2 => base[1] = Some(c.steps_per_s),
@@ -200,19 +217,12 @@ fn measure(
                 .with_context(|| {
                     format!("the trio with {agents} agents in {pairs} pairs, wait {mode}")
                 })?;
-                let case = Case {
-                    kind: "trio".into(),
-                    threads: 0,
-                    agents,
-                    pairs,
-                    wait: mode.to_string(),
-                    steps: s.steps,
-                    wall_s: s.wall_s,
-                    steps_per_s: s.steps_per_s(),
-                    vs_in_process_1: None,
-                    vs_in_process_2: None,
-                    loadavg: String::new(),
-                };
+                let case = Case::measured(
+                    "trio",
+                    (0, agents, pairs),
+                    mode.to_string(),
+                    (s.steps, s.wall_s, s.steps_per_s()),
+                );
                 finish(case, &mut cases, &base);
             }
         }
