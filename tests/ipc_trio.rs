@@ -11,7 +11,8 @@
 mod common;
 use affectrl_ipc::{self as ipc, Session};
 use affectrl_shared::messages::{
-    Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, STATUS_REJECTED,
+    Act, ActKind, Affect, AffectMsg, PoseMsg, TrialRecordMsg, View, ViewMsg, RECORD_DONE,
+    RECORD_TRIAL, STATUS_REJECTED,
 };
 use common::{
     affectrl, assert_clean, ensure_children, kill, no_timeouts, rows, run_in_process, session_id,
@@ -403,6 +404,121 @@ fn two_sessions_side_by_side_do_not_see_each_other() {
     }
     assert_clean(&ib);
     assert_clean(&ic);
+}
+
+/// `--hold-for-clients 1`: the agents take no step until a client subscribes to the
+/// results, which then gets every record from the first; with no client the session
+/// ends after the connect timeout with one line naming the hold.
+#[test]
+fn held_agents_start_when_a_client_subscribes_and_fail_clearly_without_one() {
+    let t = Scratch::new("hold");
+    let cb = t.config("b.toml", CFG_B);
+    run_in_process(&cb, &t.path("ref"));
+    let (c, out) = (cb.display().to_string(), t.path("ipc"));
+    let o = out.display().to_string();
+    let id = session_id("hd");
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--hold-for-clients",
+            "1",
+        ],
+        false,
+    );
+    let session = Session::new(&id).unwrap();
+    wait_for("the agents to hold", Duration::from_secs(60), || {
+        run.stderr()
+            .contains("holding the first step until 1 clients")
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    assert_eq!(rows(&out), 0, "a trial ended before any client subscribed");
+    let node = session.node("holder").unwrap();
+    let results = ipc::results_service(&node, &session).unwrap();
+    let subscriber = results.subscriber_builder().create().unwrap();
+    let mut records: Vec<TrialRecordMsg> = Vec::new();
+    let drain = |records: &mut Vec<TrialRecordMsg>| {
+        while let Some(s) = subscriber.receive().unwrap() {
+            records.push(*s.payload());
+        }
+    };
+    wait_for(
+        "the session's last record",
+        Duration::from_secs(120),
+        || {
+            drain(&mut records);
+            records.iter().filter(|r| r.kind == RECORD_DONE).count() == 1
+        },
+    );
+    // The client leaves before the launcher cleans the session up.
+    drop(subscriber);
+    drop(results);
+    drop(node);
+    let (ok, err) = run.finish(Duration::from_secs(60));
+    assert!(ok, "{err}");
+    let trials = records.iter().filter(|r| r.kind == RECORD_TRIAL).count();
+    assert_eq!((trials, records[0].seq), (4 * 8, 1), "{records:?}");
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&t.path("ref"))
+    );
+    assert_clean(&id);
+
+    // Nobody comes: one line naming the hold and the timeout, nothing recorded.
+    let id = session_id("hn");
+    let o = t.path("none").display().to_string();
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--hold-for-clients",
+            "2",
+            "--connect-timeout-ms",
+            "1500",
+        ],
+        false,
+    );
+    let (ok, err) = run.finish(Duration::from_secs(60));
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains(
+            "2 clients to subscribe to the results (--hold-for-clients) did not happen within 1.5s"
+        ),
+        "{err}"
+    );
+    assert_eq!(rows(&t.path("none")), 0);
+    assert_clean(&id);
+    // Only the trio holds.
+    let o = t.path("inproc").display().to_string();
+    let out = Command::new(affectrl())
+        .args([
+            "run",
+            "--in-process",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--hold-for-clients",
+            "1",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("--hold-for-clients applies only to the process trio"),
+        "{err}"
+    );
 }
 
 fn pose(x: f32, y: f32) -> PoseMsg {

@@ -730,6 +730,9 @@ pub struct DriveOptions {
     pub connect_timeout: Duration,
     /// Start even if no launcher subscribes to the results (records are then lost).
     pub without_results: bool,
+    /// Subscribers to the results besides the launcher to wait for before the first
+    /// step (clients that must not miss one); 0 starts at once.
+    pub hold_for_clients: u32,
 }
 
 /// What the agent did.
@@ -811,6 +814,28 @@ pub fn drive(
                 results.dynamic_config().number_of_subscribers() > 0
                     && results_event.dynamic_config().number_of_listeners() > 0
             },
+        )
+        .map_err(|e| {
+            if ipc::stop_requested() {
+                DriveError::Stopped
+            } else {
+                DriveError::Failed(e.0)
+            }
+        })?;
+    }
+    if options.hold_for_clients > 0 {
+        let want = options.hold_for_clients as usize + usize::from(!options.without_results);
+        affectrl_ipc::say!(
+            "agent-proc {first}: holding the first step until {} clients subscribe to the results",
+            options.hold_for_clients
+        );
+        ipc::wait_until(
+            options.connect_timeout,
+            &format!(
+                "{} clients to subscribe to the results (--hold-for-clients)",
+                options.hold_for_clients
+            ),
+            || results.dynamic_config().number_of_subscribers() >= want,
         )
         .map_err(|e| {
             if ipc::stop_requested() {

@@ -213,6 +213,7 @@ fn measure(
                     pairs,
                     session: None,
                     bin_dir: opts.bin_dir.clone(),
+                    hold_for_clients: 0,
                 })
                 .with_context(|| {
                     format!("the trio with {agents} agents in {pairs} pairs, wait {mode}")

@@ -36,6 +36,11 @@ pub struct RunArgs {
     /// with `--agents N` is one pair per agent, which spreads the learners over cores).
     #[arg(long, value_name = "P")]
     pub pairs: Option<u32>,
+    /// IPC: hold the first step until N clients subscribe to the session's results
+    /// (`Client.results()` in Python, a `results` subscriber in Rust or `iox2`), so that
+    /// none of them misses a step; waits at most --connect-timeout-ms for them.
+    #[arg(long, value_name = "N")]
+    pub hold_for_clients: Option<u32>,
 }
 
 #[derive(Args)]
@@ -81,10 +86,13 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 
 /// The IPC flags given (`--pairs` among them); [`refuse_ipc_flags`] names them where
 /// they do not apply.
-fn ipc_flags(ipc: &IpcArgs, pairs: Option<u32>) -> Vec<&'static str> {
+fn ipc_flags(ipc: &IpcArgs, pairs: Option<u32>, hold: Option<u32>) -> Vec<&'static str> {
     let mut flags = ipc.given();
     if pairs.is_some() {
         flags.push("--pairs");
+    }
+    if hold.is_some() {
+        flags.push("--hold-for-clients");
     }
     flags
 }
@@ -111,7 +119,7 @@ fn refuse_ipc_flags(
 pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
     if args.in_process {
         refuse_ipc_flags(
-            &ipc_flags(&args.ipc, args.pairs),
+            &ipc_flags(&args.ipc, args.pairs, args.hold_for_clients),
             "the process trio",
             |it| format!("drop {it} or drop --in-process"),
         )?;
@@ -175,6 +183,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         pairs: args.pairs.unwrap_or(1),
         session: args.ipc.session.clone(),
         bin_dir: None,
+        hold_for_clients: args.hold_for_clients.unwrap_or(0),
     };
     let summary = launch(&options)?;
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
@@ -232,7 +241,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     }
     if !args.ipc {
         refuse_ipc_flags(
-            &ipc_flags(&args.ipc_args, args.pairs),
+            &ipc_flags(&args.ipc_args, args.pairs, None),
             "`reproduce --ipc`",
             |it| format!("add --ipc or drop {it}"),
         )?;

@@ -51,6 +51,9 @@ pub struct LaunchOptions {
     /// Where the child binaries are (default: next to the current executable, or
     /// `$AFFECTRL_BIN_DIR`).
     pub bin_dir: Option<PathBuf>,
+    /// Clients the agents wait for (subscribers to the results besides the launcher)
+    /// before their first step; 0 starts at once.
+    pub hold_for_clients: u32,
 }
 
 /// What a finished IPC run did.
@@ -510,6 +513,12 @@ fn run_session(
         let mut a = common(pair);
         let runs: Vec<String> = pair.runs.iter().map(|r| r.to_string()).collect();
         a.extend(["--runs".to_string(), runs.join(",")]);
+        if options.hold_for_clients > 0 {
+            a.extend([
+                "--hold-for-clients".to_string(),
+                options.hold_for_clients.to_string(),
+            ]);
+        }
         spawn_one(Role::Agent(g), pair.first, "agent-proc", a)?;
     }
 

@@ -237,6 +237,7 @@ pub fn ipc_sweep(
             pairs: plan.pairs,
             session: plan.session.clone(),
             bin_dir: plan.bin_dir.clone(),
+            hold_for_clients: 0,
         };
         let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
         progress.runs_before += summary.runs;

@@ -57,7 +57,8 @@ def session_prefix(client):
 
 def test_a_client_reads_a_live_session_and_sees_its_end(scratch):
     out = str(scratch / "out")
-    s = Session(sid("rd"), out, config_text=CFG_B.format(runs=10))
+    # The agents hold their first step until the client subscribes to the results.
+    s = Session(sid("rd"), out, config_text=CFG_B.format(runs=10), extra=("--hold-for-clients", "1"))
     try:
         c = Client(s.sid, name="pytest", wait=60)
         prefix = session_prefix(c)
@@ -87,13 +88,13 @@ def test_a_client_reads_a_live_session_and_sees_its_end(scratch):
     assert answers and all(m.affect_msg_error(a) is None for a in answers)
     assert {a.kind for a in answers} <= {m.AFFECT_JUDGEMENT, m.AFFECT_ABSTAIN}
     assert all(a.affect.source == 0 for a in answers if a.kind == m.AFFECT_JUDGEMENT)
-    # The trial records are rows of trials.csv: those since the client joined (records
-    # sent before are not kept), consecutive, up to the last row, then one "done".
+    # The trial records are the rows of trials.csv: every one (the session held its
+    # first step for the client), consecutive from the first, then one "done".
     trials = [r for r in records if r.kind == m.RECORD_TRIAL]
     assert [r.kind for r in records].count(m.RECORD_DONE) == 1 and records[-1].kind == m.RECORD_DONE
-    assert [r.seq for r in records] == list(range(records[0].seq, records[0].seq + len(records)))
+    assert [r.seq for r in records] == list(range(1, len(records) + 1))
     rows = {tuple(int(x) for x in row.split(",")[1:3]): row for row in trials_without_wall(out)[1:]}
-    assert len(rows) == 10 * 8 and trials and (trials[-1].run, trials[-1].trial) == (9, 8)
+    assert len(rows) == 10 * 8 and len(trials) == 10 * 8 and (trials[-1].run, trials[-1].trial) == (9, 8)
     for r in trials:
         cols = rows[(r.run, r.trial)].split(",")
         assert (int(cols[3]), int(cols[4]), int(cols[5]), int(cols[6])) == (
@@ -113,13 +114,14 @@ def test_a_session_that_is_not_running_is_one_line():
 
 def test_a_client_that_outlives_its_session_leaves_nothing_behind(scratch):
     out = str(scratch / "out")
-    # 40 runs: long enough (seconds, with the default wait at ~100k steps/s) that the
-    # client is attached and watching before the agents finish; 4 runs ended first.
-    s = Session(sid("ol"), out, config_text=CFG_B.format(runs=40))
+    # The agents hold their first step until the client has subscribed: it is attached
+    # before they finish, however fast they are.
+    s = Session(sid("ol"), out, config_text=CFG_B.format(runs=4), extra=("--hold-for-clients", "1"))
     try:
         c = Client(s.sid, name="idle", wait=60)
         prefix = session_prefix(c)
         c.watch(0)
+        c.results()
         # The client never looks at the session while it ends: it keeps its node.
         code, err = s.wait()
     finally:
@@ -145,10 +147,12 @@ def test_an_external_python_oracle_reproduces_the_in_process_numbers(scratch):
     assert r.returncode == 0, r.stderr
 
     out = str(scratch / "ipc")
-    s = Session(sid("ex"), out, config_text=CFG_B.format(runs=3))
+    s = Session(sid("ex"), out, config_text=CFG_B.format(runs=3), extra=("--hold-for-clients", "1"))
     try:
         source = AffectSource(s.sid, judge=None, wait=60, handle_signals=False)
         source.judge = Oracle(source.client.config)
+        # The source is in: now let the agents start (they hold for one results client).
+        source.client.results()
         summary = source.serve()
         code, err = s.wait()
     finally:
@@ -172,11 +176,12 @@ def test_the_external_source_hands_back_to_a_built_in_one(scratch):
     r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
     assert r.returncode == 0, r.stderr
     out = str(scratch / "ipc")
-    s = Session(sid("hb"), out, config_text=CFG_B.format(runs=5))
+    s = Session(sid("hb"), out, config_text=CFG_B.format(runs=5), extra=("--hold-for-clients", "1"))
     taker = None
     try:
         source = AffectSource(s.sid, judge=None, wait=60, handle_signals=False)
         oracle = Oracle(source.client.config)
+        source.client.results()
         judged = []
 
         def judge(msg):
@@ -213,12 +218,16 @@ def test_a_viewer_a_recorder_and_two_notebooks_fit_and_change_no_number(scratch)
     r = affectrl("run", "--in-process", "--threads", "1", "--config", str(cfg), "--out", ref)
     assert r.returncode == 0, r.stderr
     out = str(scratch / "ipc")
-    s = Session(sid("sl"), out, config_text=CFG_B.format(runs=6))
+    # The agents hold their first step until all five subscribe to the results; the
+    # last subscribes only after the late one below was refused.
+    s = Session(sid("sl"), out, config_text=CFG_B.format(runs=6), extra=("--hold-for-clients", "5"))
     clients = []
     try:
         for name in ("viewer", "recorder", "nb1", "nb2", "spare"):
             c = Client(s.sid, name=name, wait=60)
-            readers = [c.watch(0), c.view(0), c.affect(0), c.results(), c.control()]
+            readers = [c.watch(0), c.view(0), c.affect(0), c.control()]
+            if name != "spare":
+                readers.insert(3, c.results())
             clients.append((c, readers))
         # One more finds every slot of `watch` taken: one line, no iceoryx2 dump.
         p = subprocess.run(
@@ -230,6 +239,8 @@ def test_a_viewer_a_recorder_and_two_notebooks_fit_and_change_no_number(scratch)
         last = p.stderr.strip().splitlines()[-1]
         assert last.startswith("affectrl_ipc.session.SessionError: ") and "no free subscriber slot (5 of at most 5 taken)" in last, p.stderr
         assert "Traceback" in p.stderr and len(p.stderr.splitlines()) < 15, p.stderr
+        spare, readers = clients[-1]
+        readers.insert(3, spare.results())
         got = {name: 0 for name in ("watch", "view", "affect", "results")}
         while not all(c.ended() for c, _ in clients):
             for c, readers in clients:
@@ -246,7 +257,7 @@ def test_a_viewer_a_recorder_and_two_notebooks_fit_and_change_no_number(scratch)
 
 def test_the_live_plot_example_draws_the_trials_of_a_running_session(scratch):
     out = str(scratch / "out")
-    s = Session(sid("lp"), out, config_text=CFG_B.format(runs=10))
+    s = Session(sid("lp"), out, config_text=CFG_B.format(runs=10), extra=("--hold-for-clients", "1"))
     try:
         p = subprocess.run(
             [sys.executable, os.path.join(ROOT, "affect-proc", "python", "examples", "live_steps.py"),

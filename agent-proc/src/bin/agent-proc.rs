@@ -40,6 +40,10 @@ struct Args {
     /// Start without a launcher subscribed to the results (the records are lost).
     #[arg(long)]
     without_results: bool,
+    /// Hold the first step until N clients subscribe to the session's results besides
+    /// the launcher (at most ipc.connect_timeout_ms).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    hold_for_clients: u32,
 }
 
 fn main() {
@@ -61,6 +65,7 @@ fn main() {
             affect_timeout: Duration::from_millis(config.ipc.affect_timeout_ms),
             connect_timeout: Duration::from_millis(config.ipc.connect_timeout_ms),
             without_results: args.without_results,
+            hold_for_clients: args.hold_for_clients,
         };
         drive::drive(&session, &config, &options)
     })();
