@@ -175,17 +175,24 @@ fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String
     Running::start(&args, false).finish(Duration::from_secs(120))
 }
 
-/// `N` agents stepped in batches by one world and one agent process, or `N/P`: N agents
-/// split over P world/agent process pairs (`N/N`: one pair per agent).
-fn layout(case: &str) -> (&str, &str) {
-    case.split_once('/').unwrap_or((case, "1"))
+/// `N` agents stepped in batches by one world and one agent process, `N/P`: N agents
+/// split over P world/agent process pairs (`N/N`: one pair per agent), `N/P/T`: and
+/// each agent process learning on T threads.
+fn layout(case: &str) -> (&str, &str, &str) {
+    let mut parts = case.split('/');
+    let agents = parts.next().unwrap();
+    (
+        agents,
+        parts.next().unwrap_or("1"),
+        parts.next().unwrap_or("1"),
+    )
 }
 
 #[test]
 fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_pairs_and_the_noisy_tutor(
 ) {
     let t = Scratch::new("identical");
-    let all: &[&str] = &["1", "2", "4", "4/2", "2/2"];
+    let all: &[&str] = &["1", "2", "4", "4/2", "2/2", "4/1/2", "3/1/2", "4/2/2"];
     for (i, (name, text, cases)) in [
         ("none", CFG_NONE, &["1", "2"][..]),
         ("a", CFG_A, &["2"][..]),
@@ -212,10 +219,15 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
             "setting {name}: social steps {social} (none gives none, the others some)"
         );
         for &case in cases {
-            let (agents, pairs) = layout(case);
-            let id = session_id(&format!("i{i}{agents}{pairs}"));
-            let out = t.path(&format!("{name}-ipc-{agents}-{pairs}"));
-            let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", agents, "--pairs", pairs]);
+            let (agents, pairs, threads) = layout(case);
+            let id = session_id(&format!("i{i}{agents}{pairs}{threads}"));
+            let out = t.path(&format!("{name}-ipc-{agents}-{pairs}-{threads}"));
+            let (ok, stderr) = ipc_run(
+                &config,
+                &out,
+                &id,
+                &["--agents", agents, "--pairs", pairs, "--threads", threads],
+            );
             assert!(ok, "setting {name}, {case}:\n{stderr}");
             assert_eq!(
                 trials_without_wall(&out),
@@ -236,11 +248,20 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
                 "setting {name}, {case}: want {p} world processes of {} agents each:\n{stderr}",
                 n / p
             );
+            let learners = format!(
+                "{} learner threads",
+                threads.parse::<u32>().unwrap().min(n / p)
+            );
             let agent_lines = stderr
                 .lines()
-                .filter(|l| l.starts_with("agent-proc ") && l.contains(": done: "))
+                .filter(|l| {
+                    l.starts_with("agent-proc ") && l.contains(": done: ") && l.contains(&learners)
+                })
                 .count();
-            assert_eq!(agent_lines, p as usize, "setting {name}, {case}:\n{stderr}");
+            assert_eq!(
+                agent_lines, p as usize,
+                "setting {name}, {case}: want {p} agent processes on {learners}:\n{stderr}"
+            );
             assert_clean(&id);
         }
     }

@@ -50,6 +50,7 @@ use affectrl_shared::messages::{
     RECORD_DONE, RECORD_TRIAL, STATUS_OK,
 };
 use iceoryx2::prelude::PortFactory;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 /// Why driving stopped early.
@@ -84,7 +85,10 @@ impl From<IpcError> for DriveError {
 pub struct StepClient<'n> {
     node: &'n IoxNode,
     session: Session,
-    /// The pair's first agent and its number of agents.
+    /// The pair's first agent (names the step service and the world's node).
+    pair: u32,
+    /// The first agent this client steps and their number (the pair's agents, or one
+    /// learner thread's share of them).
     first: u32,
     count: u32,
     service: StepService,
@@ -108,10 +112,23 @@ impl<'n> StepClient<'n> {
         count: u32,
         wait: WaitMode,
     ) -> Result<StepClient<'n>, IpcError> {
+        StepClient::open_in(node, session, first, first, count, wait)
+    }
+
+    /// Open the step services of the pair whose first agent is `pair`, to step its
+    /// agents `first..first + count` (one learner thread's share).
+    pub fn open_in(
+        node: &'n IoxNode,
+        session: &Session,
+        pair: u32,
+        first: u32,
+        count: u32,
+        wait: WaitMode,
+    ) -> Result<StepClient<'n>, IpcError> {
         let count = count.max(1);
-        let service = ipc::step_service(node, session, first)?;
-        let request_event = ipc::step_request_event(node, session, first)?;
-        let resp_event = ipc::step_response_event(node, session, first)?;
+        let service = ipc::step_service(node, session, pair)?;
+        let request_event = ipc::step_request_event(node, session, pair)?;
+        let resp_event = ipc::step_response_event(node, session, pair)?;
         let client = service
             .client_builder()
             .initial_max_slice_len(count as usize)
@@ -128,6 +145,7 @@ impl<'n> StepClient<'n> {
         Ok(StepClient {
             node,
             session: session.clone(),
+            pair,
             first,
             count,
             service,
@@ -220,7 +238,7 @@ impl<'n> StepClient<'n> {
             if t.status != STATUS_OK {
                 return Err(DriveError::Failed(format!(
                     "world-proc {} rejected act seq {} of agent {} (see its log)",
-                    self.first, a.seq, a.agent
+                    self.pair, a.seq, a.agent
                 )));
             }
             t.validate().map_err(|why| {
@@ -261,7 +279,7 @@ impl<'n> StepClient<'n> {
         if pending.number_of_server_connections() == 0 {
             return Err(DriveError::Failed(format!(
                 "no world-proc {} is connected to the step service",
-                self.first
+                self.pair
             )));
         }
         ipc::notify(&self.requests)?;
@@ -278,7 +296,7 @@ impl<'n> StepClient<'n> {
                 Err(WaitEnd::Stopped) => return Err(DriveError::Stopped),
                 Err(WaitEnd::Slice) => {
                     if waited.elapsed() >= self.idle_check {
-                        let world = format!("world{}", self.first);
+                        let world = format!("world{}", self.pair);
                         if !ipc::node_alive(self.session.iox_config(), &world) {
                             self.node.try_cleanup_dead_nodes();
                             return Err(DriveError::WorldGone);
@@ -561,6 +579,8 @@ pub struct IpcEnvironment<'a, 'n> {
     pub crossings: u64,
     /// Steps slowed to `social_step` for a live source.
     pub paced_steps: u64,
+    /// Set when another learner thread of the process failed: stop at the next step.
+    abort: Option<&'a AtomicBool>,
 }
 
 impl<'a, 'n> IpcEnvironment<'a, 'n> {
@@ -584,7 +604,14 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             live_configured,
             crossings: 0,
             paced_steps: 0,
+            abort: None,
         }
+    }
+
+    /// Stop (as by a signal) at the next step once `abort` is set.
+    pub fn with_abort(mut self, abort: &'a AtomicBool) -> IpcEnvironment<'a, 'n> {
+        self.abort = Some(abort);
+        self
     }
 
     fn live(&self, slot: usize) -> bool {
@@ -596,7 +623,7 @@ impl Environment for IpcEnvironment<'_, '_> {
     type Error = DriveError;
 
     fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), DriveError> {
-        if ipc::stop_requested() {
+        if ipc::stop_requested() || self.abort.is_some_and(|a| a.load(Ordering::Relaxed)) {
             return Err(DriveError::Stopped);
         }
         self.entries.clear();
@@ -733,6 +760,53 @@ pub struct DriveOptions {
     /// Subscribers to the results besides the launcher to wait for before the first
     /// step (clients that must not miss one); 0 starts at once.
     pub hold_for_clients: u32,
+    /// Learner threads: the pair's agents are split into this many groups (at most one
+    /// per agent), each stepped and learned on its own thread with its own node and
+    /// step client, against the pair's one world process.
+    pub threads: u32,
+}
+
+/// The most learner threads an agent process runs (clients of one step service).
+pub const MAX_LEARNER_THREADS: u32 = ipc::MAX_STEP_CLIENTS as u32;
+
+/// One learner thread's share of a pair: agents `first..first + count` and the runs
+/// they play.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Group {
+    pub first: u32,
+    pub count: u32,
+    pub runs: Vec<u32>,
+}
+
+/// Split agents `first..first + count` into `threads` contiguous groups of near-equal
+/// size (at most one per agent), and deal `runs` to them in order, each group taking
+/// as many in turn as it has agents, so that the groups finish together.
+pub fn split_groups(first: u32, count: u32, threads: u32, runs: &[u32]) -> Vec<Group> {
+    let count = count.max(1);
+    let threads = threads.clamp(1, count);
+    let mut groups = Vec::with_capacity(threads as usize);
+    let mut next = first;
+    for t in 0..threads {
+        let size = count / threads + u32::from(t < count % threads);
+        groups.push(Group {
+            first: next,
+            count: size,
+            runs: Vec::new(),
+        });
+        next += size;
+    }
+    let mut dealt = runs.iter().copied();
+    'deal: loop {
+        for g in groups.iter_mut() {
+            for _ in 0..g.count {
+                match dealt.next() {
+                    Some(r) => g.runs.push(r),
+                    None => break 'deal,
+                }
+            }
+        }
+    }
+    groups
 }
 
 /// What the agent did.
@@ -751,6 +825,8 @@ pub struct DriveSummary {
     pub wall_s: f64,
     /// Heap allocations per step (0 unless the binary counts allocations).
     pub allocations_per_step: f64,
+    /// Learner threads the agents ran on.
+    pub threads: u32,
 }
 
 fn setting_index(s: Setting) -> u8 {
@@ -765,20 +841,132 @@ fn is_live(kind: Option<SourceKind>) -> bool {
     )
 }
 
+/// What the learner threads share: how many are still playing (the last one tells the
+/// world to quit) and whether one failed (the others stop).
+struct Shared {
+    playing: AtomicUsize,
+    abort: AtomicBool,
+}
+
 /// Play `options.runs` of `config`'s setting against the world process of the pair of
-/// agents `options.agent..options.agent + options.agents` of `session`.
+/// agents `options.agent..options.agent + options.agents` of `session`, on
+/// `options.threads` learner threads ([`split_groups`]).
 pub fn drive(
     session: &Session,
     config: &Config,
     options: &DriveOptions,
 ) -> Result<DriveSummary, DriveError> {
-    let first = options.agent;
-    let count = options.agents.max(1);
+    if options.threads > MAX_LEARNER_THREADS {
+        return Err(DriveError::Failed(format!(
+            "{} learner threads asked; an agent process runs at most {MAX_LEARNER_THREADS}",
+            options.threads
+        )));
+    }
+    let groups = split_groups(
+        options.agent,
+        options.agents,
+        options.threads,
+        &options.runs,
+    );
+    let shared = Shared {
+        playing: AtomicUsize::new(groups.len()),
+        abort: AtomicBool::new(false),
+    };
+    let results: Vec<Result<GroupEnd, DriveError>> = if groups.len() == 1 {
+        vec![drive_group(session, config, options, &groups[0], &shared)]
+    } else {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = groups
+                .iter()
+                .map(|g| {
+                    let shared = &shared;
+                    scope.spawn(move || {
+                        let r = drive_group(session, config, options, g, shared);
+                        if r.is_err() {
+                            shared.abort.store(true, Ordering::Relaxed);
+                        }
+                        r
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(DriveError::Failed("a learner thread panicked".into()))
+                    })
+                })
+                .collect()
+        })
+    };
+    // The first real failure names what went wrong; a thread stopped because another
+    // failed says only "stopped".
+    let mut total = DriveSummary {
+        threads: groups.len() as u32,
+        ..Default::default()
+    };
+    let mut rejections = Rejections::new(format!("agent-proc {}", options.agent));
+    let mut stopped = false;
+    let mut first_start = u64::MAX;
+    for r in results {
+        match r {
+            Ok(GroupEnd {
+                summary: s,
+                rejections: rej,
+                allocations_at_start,
+            }) => {
+                first_start = first_start.min(allocations_at_start);
+                total.runs += s.runs;
+                total.trials += s.trials;
+                total.steps += s.steps;
+                total.crossings += s.crossings;
+                total.paced_steps += s.paced_steps;
+                total.affect_timeouts += s.affect_timeouts;
+                total.affect_late += s.affect_late;
+                total.wall_s = total.wall_s.max(s.wall_s);
+                rejections.absorb(&rej);
+            }
+            Err(DriveError::Stopped) => stopped = true,
+            Err(e) => return Err(e),
+        }
+    }
+    if stopped {
+        return Err(DriveError::Stopped);
+    }
+    total.affect_rejected = rejections.total();
+    total.rejections = rejections.summary();
+    // Over the whole process from the first thread's first step: the other threads'
+    // setup after it is counted too (a few hundred allocations against every step).
+    let allocations = ipc::allocations().saturating_sub(first_start);
+    total.allocations_per_step = allocations as f64 / total.steps.max(1) as f64;
+    Ok(total)
+}
+
+/// What one learner thread did.
+struct GroupEnd {
+    summary: DriveSummary,
+    rejections: Rejections,
+    /// `ipc::allocations()` before its first step.
+    allocations_at_start: u64,
+}
+
+/// One learner thread: play `group.runs` with agents `group.first..` of the pair.
+fn drive_group(
+    session: &Session,
+    config: &Config,
+    options: &DriveOptions,
+    group: &Group,
+    shared: &Shared,
+) -> Result<GroupEnd, DriveError> {
+    let pair = options.agent;
+    let first = group.first;
+    let count = group.count.max(1);
     let setting = config.experiment.setting;
     let social = setting != Setting::None;
-    let node_owned = session.node(&format!("agent{first}"))?;
+    // Every thread's node has the pair's agent name: the world watches that name.
+    let node_owned = session.node(&format!("agent{pair}"))?;
     let node = &node_owned;
-    let mut steps_client = StepClient::open(node, session, first, count, options.wait)?;
+    let mut steps_client = StepClient::open_in(node, session, pair, first, count, options.wait)?;
     let mut inboxes = (first..first + count)
         .map(|k| AffectInbox::open(node, session, k, options.wait))
         .collect::<Result<Vec<_>, _>>()?;
@@ -799,7 +987,7 @@ pub fn drive(
     // Wait for the peers: the world, the launcher, and (social settings) the affect process.
     ipc::wait_until(
         options.connect_timeout,
-        &format!("world-proc {first} to connect"),
+        &format!("world-proc {pair} to connect"),
         || steps_client.world_connected(),
     )
     .map_err(|e| match e {
@@ -825,10 +1013,12 @@ pub fn drive(
     }
     if options.hold_for_clients > 0 {
         let want = options.hold_for_clients as usize + usize::from(!options.without_results);
-        affectrl_ipc::say!(
-            "agent-proc {first}: holding the first step until {} clients subscribe to the results",
-            options.hold_for_clients
-        );
+        if first == pair {
+            affectrl_ipc::say!(
+                "agent-proc {pair}: holding the first step until {} clients subscribe to the results",
+                options.hold_for_clients
+            );
+        }
         ipc::wait_until(
             options.connect_timeout,
             &format!(
@@ -857,7 +1047,7 @@ pub fn drive(
         }
         if ok.is_err() {
             affectrl_ipc::say!(
-                "agent-proc {first}: no affect process connected within {:?}; judged steps count as missing until one does",
+                "agent-proc {pair}: no affect process connected within {:?}; judged steps count as missing until one does",
                 options.connect_timeout
             );
         }
@@ -885,9 +1075,10 @@ pub fn drive(
         options.affect_timeout,
         social_step,
         live_configured,
-    );
+    )
+    .with_abort(&shared.abort);
     let mut experiment =
-        ExperimentLoop::new(config, setting, &options.runs, count as usize).with_first_agent(first);
+        ExperimentLoop::new(config, setting, &group.runs, count as usize).with_first_agent(first);
     let mut runs_done = 0u32;
     let result = experiment.run(&mut env, |done: &TrialDone| {
         let k = done.slot;
@@ -925,8 +1116,6 @@ pub fn drive(
     }
     summary.steps = total_steps.iter().sum();
     summary.wall_s = started.elapsed().as_secs_f64();
-    let allocations = ipc::allocations() - allocations_at_start;
-    summary.allocations_per_step = allocations as f64 / summary.steps.max(1) as f64;
     for k in 0..count as usize {
         record_seq[k] += 1;
         publish(TrialRecordMsg {
@@ -939,18 +1128,55 @@ pub fn drive(
             ..Default::default()
         })?;
     }
-    // The world ends with its agent.
-    steps_client.request(Act {
-        kind: ActKind::Quit as u8,
-        ..Default::default()
-    })?;
-    let mut rejections = Rejections::new(format!("agent-proc {first}"));
+    // The world ends with its agents: the last learner thread to finish says so.
+    if shared.playing.fetch_sub(1, Ordering::AcqRel) == 1 {
+        steps_client.request(Act {
+            kind: ActKind::Quit as u8,
+            ..Default::default()
+        })?;
+    }
+    let mut rejections = Rejections::new(format!("agent-proc {pair}"));
     for inbox in &inboxes {
         summary.affect_timeouts += inbox.timeouts;
         summary.affect_late += inbox.late();
         rejections.absorb(inbox.rejections());
     }
-    summary.affect_rejected = rejections.total();
-    summary.rejections = rejections.summary();
-    Ok(summary)
+    Ok(GroupEnd {
+        summary,
+        rejections,
+        allocations_at_start,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape(groups: &[Group]) -> Vec<(u32, u32, Vec<u32>)> {
+        groups
+            .iter()
+            .map(|g| (g.first, g.count, g.runs.clone()))
+            .collect()
+    }
+
+    #[test]
+    fn the_agents_split_into_contiguous_groups_and_the_runs_follow_their_sizes() {
+        let runs: Vec<u32> = (0..7).collect();
+        // One thread: everything as before.
+        assert_eq!(
+            shape(&split_groups(4, 3, 1, &runs)),
+            vec![(4, 3, runs.clone())]
+        );
+        // Three agents on two threads: 2 + 1 agents, runs dealt 2 : 1.
+        assert_eq!(
+            shape(&split_groups(0, 3, 2, &runs)),
+            vec![(0, 2, vec![0, 1, 3, 4, 6]), (2, 1, vec![2, 5])]
+        );
+        // More threads than agents: one per agent.
+        let g = split_groups(8, 2, 5, &[1, 2, 3]);
+        assert_eq!(shape(&g), vec![(8, 1, vec![1, 3]), (9, 1, vec![2])]);
+        // Fewer runs than agents: every run is played once, some groups get none.
+        let g = split_groups(0, 4, 2, &[5]);
+        assert_eq!(shape(&g), vec![(0, 2, vec![5]), (2, 2, vec![])]);
+    }
 }

@@ -40,6 +40,9 @@ pub type Server = iceoryx2::port::server::Server<Ipc, [Act], (), [Transition], (
 
 /// Most agents (world/agent pairs) one session can have.
 pub const MAX_AGENTS: u32 = 32;
+/// Clients of one step service: the learner threads of an agent process
+/// (`agent-proc --threads T`), each stepping its share of the pair's agents.
+pub const MAX_STEP_CLIENTS: usize = 8;
 
 // ----- names ----------------------------------------------------------------------------
 
@@ -81,20 +84,20 @@ impl Session {
 /// recorder and two notebooks on `watch`, `view`, `affect` and `results` (each its own
 /// node), plus one spare. The memory this costs is in docs/clients.md.
 pub const CLIENT_SLOTS: usize = 5;
-/// Nodes of a pair's services: world, agent, launcher, the old and the new affect
-/// process during a swap, and the clients.
-const PAIR_NODES: usize = 5 + CLIENT_SLOTS;
+/// Nodes of a pair's services: world, agent (a node per learner thread), launcher, the
+/// old and the new affect process during a swap, and the clients.
+const PAIR_NODES: usize = 4 + MAX_STEP_CLIENTS + CLIENT_SLOTS;
 const SESSION_NODES: usize = MAX_AGENTS as usize + 8 + CLIENT_SLOTS;
 
 /// The step service of the pair whose first agent is `agent` (request-response with
 /// slice payloads: a batch of acts, a batch of transitions): one world process, one
-/// agent process, one request in flight. Each side sets its longest batch on its port
+/// agent process (a client per learner thread), one request in flight per client. Each side sets its longest batch on its port
 /// (`initial_max_slice_len`, the pair's agents).
 pub fn step_service(node: &IoxNode, s: &Session, agent: u32) -> Result<StepService> {
     node.service_builder(&s.step_name(agent)?)
         .request_response::<[Act], [Transition]>()
         .max_servers(1)
-        .max_clients(1)
+        .max_clients(MAX_STEP_CLIENTS)
         .max_active_requests_per_client(1)
         .max_response_buffer_size(2)
         .max_nodes(PAIR_NODES)
@@ -138,12 +141,25 @@ fn event_service(
 
 /// "A request is waiting" (agent → world).
 pub fn step_request_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
-    event_service(node, &s.step_name(agent)?, 2, 2, PAIR_NODES)
+    event_service(
+        node,
+        &s.step_name(agent)?,
+        1 + MAX_STEP_CLIENTS,
+        2,
+        PAIR_NODES,
+    )
 }
 
-/// "A response is waiting" (world → agent).
+/// "A response is waiting" (world → agent; every learner thread listens and checks
+/// whether the answer is its own).
 pub fn step_response_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
-    event_service(node, &s.step_resp_name(agent)?, 2, 2, PAIR_NODES)
+    event_service(
+        node,
+        &s.step_resp_name(agent)?,
+        2,
+        1 + MAX_STEP_CLIENTS,
+        PAIR_NODES,
+    )
 }
 
 /// Views of agent `k` for the affect process (the world publishes; the old and the new

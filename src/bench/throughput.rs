@@ -44,6 +44,8 @@ pub struct ThroughputOptions {
 pub enum Layout {
     /// One world process and one agent process step all agents (`--pairs 1`).
     Batched,
+    /// Batched, the agent process learning on two threads (`--threads 2`).
+    Threads,
     /// One world/agent process pair per agent (`--pairs N`).
     Pairs,
 }
@@ -52,6 +54,7 @@ impl Layout {
     pub fn name(self) -> &'static str {
         match self {
             Layout::Batched => "batched",
+            Layout::Threads => "threads",
             Layout::Pairs => "pairs",
         }
     }
@@ -66,7 +69,7 @@ impl Default for ThroughputOptions {
             threads: vec![1, 2],
             agents: vec![1, 2, 4, 8, 16],
             modes: vec![WaitMode::Auto, WaitMode::Block, WaitMode::Spin(1000)],
-            layouts: vec![Layout::Batched, Layout::Pairs],
+            layouts: vec![Layout::Batched, Layout::Threads, Layout::Pairs],
             bin_dir: None,
         }
     }
@@ -77,7 +80,7 @@ impl Default for ThroughputOptions {
 pub struct Case {
     /// `in-process` or `trio`.
     pub kind: String,
-    /// In-process threads (trio: 0).
+    /// In-process threads (trio: the learner threads of each agent process).
     pub threads: usize,
     /// Trio agents (in-process: 0).
     pub agents: u32,
@@ -197,15 +200,21 @@ fn measure(
     }
     for &agents in &opts.agents {
         for &layout in &opts.layouts {
-            let pairs = match layout {
-                Layout::Batched => 1,
-                Layout::Pairs if agents == 1 && opts.layouts.contains(&Layout::Batched) => continue,
-                Layout::Pairs => agents,
+            let (pairs, threads) = match layout {
+                Layout::Batched => (1, 1),
+                Layout::Threads | Layout::Pairs
+                    if agents == 1 && opts.layouts.contains(&Layout::Batched) =>
+                {
+                    continue
+                }
+                Layout::Threads => (1, 2.min(agents)),
+                Layout::Pairs => (agents, 1),
             };
             for &mode in &opts.modes {
                 let mut c = config.clone();
                 c.ipc.wait = mode;
-                let out = scratch.join(format!("trio-{agents}-{pairs}-{mode}").replace(':', "-"));
+                let out = scratch
+                    .join(format!("trio-{agents}-{pairs}-{threads}-{mode}").replace(':', "-"));
                 let s = launch(&LaunchOptions {
                     config: c,
                     out,
@@ -214,13 +223,14 @@ fn measure(
                     session: None,
                     bin_dir: opts.bin_dir.clone(),
                     hold_for_clients: 0,
+                    threads,
                 })
                 .with_context(|| {
-                    format!("the trio with {agents} agents in {pairs} pairs, wait {mode}")
+                    format!("the trio with {agents} agents in {pairs} pairs on {threads} learner threads, wait {mode}")
                 })?;
                 let case = Case::measured(
                     "trio",
-                    (0, agents, pairs),
+                    (threads as usize, agents, pairs),
                     mode.to_string(),
                     (s.steps, s.wall_s, s.steps_per_s()),
                 );
@@ -253,7 +263,7 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
         r.host, r.cpus, r.loadavg_start, r.setting, r.runs, r.trials
     );
     s += &format!(
-        "{:<44} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
+        "{:<52} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
         "what", "steps", "s", "steps/s", "/ in-1", "/ in-2", "load after"
     );
     let ratio = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
@@ -262,7 +272,9 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
             "trio" => format!(
                 "trio, {} agents, {}, wait {}",
                 c.agents,
-                if c.pairs == 1 {
+                if c.pairs == 1 && c.threads > 1 {
+                    format!("batched on {} threads", c.threads)
+                } else if c.pairs == 1 {
                     "batched".to_string()
                 } else {
                     format!("{} pairs", c.pairs)
@@ -272,7 +284,7 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
             _ => format!("in-process, {} thread(s)", c.threads),
         };
         s += &format!(
-            "{:<44} {:>10} {:>8.2} {:>11.0} {:>9} {:>9}  {}\n",
+            "{:<52} {:>10} {:>8.2} {:>11.0} {:>9} {:>9}  {}\n",
             what,
             c.steps,
             c.wall_s,

@@ -26,7 +26,8 @@ pub struct RunArgs {
     /// Results folder (resumed if it holds results of the same config).
     #[arg(long)]
     pub out: PathBuf,
-    /// Worker threads for in-process runs (default: all cores).
+    /// Worker threads for in-process runs (default: all cores); over the trio, the
+    /// learner threads of each agent process (its agents split over them; default 1).
     #[arg(long)]
     pub threads: Option<usize>,
     #[command(flatten)]
@@ -50,7 +51,8 @@ pub struct ReproduceArgs {
     /// Results folder (resumed if it holds results of the same config).
     #[arg(long, default_value = DEFAULT_OUT)]
     pub out: PathBuf,
-    /// Worker threads (default: all cores).
+    /// Worker threads (default: all cores); with --ipc, the learner threads of each
+    /// agent process (default 1).
     #[arg(long)]
     pub threads: Option<usize>,
     /// Run only the I-th of N disjoint slices of the runs (run k goes to shard k mod N).
@@ -64,6 +66,11 @@ pub struct ReproduceArgs {
     /// IPC: split the `--agents` over this many world/agent process pairs (default 1).
     #[arg(long, value_name = "P")]
     pub pairs: Option<u32>,
+}
+
+/// Learner threads of each agent process over the trio (`--threads`, default 1).
+fn learner_threads(explicit: Option<usize>) -> u32 {
+    explicit.map_or(1, |t| u32::try_from(t).unwrap_or(u32::MAX))
 }
 
 fn threads(explicit: Option<usize>) -> usize {
@@ -124,9 +131,6 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
             |it| format!("drop {it} or drop --in-process"),
         )?;
     }
-    if !args.in_process && args.threads.is_some() {
-        bail!("--threads applies only to --in-process runs (over the trio, --agents N sets how many run at once)");
-    }
     let mut config = args.config.load()?;
     args.ipc.apply(&mut config.ipc);
     config.validate()?;
@@ -184,6 +188,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         session: args.ipc.session.clone(),
         bin_dir: None,
         hold_for_clients: args.hold_for_clients.unwrap_or(0),
+        threads: learner_threads(args.threads),
     };
     let summary = launch(&options)?;
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
@@ -246,9 +251,6 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
             |it| format!("add --ipc or drop {it}"),
         )?;
     }
-    if args.ipc && args.threads.is_some() {
-        bail!("--threads applies only to in-process reproduce (with --ipc, --agents N sets how many run at once)");
-    }
     let mut config = args.config.load()?;
     config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
     args.ipc_args.apply(&mut config.ipc);
@@ -258,6 +260,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
         pairs: args.pairs.unwrap_or(1),
         session: args.ipc_args.session.clone(),
         bin_dir: None,
+        threads: learner_threads(args.threads),
     });
     let opts = reproduce::Options {
         config,

@@ -1,7 +1,8 @@
 //! `affectrl run` over IPC: start the process trio (`world-proc` and `agent-proc` per
 //! pair, one `affect-proc`), supervise it, and stream the trial records into the results
 //! folder. By default one pair serves all N agents, stepping them in batches; `--pairs
-//! P` splits the agents over P pairs (P = N is one pair per agent).
+//! P` splits the agents over P pairs (P = N is one pair per agent), and `--threads T`
+//! splits each agent process's agents over T learner threads.
 //!
 //! 1. Remove what killed sessions left behind (`ipc::sweep_stale_sessions`).
 //! 2. Open the results folder (finished runs are kept and skipped), split the agents
@@ -54,6 +55,8 @@ pub struct LaunchOptions {
     /// Clients the agents wait for (subscribers to the results besides the launcher)
     /// before their first step; 0 starts at once.
     pub hold_for_clients: u32,
+    /// Learner threads of each agent process (its agents split over them).
+    pub threads: u32,
 }
 
 /// What a finished IPC run did.
@@ -319,6 +322,13 @@ pub fn launch_into(
             options.agents
         );
     }
+    if options.threads == 0 || options.threads > agent_proc::drive::MAX_LEARNER_THREADS {
+        bail!(
+            "--threads {} must be in 1..={} (learner threads of each agent process)",
+            options.threads,
+            agent_proc::drive::MAX_LEARNER_THREADS
+        );
+    }
     let pairs = split_pairs(n, options.pairs.min(n), todo);
 
     if session.dir().exists() {
@@ -513,6 +523,9 @@ fn run_session(
         let mut a = common(pair);
         let runs: Vec<String> = pair.runs.iter().map(|r| r.to_string()).collect();
         a.extend(["--runs".to_string(), runs.join(",")]);
+        if options.threads > 1 {
+            a.extend(["--threads".to_string(), options.threads.to_string()]);
+        }
         if options.hold_for_clients > 0 {
             a.extend([
                 "--hold-for-clients".to_string(),

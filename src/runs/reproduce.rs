@@ -62,6 +62,8 @@ pub struct IpcSweep {
     pub session: Option<String>,
     /// Where the child binaries are (default: next to the current executable).
     pub bin_dir: Option<PathBuf>,
+    /// Learner threads of each agent process (`--threads`).
+    pub threads: u32,
 }
 
 /// How a reproduction ended.
@@ -238,6 +240,7 @@ pub fn ipc_sweep(
             session: plan.session.clone(),
             bin_dir: plan.bin_dir.clone(),
             hold_for_clients: 0,
+            threads: plan.threads,
         };
         let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
         progress.runs_before += summary.runs;
@@ -284,8 +287,8 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
             let how = match &opts.ipc {
                 None => format!("{} threads", opts.threads),
                 Some(p) => format!(
-                    "over the process trio, {} agents in {} world/agent process pairs per setting",
-                    p.agents, p.pairs
+                    "over the process trio, {} agents in {} world/agent process pairs per setting, {} learner threads each",
+                    p.agents, p.pairs, p.threads
                 ),
             };
             let _ = writeln!(

@@ -44,6 +44,10 @@ struct Args {
     /// the launcher (at most ipc.connect_timeout_ms).
     #[arg(long, value_name = "N", default_value_t = 0)]
     hold_for_clients: u32,
+    /// Learner threads: the agents are split into T groups, each stepped and learned on
+    /// its own thread (at most one per agent; the numbers do not change).
+    #[arg(long, value_name = "T", default_value_t = 1)]
+    threads: u32,
 }
 
 fn main() {
@@ -66,18 +70,20 @@ fn main() {
             connect_timeout: Duration::from_millis(config.ipc.connect_timeout_ms),
             without_results: args.without_results,
             hold_for_clients: args.hold_for_clients,
+            threads: args.threads,
         };
         drive::drive(&session, &config, &options)
     })();
     match result {
         Ok(s) => {
             affectrl_ipc::say!(
-                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
                 s.runs,
                 s.trials,
                 s.steps,
                 s.wall_s,
                 s.steps as f64 / s.wall_s.max(1e-9),
+                s.threads,
                 s.crossings,
                 s.affect_timeouts,
                 s.affect_late,
