@@ -341,8 +341,12 @@ fn flags_that_do_not_apply_to_the_run_are_refused_in_one_line() {
             "--connect-timeout-ms applies only",
         ),
         (
-            &["--threads", "1"][..],
-            "--threads applies only to --in-process runs",
+            &["--threads", "9"][..],
+            "--threads 9 must be in 1..=8 over the process trio",
+        ),
+        (
+            &["--threads", "0"][..],
+            "--threads 0 must be in 1..=8 over the process trio",
         ),
     ] {
         let o = affectrl(&[&base[..], extra].concat());

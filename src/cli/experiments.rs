@@ -69,8 +69,15 @@ pub struct ReproduceArgs {
 }
 
 /// Learner threads of each agent process over the trio (`--threads`, default 1).
-fn learner_threads(explicit: Option<usize>) -> u32 {
-    explicit.map_or(1, |t| u32::try_from(t).unwrap_or(u32::MAX))
+fn learner_threads(explicit: Option<usize>) -> anyhow::Result<u32> {
+    let max = agent_proc::drive::MAX_LEARNER_THREADS;
+    match explicit {
+        None => Ok(1),
+        Some(t) if (1..=max as usize).contains(&t) => Ok(t as u32),
+        Some(t) => bail!(
+            "--threads {t} must be in 1..={max} over the process trio (learner threads of each agent process)"
+        ),
+    }
 }
 
 fn threads(explicit: Option<usize>) -> usize {
@@ -188,7 +195,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         session: args.ipc.session.clone(),
         bin_dir: None,
         hold_for_clients: args.hold_for_clients.unwrap_or(0),
-        threads: learner_threads(args.threads),
+        threads: learner_threads(args.threads)?,
     };
     let summary = launch(&options)?;
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
@@ -255,12 +262,17 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
     args.ipc_args.apply(&mut config.ipc);
     config.validate()?;
+    let learners = if args.ipc {
+        learner_threads(args.threads)?
+    } else {
+        1
+    };
     let ipc = args.ipc.then(|| reproduce::IpcSweep {
         agents: args.ipc_args.agents.unwrap_or(1),
         pairs: args.pairs.unwrap_or(1),
         session: args.ipc_args.session.clone(),
         bin_dir: None,
-        threads: learner_threads(args.threads),
+        threads: learners,
     });
     let opts = reproduce::Options {
         config,
