@@ -19,8 +19,9 @@ pub struct IpcArgs {
     /// fresh one; the processes: required.
     #[arg(long, value_name = "ID")]
     pub session: Option<String>,
-    /// IPC: agents (`affectrl run`: default 1, the runs are split over them, stepped in
-    /// batches by one world and one agent process unless `--pairs` says more;
+    /// IPC: agents (`affectrl run`: default 1, `reproduce --ipc`: default 16; the runs
+    /// are split over them, stepped in batches by one world and one agent process unless
+    /// `--pairs` says more;
     /// world-proc/agent-proc: the agents of this pair from `--agent` on, default 1;
     /// affect-proc: all agents of the session, default from its session.json).
     #[arg(long, value_name = "N")]

@@ -36,6 +36,9 @@ use std::time::Instant;
 
 /// Runs per setting unless `--runs` says otherwise (the chapter's non-social count).
 pub const DEFAULT_RUNS: u32 = 200;
+/// Agents of each `reproduce --ipc` session unless `--agents` says otherwise: 16 agents
+/// batched at once (docs/ipc.md "Sweeps over the trio" has the timings).
+pub const DEFAULT_IPC_AGENTS: u32 = 16;
 /// Results folder unless `--out` says otherwise.
 pub const DEFAULT_OUT: &str = "results/reproduce";
 
