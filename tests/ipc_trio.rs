@@ -579,6 +579,9 @@ fn malformed_messages_are_rejected_and_counted() {
     wait_for("a finished trial", Duration::from_secs(60), || {
         rows(&out) >= 1
     });
+    // The agents hold still while the intruder publishes (the session would otherwise
+    // end within a second); the world, the affect process and the launcher stay awake.
+    let paused = run.pause("agent-proc");
     let session = Session::new(&id).unwrap();
     {
         let node = session.node("intruder").unwrap();
@@ -724,6 +727,8 @@ fn malformed_messages_are_rejected_and_counted() {
             .create()
             .unwrap();
         ipc::notify(&re).unwrap();
+        // The agents go on and read the affect samples while the intruder's node lives.
+        drop(paused);
         std::thread::sleep(Duration::from_millis(200));
     }
     let (ok, stderr) = run.finish(Duration::from_secs(120));
@@ -941,6 +946,8 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
     wait_for("a finished trial", Duration::from_secs(60), || {
         rows(&out) >= 1
     });
+    // The session holds still while the probe looks at it.
+    let paused = run.pause("agent-proc");
     // The test binary itself is the probe, run as the other user. Copy it where that
     // user can execute it.
     let probe = std::env::temp_dir().join(format!("affectrl-probe-{}", std::process::id()));
@@ -996,6 +1003,7 @@ fn a_session_of_another_user_cannot_publish_into_ours() {
     assert!(segments.0 >= 10 && segments.1 <= 1, "{segments:?}:\n{said}");
     let nodes = ipc::list_nodes(Session::new(&id).unwrap().iox_config()).unwrap();
     assert!(nodes.iter().filter(|n| n.alive).count() >= 4, "{nodes:?}");
+    drop(paused);
     let (ok, stderr) = run.finish(Duration::from_secs(120));
     assert!(ok, "{stderr}");
     // Every process reports its rejections; none rejected anything (nothing came in).

@@ -211,6 +211,19 @@ impl Running {
         )
     }
 
+    /// Stop the launcher's child `comm` (SIGSTOP) until the guard drops (SIGCONT): the
+    /// session holds still while a test looks into it, however fast it runs. Its node
+    /// stays alive, so no peer takes it for dead.
+    pub fn pause(&self, comm: &str) -> Paused {
+        let (pid, _) = self
+            .children()
+            .into_iter()
+            .find(|(_, c)| c == comm)
+            .unwrap_or_else(|| panic!("no {comm} among {:?}", self.children()));
+        kill(pid, libc::SIGSTOP);
+        Paused(pid)
+    }
+
     /// The children of the launcher: (pid, command name).
     pub fn children(&self) -> Vec<(i32, String)> {
         let pid = self.child.id();
@@ -223,6 +236,15 @@ impl Running {
                 (p, comm.trim().to_string())
             })
             .collect()
+    }
+}
+
+/// A child stopped by [`Running::pause`]; continued when dropped.
+pub struct Paused(i32);
+
+impl Drop for Paused {
+    fn drop(&mut self) {
+        kill(self.0, libc::SIGCONT);
     }
 }
 
