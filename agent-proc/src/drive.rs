@@ -94,8 +94,10 @@ pub struct StepClient<'n> {
     service: StepService,
     request_event: EventService,
     client: Client,
-    requests: Notifier,
-    responses: Listener,
+    // Kept so that the world sees this agent connected; the wake-ups go through `bell`.
+    _requests: Notifier,
+    _responses: Listener,
+    bell: ipc::Bell,
     waiter: Waiter,
     /// The next `Act::seq` of each agent of the pair.
     next_seq: Vec<u64>,
@@ -151,8 +153,9 @@ impl<'n> StepClient<'n> {
             service,
             request_event,
             client,
-            requests,
-            responses,
+            _requests: requests,
+            _responses: responses,
+            bell: ipc::Bell::open(session, pair)?,
             waiter: Waiter::new(wait),
             next_seq: vec![1; count as usize],
             idle_check: Duration::from_secs(1),
@@ -282,11 +285,12 @@ impl<'n> StepClient<'n> {
                 self.pair
             )));
         }
-        ipc::notify(&self.requests)?;
+        self.bell.ring(ipc::Direction::Request);
         let slice = Duration::from_millis(100).min(self.idle_check);
         let mut waited = Instant::now();
+        let wake = ipc::BellSide(&self.bell, ipc::Direction::Response);
         loop {
-            let got = ipc::wait_for(&mut self.waiter, &self.responses, slice, || {
+            let got = ipc::wait_for(&mut self.waiter, &wake, slice, || {
                 pending
                     .receive()
                     .map_err(ipc::err("receiving a batch of transitions"))

@@ -17,6 +17,7 @@
 //! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config and its `config/iceoryx2.toml` for upstream tools |
 //! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
 //! | `wait.rs` | [`WaitMode`], [`Waiter`], [`wait_for`], [`notify`], [`wait_until`] |
+//! | `bell.rs` | [`Bell`]: the step service's futex doorbell (agent ↔ world wake-ups) |
 //! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
 //! | `discovery.rs` | the sessions under the base directory, their nodes and services ([`list_sessions`], [`list_services`]), read-only |
 //! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`launcher_holds_lock`], [`sweep_stale_sessions`]) |
@@ -27,6 +28,7 @@
 //! `ipc::step_service(…)`.
 
 mod alloc;
+mod bell;
 mod cleanup;
 pub mod cli;
 mod discovery;
@@ -38,6 +40,7 @@ mod signals;
 mod wait;
 
 pub use alloc::{allocations, CountingAlloc};
+pub use bell::{Bell, Direction};
 pub use cleanup::{
     launcher_holds_lock, leftovers, list_nodes, lock_session, node_alive, remove_dead_nodes,
     remove_ended_session, remove_session, sweep_stale_sessions, NodeInfo, Removed,
@@ -59,7 +62,9 @@ pub use session::{
 pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
 };
-pub use wait::{notify, wait_for, wait_until, WaitEnd, WaitMode, Waiter, AUTO_MAX_SPIN};
+pub use wait::{
+    notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, Waiter, Wake, AUTO_MAX_SPIN,
+};
 
 /// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
 /// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.

@@ -2,6 +2,7 @@
 //! the receive side of "data first, then notify" ([`wait_for`]), [`notify`] and
 //! [`wait_until`].
 
+use crate::bell::{Bell, Direction};
 use crate::{err, stop_requested, IpcError, Listener, Notifier, Result};
 use std::time::{Duration, Instant};
 
@@ -167,13 +168,50 @@ fn parse_running(text: &[u8]) -> Option<u32> {
     std::str::from_utf8(running).ok()?.parse().ok()
 }
 
+/// What a blocked wait sleeps on: an iceoryx2 listener, or one direction of a step
+/// service's [`Bell`].
+pub trait Wake {
+    /// What the sleep compares against (read before looking for the data).
+    type Mark: Copy;
+    fn mark(&self) -> Self::Mark;
+    /// Sleep until woken after `mark`, a signal, or `left` (spurious returns are fine).
+    fn sleep(&self, mark: Self::Mark, left: Duration) -> Result<()>;
+}
+
+impl Wake for Listener {
+    type Mark = ();
+    fn mark(&self) {}
+    fn sleep(&self, _: (), left: Duration) -> Result<()> {
+        match self.timed_wait(|_| {}, left) {
+            Ok(_) => Ok(()),
+            // A signal interrupted the wait: the caller checks the stop flag.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
+            Err(e) => Err(IpcError(format!("waiting on a listener: {e:?}"))),
+        }
+    }
+}
+
+/// One direction of a [`Bell`], to wait on.
+pub struct BellSide<'a>(pub &'a Bell, pub Direction);
+
+impl Wake for BellSide<'_> {
+    type Mark = u32;
+    fn mark(&self) -> u32 {
+        self.0.mark(self.1)
+    }
+    fn sleep(&self, mark: u32, left: Duration) -> Result<()> {
+        self.0.sleep(self.1, mark, left);
+        Ok(())
+    }
+}
+
 /// Wait for `poll` to yield a value: the receive side of the protocol "data first, then
-/// notify". `poll` is called before every wait; the listener is only waited on when it
+/// notify". `poll` is called before every wait; `wake` is only slept on when it
 /// returned `None`. Returns `Err(WaitEnd)` after one `slice` without data or on a stop
 /// signal. Allocates nothing.
 pub fn wait_for<T>(
     waiter: &mut Waiter,
-    listener: &Listener,
+    listener: &impl Wake,
     slice: Duration,
     mut poll: impl FnMut() -> Result<Option<T>>,
 ) -> Result<std::result::Result<T, WaitEnd>> {
@@ -258,8 +296,8 @@ pub fn wait_for<T>(
     }
 }
 
-fn block<T>(
-    listener: &Listener,
+fn block<T, W: Wake>(
+    wake: &W,
     slice: Duration,
     mut poll: impl FnMut() -> Result<Option<T>>,
 ) -> Result<std::result::Result<T, WaitEnd>> {
@@ -272,12 +310,12 @@ fn block<T>(
         if left.is_zero() {
             return Ok(Err(WaitEnd::Slice));
         }
-        match listener.timed_wait(|_| {}, left) {
-            Ok(_) => {}
-            // A signal interrupted the wait: the loop checks the stop flag.
-            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(IpcError(format!("waiting on a listener: {e:?}"))),
+        // Mark, look, sleep: a ring between the look and the sleep ends the sleep at once.
+        let mark = wake.mark();
+        if let Some(v) = poll()? {
+            return Ok(Ok(v));
         }
+        wake.sleep(mark, left)?;
         if let Some(v) = poll()? {
             return Ok(Ok(v));
         }

@@ -283,11 +283,11 @@ pub fn serve(
         .initial_max_slice_len(count as usize)
         .create()
         .map_err(ipc::err("creating the step server"))?;
-    let requests = req_event
+    let _requests = req_event
         .listener_builder()
         .create()
         .map_err(ipc::err("creating the request listener"))?;
-    let responses = resp_event
+    let _responses = resp_event
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the response notifier"))?;
@@ -295,6 +295,9 @@ pub fn serve(
         .notifier_builder()
         .create()
         .map_err(ipc::err("creating the wake notifier"))?;
+    // The wake-ups of the step itself go through the pair's bell; the event ports above
+    // stay so that peers see this world connected.
+    let bell = ipc::Bell::open(session, first)?;
     let mut view_pubs = Vec::with_capacity(count as usize);
     let mut watches = Vec::with_capacity(count as usize);
     for k in first..first + count {
@@ -326,11 +329,16 @@ pub fn serve(
     let mut allocations_at_first = None;
     let mut waiter = Waiter::new(options.wait);
     let end = loop {
-        let got = ipc::wait_for(&mut waiter, &requests, slice, || {
-            server
-                .receive()
-                .map_err(ipc::err("receiving a batch of acts"))
-        })?;
+        let got = ipc::wait_for(
+            &mut waiter,
+            &ipc::BellSide(&bell, ipc::Direction::Request),
+            slice,
+            || {
+                server
+                    .receive()
+                    .map_err(ipc::err("receiving a batch of acts"))
+            },
+        )?;
         match got {
             Ok(request) => {
                 served_any = true;
@@ -392,7 +400,7 @@ pub fn serve(
                     .send()
                     .map_err(ipc::err("answering a batch of acts"))?;
                 drop(request);
-                ipc::notify(&responses)?;
+                bell.ring(ipc::Direction::Response);
                 // Every step for watchers, after the answer (off the agent's round trip),
                 // and only while one subscribes (a 10 ns check otherwise).
                 for (w, (watch, watch_pub)) in watched.iter_mut().zip(&watches) {
