@@ -157,6 +157,13 @@ magnitude = 0.5
 learned = false
 "#;
 
+/// `affectrl run --config CONFIG --out OUT --session ID EXTRA…` in the background.
+fn start_session(config: &str, out: &str, id: &str, extra: &[&str]) -> Running {
+    let mut args = vec!["run", "--config", config, "--out", out, "--session", id];
+    args.extend_from_slice(extra);
+    Running::start(&args, false)
+}
+
 fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String) {
     let config = config.display().to_string();
     let out = out.display().to_string();
@@ -284,11 +291,7 @@ fn kill_child_and_resume(which: &str) {
     wait_for("two finished trials", Duration::from_secs(60), || {
         rows(&out) >= 2
     });
-    let (pid, _) = run
-        .children()
-        .into_iter()
-        .find(|(_, comm)| comm == which)
-        .unwrap_or_else(|| panic!("no {which} among {:?}", run.children()));
+    let pid = run.child_pid(which);
     kill(pid, libc::SIGKILL);
     let before = rows(&out);
     let (ok, stderr) = run.finish(Duration::from_secs(30));
@@ -438,20 +441,7 @@ fn held_agents_start_when_a_client_subscribes_and_fail_clearly_without_one() {
     let (c, out) = (cb.display().to_string(), t.path("ipc"));
     let o = out.display().to_string();
     let id = session_id("hd");
-    let run = Running::start(
-        &[
-            "run",
-            "--config",
-            &c,
-            "--out",
-            &o,
-            "--session",
-            &id,
-            "--hold-for-clients",
-            "1",
-        ],
-        false,
-    );
+    let run = start_session(&c, &o, &id, &["--hold-for-clients", "1"]);
     let session = Session::new(&id).unwrap();
     wait_for("the agents to hold", Duration::from_secs(60), || {
         run.stderr()
@@ -493,21 +483,11 @@ fn held_agents_start_when_a_client_subscribes_and_fail_clearly_without_one() {
     // Nobody comes: one line naming the hold and the timeout, nothing recorded.
     let id = session_id("hn");
     let o = t.path("none").display().to_string();
-    let run = Running::start(
-        &[
-            "run",
-            "--config",
-            &c,
-            "--out",
-            &o,
-            "--session",
-            &id,
-            "--hold-for-clients",
-            "2",
-            "--connect-timeout-ms",
-            "1500",
-        ],
-        false,
+    let run = start_session(
+        &c,
+        &o,
+        &id,
+        &["--hold-for-clients", "2", "--connect-timeout-ms", "1500"],
     );
     let (ok, err) = run.finish(Duration::from_secs(60));
     assert!(!ok, "{err}");

@@ -946,6 +946,21 @@ pub fn drive(
     Ok(total)
 }
 
+/// [`ipc::wait_until`], a stop signal meaning [`DriveError::Stopped`].
+fn wait_for_peer(
+    timeout: Duration,
+    what: &str,
+    ready: impl FnMut() -> bool,
+) -> Result<(), DriveError> {
+    ipc::wait_until(timeout, what, ready).map_err(|e| {
+        if ipc::stop_requested() {
+            DriveError::Stopped
+        } else {
+            DriveError::Failed(e.0)
+        }
+    })
+}
+
 /// What one learner thread did.
 struct GroupEnd {
     summary: DriveSummary,
@@ -989,31 +1004,20 @@ fn drive_group(
         .collect::<Result<Vec<_>, _>>()?;
 
     // Wait for the peers: the world, the launcher, and (social settings) the affect process.
-    ipc::wait_until(
+    wait_for_peer(
         options.connect_timeout,
         &format!("world-proc {pair} to connect"),
         || steps_client.world_connected(),
-    )
-    .map_err(|e| match e {
-        _ if ipc::stop_requested() => DriveError::Stopped,
-        e => DriveError::Failed(e.0),
-    })?;
+    )?;
     if !options.without_results {
-        ipc::wait_until(
+        wait_for_peer(
             options.connect_timeout,
             "the launcher to subscribe to the results",
             || {
                 results.dynamic_config().number_of_subscribers() > 0
                     && results_event.dynamic_config().number_of_listeners() > 0
             },
-        )
-        .map_err(|e| {
-            if ipc::stop_requested() {
-                DriveError::Stopped
-            } else {
-                DriveError::Failed(e.0)
-            }
-        })?;
+        )?;
     }
     if options.hold_for_clients > 0 {
         let want = options.hold_for_clients as usize + usize::from(!options.without_results);
@@ -1023,21 +1027,14 @@ fn drive_group(
                 options.hold_for_clients
             );
         }
-        ipc::wait_until(
+        wait_for_peer(
             options.connect_timeout,
             &format!(
                 "{} clients to subscribe to the results (--hold-for-clients)",
                 options.hold_for_clients
             ),
             || results.dynamic_config().number_of_subscribers() >= want,
-        )
-        .map_err(|e| {
-            if ipc::stop_requested() {
-                DriveError::Stopped
-            } else {
-                DriveError::Failed(e.0)
-            }
-        })?;
+        )?;
     }
     if social {
         let ok = ipc::wait_until(options.connect_timeout, "an affect process", || {

@@ -215,13 +215,19 @@ impl Running {
     /// session holds still while a test looks into it, however fast it runs. Its node
     /// stays alive, so no peer takes it for dead.
     pub fn pause(&self, comm: &str) -> Paused {
+        let pid = self.child_pid(comm);
+        kill(pid, libc::SIGSTOP);
+        Paused(pid)
+    }
+
+    /// The pid of the launcher's child `comm` (panics naming the children if none).
+    pub fn child_pid(&self, comm: &str) -> i32 {
         let (pid, _) = self
             .children()
             .into_iter()
             .find(|(_, c)| c == comm)
             .unwrap_or_else(|| panic!("no {comm} among {:?}", self.children()));
-        kill(pid, libc::SIGSTOP);
-        Paused(pid)
+        pid
     }
 
     /// The children of the launcher: (pid, command name).
