@@ -4,8 +4,8 @@
 //! # Services (`K` is the agent index 0..N; `G` the first agent of a world/agent process pair)
 //! | name | pattern | from → to |
 //! |---|---|---|
-//! | `affectrl/ID/G/step` | request-response `[Act]` → `[Transition]` (one entry per agent of the pair that resets or steps), and event "request ready" | agent → world |
-//! | `affectrl/ID/G/step/resp` | event "response ready" | world → agent |
+//! | `affectrl/ID/G/step` | request-response `[Act]` → `[Transition]` (one entry per agent of the pair that resets or steps), and an event whose ports only show who is connected | agent → world |
+//! | `affectrl/ID/G/step/resp` | event, likewise (the step's wake-ups go through the pair's [`crate::Bell`]) | world → agent |
 //! | `affectrl/ID/K/view` | pub-sub `ViewMsg`: the steps crossing a social cell's border | world → affect |
 //! | `affectrl/ID/K/watch` | pub-sub `ViewMsg`: every step, while someone subscribes | world → viewers |
 //! | `affectrl/ID/affect/wake` | event: a view or control message is waiting | worlds, launcher → affect |
@@ -139,7 +139,8 @@ fn event_service(
     }
 }
 
-/// "A request is waiting" (agent → world).
+/// The step's request event (agent → world): its listener and notifier show that the
+/// world and the agent are connected; the wake-ups themselves ring the pair's bell.
 pub fn step_request_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
     event_service(
         node,
@@ -150,8 +151,8 @@ pub fn step_request_event(node: &IoxNode, s: &Session, agent: u32) -> Result<Eve
     )
 }
 
-/// "A response is waiting" (world → agent; every learner thread listens and checks
-/// whether the answer is its own).
+/// The step's response event (world → agent; a listener per learner thread): connection
+/// only, as for the request event.
 pub fn step_response_event(node: &IoxNode, s: &Session, agent: u32) -> Result<EventService> {
     event_service(
         node,
