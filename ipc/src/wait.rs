@@ -310,15 +310,13 @@ fn block<T, W: Wake>(
         if left.is_zero() {
             return Ok(Err(WaitEnd::Slice));
         }
-        // Mark, look, sleep: a ring between the look and the sleep ends the sleep at once.
+        // Mark, look, sleep: a ring between the look and the sleep ends the sleep at once;
+        // the next turn looks again.
         let mark = wake.mark();
         if let Some(v) = poll()? {
             return Ok(Ok(v));
         }
         wake.sleep(mark, left)?;
-        if let Some(v) = poll()? {
-            return Ok(Ok(v));
-        }
     }
 }
 

@@ -1,7 +1,7 @@
 //! The world as a process: serve the `Act`s of the agents of one world/agent process
 //! pair over iceoryx2 (request-response `affectrl/ID/G/step` with slice payloads, one
-//! batch of acts → one batch of transitions per step of the agent's loop, plus the two
-//! step events), and publish a `ViewMsg` to the affect process for every step that
+//! batch of acts → one batch of transitions per step of the agent's loop, woken through
+//! the pair's `ipc::Bell`), and publish a `ViewMsg` to the affect process for every step that
 //! crosses a social cell's border (`affectrl/ID/K/view` of that step's agent K, waking it
 //! through `affectrl/ID/affect/wake` once per batch). While a watcher (a viewer, a
 //! recorder) subscribes to `affectrl/ID/K/watch`, every step of agent K goes there too
