@@ -45,6 +45,8 @@ fn bench_throughput_measures_in_process_and_every_trio_case_with_the_same_steps(
         "trio, 1 agents, batched, wait block",
         "trio, 2 agents, batched, wait auto",
         "trio, 2 agents, batched, wait block",
+        "trio, 2 agents, serial, wait auto",
+        "trio, 2 agents, serial, wait block",
         "trio, 2 agents, batched on 2 threads, wait auto",
         "trio, 2 agents, batched on 2 threads, wait block",
         "trio, 2 agents, 2 pairs, wait auto",
@@ -55,16 +57,25 @@ fn bench_throughput_measures_in_process_and_every_trio_case_with_the_same_steps(
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let cases = report["cases"].as_array().unwrap();
-    assert_eq!(cases.len(), 10);
-    // One agent in pairs or on two threads is the batched case, run once.
+    assert_eq!(cases.len(), 12);
+    // One agent serial, in pairs or on two threads is the batched case, run once.
     let pairs: Vec<u64> = cases.iter().map(|c| c["pairs"].as_u64().unwrap()).collect();
-    assert_eq!(pairs, [0, 0, 1, 1, 1, 1, 1, 1, 2, 2]);
+    assert_eq!(pairs, [0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 2, 2]);
+    // Only the serial rows step their agents in one batch.
+    let overlap: Vec<bool> = cases
+        .iter()
+        .map(|c| c["overlap"].as_bool().unwrap())
+        .collect();
+    assert_eq!(
+        overlap,
+        [false, false, true, true, true, true, false, false, true, true, true, true]
+    );
     // In-process threads, then the trio's learner threads.
     let threads: Vec<u64> = cases
         .iter()
         .map(|c| c["threads"].as_u64().unwrap())
         .collect();
-    assert_eq!(threads, [1, 2, 1, 1, 1, 1, 2, 2, 1, 1]);
+    assert_eq!(threads, [1, 2, 1, 1, 1, 1, 1, 1, 2, 2, 1, 1]);
     let steps: Vec<u64> = cases.iter().map(|c| c["steps"].as_u64().unwrap()).collect();
     assert!(steps[0] > 0);
     assert!(steps.iter().all(|&s| s == steps[0]), "{steps:?}");

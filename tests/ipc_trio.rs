@@ -185,21 +185,45 @@ fn ipc_run(config: &Path, out: &Path, id: &str, extra: &[&str]) -> (bool, String
 /// `N` agents stepped in batches by one world and one agent process, `N/P`: N agents
 /// split over P world/agent process pairs (`N/N`: one pair per agent), `N/P/T`: and
 /// each agent process learning on T threads.
-fn layout(case: &str) -> (&str, &str, &str) {
+/// `agents/pairs/threads/overlap` (missing parts: 1, 1, 1, t).
+fn layout(case: &str) -> (&str, &str, &str, &str) {
     let mut parts = case.split('/');
     let agents = parts.next().unwrap();
     (
         agents,
         parts.next().unwrap_or("1"),
         parts.next().unwrap_or("1"),
+        if parts.next() == Some("f") {
+            "false"
+        } else {
+            "true"
+        },
     )
+}
+
+/// The batches in turn of an agent process of `n` agents on `t` threads: two for each
+/// thread of two agents or more with overlap, else one.
+fn batches_in_turn(n: u32, t: u32, overlap: bool) -> u32 {
+    let t = t.min(n);
+    (0..t)
+        .map(|g| {
+            let size = n / t + u32::from(g < n % t);
+            if overlap && size >= 2 {
+                2
+            } else {
+                1
+            }
+        })
+        .sum()
 }
 
 #[test]
 fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_pairs_and_the_noisy_tutor(
 ) {
     let t = Scratch::new("identical");
-    let all: &[&str] = &["1", "2", "4", "4/2", "2/2", "4/1/2", "3/1/2", "4/2/2"];
+    let all: &[&str] = &[
+        "1", "2", "4", "4/2", "2/2", "4/1/2", "3/1/2", "4/2/2", "3/1/1", "4/1/1/f", "4/1/2/f",
+    ];
     for (i, (name, text, cases)) in [
         ("none", CFG_NONE, &["1", "2"][..]),
         ("a", CFG_A, &["2"][..]),
@@ -226,14 +250,23 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
             "setting {name}: social steps {social} (none gives none, the others some)"
         );
         for &case in cases {
-            let (agents, pairs, threads) = layout(case);
-            let id = session_id(&format!("i{i}{agents}{pairs}{threads}"));
-            let out = t.path(&format!("{name}-ipc-{agents}-{pairs}-{threads}"));
+            let (agents, pairs, threads, overlap) = layout(case);
+            let id = session_id(&format!("i{i}{agents}{pairs}{threads}{}", &overlap[..1]));
+            let out = t.path(&format!("{name}-ipc-{agents}-{pairs}-{threads}-{overlap}"));
             let (ok, stderr) = ipc_run(
                 &config,
                 &out,
                 &id,
-                &["--agents", agents, "--pairs", pairs, "--threads", threads],
+                &[
+                    "--agents",
+                    agents,
+                    "--pairs",
+                    pairs,
+                    "--threads",
+                    threads,
+                    "--overlap",
+                    overlap,
+                ],
             );
             assert!(ok, "setting {name}, {case}:\n{stderr}");
             assert_eq!(
@@ -255,9 +288,11 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
                 "setting {name}, {case}: want {p} world processes of {} agents each:\n{stderr}",
                 n / p
             );
+            let t_asked: u32 = threads.parse().unwrap();
             let learners = format!(
-                "{} learner threads",
-                threads.parse::<u32>().unwrap().min(n / p)
+                "{} learner threads, {} batches in turn",
+                t_asked.min(n / p),
+                batches_in_turn(n / p, t_asked, overlap == "true")
             );
             let agent_lines = stderr
                 .lines()

@@ -38,7 +38,7 @@
 
 use crate::agent::Judgement;
 use crate::experiment_loop::{
-    Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
+    run_interleaved, Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
 };
 use affectrl_ipc::{
     self as ipc, Client, EventService, IoxNode, Ipc, IpcError, Listener, Notifier, PubSub,
@@ -101,6 +101,8 @@ pub struct StepClient<'n> {
     waiter: Waiter,
     /// The next `Act::seq` of each agent of the pair.
     next_seq: Vec<u64>,
+    /// The batch sent and not yet answered.
+    pending: Option<PendingBatch>,
     /// After this long without an answer, check that the world is alive.
     pub idle_check: Duration,
 }
@@ -158,6 +160,7 @@ impl<'n> StepClient<'n> {
             bell: ipc::Bell::open(session, pair)?,
             waiter: Waiter::new(wait),
             next_seq: vec![1; count as usize],
+            pending: None,
             idle_check: Duration::from_secs(1),
         })
     }
@@ -183,16 +186,30 @@ impl<'n> StepClient<'n> {
         Ok(answer)
     }
 
-    /// One batch of `n` acts: `act(i)` gives entry i's slot of the pair and its act (its
-    /// `seq`, `agent` and `t_send_ns` are set here); each answer is checked (same seq
-    /// and agent, status OK, every field valid) and handed to `answer(i, transition)`,
-    /// read in place from shared memory. Allocates nothing.
+    /// One batch of `n` acts: [`StepClient::send`] then [`StepClient::receive`].
     pub fn batch(
         &mut self,
         n: usize,
-        mut act: impl FnMut(usize) -> (usize, Act),
-        mut answer: impl FnMut(usize, &Transition) -> Result<(), DriveError>,
+        act: impl FnMut(usize) -> (usize, Act),
+        answer: impl FnMut(usize, &Transition) -> Result<(), DriveError>,
     ) -> Result<(), DriveError> {
+        self.send(n, act)?;
+        self.receive(answer)
+    }
+
+    /// Send a batch of `n` acts and wake the world: `act(i)` gives entry i's slot of the
+    /// pair and its act (its `seq`, `agent` and `t_send_ns` are set here). Its answer is
+    /// [`StepClient::receive`]'s; one batch is in flight at a time. Allocates nothing.
+    pub fn send(
+        &mut self,
+        n: usize,
+        mut act: impl FnMut(usize) -> (usize, Act),
+    ) -> Result<(), DriveError> {
+        if self.pending.is_some() {
+            return Err(DriveError::Failed(
+                "a batch of acts was sent before the last one was answered".into(),
+            ));
+        }
         let t_send_ns = ipc::monotonic_ns();
         let (first, count) = (self.first, self.count as usize);
         let next_seq = &mut self.next_seq;
@@ -221,6 +238,23 @@ impl<'n> StepClient<'n> {
         let pending = request
             .send()
             .map_err(|e| DriveError::Failed(format!("sending a batch of acts: {e:?}")))?;
+        self.ring_world(&pending)?;
+        self.pending = Some(pending);
+        Ok(())
+    }
+
+    /// Wait for the answer to the batch [`StepClient::send`] sent: each answer is checked
+    /// (same seq and agent, status OK, every field valid) and handed to
+    /// `answer(i, transition)`, read in place from shared memory. Allocates nothing.
+    pub fn receive(
+        &mut self,
+        mut answer: impl FnMut(usize, &Transition) -> Result<(), DriveError>,
+    ) -> Result<(), DriveError> {
+        let Some(pending) = self.pending.take() else {
+            return Err(DriveError::Failed(
+                "waited for an answer with no batch of acts sent".into(),
+            ));
+        };
         let answers = self.wait_answer(&pending)?;
         let sent: &[Act] = pending.payload();
         let got: &[Transition] = answers.payload();
@@ -265,6 +299,7 @@ impl<'n> StepClient<'n> {
             .write_from_fn(|_| act)
             .send()
             .map_err(|e| DriveError::Failed(format!("sending an act: {e:?}")))?;
+        self.ring_world(&pending)?;
         let answer = self.wait_answer(&pending)?;
         let t = answer.payload().first().copied().ok_or_else(|| {
             DriveError::Failed("world answered an act with an empty batch".into())
@@ -277,8 +312,8 @@ impl<'n> StepClient<'n> {
         Ok(t)
     }
 
-    /// Wake the world for a sent batch and wait for its answer.
-    fn wait_answer(&mut self, pending: &PendingBatch) -> Result<AnswerBatch, DriveError> {
+    /// Wake the world for a sent batch.
+    fn ring_world(&self, pending: &PendingBatch) -> Result<(), DriveError> {
         if pending.number_of_server_connections() == 0 {
             return Err(DriveError::Failed(format!(
                 "no world-proc {} is connected to the step service",
@@ -286,6 +321,11 @@ impl<'n> StepClient<'n> {
             )));
         }
         self.bell.ring(ipc::Direction::Request);
+        Ok(())
+    }
+
+    /// Wait for the answer to a sent batch.
+    fn wait_answer(&mut self, pending: &PendingBatch) -> Result<AnswerBatch, DriveError> {
         let slice = Duration::from_millis(100).min(self.idle_check);
         let mut waited = Instant::now();
         let wake = ipc::BellSide(&self.bell, ipc::Direction::Response);
@@ -585,6 +625,8 @@ pub struct IpcEnvironment<'a, 'n> {
     pub paced_steps: u64,
     /// Set when another learner thread of the process failed: stop at the next step.
     abort: Option<&'a AtomicBool>,
+    /// When the current batch was sent (a paced step lasts `social_step` from it).
+    sent_at: Instant,
 }
 
 impl<'a, 'n> IpcEnvironment<'a, 'n> {
@@ -609,6 +651,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             crossings: 0,
             paced_steps: 0,
             abort: None,
+            sent_at: Instant::now(),
         }
     }
 
@@ -626,7 +669,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
 impl Environment for IpcEnvironment<'_, '_> {
     type Error = DriveError;
 
-    fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), DriveError> {
+    fn submit(&mut self, acts: &[SlotAct]) -> Result<(), DriveError> {
         if ipc::stop_requested() || self.abort.is_some_and(|a| a.load(Ordering::Relaxed)) {
             return Err(DriveError::Stopped);
         }
@@ -650,77 +693,81 @@ impl Environment for IpcEnvironment<'_, '_> {
         if self.entries.is_empty() {
             return Ok(());
         }
-        let started = Instant::now();
+        self.sent_at = Instant::now();
+        let (entries, slots) = (&self.entries, &self.slots);
+        self.client.send(entries.len(), |i| {
+            let k = entries[i];
+            let s = slots[k];
+            let (kind, action) = match acts[k] {
+                SlotAct::Step(a) => (ActKind::Step, a as u8),
+                _ => (ActKind::Reset, 0),
+            };
+            (
+                k,
+                Act {
+                    run: s.run,
+                    trial: s.trial,
+                    step: s.step,
+                    kind: kind as u8,
+                    action,
+                    social_on: s.social_on,
+                    ..Default::default()
+                },
+            )
+        })
+    }
+
+    fn step(&mut self, _acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), DriveError> {
+        if self.entries.is_empty() {
+            return Ok(());
+        }
         let (entries, slots) = (&self.entries, &self.slots);
         let mut pace = false;
         let inboxes = &*self.inboxes;
         let live_configured = self.live_configured;
         let mut paced = 0u64;
-        self.client.batch(
-            entries.len(),
-            |i| {
-                let k = entries[i];
-                let s = slots[k];
-                let (kind, action) = match acts[k] {
-                    SlotAct::Step(a) => (ActKind::Step, a as u8),
-                    _ => (ActKind::Reset, 0),
-                };
-                (
-                    k,
-                    Act {
-                        run: s.run,
-                        trial: s.trial,
-                        step: s.step,
-                        kind: kind as u8,
-                        action,
-                        social_on: s.social_on,
-                        ..Default::default()
-                    },
-                )
-            },
-            |i, t| {
-                let k = entries[i];
-                let s = slots[k];
-                if (t.run, t.trial, t.step) != (s.run, s.trial, s.step) {
-                    return Err(DriveError::Failed(format!(
-                        "world answered step {} of run {} trial {} of agent {} with run {} trial {} step {}",
-                        s.step, s.run, s.trial, t.agent, t.run, t.trial, t.step
-                    )));
-                }
-                if t.crossing == 1 && t.view_seq == 0 {
-                    return Err(DriveError::Failed(format!(
-                        "world flagged step {} of agent {} as crossing but published no view",
-                        s.step, t.agent
-                    )));
-                }
-                // A live source: the world slows while the agent is in a social cell
-                // during a critical period, so a person can react (SPEC §3 "Live
-                // source"). One paced agent paces its whole batch.
-                if s.step > 0
-                    && s.social_on == 1
-                    && t.in_social == 1
-                    && (live_configured || is_live(inboxes[k].last_source))
-                {
-                    paced += 1;
-                    pace = true;
-                }
-                outcomes[k] = StepOutcome {
-                    percept: t.percept,
-                    pose: t.pose,
-                    reward: t.reward,
-                    food: t.food == 1,
-                    capped: t.capped == 1,
-                    step: t.step,
-                    crossing: t.crossing == 1,
-                    in_social: t.in_social == 1,
-                    view_seq: t.view_seq,
-                };
-                Ok(())
-            },
-        )?;
+        self.client.receive(|i, t| {
+            let k = entries[i];
+            let s = slots[k];
+            if (t.run, t.trial, t.step) != (s.run, s.trial, s.step) {
+                return Err(DriveError::Failed(format!(
+                    "world answered step {} of run {} trial {} of agent {} with run {} trial {} step {}",
+                    s.step, s.run, s.trial, t.agent, t.run, t.trial, t.step
+                )));
+            }
+            if t.crossing == 1 && t.view_seq == 0 {
+                return Err(DriveError::Failed(format!(
+                    "world flagged step {} of agent {} as crossing but published no view",
+                    s.step, t.agent
+                )));
+            }
+            // A live source: the world slows while the agent is in a social cell
+            // during a critical period, so a person can react (SPEC §3 "Live
+            // source"). One paced agent paces its whole batch.
+            if s.step > 0
+                && s.social_on == 1
+                && t.in_social == 1
+                && (live_configured || is_live(inboxes[k].last_source))
+            {
+                paced += 1;
+                pace = true;
+            }
+            outcomes[k] = StepOutcome {
+                percept: t.percept,
+                pose: t.pose,
+                reward: t.reward,
+                food: t.food == 1,
+                capped: t.capped == 1,
+                step: t.step,
+                crossing: t.crossing == 1,
+                in_social: t.in_social == 1,
+                view_seq: t.view_seq,
+            };
+            Ok(())
+        })?;
         self.paced_steps += paced;
         if pace {
-            let left = self.social_step.saturating_sub(started.elapsed());
+            let left = self.social_step.saturating_sub(self.sent_at.elapsed());
             if !left.is_zero() {
                 std::thread::sleep(left);
             }
@@ -768,10 +815,14 @@ pub struct DriveOptions {
     /// per agent), each stepped and learned on its own thread with its own node and
     /// step client, against the pair's one world process.
     pub threads: u32,
+    /// Each learner thread steps its agents in two halves that take turns, so that the
+    /// world steps one half while the thread learns the other (a group of one agent
+    /// has one half).
+    pub overlap: bool,
 }
 
 /// The most learner threads an agent process runs (clients of one step service).
-pub const MAX_LEARNER_THREADS: u32 = ipc::MAX_STEP_CLIENTS as u32;
+pub const MAX_LEARNER_THREADS: u32 = ipc::MAX_STEP_CLIENTS as u32 / 2;
 
 /// One learner thread's share of a pair: agents `first..first + count` and the runs
 /// they play.
@@ -831,6 +882,9 @@ pub struct DriveSummary {
     pub allocations_per_step: f64,
     /// Learner threads the agents ran on.
     pub threads: u32,
+    /// Batches in turn over all threads (two per thread of two agents or more with
+    /// `overlap`, else one): the clients of the step service.
+    pub halves: u32,
 }
 
 fn setting_index(s: Setting) -> u8 {
@@ -928,6 +982,7 @@ pub fn drive(
                 total.affect_timeouts += s.affect_timeouts;
                 total.affect_late += s.affect_late;
                 total.wall_s = total.wall_s.max(s.wall_s);
+                total.halves += s.halves;
                 rejections.absorb(&rej);
             }
             Err(DriveError::Stopped) => stopped = true,
@@ -985,7 +1040,18 @@ fn drive_group(
     // Every thread's node has the pair's agent name: the world watches that name.
     let node_owned = session.node(&format!("agent{pair}"))?;
     let node = &node_owned;
-    let mut steps_client = StepClient::open_in(node, session, pair, first, count, options.wait)?;
+    // Two halves taking turns (run_interleaved): one's batch is in the world while the
+    // thread learns the other's.
+    let halves = split_groups(
+        first,
+        count,
+        if options.overlap { 2 } else { 1 },
+        &group.runs,
+    );
+    let mut clients = halves
+        .iter()
+        .map(|h| StepClient::open_in(node, session, pair, h.first, h.count, options.wait))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut inboxes = (first..first + count)
         .map(|k| AffectInbox::open(node, session, k, options.wait))
         .collect::<Result<Vec<_>, _>>()?;
@@ -1007,7 +1073,7 @@ fn drive_group(
     wait_for_peer(
         options.connect_timeout,
         &format!("world-proc {pair} to connect"),
-        || steps_client.world_connected(),
+        || clients.iter().all(|c| c.world_connected()),
     )?;
     if !options.without_results {
         wait_for_peer(
@@ -1069,20 +1135,34 @@ fn drive_group(
         ipc::notify(&records_notifier)?;
         Ok(())
     };
-    let mut env = IpcEnvironment::new(
-        &mut steps_client,
-        &mut inboxes,
-        node,
-        options.affect_timeout,
-        social_step,
-        live_configured,
-    )
-    .with_abort(&shared.abort);
-    let mut experiment =
-        ExperimentLoop::new(config, setting, &group.runs, count as usize).with_first_agent(first);
+    let mut envs = Vec::with_capacity(halves.len());
+    let mut rest: &mut [AffectInbox] = &mut inboxes;
+    for (client, h) in clients.iter_mut().zip(&halves) {
+        let (mine, others) = std::mem::take(&mut rest).split_at_mut(h.count as usize);
+        rest = others;
+        envs.push(
+            IpcEnvironment::new(
+                client,
+                mine,
+                node,
+                options.affect_timeout,
+                social_step,
+                live_configured,
+            )
+            .with_abort(&shared.abort),
+        );
+    }
+    let mut loops: Vec<ExperimentLoop> = halves
+        .iter()
+        .map(|h| {
+            ExperimentLoop::new(config, setting, &h.runs, h.count as usize)
+                .with_first_agent(h.first)
+        })
+        .collect();
     let mut runs_done = 0u32;
-    let result = experiment.run(&mut env, |done: &TrialDone| {
-        let k = done.slot;
+    summary.halves = halves.len() as u32;
+    let result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
+        let k = (halves[half].first - first) as usize + done.slot;
         total_steps[k] += u64::from(done.outcome.steps);
         record_seq[k] += 1;
         publish(TrialRecordMsg {
@@ -1104,8 +1184,9 @@ fn drive_group(
         runs_done += u32::from(done.trial == config.experiment.trials);
         Ok(())
     });
-    summary.crossings = env.crossings;
-    summary.paced_steps = env.paced_steps;
+    summary.crossings = envs.iter().map(|e| e.crossings).sum();
+    summary.paced_steps = envs.iter().map(|e| e.paced_steps).sum();
+    drop(envs);
     match result {
         Ok(()) => {}
         Err(LoopError::Env(e)) => return Err(e),
@@ -1131,7 +1212,7 @@ fn drive_group(
     }
     // The world ends with its agents: the last learner thread to finish says so.
     if shared.playing.fetch_sub(1, Ordering::AcqRel) == 1 {
-        steps_client.request(Act {
+        clients[0].request(Act {
             kind: ActKind::Quit as u8,
             ..Default::default()
         })?;

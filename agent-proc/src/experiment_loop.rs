@@ -76,8 +76,17 @@ pub struct StepOutcome {
 /// K worlds and whatever judges their steps, stepped together.
 pub trait Environment {
     type Error;
+    /// Start `acts` (the loop calls it just before [`Environment::step`] with the same
+    /// acts, maybe with other loops' work in between): an environment whose world runs
+    /// elsewhere sends them here, so that it works while this thread learns another
+    /// loop's slots ([`run_interleaved`]). The default does nothing.
+    fn submit(&mut self, acts: &[SlotAct]) -> Result<(), Self::Error> {
+        let _ = acts;
+        Ok(())
+    }
     /// Do `acts[k]` in every slot `k` (reset it or step it) and write its outcome to
-    /// `outcomes[k]`; `Idle` slots are left alone.
+    /// `outcomes[k]`; `Idle` slots are left alone. Always follows a
+    /// [`Environment::submit`] of the same acts.
     fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), Self::Error>;
     /// The judgement of a step that crossed a social border (`view.crossing == 1`)
     /// in a social setting, in step order per slot.
@@ -262,6 +271,17 @@ impl ExperimentLoop {
         env: &mut E,
         sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
     ) -> Result<bool, LoopError<E::Error>> {
+        if !self.begin_step(env)? {
+            return Ok(false);
+        }
+        self.end_step(env, sink)?;
+        Ok(true)
+    }
+
+    /// The first half of [`ExperimentLoop::step`]: every slot's act (its selection
+    /// from its current state), submitted. Returns false, having submitted nothing,
+    /// when every run is done.
+    pub fn begin_step<E: Environment>(&mut self, env: &mut E) -> Result<bool, LoopError<E::Error>> {
         let mut any = false;
         for k in 0..self.slots.len() {
             if self.slots[k].is_none() {
@@ -281,6 +301,18 @@ impl ExperimentLoop {
         if !any {
             return Ok(false);
         }
+        env.submit(&self.acts).map_err(LoopError::Env)?;
+        Ok(true)
+    }
+
+    /// The second half of [`ExperimentLoop::step`], after a [`ExperimentLoop::begin_step`]
+    /// that returned true: the acts' outcomes, then per stepped slot its judgement,
+    /// learning and (at a trial's end) its record.
+    pub fn end_step<E: Environment>(
+        &mut self,
+        env: &mut E,
+        sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<(), LoopError<E::Error>> {
         env.step(&self.acts, &mut self.outcomes)
             .map_err(LoopError::Env)?;
         for k in 0..self.slots.len() {
@@ -357,14 +389,48 @@ impl ExperimentLoop {
                 self.begin_next_trial(k);
             }
         }
-        Ok(true)
+        Ok(())
     }
+}
+
+/// Run `loops[i]` against `envs[i]` on this one thread, taking turns: while one loop
+/// learns from its outcomes and selects its next acts, the others' submitted acts are
+/// in their environments' hands (a world process on another core steps them), so the
+/// learner does not wait for the world. Every loop's slots are its own, so the numbers
+/// are those of running each loop alone. `sink(i, trial)` gets loop i's trials.
+pub fn run_interleaved<E: Environment>(
+    loops: &mut [ExperimentLoop],
+    envs: &mut [E],
+    mut sink: impl FnMut(usize, &TrialDone) -> Result<(), E::Error>,
+) -> Result<(), LoopError<E::Error>> {
+    // Pairs a loop with an environment; extra ones on either side are left alone.
+    let mut in_flight = Vec::with_capacity(loops.len());
+    for (lp, env) in loops.iter_mut().zip(envs.iter_mut()) {
+        in_flight.push(lp.begin_step(env)?);
+    }
+    while in_flight.contains(&true) {
+        for (i, (lp, env)) in loops.iter_mut().zip(envs.iter_mut()).enumerate() {
+            if !in_flight[i] {
+                continue;
+            }
+            lp.end_step(env, &mut |d: &TrialDone| sink(i, d))?;
+            in_flight[i] = lp.begin_step(env)?;
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use affectrl_shared::messages::Expression;
+    use std::cell::RefCell;
+    use std::rc::Rc;
+
+    /// Submits and steps of several environments, in the order they came.
+    type CallLog = Rc<RefCell<Vec<(usize, &'static str)>>>;
+    /// How long slot k's trials last.
+    type TrialLen = fn(usize, u32) -> u32;
 
     /// A scripted environment: slot k's trial t lasts `len(k, t)` steps; every third
     /// step crosses a social border. It records every call, like dora's injected
@@ -378,6 +444,10 @@ mod tests {
         judgement: Judgement,
         fail_at_step: Option<u64>,
         steps: u64,
+        /// The acts submitted and not yet stepped.
+        submitted: Option<Vec<SlotAct>>,
+        /// (this environment's name, a log shared by several) of submits and steps.
+        log: Option<(usize, CallLog)>,
     }
 
     impl Fake {
@@ -391,6 +461,8 @@ mod tests {
                 judgement: Judgement::Expressed(Expression::Happy),
                 fail_at_step: None,
                 steps: 0,
+                submitted: None,
+                log: None,
             }
         }
     }
@@ -398,7 +470,24 @@ mod tests {
     impl Environment for Fake {
         type Error = String;
 
+        fn submit(&mut self, acts: &[SlotAct]) -> Result<(), String> {
+            if self.submitted.is_some() {
+                return Err("submitted twice".into());
+            }
+            self.submitted = Some(acts.to_vec());
+            if let Some((me, log)) = &self.log {
+                log.borrow_mut().push((*me, "submit"));
+            }
+            Ok(())
+        }
+
         fn step(&mut self, acts: &[SlotAct], outcomes: &mut [StepOutcome]) -> Result<(), String> {
+            if self.submitted.take().as_deref() != Some(acts) {
+                return Err("stepped acts that were not submitted".into());
+            }
+            if let Some((me, log)) = &self.log {
+                log.borrow_mut().push((*me, "step"));
+            }
             self.steps += 1;
             if self.fail_at_step == Some(self.steps) {
                 return Err("the world died".into());
@@ -564,6 +653,64 @@ mod tests {
                 .collect::<Vec<_>>()
         };
         assert_eq!(records(1), records(3));
+    }
+
+    #[test]
+    fn interleaved_loops_submit_before_the_other_learns_and_give_each_loops_trials() {
+        let alone = |runs: &[u32], len: TrialLen| {
+            let mut lp = ExperimentLoop::new(&config(3), Setting::B, runs, 2);
+            let mut env = Fake::new(2, len);
+            let done = collect(&mut lp, &mut env).unwrap();
+            (done, env.judged)
+        };
+        let (len_a, len_b): (TrialLen, TrialLen) = (|_, _| 4, |k, _| 6 + k as u32);
+        let log = Rc::new(RefCell::new(Vec::new()));
+        let mut loops = [
+            ExperimentLoop::new(&config(3), Setting::B, &[0, 1, 2], 2),
+            ExperimentLoop::new(&config(3), Setting::B, &[3, 4], 2),
+        ];
+        let mut envs = [Fake::new(2, len_a), Fake::new(2, len_b)];
+        for (i, env) in envs.iter_mut().enumerate() {
+            env.log = Some((i, log.clone()));
+        }
+        let mut done: [Vec<TrialDone>; 2] = [Vec::new(), Vec::new()];
+        run_interleaved(&mut loops, &mut envs, |i, d| {
+            done[i].push(*d);
+            Ok(())
+        })
+        .unwrap();
+        // Each loop's trials (and judged steps) are those it gives alone.
+        let strip = |v: &[TrialDone]| {
+            v.iter()
+                .map(|d| (d.slot, d.run, d.trial, d.outcome))
+                .collect::<Vec<_>>()
+        };
+        let (a, judged_a) = alone(&[0, 1, 2], len_a);
+        let (b, judged_b) = alone(&[3, 4], len_b);
+        assert_eq!(strip(&done[0]), strip(&a));
+        assert_eq!(strip(&done[1]), strip(&b));
+        assert_eq!(envs[0].judged, judged_a);
+        assert_eq!(envs[1].judged, judged_b);
+        // Both start, then each loop's batch is submitted before the other loop steps
+        // (learns): A's world works while B learns.
+        let log = log.borrow();
+        assert_eq!(
+            log[..4],
+            [(0, "submit"), (1, "submit"), (0, "step"), (0, "submit")]
+        );
+        // While both play, no loop steps right after its own submit.
+        let b_last = log.iter().rposition(|e| e.0 == 1).unwrap();
+        for w in log[..b_last].windows(2) {
+            assert!(
+                !(w[0].1 == "submit" && w[1] == (w[0].0, "step")),
+                "loop {} stepped right after submitting",
+                w[0].0
+            );
+        }
+        let steps = |i: usize| log.iter().filter(|e| **e == (i, "step")).count() as u64;
+        assert_eq!(steps(0), envs[0].steps);
+        assert_eq!(steps(1), envs[1].steps);
+        assert!(envs[0].steps > 10 && envs[1].steps > 10);
     }
 
     #[test]

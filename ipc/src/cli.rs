@@ -45,6 +45,11 @@ pub struct IpcArgs {
     /// Overrides ipc.on_affect_exit (default stop).
     #[arg(long, value_enum, value_name = "WHAT")]
     pub on_affect_exit: Option<OnAffectExit>,
+    /// IPC: each learner thread steps its agents in two halves that take turns, the
+    /// world stepping one while the thread learns the other (true), or in one batch
+    /// (false). Overrides ipc.overlap (default true).
+    #[arg(long, value_name = "BOOL")]
+    pub overlap: Option<bool>,
 }
 
 impl IpcArgs {
@@ -62,6 +67,9 @@ impl IpcArgs {
         if let Some(what) = self.on_affect_exit {
             ipc.on_affect_exit = what;
         }
+        if let Some(on) = self.overlap {
+            ipc.overlap = on;
+        }
     }
 
     /// The flags given on the command line, as `--name`, for a command to refuse those
@@ -74,6 +82,7 @@ impl IpcArgs {
             (self.affect_timeout_ms.is_some(), "--affect-timeout-ms"),
             (self.connect_timeout_ms.is_some(), "--connect-timeout-ms"),
             (self.on_affect_exit.is_some(), "--on-affect-exit"),
+            (self.overlap.is_some(), "--overlap"),
         ]
         .into_iter()
         .filter_map(|(given, name)| given.then_some(name))

@@ -40,9 +40,10 @@ pub type Server = iceoryx2::port::server::Server<Ipc, [Act], (), [Transition], (
 
 /// Most agents (world/agent pairs) one session can have.
 pub const MAX_AGENTS: u32 = 32;
-/// Clients of one step service: the learner threads of an agent process
-/// (`agent-proc --threads T`), each stepping its share of the pair's agents.
-pub const MAX_STEP_CLIENTS: usize = 8;
+/// Clients of one step service: two per learner thread of an agent process
+/// (`agent-proc --threads T`; a thread steps its share of the pair's agents in two
+/// halves that take turns, each half a client).
+pub const MAX_STEP_CLIENTS: usize = 16;
 
 // ----- names ----------------------------------------------------------------------------
 

@@ -353,6 +353,8 @@ pub struct IpcConfig {
     pub connect_timeout_ms: u64,
     /// When the affect process dies: stop (end the session) or continue (missing affect until a replacement connects).
     pub on_affect_exit: OnAffectExit,
+    /// Each learner thread of an agent process steps its agents in two halves that take turns: the world steps one half while the thread learns the other (true, the default), or all of them in one batch, waiting for the world (false).
+    pub overlap: bool,
 }
 
 fn wait_to_text<S: Serializer>(w: &WaitMode, s: S) -> Result<S::Ok, S::Error> {
@@ -485,6 +487,7 @@ impl Config {
                 affect_timeout_ms: 2000,
                 connect_timeout_ms: 30_000,
                 on_affect_exit: OnAffectExit::Stop,
+                overlap: true,
             },
         }
     }

@@ -8,7 +8,7 @@
 //! `affectrl run --in-process --threads T` uses, the trio through the launcher that
 //! `affectrl run --agents N --wait W` uses, batched (one world process and one agent
 //! process for all N agents, `--pairs 1`) and one pair per agent (`--pairs N`; for N = 1
-//! the two layouts are the same and only the batched row is run). Steps/s of the trio count from "every port
+//! the layouts are the same and only the batched row is run). Steps/s of the trio count from "every port
 //! connected" to the last record (the launcher's `wall_s`, as in `meta.json`), so the
 //! process start-up is not in it; in-process counts the whole sweep.
 
@@ -42,8 +42,12 @@ pub struct ThroughputOptions {
 /// How the trio's agents are spread over world/agent process pairs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Layout {
-    /// One world process and one agent process step all agents (`--pairs 1`).
+    /// One world process and one agent process step all agents (`--pairs 1`), in two
+    /// halves that take turns (`--overlap true`, the default).
     Batched,
+    /// Batched in one batch per step, the learner waiting for the world
+    /// (`--overlap false`).
+    Serial,
     /// Batched, the agent process learning on two threads (`--threads 2`).
     Threads,
     /// One world/agent process pair per agent (`--pairs N`).
@@ -54,6 +58,7 @@ impl Layout {
     pub fn name(self) -> &'static str {
         match self {
             Layout::Batched => "batched",
+            Layout::Serial => "serial",
             Layout::Threads => "threads",
             Layout::Pairs => "pairs",
         }
@@ -69,7 +74,12 @@ impl Default for ThroughputOptions {
             threads: vec![1, 2],
             agents: vec![1, 2, 4, 8, 16],
             modes: vec![WaitMode::Auto, WaitMode::Block, WaitMode::Spin(1000)],
-            layouts: vec![Layout::Batched, Layout::Threads, Layout::Pairs],
+            layouts: vec![
+                Layout::Batched,
+                Layout::Serial,
+                Layout::Threads,
+                Layout::Pairs,
+            ],
             bin_dir: None,
         }
     }
@@ -88,6 +98,8 @@ pub struct Case {
     pub pairs: u32,
     /// Trio wait strategy (in-process: empty).
     pub wait: String,
+    /// Trio: each learner thread's agents in two halves taking turns (`ipc.overlap`).
+    pub overlap: bool,
     pub steps: u64,
     pub wall_s: f64,
     pub steps_per_s: f64,
@@ -112,6 +124,7 @@ impl Case {
             agents,
             pairs,
             wait,
+            overlap: false,
             steps,
             wall_s,
             steps_per_s,
@@ -201,20 +214,22 @@ fn measure(
     for &agents in &opts.agents {
         for &layout in &opts.layouts {
             let (pairs, threads) = match layout {
-                Layout::Batched => (1, 1),
-                Layout::Threads | Layout::Pairs
+                Layout::Serial | Layout::Threads | Layout::Pairs
                     if agents == 1 && opts.layouts.contains(&Layout::Batched) =>
                 {
                     continue
                 }
+                Layout::Batched | Layout::Serial => (1, 1),
                 Layout::Threads => (1, 2.min(agents)),
                 Layout::Pairs => (agents, 1),
             };
             for &mode in &opts.modes {
                 let mut c = config.clone();
                 c.ipc.wait = mode;
-                let out = scratch
-                    .join(format!("trio-{agents}-{pairs}-{threads}-{mode}").replace(':', "-"));
+                c.ipc.overlap = layout != Layout::Serial;
+                let out = scratch.join(
+                    format!("trio-{agents}-{}-{threads}-{mode}", layout.name()).replace(':', "-"),
+                );
                 let s = launch(&LaunchOptions {
                     config: c,
                     out,
@@ -228,12 +243,13 @@ fn measure(
                 .with_context(|| {
                     format!("the trio with {agents} agents in {pairs} pairs on {threads} learner threads, wait {mode}")
                 })?;
-                let case = Case::measured(
+                let mut case = Case::measured(
                     "trio",
                     (threads as usize, agents, pairs),
                     mode.to_string(),
                     (s.steps, s.wall_s, s.steps_per_s()),
                 );
+                case.overlap = layout != Layout::Serial;
                 finish(case, &mut cases, &base);
             }
         }
@@ -272,7 +288,9 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
             "trio" => format!(
                 "trio, {} agents, {}, wait {}",
                 c.agents,
-                if c.pairs == 1 && c.threads > 1 {
+                if c.pairs == 1 && !c.overlap && c.agents > 1 {
+                    "serial".to_string()
+                } else if c.pairs == 1 && c.threads > 1 {
                     format!("batched on {} threads", c.threads)
                 } else if c.pairs == 1 {
                     "batched".to_string()

@@ -180,13 +180,15 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "auto,block,spin:1000")]
         modes: Vec<WaitMode>,
         /// Trio layouts: batched (one world and one agent process for all agents,
-        /// `--pairs 1`), threads (batched, the agent process learning on two threads,
-        /// `--threads 2`) and pairs (one world/agent process pair per agent, `--pairs N`).
+        /// `--pairs 1`, in two halves taking turns), serial (batched in one batch a step,
+        /// `--overlap false`), threads (batched, the agent process learning on two
+        /// threads, `--threads 2`) and pairs (one world/agent process pair per agent,
+        /// `--pairs N`).
         #[arg(
             long,
             value_enum,
             value_delimiter = ',',
-            default_value = "batched,threads,pairs"
+            default_value = "batched,serial,threads,pairs"
         )]
         layouts: Vec<Layout>,
         /// Where to write the JSON report.

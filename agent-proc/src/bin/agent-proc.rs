@@ -71,19 +71,21 @@ fn main() {
             without_results: args.without_results,
             hold_for_clients: args.hold_for_clients,
             threads: args.threads,
+            overlap: config.ipc.overlap,
         };
         drive::drive(&session, &config, &options)
     })();
     match result {
         Ok(s) => {
             affectrl_ipc::say!(
-                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads, {} batches in turn); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
                 s.runs,
                 s.trials,
                 s.steps,
                 s.wall_s,
                 s.steps as f64 / s.wall_s.max(1e-9),
                 s.threads,
+                s.halves,
                 s.crossings,
                 s.affect_timeouts,
                 s.affect_late,
