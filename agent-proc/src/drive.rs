@@ -11,6 +11,12 @@
 //! the batch like steps, so each agent resets on its own. Views and affect answers stay
 //! per agent (`affectrl/ID/K/view`, `affectrl/ID/K/affect`).
 //!
+//! With `overlap` (`ipc.overlap`, the default) each learner thread splits its agents
+//! into two halves, each a client of the step service and a loop of its own, and takes
+//! turns between them ([`run_interleaved`]): half A's batch is sent before the thread
+//! learns half B's outcomes, so the world steps A meanwhile and its answer is waiting
+//! when the thread comes back to A.
+//!
 //! # Judged steps
 //! The world flags the steps that cross a social cell's border (`Transition::crossing`)
 //! and publishes their view; the loop asks for the judgement of exactly those steps in a
