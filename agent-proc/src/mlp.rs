@@ -38,7 +38,8 @@ impl<const H: usize> Default for Activation<H> {
 /// e^x for f32 without branches or calls, so the hidden layer's 24 sigmoids vectorise
 /// (libm's expf is a call per element and was a third of the step time). Cody-Waite
 /// range reduction and a degree-6 polynomial: relative error below 2e-7 on [−87, 88].
-#[inline(always)]
+/// The definition `fast_exp_neg` (what the sigmoid uses) is tested against.
+#[cfg(test)]
 fn fast_exp(x: f32) -> f32 {
     const LOG2E: f32 = std::f32::consts::LOG2_E;
     const LN2_HI: f32 = 0.693_359_4;
@@ -60,10 +61,36 @@ fn fast_exp(x: f32) -> f32 {
     p * scale
 }
 
+/// `fast_exp(−x)` bit for bit, without negating x first: −x clamped to [−87, 88] is −c
+/// for c = x clamped to [−88, 87], and every step of `fast_exp` on −c equals the same
+/// step on c with the sign moved into a constant or an addition turned into a
+/// subtraction (a product's and a sum's rounding are symmetric in sign): the shifted
+/// value is c·(−log2 e) + shifter, the reduced argument r = −u for u = c + n·ln2_hi +
+/// n·ln2_lo, and each Horner step a + r·q becomes a − u·q. One instruction fewer per
+/// vector of sigmoids, and one constant fewer held in registers.
+#[inline(always)]
+fn fast_exp_neg(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    const SHIFTER: f32 = 12_582_912.0;
+    let c = x.clamp(-88.0, 87.0);
+    let shifted = c * -LOG2E + SHIFTER;
+    let n = shifted - SHIFTER;
+    let u = c + n * LN2_HI + n * LN2_LO;
+    let p = 1.0
+        - u * (1.0
+            - u * (0.5
+                - u * (1.0 / 6.0 - u * (1.0 / 24.0 - u * (1.0 / 120.0 - u * (1.0 / 720.0))))));
+    let n_bits = shifted.to_bits().wrapping_sub(SHIFTER.to_bits());
+    let scale = f32::from_bits(n_bits.wrapping_add(127) << 23);
+    p * scale
+}
+
 /// The logistic sigmoid 1 / (1 + e^−x).
 #[inline(always)]
 pub(crate) fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + fast_exp(-x))
+    1.0 / (1.0 + fast_exp_neg(x))
 }
 
 impl<const H: usize> Mlp<H> {
@@ -190,6 +217,35 @@ mod tests {
         }
         assert!(worst < 5e-7, "worst relative error {worst}");
         assert_eq!(sigmoid(0.0), 0.5);
+    }
+
+    #[test]
+    fn negated_exp_equals_exp_of_the_negation_bit_for_bit() {
+        let mut x = -120.0f32;
+        let mut checked = 0;
+        while x < 120.0 {
+            for v in [x, -x, x * 1e-3, x * 1e-7] {
+                let (got, want) = (fast_exp_neg(v), fast_exp(-v));
+                assert_eq!(got.to_bits(), want.to_bits(), "x = {v}: {got} vs {want}");
+                checked += 1;
+            }
+            x += 0.000_37;
+        }
+        for v in [
+            0.0,
+            -0.0,
+            87.0,
+            -87.0,
+            88.0,
+            -88.0,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+        ] {
+            assert_eq!(fast_exp_neg(v).to_bits(), fast_exp(-v).to_bits(), "x = {v}");
+        }
+        assert!(fast_exp_neg(f32::NAN).is_nan() && fast_exp(-f32::NAN).is_nan());
+        assert!(checked > 2_000_000);
     }
 
     fn input(v: f32) -> Input {

@@ -8,7 +8,7 @@
 //! the per-network code: the tests below check it.
 
 use crate::mlp::{sigmoid, Mlp};
-use crate::wide::{F16, F8};
+use crate::wide::{transpose8, F16, F8};
 use affectrl_shared::messages::{Percept, PERCEPT_LEN};
 use affectrl_shared::ACTIONS;
 
@@ -32,9 +32,14 @@ pub(crate) const fn bit(slot: usize) -> Nets {
     1 << slot
 }
 
-/// Rows per register block of the stacked product: 8 AVX-512 vectors of accumulators
-/// (16 with AVX2) keep enough independent add chains in flight.
+/// Rows per register block of the stacked product: enough independent add chains in
+/// flight without spilling accumulators: 8 of the 32 AVX-512 registers, or 12 of the 16
+/// AVX2 ones (16 AVX2 accumulators left no register for the input and its product, and
+/// the loop spent more instructions moving registers than adding).
+#[cfg(target_feature = "avx512f")]
 const BLOCK: usize = 128;
+#[cfg(not(target_feature = "avx512f"))]
+const BLOCK: usize = 96;
 /// The smallest block: one AVX-512 vector.
 const LANES: usize = 16;
 /// Slots per group of `forward_nets`: three slots of 24 rows keep nine AVX vectors of
@@ -125,43 +130,43 @@ impl<const H: usize> Stack<H> {
     pub fn forward_all(&self, x: &Percept, acts: &mut Acts<H>) {
         let rows = (self.used * H).next_multiple_of(LANES).min(SLOTS * H);
         let hidden = acts.hidden.as_flattened_mut();
-        let b1 = self.b1.as_flattened();
         let mut start = 0;
         while start + BLOCK <= rows {
-            let h = first_layer::<H, BLOCK>(&self.w1, start, &b1[start..], x);
-            sigmoid_into(&h, &mut hidden[start..start + BLOCK]);
+            self.hidden_rows::<BLOCK>(start, x, hidden);
             start += BLOCK;
         }
-        while start + LANES <= rows {
-            let h = first_layer::<H, LANES>(&self.w1, start, &b1[start..], x);
-            sigmoid_into(&h, &mut hidden[start..start + LANES]);
-            start += LANES;
-        }
-        // Only when SLOTS·H is no multiple of 16 (no hidden size the config allows).
-        while start < rows {
-            let h = first_layer::<H, 1>(&self.w1, start, &b1[start..], x);
-            sigmoid_into(&h, &mut hidden[start..start + 1]);
-            start += 1;
-        }
-        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: the products as whole
-        // vectors, then twelve add chains side by side in registers (the unused R slot
-        // costs one chain and stays 0).
-        let mut products = [[0.0f32; H]; SLOTS];
-        for ((p, h), w2) in products
-            .as_flattened_mut()
-            .iter_mut()
-            .zip(acts.hidden.as_flattened())
-            .zip(self.w2.as_flattened())
-        {
-            *p = h * w2;
-        }
-        let mut output = self.b2;
-        for j in 0..H {
-            for (o, p) in output.iter_mut().zip(&products) {
-                *o += p[j];
+        // The rest as one block of its own size (a multiple of 16 for every hidden size
+        // the config allows).
+        match rows - start {
+            0 => {}
+            16 => self.hidden_rows::<16>(start, x, hidden),
+            32 => self.hidden_rows::<32>(start, x, hidden),
+            48 => self.hidden_rows::<48>(start, x, hidden),
+            64 => self.hidden_rows::<64>(start, x, hidden),
+            80 => self.hidden_rows::<80>(start, x, hidden),
+            #[cfg(target_feature = "avx512f")]
+            96 => self.hidden_rows::<96>(start, x, hidden),
+            #[cfg(target_feature = "avx512f")]
+            112 => self.hidden_rows::<112>(start, x, hidden),
+            _ => {
+                while start < rows {
+                    self.hidden_rows::<1>(start, x, hidden);
+                    start += 1;
+                }
             }
         }
-        acts.output = output;
+        let slots: [usize; SLOTS] = std::array::from_fn(|k| k);
+        for chunk in slots[..self.used].chunks(8) {
+            self.outputs8(chunk, acts);
+        }
+    }
+
+    /// Rows start..start+N of the stacked hidden layer at `x`, after the sigmoid.
+    #[inline(always)]
+    fn hidden_rows<const N: usize>(&self, start: usize, x: &Percept, hidden: &mut [f32]) {
+        let b1 = &self.b1.as_flattened()[start..];
+        let h = first_layer::<H, N>(&self.w1, start, b1, x);
+        sigmoid_into(&h, &mut hidden[start..start + N]);
     }
 
     /// The slots in `nets` at `x`, each on its own rows, a few at a time so that their
@@ -179,41 +184,66 @@ impl<const H: usize> Stack<H> {
         let mut done = 0;
         while count - done >= GROUP {
             let group: [usize; GROUP] = std::array::from_fn(|k| slots[done + k]);
-            self.forward_group(group, x, acts);
+            self.hidden_group(group, x, acts);
             done += GROUP;
         }
         match count - done {
-            2 => self.forward_group([slots[done], slots[done + 1]], x, acts),
-            1 => self.forward_group([slots[done]], x, acts),
+            2 => self.hidden_group([slots[done], slots[done + 1]], x, acts),
+            1 => self.hidden_group([slots[done]], x, acts),
             _ => {}
+        }
+        for chunk in slots[..count].chunks(8) {
+            self.outputs8(chunk, acts);
         }
     }
 
-    /// The G slots in `slots` (distinct) at `x`.
+    /// The hidden layers of the G slots in `slots` (distinct) at `x`.
     #[inline(always)]
-    fn forward_group<const G: usize>(&self, slots: [usize; G], x: &Percept, acts: &mut Acts<H>) {
+    fn hidden_group<const G: usize>(&self, slots: [usize; G], x: &Percept, acts: &mut Acts<H>) {
         let mut hidden = first_layer_group(&self.w1, slots, &self.b1, x);
         // All G·H rows at once: whole vectors of sigmoids.
         for h in hidden.as_flattened_mut() {
             *h = sigmoid(*h);
         }
-        // Output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H: the products as whole
-        // vectors, then G add chains side by side.
-        let mut products = [[0.0f32; H]; G];
-        for ((p, h), &slot) in products.iter_mut().zip(&hidden).zip(&slots) {
-            for ((p, &h), &w) in p.iter_mut().zip(h).zip(&self.w2[slot]) {
-                *p = h * w;
-            }
-        }
-        let mut output: [f32; G] = std::array::from_fn(|k| self.b2[slots[k]]);
-        for j in 0..H {
-            for (o, p) in output.iter_mut().zip(&products) {
-                *o += p[j];
-            }
-        }
-        for ((&slot, h), o) in slots.iter().zip(&hidden).zip(output) {
+        for (&slot, h) in slots.iter().zip(&hidden) {
             acts.hidden[slot] = *h;
-            acts.output[slot] = o;
+        }
+    }
+
+    /// The outputs of the slots in `slots[..count]` (at most 8) from their hidden
+    /// activations in `acts`: output k = b2_k + Σ_j h_kj·w2_kj in order j = 0..H (as
+    /// `Mlp::forward`), one lane per slot. Each slot's products are whole vectors over
+    /// j; transposed 8 × 8 they become one vector over the slots per j, so the slots'
+    /// add chains are H vector additions instead of H scalar ones per slot. Always 8
+    /// lanes (the ones past `count` repeat a slot and are dropped): no branches.
+    #[inline(always)]
+    fn outputs8(&self, slots: &[usize], acts: &mut Acts<H>) {
+        let count = slots.len().min(8);
+        let mut lanes = [slots[0]; 8];
+        lanes[..count].copy_from_slice(&slots[..count]);
+        let mut b2 = [0.0f32; 8];
+        let mut hs = [&acts.hidden[0]; 8];
+        let mut ws = [&self.w2[0]; 8];
+        for k in 0..8 {
+            b2[k] = self.b2[lanes[k]];
+            hs[k] = &acts.hidden[lanes[k]];
+            ws[k] = &self.w2[lanes[k]];
+        }
+        let mut acc = F8::load(&b2);
+        for j0 in (0..H).step_by(8) {
+            let mut rows = [F8::splat(0.0); 8];
+            for k in 0..8 {
+                rows[k] = products8(&hs[k][j0..], &ws[k][j0..]);
+            }
+            // Only the real units of a short last run (H = 12) are added.
+            for p in &transpose8(rows)[..(H - j0).min(8)] {
+                acc = acc.add(*p);
+            }
+        }
+        let mut out = [0.0f32; 8];
+        acc.store(&mut out);
+        for k in 0..count {
+            acts.output[lanes[k]] = out[k];
         }
     }
 
@@ -224,22 +254,27 @@ impl<const H: usize> Stack<H> {
     }
 
     /// One SGD step of slot `slot` on ½(y − target)² at `x`, given its activations there
-    /// under the current weights; the same arithmetic as `Mlp::train_with`.
+    /// under the current weights; the same arithmetic as `Mlp::train_with`. The hidden
+    /// deltas are kept negated, −δ_j = (−step)·w2_j·h_j·(1 − h_j), so that each weight's
+    /// w − δ·x becomes w + (−δ)·x: the same bits (IEEE subtraction is the addition of the
+    /// negated operand, and a product's rounding is symmetric in sign), but an addition
+    /// can take the weight straight from memory.
     pub fn train(&mut self, slot: usize, x: &Percept, acts: &Acts<H>, target: f32, rate: f32) {
         let hidden = &acts.hidden[slot];
         let step = rate * (acts.output[slot] - target);
         let w2 = &mut self.w2[slot];
-        let mut delta = [0.0f32; H];
-        for ((d, &w), &h) in delta.iter_mut().zip(w2.iter()).zip(hidden) {
-            *d = step * w * h * (1.0 - h);
+        let neg_step = -step;
+        let mut neg_delta = [0.0f32; H];
+        for ((d, &w), &h) in neg_delta.iter_mut().zip(w2.iter()).zip(hidden) {
+            *d = neg_step * w * h * (1.0 - h);
         }
         for (w, &h) in w2.iter_mut().zip(hidden) {
             *w -= step * h;
         }
         self.b2[slot] -= step;
-        sub_outer::<H, H>(&mut self.w1, slot * H, &delta, x);
-        for (b, &d) in self.b1[slot].iter_mut().zip(&delta) {
-            *b -= d;
+        add_outer::<H, H>(&mut self.w1, slot * H, &neg_delta, x);
+        for (b, &d) in self.b1[slot].iter_mut().zip(&neg_delta) {
+            *b += d;
         }
     }
 }
@@ -345,12 +380,13 @@ fn first_layer_group<const H: usize, const G: usize>(
 /// Runs of 8 rows in a slot of the largest hidden size (48).
 const MAX_RUNS_8: usize = 6;
 
-/// w1[c][off..off+N] −= d·x[c] for every input c (as `Mlp::train_with`).
+/// w1[c][off..off+N] += e·x[c] for every input c, where e = −δ (so the same bits as
+/// `Mlp::train_with`'s w −= δ·x).
 #[inline(always)]
-fn sub_outer<const H: usize, const N: usize>(
+fn add_outer<const H: usize, const N: usize>(
     w1: &mut W1<H>,
     off: usize,
-    d: &[f32; N],
+    e: &[f32; N],
     x: &Percept,
 ) {
     const { assert!(N <= BLOCK) };
@@ -358,29 +394,43 @@ fn sub_outer<const H: usize, const N: usize>(
     let at8 = 16 * n16;
     let has8 = N - at8 >= 8;
     let at1 = if has8 { at8 + 8 } else { at8 };
-    let mut d16 = [F16::splat(0.0); BLOCK / 16];
-    for (k, v) in d16.iter_mut().enumerate().take(n16) {
-        *v = F16::load(&d[16 * k..]);
+    let mut e16 = [F16::splat(0.0); BLOCK / 16];
+    for (k, v) in e16.iter_mut().enumerate().take(n16) {
+        *v = F16::load(&e[16 * k..]);
     }
-    let d8 = if has8 {
-        F8::load(&d[at8..])
+    let e8 = if has8 {
+        F8::load(&e[at8..])
     } else {
         F8::splat(0.0)
     };
     for (column, &xc) in w1.iter_mut().zip(x) {
         let col = &mut column.as_flattened_mut()[off..off + N];
         let x16 = F16::splat(xc);
-        for (k, v) in d16.iter().enumerate().take(n16) {
+        for (k, v) in e16.iter().enumerate().take(n16) {
             let w = F16::load(&col[16 * k..]);
-            w.sub(v.mul(x16)).store(&mut col[16 * k..]);
+            v.mul(x16).add(w).store(&mut col[16 * k..]);
         }
         if has8 {
             let w = F8::load(&col[at8..]);
-            w.sub(d8.mul(F8::splat(xc))).store(&mut col[at8..]);
+            e8.mul(F8::splat(xc)).add(w).store(&mut col[at8..]);
         }
-        for (w, &dv) in col[at1..].iter_mut().zip(&d[at1..]) {
-            *w -= dv * xc;
+        for (w, &ev) in col[at1..].iter_mut().zip(&e[at1..]) {
+            *w += ev * xc;
         }
+    }
+}
+
+/// h[j]·w[j] for the first 8 units (fewer at the end of a slot: the missing lanes are 0).
+#[inline(always)]
+fn products8(h: &[f32], w: &[f32]) -> F8 {
+    if h.len() >= 8 {
+        F8::load(h).mul(F8::load(w))
+    } else {
+        let mut hp = [0.0f32; 8];
+        let mut wp = [0.0f32; 8];
+        hp[..h.len()].copy_from_slice(h);
+        wp[..h.len()].copy_from_slice(&w[..h.len()]);
+        F8::load(&hp).mul(F8::load(&wp))
     }
 }
 
