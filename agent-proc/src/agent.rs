@@ -102,9 +102,9 @@ pub struct Agent<const H: usize> {
     phase: SocialPhase,
     /// Activations at the current state: the last selected one, or the last s' (which is
     /// the next step's s, where networks a step did not train need no new pass).
-    cur: Cache<H>,
+    cur: Box<Cache<H>>,
     /// Scratch for s' while learning; swapped with `cur` at the end of a step.
-    next: Cache<H>,
+    next: Box<Cache<H>>,
 }
 
 /// Activations of some slots at one state, valid while those slots' weights have not
@@ -178,8 +178,8 @@ impl<const H: usize> Agent<H> {
             beta: 0.0,
             rate: 0.0,
             phase: SocialPhase::Off,
-            cur: Cache::default(),
-            next: Cache::default(),
+            cur: Box::default(),
+            next: Box::default(),
         }
     }
 
@@ -389,7 +389,8 @@ impl<const H: usize> Learner for Agent<H> {
             self.next.valid &= !bit(R);
         }
 
-        // s' is the next step's s: keep what is still valid there.
+        // s' is the next step's s: keep what is still valid there (the boxes swap, not
+        // the 1.2 kB of activations in them).
         std::mem::swap(&mut self.cur, &mut self.next);
         report
     }
