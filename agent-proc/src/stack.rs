@@ -169,9 +169,10 @@ impl<const H: usize> Stack<H> {
         sigmoid_into(&h, &mut hidden[start..start + N]);
     }
 
-    /// The slots in `nets` at `x`, each on its own rows, a few at a time so that their
-    /// add chains (one per row and one per output, each in the order of `Mlp::forward`)
-    /// run side by side instead of one slot waiting for the previous one's.
+    /// The slots in `nets` at `x`, each on its own rows, three at a time so that their
+    /// rows' add chains (each in the order of `Mlp::forward`) run side by side instead
+    /// of one slot waiting for the previous one's; then their outputs, up to 8 slots as
+    /// the lanes of one vector (`outputs8`).
     pub fn forward_nets(&self, nets: Nets, x: &Percept, acts: &mut Acts<H>) {
         let mut slots = [0usize; SLOTS];
         let mut count = 0;

@@ -2,8 +2,9 @@
 //! registers when the build targets them (`-C target-cpu=native`), plain arrays
 //! otherwise. The compiler, left alone, vectorised the column loops across columns with
 //! gathers and scatters (a stride of 12·H floats): explicit lanes keep one vector per
-//! run of rows. Only lane-wise IEEE add and multiply (no fused multiply-add),
-//! so every lane computes what the scalar code does, bit for bit.
+//! run of rows. Only lane-wise IEEE add and multiply (no fused multiply-add), so every
+//! lane computes what the scalar code does, bit for bit, and an 8 × 8 transpose that
+//! only moves values (for the outputs, a lane per network).
 
 /// One register of `$n` lanes: the same five lane-wise operations for every width, named
 /// by its intrinsics.
