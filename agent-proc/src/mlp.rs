@@ -35,18 +35,21 @@ impl<const H: usize> Default for Activation<H> {
     }
 }
 
+// The constants of `fast_exp` and `fast_exp_neg`: ln 2 split in a high part exact in a
+// few bits and the rest (Cody-Waite).
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+// Adding 1.5·2^23 rounds x·log2(e) to the nearest integer n and leaves n in the low
+// mantissa bits: integer-only work the compiler vectorises.
+const SHIFTER: f32 = 12_582_912.0;
+
 /// e^x for f32 without branches or calls, so the hidden layer's 24 sigmoids vectorise
 /// (libm's expf is a call per element and was a third of the step time). Cody-Waite
 /// range reduction and a degree-6 polynomial: relative error below 2e-7 on [−87, 88].
 /// The definition `fast_exp_neg` (what the sigmoid uses) is tested against.
 #[cfg(test)]
 fn fast_exp(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    // Adding 1.5·2^23 rounds x·log2(e) to the nearest integer n and leaves n in the low
-    // mantissa bits: integer-only work the compiler vectorises.
-    const SHIFTER: f32 = 12_582_912.0;
     let x = x.clamp(-87.0, 88.0);
     let shifted = x * LOG2E + SHIFTER;
     let n = shifted - SHIFTER;
@@ -70,10 +73,6 @@ fn fast_exp(x: f32) -> f32 {
 /// vector of sigmoids, and one constant fewer held in registers.
 #[inline(always)]
 fn fast_exp_neg(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    const SHIFTER: f32 = 12_582_912.0;
     let c = x.clamp(-88.0, 87.0);
     let shifted = c * -LOG2E + SHIFTER;
     let n = shifted - SHIFTER;
