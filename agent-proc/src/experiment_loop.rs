@@ -17,6 +17,12 @@
 //! Every slot's world, affect source and learner are its own, so when a slot resets
 //! relative to the others never changes a number.
 //!
+//! A step has two phases, [`ExperimentLoop::begin_step`] (every slot's act, handed to
+//! [`Environment::submit`]) and [`ExperimentLoop::end_step`] (the outcomes, judgements
+//! and learning), so that [`run_interleaved`] can take turns between loops on one
+//! thread: over IPC one loop's batch is in the world process while the thread learns
+//! another's.
+//!
 //! The loop knows no transport: in-process the environment is the world library and
 //! an affect source, over IPC it is the world process and the affect process's
 //! answers. Because this loop is the same, both paths give the same numbers.
