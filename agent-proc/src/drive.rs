@@ -1079,7 +1079,8 @@ fn drive_group(
     wait_for_peer(
         options.connect_timeout,
         &format!("world-proc {pair} to connect"),
-        || clients.iter().all(|c| c.world_connected()),
+        // The halves' clients share the one step service: one of them can tell.
+        || clients[0].world_connected(),
     )?;
     if !options.without_results {
         wait_for_peer(

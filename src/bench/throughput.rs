@@ -223,10 +223,11 @@ fn measure(
                 Layout::Threads => (1, 2.min(agents)),
                 Layout::Pairs => (agents, 1),
             };
+            let overlap = layout != Layout::Serial;
             for &mode in &opts.modes {
                 let mut c = config.clone();
                 c.ipc.wait = mode;
-                c.ipc.overlap = layout != Layout::Serial;
+                c.ipc.overlap = overlap;
                 let out = scratch.join(
                     format!("trio-{agents}-{}-{threads}-{mode}", layout.name()).replace(':', "-"),
                 );
@@ -249,7 +250,7 @@ fn measure(
                     mode.to_string(),
                     (s.steps, s.wall_s, s.steps_per_s()),
                 );
-                case.overlap = layout != Layout::Serial;
+                case.overlap = overlap;
                 finish(case, &mut cases, &base);
             }
         }
