@@ -8,6 +8,7 @@ use crate::stack::{bit, n, q, Acts, Nets, Stack, R, SLOTS, V};
 use affectrl_shared::config::{
     ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting,
 };
+use affectrl_shared::expf::exp_lanes;
 use affectrl_shared::messages::{Expression, Percept, PERCEPT_LEN};
 use affectrl_shared::seed::{run_seed, Stream};
 use affectrl_shared::{Action, ACTIONS};
@@ -213,7 +214,7 @@ impl<const H: usize> Agent<H> {
     /// Boltzmann probabilities exp(β·score_a) / Σ_b exp(β·score_b), max subtracted.
     fn boltzmann(beta: f32, scores: &[f32; ACTIONS]) -> [f32; ACTIONS] {
         let max = scores.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let e: [f32; ACTIONS] = std::array::from_fn(|a| (beta * (scores[a] - max)).exp());
+        let e: [f32; ACTIONS] = exp_lanes(std::array::from_fn(|a| beta * (scores[a] - max)));
         let sum: f32 = e.iter().sum();
         std::array::from_fn(|a| e[a] / sum)
     }

@@ -3,11 +3,14 @@
 //! (every number of SPEC §1-§3 as a field), the affect source spec as a typed value,
 //! and how run seeds are derived.
 //!
-//! This crate holds plain data and parsing only. Behaviour (dynamics, learning, judging)
+//! This crate holds plain data and parsing only, and one function of arithmetic both
+//! the world and the agent compute with (`expf`: the C library's `expf` over lanes).
+//! Behaviour (dynamics, learning, judging)
 //! lives in the crate that owns it: `world-proc`, `agent-proc`, `affect-proc`.
 
 pub mod config;
 pub mod config_docs;
+pub mod expf;
 pub mod geometry;
 pub mod layout;
 pub mod map;

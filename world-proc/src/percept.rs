@@ -5,6 +5,7 @@
 //! exp(−(|p_k − centre(c)| / kernel_width)²)`, 0 if there is none. Off-map cells are wall.
 
 use crate::world::WorldParams;
+use affectrl_shared::expf::exp_lanes;
 use affectrl_shared::messages::{Percept, PERCEPT_LEN};
 use affectrl_shared::{Feature, Heading, Map, Pose};
 
@@ -125,7 +126,9 @@ fn percept_with(
     pose: Pose,
     nearest: impl Fn(&FeatureGrid, &WorldParams, i32, f32, f32) -> [f32; 3],
 ) -> Percept {
-    let mut v = [0.0f32; PERCEPT_LEN];
+    // The squared distances first, the kernel after: its square root, division and exp
+    // then run over 8 values at once (`exp_lanes`) instead of one library call each.
+    let mut d2 = [f32::INFINITY; PERCEPT_LEN];
     // How many cells away a visible centre can be.
     let reach = (params.kernel_cutoff / params.cell_size).ceil() as i32;
     for k in 0..8u8 {
@@ -134,12 +137,18 @@ fn percept_with(
         let px = pose.x + params.sample_distance * ux;
         let py = pose.y + params.sample_distance * uy;
         let best = nearest(grid, params, reach, px, py);
-        for (f, &d2) in best.iter().enumerate() {
-            if d2.is_finite() {
-                let t = d2.sqrt() / params.kernel_width;
-                v[f * 8 + usize::from(k)] = (-(t * t)).exp();
-            }
+        for (f, &best) in best.iter().enumerate() {
+            d2[f * 8 + usize::from(k)] = best;
         }
+    }
+    // No centre within the cutoff (d² = ∞) reads 0: exp(−∞) is exactly +0, as before.
+    let mut v = [0.0f32; PERCEPT_LEN];
+    for (v, d2) in v.chunks_exact_mut(8).zip(d2.chunks_exact(8)) {
+        let x: [f32; 8] = std::array::from_fn(|i| {
+            let t = d2[i].sqrt() / params.kernel_width;
+            -(t * t)
+        });
+        v.copy_from_slice(&exp_lanes(x));
     }
     v
 }
