@@ -4,7 +4,7 @@
 #
 #   bash scripts/setup-python.sh        # venv at $AFFECTRL_VENV, default <repo>/.venv
 #
-# Idempotent: the venv holds a stamp file with the sha256 of the three requirement
+# Idempotent: the venv holds a stamp file with the sha256 of the requirement
 # files; when it matches (and the venv's python runs) nothing is done.
 # Needs no stdin (CI) and only the package registry (PyPI).
 set -euo pipefail
@@ -33,6 +33,11 @@ clients_req="$pydir/requirements-clients.txt"
 want="$want
 $(cd "$pydir" && sha256sum requirements-clients.txt)"
 # --- end of the iceoryx2 clients block ----------------------------------------------
+# The numba copy of the in-process step (issue 13: `affectrl bench numba`).
+numba_req="$root/benches/numba/requirements.txt"
+[ -f "$numba_req" ] || die "requirement file $numba_req is missing"
+want="$want
+$(cd "$root/benches/numba" && sha256sum requirements.txt | sed 's|requirements.txt|benches/numba/requirements.txt|')"
 
 # Fast path: stamp matches and the venv's interpreter still runs.
 if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && "$venv/bin/python" -c '' >/dev/null 2>&1; then
@@ -84,6 +89,11 @@ ln -sfn "$pydir/affectrl_ipc" "$site/affectrl_ipc"
 "$venv/bin/python" -c 'import iceoryx2, affectrl_ipc' \
     || die "iceoryx2 or affectrl_ipc does not import in $venv (see above)"
 # --- end of the iceoryx2 clients block ----------------------------------------------
+
+# The numba copy of the in-process step (benches/numba/agent_step.py).
+"${pip[@]}" install -r "$numba_req" </dev/null \
+    || die "pip install of benches/numba/requirements.txt (numba) failed (see above)"
+"$venv/bin/python" -c 'import numba' || die "numba does not import in $venv (see above)"
 
 # Check that what the classifier needs is really there, without importing fer.
 "$venv/bin/python" - <<'PY' || die "the installed environment is incomplete (see above)"
