@@ -1,5 +1,5 @@
-//! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]) and
-//! `affectrl bench faces` ([`faces`]).
+//! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]),
+//! `affectrl bench faces` ([`faces`]) and `affectrl bench numba` ([`numba`]).
 //!
 //! `bench latency`: the world↔agent step round trip over iceoryx2 for each wait
 //! strategy, the affect process's publish→receive latency, the same step in-process, and
@@ -12,6 +12,7 @@
 //! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
 
 pub mod faces;
+pub mod numba;
 pub mod throughput;
 
 use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};

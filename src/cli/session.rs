@@ -1,9 +1,10 @@
 //! Commands that join a running session or measure one: `affectrl affect` (a
 //! replacement affect process; `affectrl affect check`, the setup check without a
-//! session), `affectrl view` and `affectrl bench` (latency, throughput).
+//! session), `affectrl view` and `affectrl bench` (latency, throughput, faces, numba).
 
 use super::ExitStatus;
 use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
+use crate::bench::numba::{numba_bench, numba_table, NumbaOptions};
 use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affect_proc::publish::{publish, PublishEnd, PublishOptions};
@@ -157,6 +158,31 @@ pub enum BenchCommand {
         #[arg(long, default_value = "bench-faces.json")]
         json: PathBuf,
     },
+    /// The in-process step on one thread against a numba copy of the same agent
+    /// (benches/numba/agent_step.py, run by the venv's Python on the Rust run's
+    /// config.toml) in one run: steps/s of each and the ratio, steps per trial of trials
+    /// 1-10 and the last 20, the numba copy's work per step; prints one table and writes
+    /// it as JSON. Needs the venv with numba (`bash scripts/setup-python.sh`).
+    Numba {
+        /// The setting run (none, a, b, c).
+        #[arg(long, default_value = "b")]
+        setting: Setting,
+        /// Runs of each side.
+        #[arg(long, default_value_t = 8)]
+        runs: u32,
+        /// Trials per run.
+        #[arg(long, default_value_t = 200)]
+        trials: u32,
+        /// Base seed (each side draws its own random numbers from it).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The numba copy (default: benches/numba/agent_step.py of the repository).
+        #[arg(long, value_name = "FILE")]
+        script: Option<PathBuf>,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-numba.json")]
+        json: PathBuf,
+    },
     /// Steps/s of the same runs in-process (per thread count) and over the process trio
     /// (per number of agents, layout and wait strategy), in one run; prints one table
     /// and writes it as JSON.
@@ -297,7 +323,7 @@ pub fn view(a: ViewArgs) -> anyhow::Result<ExitStatus> {
     Ok(0)
 }
 
-/// `affectrl bench latency` and `affectrl bench throughput`.
+/// `affectrl bench latency`, `throughput`, `faces` and `numba`.
 pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
     ipc::init_iox_logging();
     let (text, json_text, json) = match command {
@@ -355,6 +381,28 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             })?;
             (
                 throughput_table(&report),
+                serde_json::to_string_pretty(&report)?,
+                json,
+            )
+        }
+        BenchCommand::Numba {
+            setting,
+            runs,
+            trials,
+            seed,
+            script,
+            json,
+        } => {
+            let opts = NumbaOptions {
+                setting,
+                runs,
+                trials,
+                seed,
+                script,
+            };
+            let report = numba_bench(&opts, |line| eprintln!("{line}"))?;
+            (
+                numba_table(&report),
                 serde_json::to_string_pretty(&report)?,
                 json,
             )
