@@ -84,18 +84,23 @@ fn bench_numba_measures_both_sides_and_the_numba_copy_learns() {
     assert!((10.5..11.8).contains(&trainings), "{work}");
 }
 
-#[test]
-fn bench_numba_without_the_venv_is_one_line_naming_the_fix() {
-    let scratch = Scratch::new("bench-numba-novenv");
-    let missing = scratch.path("no-venv");
+/// `bench numba` with `AFFECTRL_VENV=venv`: it fails, and its stderr is one line.
+fn fails_in_one_line(venv: &std::path::Path) -> String {
     let out = Command::new(affectrl())
         .args(["bench", "numba", "--runs", "1", "--trials", "1"])
-        .env("AFFECTRL_VENV", &missing)
+        .env("AFFECTRL_VENV", venv)
         .output()
         .unwrap();
     assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    stderr
+}
+
+#[test]
+fn bench_numba_without_the_venv_is_one_line_naming_the_fix() {
+    let scratch = Scratch::new("bench-numba-novenv");
+    let stderr = fails_in_one_line(&scratch.path("no-venv"));
     assert!(
         stderr.contains("bench numba needs the Python venv with numba")
             && stderr.contains("scripts/setup-python.sh"),
@@ -111,14 +116,7 @@ fn bench_numba_without_the_venv_is_one_line_naming_the_fix() {
         .find(|p| std::path::Path::new(p).exists())
         .expect("a system python3");
     std::os::unix::fs::symlink(python, venv.join("bin/python")).unwrap();
-    let out = Command::new(affectrl())
-        .args(["bench", "numba", "--runs", "1", "--trials", "1"])
-        .env("AFFECTRL_VENV", &venv)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    let stderr = fails_in_one_line(&venv);
     assert!(
         stderr.contains("numba does not import in the venv")
             && stderr.contains("bash scripts/setup-python.sh"),

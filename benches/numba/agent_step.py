@@ -94,10 +94,13 @@ WORK_NAMES = [
     "percepts",
 ]
 
-# The world's float parameters (indices of `wp`).
+# The world's float parameters: indices of `wp`, and their [world] keys in that order.
 (WP_CELL, WP_FORWARD, WP_RADIUS, WP_SAMPLE, WP_KWIDTH, WP_CUTOFF, WP_FOOD_R, WP_STEP_R) = range(8)
-# The agent's float parameters (indices of `ap`).
+WP_KEYS = "cell_size forward_distance body_radius sample_distance kernel_width kernel_cutoff food_reward step_reward".split()
+# The agent's float parameters: indices of `ap`, their [agent] keys, then the setting's
+# social magnitude.
 (AP_INIT, AP_BIAS, AP_GAMMA, AP_BETA0, AP_BETA1, AP_RATE0, AP_RATE1, AP_MAG) = range(8)
+AP_KEYS = "init_range action_init_bias gamma beta_start beta_end learning_rate_start learning_rate_end".split()
 # The integer parameters (indices of `ip`).
 (
     IP_HIDDEN,
@@ -356,6 +359,20 @@ def train(slot, w1, b1, w2, b2, hsize, x, hid, out, target, rate, delta):
 
 
 @njit(cache=False)
+def train_step(a, with_n, w1, b1, w2, b2, hsize, x, hid, out, t_v, t_q, t_n, rate, delta, work):
+    """SPEC §2 step 3 (and 4): train V on t_v, Q_a on t_q and each N_b (b != a) on
+    t_n[b] at x, from the activations there."""
+    train(V, w1, b1, w2, b2, hsize, x, hid, out, t_v, rate, delta)
+    train(1 + a, w1, b1, w2, b2, hsize, x, hid, out, t_q, rate, delta)
+    work[W_TRAININGS] += 2
+    if with_n:
+        for b in range(ACTIONS):
+            if b != a:
+                train(1 + ACTIONS + b, w1, b1, w2, b2, hsize, x, hid, out, t_n[b], rate, delta)
+                work[W_TRAININGS] += 1
+
+
+@njit(cache=False)
 def ensure(k, need, x, cs_, chid, cout, cvalid, w1, b1, w2, b2, used, hsize, work):
     """agent.rs `Cache::ensure`: make the activations of `need` at x valid in cache k."""
     same = True
@@ -422,6 +439,7 @@ def run_one(seed, run, trials, cells, feats, good, unit, wp, ap, ip, steps_out, 
     cur = 0
     delta = np.zeros(hsize, dtype=np.float32)
     n_next = np.zeros(ACTIONS, dtype=np.float32)
+    n_targets = np.zeros(ACTIONS, dtype=np.float32)
     probs = np.zeros(ACTIONS, dtype=np.float32)
     check_h = np.zeros(SLOTS * hsize, dtype=np.float32)
     check_o = np.zeros(SLOTS, dtype=np.float32)
@@ -599,16 +617,9 @@ def run_one(seed, run, trials, cells, feats, good, unit, wp, ap, ip, steps_out, 
                 negation_target = np.float32(0.0)
             action_target = target if ip[IP_ACTION_TARGET] == 0 else target - v_s
 
-            hc = cache_h[cur]
-            oc = cache_o[cur]
-            train(V, w1, b1, w2, b2, hsize, s, hc, oc, target, rate, delta)
-            train(1 + a, w1, b1, w2, b2, hsize, s, hc, oc, action_target, rate, delta)
-            work[W_TRAININGS] += 2
-            if with_n:
-                for b in range(ACTIONS):
-                    if b != a:
-                        train(1 + ACTIONS + b, w1, b1, w2, b2, hsize, s, hc, oc, negation_target, rate, delta)
-                        work[W_TRAININGS] += 1
+            n_targets[:] = negation_target
+            train_step(a, with_n, w1, b1, w2, b2, hsize, s, cache_h[cur], cache_o[cur],
+                       target, action_target, n_targets, rate, delta, work)
             cache_v[cur] &= ~trained
             cache_v[nxt] &= ~trained
 
@@ -618,14 +629,8 @@ def run_one(seed, run, trials, cells, feats, good, unit, wp, ap, ip, steps_out, 
                 forward_nets(trained, w1, b1, w2, b2, hsize, s2, hn, on)
                 work[W_NETS_CALLS] += 1
                 work[W_NETS_SLOTS] += popcount(trained)
-                train(V, w1, b1, w2, b2, hsize, s2, hn, on, v_next_raw, rate, delta)
-                train(1 + a, w1, b1, w2, b2, hsize, s2, hn, on, q_next, rate, delta)
-                work[W_TRAININGS] += 2
-                if with_n:
-                    for b in range(ACTIONS):
-                        if b != a:
-                            train(1 + ACTIONS + b, w1, b1, w2, b2, hsize, s2, hn, on, n_next[b], rate, delta)
-                            work[W_TRAININGS] += 1
+                train_step(a, with_n, w1, b1, w2, b2, hsize, s2, hn, on,
+                           v_next_raw, q_next, n_next, rate, delta, work)
 
             if train_r and has_r:
                 train(R, w1, b1, w2, b2, hsize, s2, cache_h[nxt], cache_o[nxt], r_target, rate, delta)
@@ -662,32 +667,8 @@ class Setup:
         self.cells, self.feats, start, self.good = parse_map(world["map"])
         self.unit = unit_table()
         period = social.get(setting, {"first": 1, "last": 0, "magnitude": 0.0, "learned": False})
-        self.wp = np.array(
-            [
-                world["cell_size"],
-                world["forward_distance"],
-                world["body_radius"],
-                world["sample_distance"],
-                world["kernel_width"],
-                world["kernel_cutoff"],
-                world["food_reward"],
-                world["step_reward"],
-            ],
-            dtype=np.float32,
-        )
-        self.ap = np.array(
-            [
-                agent["init_range"],
-                agent["action_init_bias"],
-                agent["gamma"],
-                agent["beta_start"],
-                agent["beta_end"],
-                agent["learning_rate_start"],
-                agent["learning_rate_end"],
-                period["magnitude"],
-            ],
-            dtype=np.float32,
-        )
+        self.wp = np.array([world[k] for k in WP_KEYS], dtype=np.float32)
+        self.ap = np.array([agent[k] for k in AP_KEYS] + [period["magnitude"]], dtype=np.float32)
         self.ip = np.array(
             [
                 agent["hidden"],

@@ -510,6 +510,20 @@ fn affect_latency(
     ])
 }
 
+/// Run `f` in a fresh scratch directory `affectrl-bench-NAME-PID` under the temp
+/// directory, removed afterwards whatever `f` returned.
+pub(crate) fn in_scratch<T>(
+    name: &str,
+    f: impl FnOnce(&Path) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let scratch =
+        std::env::temp_dir().join(format!("affectrl-bench-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
+    let result = f(&scratch);
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
+}
+
 pub(crate) fn loadavg() -> String {
     std::fs::read_to_string("/proc/loadavg")
         .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))

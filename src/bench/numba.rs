@@ -228,11 +228,9 @@ fn numba_python() -> anyhow::Result<PathBuf> {
 pub fn numba_bench(opts: &NumbaOptions, mut say: impl FnMut(&str)) -> anyhow::Result<NumbaReport> {
     let script = find_script(opts.script.as_deref())?;
     let python = numba_python()?;
-    let scratch = std::env::temp_dir().join(format!("affectrl-bench-numba-{}", std::process::id()));
-    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
-    let result = measure(opts, &script, &python, &scratch, &mut say);
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+    super::in_scratch("numba", |scratch| {
+        measure(opts, &script, &python, scratch, &mut say)
+    })
 }
 
 fn measure(

@@ -156,12 +156,9 @@ pub fn throughput(
     opts: &ThroughputOptions,
     mut progress: impl FnMut(&Case),
 ) -> anyhow::Result<ThroughputReport> {
-    let scratch =
-        std::env::temp_dir().join(format!("affectrl-bench-throughput-{}", std::process::id()));
-    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
-    let result = measure(opts, &scratch, &mut progress);
-    let _ = std::fs::remove_dir_all(&scratch);
-    result
+    super::in_scratch("throughput", |scratch| {
+        measure(opts, scratch, &mut progress)
+    })
 }
 
 fn measure(
