@@ -1,5 +1,5 @@
-//! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]) and
-//! `affectrl bench faces` ([`faces`]).
+//! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]),
+//! `affectrl bench faces` ([`faces`]) and `affectrl bench numba` ([`numba`]).
 //!
 //! `bench latency`: the world↔agent step round trip over iceoryx2 for each wait
 //! strategy, the affect process's publish→receive latency, the same step in-process, and
@@ -12,6 +12,7 @@
 //! are counted in this process (the `affectrl` binary counts them: `ipc::CountingAlloc`).
 
 pub mod faces;
+pub mod numba;
 pub mod throughput;
 
 use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};
@@ -507,6 +508,20 @@ fn affect_latency(
             None,
         ),
     ])
+}
+
+/// Run `f` in a fresh scratch directory `affectrl-bench-NAME-PID` under the temp
+/// directory, removed afterwards whatever `f` returned.
+pub(crate) fn in_scratch<T>(
+    name: &str,
+    f: impl FnOnce(&Path) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    let scratch =
+        std::env::temp_dir().join(format!("affectrl-bench-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).with_context(|| format!("creating {}", scratch.display()))?;
+    let result = f(&scratch);
+    let _ = std::fs::remove_dir_all(&scratch);
+    result
 }
 
 pub(crate) fn loadavg() -> String {
