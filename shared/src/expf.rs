@@ -72,6 +72,13 @@ fn is_special(x: f32) -> bool {
     (x.to_bits() >> 20) & 0x7ff >= SPECIAL_TOP12
 }
 
+/// True for the special inputs the table path does not give and that are not −∞
+/// (|x| ≥ 88, +∞, NaN): `f32::exp` itself computes them.
+#[inline(always)]
+fn needs_libm(x: f32) -> bool {
+    is_special(x) && x != f32::NEG_INFINITY
+}
+
 /// `f32::exp` of each lane, bit for bit, with the common case (|x| < 88, and −∞)
 /// computed without a call so the lanes run side by side.
 #[inline(always)]
@@ -107,23 +114,15 @@ pub fn exp_lanes<const N: usize>(x: [f32; N]) -> [f32; N] {
             e
         }
     });
-    let rare = x.iter().fold(false, |rare, &x| {
-        rare | (is_special(x) & (x != f32::NEG_INFINITY))
-    });
+    let rare = x.iter().fold(false, |rare, &x| rare | needs_libm(x));
     if rare {
         for (out, &x) in out.iter_mut().zip(&x) {
-            if is_special(x) && x != f32::NEG_INFINITY {
+            if needs_libm(x) {
                 *out = x.exp();
             }
         }
     }
     out
-}
-
-/// `f32::exp(x)`, bit for bit.
-#[inline]
-pub fn exp(x: f32) -> f32 {
-    exp_lanes([x])[0]
 }
 
 #[cfg(test)]
@@ -186,7 +185,7 @@ mod tests {
             f32::from_bits(1),
         ]);
         for &x in &x {
-            let got = exp(x);
+            let got = exp_lanes([x])[0];
             let want = x.exp();
             assert!(
                 got.to_bits() == want.to_bits() || (got.is_nan() && want.is_nan()),

@@ -39,6 +39,17 @@ pub const AFTER_TRIALS: u32 = 20;
 /// Length of the "end" block (the last 20 trials).
 pub const END_TRIALS: u32 = 20;
 
+/// The trials of the summary line's two blocks: 1-10 and the last 20 (each within
+/// 1..=trials).
+pub fn summary_blocks(
+    trials: u32,
+) -> (std::ops::RangeInclusive<u32>, std::ops::RangeInclusive<u32>) {
+    (
+        1..=START_TRIALS.min(trials),
+        trials.saturating_sub(END_TRIALS - 1).max(1)..=trials,
+    )
+}
+
 /// Arithmetic mean (NaN for no values).
 pub fn mean(xs: &[f64]) -> f64 {
     if xs.is_empty() {

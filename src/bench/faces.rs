@@ -14,17 +14,15 @@
 //!
 //! One table printed, the same numbers written as JSON.
 
-use crate::results::ResultsDir;
-use crate::runs::sweep::{all_jobs, run_sweep, NoProgress};
+use crate::runs::sweep::NoProgress;
 use affect_proc::live::{LiveEnd, LiveOptions};
 use affect_proc::setup_check::{run_check, StageStats};
 use affect_proc::{FaceSet, SourceSpec};
-use affectrl_shared::config::{Config, FaceDetector, Setting};
+use affectrl_shared::config::{FaceDetector, Setting};
 use anyhow::{bail, Context};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
 
 /// Options of `affectrl bench faces`.
 #[derive(Debug, Clone)]
@@ -114,24 +112,12 @@ fn case(
         .map(|c| set.files(c).len())
         .sum();
 
-    let mut config = Config::default();
+    let mut config = super::bench_config(opts.setting, opts.runs, opts.trials);
     config.affect.source = format!("faces:{}", opts.set.display());
     config.affect.detector = detector;
-    config.experiment.setting = opts.setting;
-    config.experiment.runs = opts.runs;
-    config.experiment.trials = opts.trials;
     config.validate()?;
-    let out = scratch.join(detector.name());
-    let mut results = ResultsDir::open(&out, &config, &[opts.setting])?;
-    let jobs = all_jobs(&[opts.setting], opts.runs);
-    let sweep = run_sweep(
-        &config,
-        &jobs,
-        1,
-        &mut results,
-        &mut NoProgress,
-        &AtomicBool::new(false),
-    )?;
+    let sweep =
+        super::in_process_sweep(&config, &scratch.join(detector.name()), 1, &mut NoProgress)?;
     let judged: u64 = sweep.faces.values().map(|t| t.all.total()).sum();
 
     let check = run_check(

@@ -15,8 +15,10 @@ pub mod faces;
 pub mod numba;
 pub mod throughput;
 
+use crate::results::ResultsDir;
+use crate::runs::sweep::{all_jobs, run_sweep, Progress, SweepSummary};
 use affectrl_ipc::{self as ipc, Session, SessionInfo, WaitMode};
-use affectrl_shared::config::Config;
+use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{Act, ActKind, AffectMsg, PoseMsg, Transition, View, ViewMsg};
 use affectrl_shared::Action;
 use agent_proc::drive::StepClient;
@@ -26,6 +28,7 @@ use serde::Serialize;
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 /// Options of `affectrl bench latency`.
@@ -522,6 +525,39 @@ pub(crate) fn in_scratch<T>(
     let result = f(&scratch);
     let _ = std::fs::remove_dir_all(&scratch);
     result
+}
+
+/// The default config with a bench's setting, runs and trials; not yet validated, so
+/// that a bench can change more first.
+pub(crate) fn bench_config(setting: Setting, runs: u32, trials: u32) -> Config {
+    let mut config = Config::default();
+    config.experiment.setting = setting;
+    config.experiment.runs = runs;
+    config.experiment.trials = trials;
+    config
+}
+
+/// `config`'s runs of its setting in-process on `threads` threads, into a new results
+/// folder `out`: what `affectrl run --in-process` plays.
+pub(crate) fn in_process_sweep(
+    config: &Config,
+    out: &Path,
+    threads: usize,
+    progress: &mut dyn Progress,
+) -> anyhow::Result<SweepSummary> {
+    let setting = config.experiment.setting;
+    let mut results = ResultsDir::open(out, config, &[setting])?;
+    let jobs = all_jobs(&[setting], config.experiment.runs);
+    let summary = run_sweep(
+        config,
+        &jobs,
+        threads,
+        &mut results,
+        progress,
+        &AtomicBool::new(false),
+    )?;
+    results.finish(summary.steps, summary.wall_s)?;
+    Ok(summary)
 }
 
 pub(crate) fn loadavg() -> String {

@@ -12,15 +12,14 @@
 //! `forward_nets` calls, trainings; the Rust agent's, from callgrind, are in
 //! docs/architecture.md). The same numbers written as JSON.
 
+use crate::analysis::stats::summary_blocks;
 use crate::progress::Reporter;
-use crate::results::{read_trials, ResultsDir, CONFIG_FILE, TRIALS_FILE};
-use crate::runs::sweep::{all_jobs, run_sweep};
-use affectrl_shared::config::{Config, Setting};
+use crate::results::{read_trials, CONFIG_FILE, TRIALS_FILE};
+use affectrl_shared::config::Setting;
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::AtomicBool;
 
 /// Where the numba copy lives in the repository.
 pub const SCRIPT: &str = "benches/numba/agent_step.py";
@@ -132,8 +131,7 @@ struct ScriptWork {
 /// Mean steps of trials 1-10 and of the last 20 over all runs, and the runs whose
 /// last-20 mean is below their first-10 mean.
 fn learning(runs: &[Vec<u32>], trials: u32) -> (f64, f64, u32) {
-    let first = 1..=10.min(trials);
-    let last = trials.saturating_sub(19).max(1)..=trials;
+    let (first, last) = summary_blocks(trials);
     let mean = |run: &[u32], block: &std::ops::RangeInclusive<u32>| {
         let v: Vec<f64> = block
             .clone()
@@ -240,10 +238,7 @@ fn measure(
     scratch: &Path,
     say: &mut impl FnMut(&str),
 ) -> anyhow::Result<NumbaReport> {
-    let mut config = Config::default();
-    config.experiment.setting = opts.setting;
-    config.experiment.runs = opts.runs;
-    config.experiment.trials = opts.trials;
+    let mut config = super::bench_config(opts.setting, opts.runs, opts.trials);
     config.experiment.seed = opts.seed;
     config.validate()?;
     let loadavg_start = super::loadavg();
@@ -254,19 +249,9 @@ fn measure(
         opts.runs, opts.trials, opts.setting
     ));
     let out = scratch.join("rust");
-    let mut results = ResultsDir::open(&out, &config, &[opts.setting])?;
-    let jobs = all_jobs(&[opts.setting], opts.runs);
-    let mut progress = Reporter::new(true, jobs.len(), opts.trials, 0);
-    let summary = run_sweep(
-        &config,
-        &jobs,
-        1,
-        &mut results,
-        &mut progress,
-        &AtomicBool::new(false),
-    )?;
+    let mut progress = Reporter::new(true, opts.runs as usize, opts.trials, 0);
+    let summary = super::in_process_sweep(&config, &out, 1, &mut progress)?;
     progress.finish();
-    results.finish(summary.steps, summary.wall_s)?;
     let records = read_trials(&out.join(TRIALS_FILE))?;
     let mut per_run = vec![vec![0u32; opts.trials as usize]; opts.runs as usize];
     for r in &records {

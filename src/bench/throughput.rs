@@ -12,15 +12,13 @@
 //! connected" to the last record (the launcher's `wall_s`, as in `meta.json`), so the
 //! process start-up is not in it; in-process counts the whole sweep.
 
-use crate::results::ResultsDir;
 use crate::runs::launcher::{launch, LaunchOptions};
-use crate::runs::sweep::{all_jobs, run_sweep, NoProgress};
+use crate::runs::sweep::NoProgress;
 use affectrl_ipc::WaitMode;
-use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::config::Setting;
 use anyhow::Context;
 use serde::Serialize;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 /// Options of `affectrl bench throughput`.
 #[derive(Debug, Clone)]
@@ -166,14 +164,10 @@ fn measure(
     scratch: &std::path::Path,
     progress: &mut impl FnMut(&Case),
 ) -> anyhow::Result<ThroughputReport> {
-    let mut config = Config::default();
-    config.experiment.setting = opts.setting;
-    config.experiment.runs = opts.runs;
-    config.experiment.trials = opts.trials;
+    let config = super::bench_config(opts.setting, opts.runs, opts.trials);
     config.validate()?;
     let loadavg_start = loadavg();
     let mut cases: Vec<Case> = Vec::new();
-    let stop = AtomicBool::new(false);
     let mut base: [Option<f64>; 2] = [None, None];
     let mut finish = |mut c: Case, cases: &mut Vec<Case>, base: &[Option<f64>; 2]| {
         c.vs_in_process_1 = base[0].map(|b| c.steps_per_s / b);
@@ -184,17 +178,7 @@ fn measure(
     };
     for &threads in &opts.threads {
         let out = scratch.join(format!("in-process-{threads}"));
-        let mut results = ResultsDir::open(&out, &config, &[opts.setting])?;
-        let jobs = all_jobs(&[opts.setting], opts.runs);
-        let s = run_sweep(
-            &config,
-            &jobs,
-            threads,
-            &mut results,
-            &mut NoProgress,
-            &stop,
-        )?;
-        results.finish(s.steps, s.wall_s)?;
+        let s = super::in_process_sweep(&config, &out, threads, &mut NoProgress)?;
         let c = Case::measured(
             "in-process",
             (threads, 0, 0),

@@ -217,23 +217,23 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
 
 /// Mean and median steps of the first 10 and last 20 trials, with censored counts.
 pub fn summary_line(records: &[TrialRecord], trials: u32) -> String {
-    let block = |lo: u32, hi: u32| {
+    let block = |trials: std::ops::RangeInclusive<u32>| {
         let mut v: Vec<u32> = records
             .iter()
-            .filter(|r| (lo..=hi).contains(&r.trial))
+            .filter(|r| trials.contains(&r.trial))
             .map(|r| r.steps)
             .collect();
         let censored = records
             .iter()
-            .filter(|r| (lo..=hi).contains(&r.trial) && r.censored)
+            .filter(|r| trials.contains(&r.trial) && r.censored)
             .count();
         v.sort_unstable();
         let mean = v.iter().map(|&x| f64::from(x)).sum::<f64>() / v.len().max(1) as f64;
         let median = v.get(v.len() / 2).copied().unwrap_or(0);
         (mean, median, censored)
     };
-    let first = block(1, 10.min(trials));
-    let last = block(trials.saturating_sub(19).max(1), trials);
+    let (first, last) = crate::analysis::stats::summary_blocks(trials);
+    let (first, last) = (block(first), block(last));
     format!(
         "trials 1-10: mean {:.0} median {} censored {}; last 20: mean {:.0} median {} censored {}; ratio {:.2}",
         first.0,
