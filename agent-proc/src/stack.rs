@@ -46,8 +46,10 @@ const LANES: usize = 16;
 /// accumulators in registers.
 const GROUP: usize = 3;
 
-/// The activations of every slot at one state.
+/// The activations of every slot at one state (on cache lines of their own, as
+/// [`Aligned`] says why).
 #[derive(Debug, Clone, PartialEq)]
+#[repr(C, align(64))]
 pub(crate) struct Acts<const H: usize> {
     pub hidden: [[f32; H]; SLOTS],
     pub output: [f32; SLOTS],
@@ -62,13 +64,33 @@ impl<const H: usize> Default for Acts<H> {
     }
 }
 
+/// On a cache line of its own: where a vector load of a row starts relative to a line
+/// is then the same for every agent, whatever address the allocator returned (a
+/// learner copied for a fork ran its training 10 % slower on another offset).
+#[derive(Debug, Clone, PartialEq)]
+#[repr(C, align(64))]
+pub(crate) struct Aligned<T>(pub T);
+
+impl<T> std::ops::Deref for Aligned<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.0
+    }
+}
+
+impl<T> std::ops::DerefMut for Aligned<T> {
+    fn deref_mut(&mut self) -> &mut T {
+        &mut self.0
+    }
+}
+
 /// The weights of all slots. Row `slot·H + j` is hidden unit j of that slot.
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Stack<const H: usize> {
     /// w1[c] is input c's column over all rows (the stacked matrix, column-major).
-    w1: Box<[[[f32; H]; SLOTS]; PERCEPT_LEN]>,
-    b1: Box<[[f32; H]; SLOTS]>,
-    w2: Box<[[f32; H]; SLOTS]>,
+    w1: Box<Aligned<W1<H>>>,
+    b1: Box<Aligned<[[f32; H]; SLOTS]>>,
+    w2: Box<Aligned<[[f32; H]; SLOTS]>>,
     b2: [f32; SLOTS],
     /// Slots in use (R last): rows beyond them stay zero.
     used: usize,
@@ -79,9 +101,9 @@ impl<const H: usize> Stack<H> {
     pub fn new(nets: &[Mlp<H>]) -> Stack<H> {
         assert!(nets.len() == SLOTS || nets.len() == SLOTS - 1);
         let mut s = Stack {
-            w1: Box::new([[[0.0; H]; SLOTS]; PERCEPT_LEN]),
-            b1: Box::new([[0.0; H]; SLOTS]),
-            w2: Box::new([[0.0; H]; SLOTS]),
+            w1: Box::new(Aligned([[[0.0; H]; SLOTS]; PERCEPT_LEN])),
+            b1: Box::new(Aligned([[0.0; H]; SLOTS])),
+            w2: Box::new(Aligned([[0.0; H]; SLOTS])),
             b2: [0.0; SLOTS],
             used: nets.len(),
         };
