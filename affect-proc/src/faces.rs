@@ -425,6 +425,10 @@ impl FacesSource {
 }
 
 impl AffectSource for FacesSource {
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn kind(&self) -> SourceKind {
         SourceKind::Faces
     }
@@ -604,6 +608,26 @@ mod tests {
             5,
             run,
         )
+    }
+
+    #[test]
+    fn a_fork_draws_and_tallies_on_from_where_the_source_was() {
+        let views = views();
+        let (first, rest) = views.split_at(120);
+        let mut s = source(0);
+        for v in first {
+            s.observe(v);
+        }
+        let mut copy = s.fork().expect("a faces source forks");
+        let a: Vec<Option<Affect>> = rest.iter().map(|v| s.observe(v)).collect();
+        let b: Vec<Option<Affect>> = rest.iter().map(|v| copy.observe(v)).collect();
+        assert_eq!(a, b);
+        // The tally of the copy counts the judged steps before the fork too.
+        assert_eq!(copy.faces_tally(), s.faces_tally());
+        let mut fresh = source(0);
+        let c: Vec<Option<Affect>> = rest.iter().map(|v| fresh.observe(v)).collect();
+        assert_ne!(c, a, "a source opened anew draws other images");
+        assert_ne!(fresh.faces_tally(), s.faces_tally());
     }
 
     #[test]

@@ -238,6 +238,10 @@ impl NoisyOracle {
 }
 
 impl AffectSource for NoisyOracle {
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn kind(&self) -> SourceKind {
         SourceKind::NoisyOracle
     }
@@ -335,7 +339,7 @@ mod tests {
     }
 
     /// Alternate judged (happy) and unjudged steps over several trials.
-    fn drive(t: &mut NoisyOracle, trials: u32, steps: u32) -> Vec<(u32, Affect)> {
+    fn drive(t: &mut dyn AffectSource, trials: u32, steps: u32) -> Vec<(u32, Affect)> {
         let mut out = Vec::new();
         for trial in 1..=trials {
             for step in 1..=steps {
@@ -350,6 +354,22 @@ mod tests {
             }
         }
         out
+    }
+
+    #[test]
+    fn a_fork_goes_on_as_the_source_it_was_copied_from() {
+        let mut t = noisy(0.3, 0.3, 2, 5, 1);
+        drive(&mut t, 3, 10);
+        let mut copy = t.fork().expect("the noisy oracle forks");
+        let (a, b) = (drive(&mut t, 4, 10), drive(&mut *copy, 4, 10));
+        let key = |v: &[(u32, Affect)]| {
+            v.iter()
+                .map(|(s, a)| (*s, a.seq, a.trial, a.step, a.intensities))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(key(&a), key(&b));
+        // A source opened anew draws other misses and errors than one that went on.
+        assert_ne!(key(&drive(&mut noisy(0.3, 0.3, 2, 5, 1), 4, 10)), key(&a));
     }
 
     #[test]

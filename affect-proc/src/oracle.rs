@@ -82,6 +82,10 @@ fn good_neighbour(map: &Map, e: CellPos) -> Option<CellPos> {
 }
 
 impl AffectSource for Oracle {
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn kind(&self) -> SourceKind {
         SourceKind::Oracle
     }

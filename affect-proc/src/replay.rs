@@ -438,6 +438,10 @@ fn parse_header(text: &str) -> Result<RecordHeader, String> {
 }
 
 impl AffectSource for Replay {
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        Some(Box::new(self.clone()))
+    }
+
     fn kind(&self) -> SourceKind {
         SourceKind::Replay
     }

@@ -16,6 +16,13 @@ pub trait AffectSource {
     fn faces_tally(&self) -> Option<FacesTally> {
         None
     }
+
+    /// A copy of this source as it is now, to judge the rest of a run that a sweep
+    /// forked into several settings after the trials they share; None for a source
+    /// that is one of a kind (a live one: its camera or classifier process).
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        None
+    }
 }
 
 impl<S: AffectSource + ?Sized> AffectSource for Box<S> {
@@ -30,6 +37,10 @@ impl<S: AffectSource + ?Sized> AffectSource for Box<S> {
     fn faces_tally(&self) -> Option<FacesTally> {
         (**self).faces_tally()
     }
+
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        (**self).fork()
+    }
 }
 
 impl<S: AffectSource + ?Sized> AffectSource for &mut S {
@@ -43,5 +54,9 @@ impl<S: AffectSource + ?Sized> AffectSource for &mut S {
 
     fn faces_tally(&self) -> Option<FacesTally> {
         (**self).faces_tally()
+    }
+
+    fn fork(&self) -> Option<Box<dyn AffectSource + Send>> {
+        (**self).fork()
     }
 }

@@ -59,6 +59,11 @@ pub trait Learner: Send {
     fn learn(&mut self, exp: &Experience) -> StepReport;
     /// Action probabilities at s under the current β (for analysis and tests).
     fn probabilities(&self, s: &Percept) -> [f32; ACTIONS];
+    /// A copy of this learner, at the same point of its run, that goes on with
+    /// `setting`'s schedule of `config`: the same networks, caches and random numbers.
+    /// It plays what a learner of `setting` would have played only if the two
+    /// schedules agreed in every trial so far ([`Schedule::shared_trials`]).
+    fn fork(&self, config: &Config, setting: Setting) -> Box<dyn Learner>;
     /// (V(s), Q_a(s), N_a(s), R(s)) for inspection.
     fn values(&self, s: &Percept) -> NetValues;
 
@@ -90,7 +95,11 @@ struct Params {
     compensate_food_step: bool,
 }
 
-/// The agent with H hidden units per network.
+/// The agent with H hidden units per network. On cache lines of its own: its random
+/// state and output biases change every step, and a learner forked by one thread and
+/// played by another must share no line with what the first goes on writing.
+#[derive(Clone)]
+#[repr(align(64))]
 pub struct Agent<const H: usize> {
     /// V, Q_0..4, N_0..4 and R (setting c only), stacked (see `stack`).
     nets: Stack<H>,
@@ -394,6 +403,12 @@ impl<const H: usize> Learner for Agent<H> {
         // the 1.2 kB of activations in them).
         std::mem::swap(&mut self.cur, &mut self.next);
         report
+    }
+
+    fn fork(&self, config: &Config, setting: Setting) -> Box<dyn Learner> {
+        let mut copy = self.clone();
+        copy.schedule = Schedule::new(config, setting);
+        Box::new(copy)
     }
 
     fn probabilities(&self, s: &Percept) -> [f32; ACTIONS] {

@@ -23,6 +23,11 @@
 //! thread: over IPC one loop's batch is in the world process while the thread learns
 //! another's.
 //!
+//! A run can stop between two trials and go on later ([`ExperimentLoop::pausing_after`],
+//! [`PausedRun`], [`ExperimentLoop::resuming`]), in its own setting or, forked, in
+//! another: a sweep plays the trials that settings share once
+//! ([`Schedule::shared_trials`]: none, a and b before the critical period).
+//!
 //! The loop knows no transport: in-process the environment is the world library and
 //! an affect source, over IPC it is the world process and the affect process's
 //! answers. Because this loop is the same, both paths give the same numbers.
@@ -145,6 +150,35 @@ impl<E: std::fmt::Display> std::fmt::Display for LoopError<E> {
 
 impl<E: std::fmt::Debug + std::fmt::Display> std::error::Error for LoopError<E> {}
 
+/// A run stopped between two trials ([`ExperimentLoop::pausing_after`]), to go on
+/// from there in a loop of its own setting or, forked, of another
+/// ([`ExperimentLoop::resuming`]).
+pub struct PausedRun {
+    pub run: u32,
+    /// Trials played; the run goes on with trial `trials_done + 1`.
+    pub trials_done: u32,
+    learner: Box<dyn Learner>,
+}
+
+impl PausedRun {
+    /// A copy of this run that goes on in `setting` of `config` (see [`Learner::fork`]):
+    /// the run a loop of `setting` would have played when the settings share the
+    /// trials played so far ([`Schedule::shared_trials`]).
+    pub fn fork(&self, config: &Config, setting: Setting) -> PausedRun {
+        PausedRun {
+            run: self.run,
+            trials_done: self.trials_done,
+            learner: self.learner.fork(config, setting),
+        }
+    }
+}
+
+/// A run waiting for a free slot: from its first trial, or from where it was paused.
+enum Queued {
+    Fresh(u32),
+    Paused(PausedRun),
+}
+
 /// One slot's run in progress.
 struct Slot {
     run: u32,
@@ -170,7 +204,10 @@ pub struct ExperimentLoop {
     trials: u32,
     /// `View::agent` of slot k is `first_agent + k`.
     first_agent: u32,
-    queue: VecDeque<u32>,
+    queue: VecDeque<Queued>,
+    /// Runs stop after this many trials and wait in `paused` (None: they play all).
+    pause_after: Option<u32>,
+    paused: Vec<PausedRun>,
     slots: Vec<Option<Slot>>,
     acts: Vec<SlotAct>,
     outcomes: Vec<StepOutcome>,
@@ -189,12 +226,44 @@ impl ExperimentLoop {
             schedule: Schedule::new(config, setting),
             trials: config.experiment.trials,
             first_agent: 0,
-            queue: runs.iter().copied().collect(),
+            queue: runs.iter().map(|&run| Queued::Fresh(run)).collect(),
+            pause_after: None,
+            paused: Vec::new(),
             slots: (0..slots).map(|_| None).collect(),
             acts: vec![SlotAct::Idle; slots],
             outcomes: vec![StepOutcome::default(); slots],
             steps: 0,
         }
+    }
+
+    /// Play `runs`, each from where it was paused, in `setting` (see [`PausedRun::fork`]
+    /// for going on in another setting). Runs paused after their last trial are done.
+    pub fn resuming(
+        config: &Config,
+        setting: Setting,
+        runs: Vec<PausedRun>,
+        slots: usize,
+    ) -> ExperimentLoop {
+        let mut lp = ExperimentLoop::new(config, setting, &[], slots);
+        lp.queue = runs
+            .into_iter()
+            .filter(|p| p.trials_done < lp.trials)
+            .map(Queued::Paused)
+            .collect();
+        lp
+    }
+
+    /// Stop every run after `trials` trials (before the next one begins) and keep it for
+    /// [`ExperimentLoop::take_paused`] instead of playing on; the loop is finished when
+    /// every run is paused.
+    pub fn pausing_after(mut self, trials: u32) -> ExperimentLoop {
+        self.pause_after = Some(trials);
+        self
+    }
+
+    /// The runs paused so far, in the order they paused.
+    pub fn take_paused(&mut self) -> Vec<PausedRun> {
+        std::mem::take(&mut self.paused)
     }
 
     /// Number `View::agent` from `first` (the agent process's index).
@@ -236,21 +305,31 @@ impl ExperimentLoop {
     /// over (or it has none); its reset goes into the next batch. Allocates only when
     /// a run starts.
     fn begin_next_trial(&mut self, k: usize) {
-        if self.slots[k]
-            .as_ref()
-            .is_some_and(|s| s.trial >= self.trials)
-        {
-            self.slots[k] = None;
+        let (trials, pause_after) = (self.trials, self.pause_after);
+        let over = |s: &mut Slot| s.trial >= trials || pause_after.is_some_and(|p| s.trial >= p);
+        if let Some(slot) = self.slots[k].take_if(over) {
+            if slot.trial < trials {
+                self.paused.push(PausedRun {
+                    run: slot.run,
+                    trials_done: slot.trial,
+                    learner: slot.learner,
+                });
+            }
         }
         if self.slots[k].is_none() {
-            let Some(run) = self.queue.pop_front() else {
-                return;
+            let (run, learner, trial) = match self.queue.pop_front() {
+                None => return,
+                Some(Queued::Fresh(run)) => (
+                    run,
+                    new_learner(&self.config, self.setting, self.config.experiment.seed, run),
+                    0,
+                ),
+                Some(Queued::Paused(p)) => (p.run, p.learner, p.trials_done),
             };
-            let learner = new_learner(&self.config, self.setting, self.config.experiment.seed, run);
             self.slots[k] = Some(Slot {
                 run,
                 learner,
-                trial: 0,
+                trial,
                 s: Percept::default(),
                 pose: PoseMsg::default(),
                 social_on: false,
@@ -717,6 +796,74 @@ mod tests {
         assert_eq!(steps(0), envs[0].steps);
         assert_eq!(steps(1), envs[1].steps);
         assert!(envs[0].steps > 10 && envs[1].steps > 10);
+    }
+
+    #[test]
+    fn a_paused_run_goes_on_from_its_next_trial() {
+        let c = config(5);
+        let mut lp = ExperimentLoop::new(&c, Setting::A, &[3, 4], 2).pausing_after(2);
+        let mut env = Fake::new(2, |_, _| 4);
+        let done = collect(&mut lp, &mut env).unwrap();
+        let got: Vec<(u32, u32)> = done.iter().map(|d| (d.run, d.trial)).collect();
+        assert_eq!(got, vec![(3, 1), (4, 1), (3, 2), (4, 2)]);
+        assert!(lp.finished());
+        let paused = lp.take_paused();
+        let got: Vec<(u32, u32)> = paused.iter().map(|p| (p.run, p.trials_done)).collect();
+        assert_eq!(got, vec![(3, 2), (4, 2)]);
+        let mut lp = ExperimentLoop::resuming(&c, Setting::A, paused, 1);
+        let mut env = Fake::new(1, |_, _| 4);
+        let done = collect(&mut lp, &mut env).unwrap();
+        let got: Vec<(u32, u32)> = done.iter().map(|d| (d.run, d.trial)).collect();
+        assert_eq!(got, vec![(3, 3), (3, 4), (3, 5), (4, 3), (4, 4), (4, 5)]);
+        assert!(env
+            .calls
+            .contains(&"reset 0 run 4 trial 3 social false".to_string()));
+        assert!(!env
+            .calls
+            .iter()
+            .any(|c| c.contains("trial 1 ") || c.contains("trial 2 ")));
+        assert_eq!(lp.steps(), 6 * 4);
+        // A run paused after its last trial is done.
+        let mut lp = ExperimentLoop::new(&c, Setting::A, &[0], 1).pausing_after(5);
+        collect(&mut lp, &mut Fake::new(1, |_, _| 3)).unwrap();
+        let lp = ExperimentLoop::resuming(&c, Setting::A, lp.take_paused(), 1);
+        assert!(lp.finished());
+    }
+
+    /// The learner of `run` after it played `pause` trials: started in `start`, forked
+    /// into `then` after `fork` trials.
+    fn learner_after(
+        c: &Config,
+        start: Setting,
+        fork: u32,
+        then: Setting,
+        pause: u32,
+    ) -> PausedRun {
+        let mut lp = ExperimentLoop::new(c, start, &[9], 1).pausing_after(fork);
+        collect(&mut lp, &mut Fake::new(1, |_, _| 6)).unwrap();
+        let forked: Vec<PausedRun> = lp.take_paused().iter().map(|p| p.fork(c, then)).collect();
+        let mut lp = ExperimentLoop::resuming(c, then, forked, 1).pausing_after(pause);
+        collect(&mut lp, &mut Fake::new(1, |_, _| 6)).unwrap();
+        lp.take_paused().pop().unwrap()
+    }
+
+    #[test]
+    fn a_fork_plays_what_the_other_setting_plays_in_the_trials_they_share() {
+        let mut c = config(6);
+        c.social.a.first = 5;
+        c.social.a.last = 6;
+        c.social.b.first = 3;
+        c.social.b.last = 6;
+        let s = [0.3; 24];
+        let values = |p: &PausedRun| (p.learner.values(&s), p.learner.probabilities(&s));
+        // A run of b, and one of a forked into b after 2 trials: they share trials 1-2.
+        let b = learner_after(&c, Setting::B, 1, Setting::B, 4);
+        let a_then_b = learner_after(&c, Setting::A, 2, Setting::B, 4);
+        assert_eq!(a_then_b.trials_done, 4);
+        assert_eq!(values(&a_then_b), values(&b));
+        // Forked after trial 3, b's first social trial, a's run is not b's.
+        let a_then_b = learner_after(&c, Setting::A, 3, Setting::B, 4);
+        assert_ne!(values(&a_then_b), values(&b));
     }
 
     #[test]

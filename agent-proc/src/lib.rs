@@ -17,7 +17,7 @@ mod wide;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
 pub use experiment_loop::{
-    run_interleaved, Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
-    TrialOutcome, TrialStart,
+    run_interleaved, Environment, ExperimentLoop, LoopError, PausedRun, SlotAct, StepOutcome,
+    TrialDone, TrialOutcome, TrialStart,
 };
 pub use schedule::{Schedule, SocialPhase};

@@ -79,6 +79,35 @@ impl Schedule {
             .is_some_and(|p| (p.first..=p.last).contains(&trial))
     }
 
+    /// How many leading trials runs of `settings` play alike, step for step: runs of
+    /// them draw the same networks (all or none of them learn R: the agent's random
+    /// numbers are drawn in the same order) and in those trials none of them is in or
+    /// past a critical period, so a judgement changes nothing (SocialPhase::Off; β and
+    /// η do not depend on the setting). At most `config.experiment.trials`; 0 for
+    /// settings that differ from the first trial.
+    pub fn shared_trials(config: &Config, settings: &[Setting]) -> u32 {
+        let schedules: Vec<Schedule> = settings.iter().map(|&s| Schedule::new(config, s)).collect();
+        let Some(first) = schedules.first() else {
+            return 0;
+        };
+        if schedules
+            .iter()
+            .any(|s| s.learns_social_model() != first.learns_social_model())
+        {
+            return 0;
+        }
+        let silent = |t: u32| {
+            schedules.iter().all(|s| {
+                s.phase(t) == SocialPhase::Off
+                    && !s.in_critical_period(t)
+                    && (s.beta(t), s.learning_rate(t)) == (first.beta(t), first.learning_rate(t))
+            })
+        };
+        (1..=config.experiment.trials)
+            .take_while(|&t| silent(t))
+            .count() as u32
+    }
+
     pub fn phase(&self, trial: u32) -> SocialPhase {
         match self.period {
             None => SocialPhase::Off,
@@ -150,5 +179,27 @@ mod tests {
         assert!(c.learns_social_model() && !b.learns_social_model());
         let none = schedule(Setting::None);
         assert!((1..=200).all(|t| none.phase(t) == SocialPhase::Off));
+    }
+
+    #[test]
+    fn settings_share_the_trials_before_their_first_critical_period() {
+        use Setting::*;
+        let literal = Config::chapter_literal();
+        // a and b start at trial 20; c learns R, so its networks are drawn differently.
+        assert_eq!(Schedule::shared_trials(&literal, &[None, A, B]), 19);
+        assert_eq!(Schedule::shared_trials(&literal, &[None, A]), 19);
+        assert_eq!(Schedule::shared_trials(&literal, &[None]), 200);
+        assert_eq!(Schedule::shared_trials(&literal, &[C]), 28);
+        assert_eq!(Schedule::shared_trials(&literal, &[None, C]), 0);
+        assert_eq!(Schedule::shared_trials(&literal, &[A, C]), 0);
+        assert_eq!(Schedule::shared_trials(&literal, &[]), 0);
+        let mut c = literal.clone();
+        c.social.b.first = 3;
+        c.social.b.last = 4;
+        assert_eq!(Schedule::shared_trials(&c, &[None, A, B]), 2);
+        c.social.b.first = 1;
+        assert_eq!(Schedule::shared_trials(&c, &[None, B]), 0);
+        c.experiment.trials = 10;
+        assert_eq!(Schedule::shared_trials(&c, &[None, A]), 10);
     }
 }

@@ -153,9 +153,15 @@ pub fn summary_markdown(config: &Config, a: &Analysis, meta: Option<&Meta>) -> S
             );
         }
         if let (Some(wall), Some(steps), Some(rate)) = (m.wall_s, m.total_steps, m.steps_per_s) {
+            let played = match m.played_steps {
+                Some(p) if p < steps => {
+                    format!(" ({p} played: the first trials that settings share are played once)")
+                }
+                _ => String::new(),
+            };
             let _ = writeln!(
                 w,
-                "- Time: {wall:.1} s wall for {steps} steps, {rate:.0} steps/s (the last session; a resumed sweep counts only what it ran)"
+                "- Time: {wall:.1} s wall for {steps} steps{played}, {rate:.0} steps/s played (the last session; a resumed sweep counts only what it ran)"
             );
         }
         if let Some(shard) = m.shard {

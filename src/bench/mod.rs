@@ -556,7 +556,7 @@ pub(crate) fn in_process_sweep(
         progress,
         &AtomicBool::new(false),
     )?;
-    results.finish(summary.steps, summary.wall_s)?;
+    results.finish(summary.steps, summary.played_steps, summary.wall_s)?;
     Ok(summary)
 }
 

@@ -169,7 +169,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
         );
     }
     let dir = results.path().to_path_buf();
-    results.finish(summary.steps, summary.wall_s)?;
+    results.finish(summary.steps, summary.played_steps, summary.wall_s)?;
     let records = read_trials(&dir.join(TRIALS_FILE))?;
     println!("{}", summary_line(&records, config.experiment.trials));
     println!(

@@ -44,7 +44,13 @@ pub struct Meta {
     pub command: Vec<String>,
     pub started: String,
     pub finished: Option<String>,
+    /// Steps of the trials the last session wrote.
     pub total_steps: Option<u64>,
+    /// Steps it played: fewer than `total_steps` when settings shared their first
+    /// trials (`runs::sweep`); absent in older folders and merges.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub played_steps: Option<u64>,
+    /// Played steps per second of `wall_s`.
     pub steps_per_s: Option<f64>,
     pub wall_s: Option<f64>,
     /// The slice of the runs this folder holds (`--shard I/N`); absent when all.
@@ -351,7 +357,15 @@ impl ResultsDir {
 
     /// Sort trials.csv and record the end of the experiment in meta.json (unless this
     /// process appended nothing to a finished folder: its meta.json stays as it was).
-    pub fn finish(mut self, total_steps: u64, wall_s: f64) -> anyhow::Result<()> {
+    /// Sort trials.csv and record in meta.json that the session finished: the steps of
+    /// the trials it wrote, the steps it played (fewer when settings shared trials) and
+    /// its wall time; `steps_per_s` is played steps per second.
+    pub fn finish(
+        mut self,
+        total_steps: u64,
+        played_steps: u64,
+        wall_s: f64,
+    ) -> anyhow::Result<()> {
         self.sync()?;
         if self.keeps_finished_meta {
             return Ok(());
@@ -361,8 +375,9 @@ impl ResultsDir {
         write_trials_sorted(&path, &mut records)?;
         self.meta.finished = Some(now_rfc3339());
         self.meta.total_steps = Some(total_steps);
+        self.meta.played_steps = Some(played_steps);
         self.meta.wall_s = Some(wall_s);
-        self.meta.steps_per_s = Some(total_steps as f64 / wall_s.max(1e-9));
+        self.meta.steps_per_s = Some(played_steps as f64 / wall_s.max(1e-9));
         self.write_meta()
     }
 }

@@ -7,7 +7,7 @@ use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{PoseMsg, ViewMsg};
 use affectrl_shared::source_spec::SourceSpec;
 use agent_proc::{
-    Environment, ExperimentLoop, Judgement, LoopError, SlotAct, StepOutcome, TrialStart,
+    Environment, ExperimentLoop, Judgement, LoopError, PausedRun, SlotAct, StepOutcome, TrialStart,
 };
 use world_proc::World;
 
@@ -61,6 +61,12 @@ impl LocalEnvironment {
             }
         }
         total
+    }
+
+    /// Judge `run` in `slot` with `source` (a fork of the source that judged the run so
+    /// far) instead of a source opened anew at its next reset.
+    fn install_source(&mut self, slot: usize, run: u32, source: Box<dyn AffectSource + Send>) {
+        self.sources[slot] = Some((run, source));
     }
 
     /// The world of `slot`.
@@ -161,8 +167,22 @@ pub fn run_many(
 ) -> anyhow::Result<RunSummary> {
     let mut env = LocalEnvironment::new(config, slots)?;
     let mut experiment = ExperimentLoop::new(config, setting, runs, slots);
+    play(&mut experiment, &mut env, setting, &mut sink)?;
+    Ok(RunSummary {
+        steps: experiment.steps(),
+        faces: env.faces_tally(),
+    })
+}
+
+/// Run `experiment` to its end, each trial's record (labelled `setting`) to `sink`.
+fn play(
+    experiment: &mut ExperimentLoop,
+    env: &mut LocalEnvironment,
+    setting: Setting,
+    sink: &mut impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
     experiment
-        .run(&mut env, |done| {
+        .run(env, |done| {
             sink(&TrialRecord {
                 setting,
                 run: done.run,
@@ -177,7 +197,94 @@ pub fn run_many(
         .map_err(|e| match e {
             LoopError::Env(e) => e,
             diverged => anyhow::anyhow!("{diverged}"),
-        })?;
+        })
+}
+
+/// A run paused after the trials that several settings share
+/// (`Schedule::shared_trials`), ready to go on in each of them ([`run_shared`]).
+pub struct SharedStart {
+    paused: PausedRun,
+    /// The source that judged the shared trials, when they were played in a social
+    /// setting (its state is where a social setting's source would be).
+    source: Option<Box<dyn AffectSource + Send>>,
+    /// Steps of the shared trials.
+    pub steps: u64,
+}
+
+impl SharedStart {
+    pub fn run(&self) -> u32 {
+        self.paused.run
+    }
+
+    /// The start of the rest of the run in `setting`: a fork of the learner with
+    /// `setting`'s schedule and, for a social setting, a fork of the source that judged
+    /// the shared trials (setting none never asks its source, so it opens a fresh one,
+    /// and a `faces:DIR` tally counts only what its setting showed).
+    pub fn fork(&self, config: &Config, setting: Setting) -> anyhow::Result<SharedStart> {
+        let source = if setting == Setting::None {
+            None
+        } else {
+            let judged = self.source.as_ref().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "run {}: its shared trials were played unjudged (setting none); setting {setting} cannot go on from them",
+                    self.run()
+                )
+            })?;
+            Some(judged.fork().ok_or_else(|| {
+                anyhow::anyhow!(
+                    "affect.source = {:?} cannot be copied to go on in setting {setting}",
+                    config.affect.source
+                )
+            })?)
+        };
+        Ok(SharedStart {
+            paused: self.paused.fork(config, setting),
+            source,
+            steps: self.steps,
+        })
+    }
+}
+
+/// Play trials 1..=`trials` of `run` once for the settings that share them, as `lead`
+/// (a social one among them, if any, so that the source judges the steps a social
+/// setting's does); each trial's record (labelled `lead`) goes to `sink`.
+pub fn run_shared(
+    config: &Config,
+    lead: Setting,
+    run: u32,
+    trials: u32,
+    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<SharedStart> {
+    let mut env = LocalEnvironment::new(config, 1)?;
+    let mut experiment = ExperimentLoop::new(config, lead, &[run], 1).pausing_after(trials);
+    play(&mut experiment, &mut env, lead, &mut sink)?;
+    let Some(paused) = experiment.take_paused().pop() else {
+        anyhow::bail!("run {run} has no trial after the {trials} trials its settings share");
+    };
+    Ok(SharedStart {
+        paused,
+        source: match lead {
+            Setting::None => None,
+            _ => env.sources[0].take().map(|(_, source)| source),
+        },
+        steps: experiment.steps(),
+    })
+}
+
+/// Play the rest of a shared run (a [`SharedStart::fork`] for `setting`).
+pub fn run_rest(
+    config: &Config,
+    setting: Setting,
+    start: SharedStart,
+    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<RunSummary> {
+    let mut env = LocalEnvironment::new(config, 1)?;
+    let run = start.run();
+    if let Some(source) = start.source {
+        env.install_source(0, run, source);
+    }
+    let mut experiment = ExperimentLoop::resuming(config, setting, vec![start.paused], 1);
+    play(&mut experiment, &mut env, setting, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),
         faces: env.faces_tally(),

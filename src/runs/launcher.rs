@@ -241,7 +241,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
         .filter(|r| !results.done.contains(&(setting, *r)))
         .collect();
     if todo.is_empty() {
-        results.finish(0, 0.0)?;
+        results.finish(0, 0, 0.0)?;
         return Ok(LaunchSummary::empty(
             options.session.clone().unwrap_or_default(),
             0,
@@ -251,7 +251,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let (ending, summary) = launch_into(options, &mut results, &todo, &mut NoProgress)?;
     match ending {
         Ending::Finished => {
-            results.finish(summary.steps, summary.wall_s)?;
+            results.finish(summary.steps, summary.steps, summary.wall_s)?;
             Ok(summary)
         }
         Ending::Interrupted(sig) => {

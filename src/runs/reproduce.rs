@@ -8,6 +8,9 @@
 //! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 //!
+//! In-process, settings none, a and b play their shared first trials once per run
+//! (`runs::sweep`; trials 1-19 by default): the rows are those of playing each alone.
+//!
 //! With `--ipc` the runs go over the process trio instead ([`ipc_sweep`]): one session
 //! per setting (none, a, b, c, in that order; the agents of a session step in batches),
 //! into the same results folder, with the same progress, resume and shards, and the
@@ -146,7 +149,7 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
         });
     }
     let dir = results.path().to_path_buf();
-    results.finish(sweep.steps, sweep.wall_s)?;
+    results.finish(sweep.steps, sweep.played_steps, sweep.wall_s)?;
     let mut report = match opts.shard {
         Some(_) => None,
         None => Some(Box::new(write_report(&dir, &dir)?)),
@@ -165,7 +168,7 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
             resumed,
             set.as_deref(),
             Some(Speed {
-                steps: sweep.steps,
+                steps: sweep.played_steps,
                 wall_s: sweep.wall_s,
             }),
         )?;
@@ -263,6 +266,7 @@ pub fn ipc_sweep(
     Ok(SweepSummary {
         runs: progress.runs_before,
         steps: progress.steps_before,
+        played_steps: progress.steps_before,
         wall_s: started.elapsed().as_secs_f64(),
         faces: Default::default(),
     })
@@ -294,9 +298,17 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
                     p.agents, p.pairs, p.threads
                 ),
             };
+            let played = if sweep.played_steps < sweep.steps {
+                format!(
+                    " ({} played: the trials settings share, played once)",
+                    sweep.played_steps
+                )
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 s,
-                "{} runs ({} resumed from disk), {} steps in {:.1} s: {:.0} steps/s ({how})",
+                "{} runs ({} resumed from disk), {} steps{played} in {:.1} s: {:.0} steps/s played ({how})",
                 sweep.runs + resumed,
                 resumed,
                 sweep.steps,
