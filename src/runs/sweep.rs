@@ -395,6 +395,7 @@ pub fn all_jobs(settings: &[Setting], runs: u32) -> Vec<Job> {
 mod tests {
     use super::*;
     use crate::results::{read_trials, TRIALS_FILE};
+    use crate::runs::reproduce::reproduction_jobs as interleaved;
     use std::path::{Path, PathBuf};
 
     /// 8 short trials; a and b begin in trial 4 (they share trials 1-3 with none), c
@@ -439,16 +440,6 @@ mod tests {
         rows.iter_mut().for_each(|r| r.wall_s = 0.0);
         rows.sort_by_key(|r| (r.setting, r.run, r.trial));
         (rows, summary)
-    }
-
-    fn interleaved(runs: u32) -> Vec<Job> {
-        (0..runs)
-            .flat_map(|run| {
-                Setting::ALL
-                    .into_iter()
-                    .map(move |setting| Job { setting, run })
-            })
-            .collect()
     }
 
     fn describe(work: &VecDeque<Work>) -> Vec<String> {
