@@ -160,8 +160,29 @@ fn remove_files(session: &Session, removed: &mut Removed) -> Result<()> {
 }
 
 /// Hold `launcher.lock` of a session while the returned file is open.
+///
+/// A new lock file appears already locked: it is made and locked under a name of its
+/// own and then linked into place. Created in place, it existed unlocked for a moment,
+/// and another launcher's [`sweep_stale_sessions`] took the young session for one a
+/// killed launcher had left and removed it while it started (seen once in the test
+/// suite: "creating BASE/ID/config: No such file or directory").
 pub fn lock_session(session: &Session) -> Result<std::fs::File> {
     let path = session.lock_file();
+    let staged = session
+        .dir()
+        .join(format!("launcher.lock.{}", std::process::id()));
+    let fresh = std::fs::OpenOptions::new()
+        .create_new(true)
+        .write(true)
+        .open(&staged)
+        .map_err(err(format!("creating {}", staged.display())))?;
+    let placed = fresh.try_lock().is_ok() && std::fs::hard_link(&staged, &path).is_ok();
+    let _ = std::fs::remove_file(&staged);
+    if placed {
+        return Ok(fresh);
+    }
+    drop(fresh);
+    // A lock file was there already (a session id used again): lock it in place.
     let file = std::fs::OpenOptions::new()
         .create(true)
         .truncate(false)
@@ -369,6 +390,62 @@ mod tests {
         assert_eq!(e, format!("session {id} is held by another launcher"));
         drop(held);
         assert!(!launcher_holds_lock(&session));
+        // A lock file left behind is taken in place, and no staging file stays.
+        let again = lock_session(&session).unwrap();
+        assert!(launcher_holds_lock(&session));
+        drop(again);
+        let names: Vec<String> = std::fs::read_dir(session.dir())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, ["launcher.lock"]);
         remove_session(&session).unwrap();
+    }
+
+    #[test]
+    fn a_starting_session_is_never_seen_with_an_unlocked_lock_file() {
+        use std::os::unix::fs::MetadataExt;
+        // A sweeper watching while launchers start sessions: every time it sees the
+        // lock file, the lock is held (before, the file existed unlocked for a moment).
+        let id = format!("lw{}", std::process::id() % 1_000_000);
+        let session = Session::new(&id).unwrap();
+        let done = std::sync::atomic::AtomicBool::new(false);
+        let unlocked_seen = std::thread::scope(|scope| {
+            let watcher = scope.spawn(|| {
+                let mut seen = 0;
+                while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                    let Ok(file) = std::fs::File::open(session.lock_file()) else {
+                        continue;
+                    };
+                    // Unlocked, and still the session's lock file (not one unlinked
+                    // by the loop below before its lock was dropped).
+                    if file.try_lock_shared().is_ok()
+                        && file.metadata().is_ok_and(|m| m.nlink() > 0)
+                    {
+                        seen += 1;
+                    }
+                }
+                seen
+            });
+            // The watcher's probe can also make a launcher's lock fail: counted too.
+            let mut refused = 0;
+            for _ in 0..2000 {
+                let _ = session.create_dir();
+                match lock_session(&session) {
+                    Ok(held) => {
+                        let _ = std::fs::remove_file(session.lock_file());
+                        drop(held);
+                    }
+                    Err(_) => {
+                        refused += 1;
+                        let _ = std::fs::remove_file(session.lock_file());
+                    }
+                }
+            }
+            done.store(true, std::sync::atomic::Ordering::Relaxed);
+            (watcher.join().unwrap(), refused)
+        });
+        remove_session(&session).unwrap();
+        assert_eq!(unlocked_seen, (0, 0), "(seen unlocked, locks refused)");
     }
 }
