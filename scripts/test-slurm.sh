@@ -281,7 +281,7 @@ for ((i = 0; i < TASKS; i++)); do
         fail "$log has no progress line"
     grep -q "^shard $i/$TASKS done" "$log" || fail "$log does not say shard $i/$TASKS is done"
     # --threads comes from the task's CPUs (1), not from the machine's cores.
-    grep -q "steps/s (1 threads)$" "$log" || fail "$log: the task did not run on 1 thread"
+    grep -q "steps/s played (1 threads)$" "$log" || fail "$log: the task did not run on 1 thread"
 done
 say "merged trials.csv equals the unsharded one; figures, summary and progress lines present"
 
