@@ -97,11 +97,9 @@ impl Schedule {
             return 0;
         }
         let silent = |t: u32| {
-            schedules.iter().all(|s| {
-                s.phase(t) == SocialPhase::Off
-                    && !s.in_critical_period(t)
-                    && (s.beta(t), s.learning_rate(t)) == (first.beta(t), first.learning_rate(t))
-            })
+            schedules
+                .iter()
+                .all(|s| s.phase(t) == SocialPhase::Off && !s.in_critical_period(t))
         };
         (1..=config.experiment.trials)
             .take_while(|&t| silent(t))

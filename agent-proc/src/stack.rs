@@ -65,8 +65,8 @@ impl<const H: usize> Default for Acts<H> {
 }
 
 /// On a cache line of its own: where a vector load of a row starts relative to a line
-/// is then the same for every agent, whatever address the allocator returned (a
-/// learner copied for a fork ran its training 10 % slower on another offset).
+/// is then the same for every agent, whatever address the allocator returned (4 % more
+/// steps/s on one thread, 9 % on two: docs/architecture.md).
 #[derive(Debug, Clone, PartialEq)]
 #[repr(C, align(64))]
 pub(crate) struct Aligned<T>(pub T);

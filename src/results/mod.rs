@@ -355,11 +355,11 @@ impl ResultsDir {
         Ok(())
     }
 
-    /// Sort trials.csv and record the end of the experiment in meta.json (unless this
-    /// process appended nothing to a finished folder: its meta.json stays as it was).
-    /// Sort trials.csv and record in meta.json that the session finished: the steps of
-    /// the trials it wrote, the steps it played (fewer when settings shared trials) and
-    /// its wall time; `steps_per_s` is played steps per second.
+    /// Sort trials.csv and record the end of the experiment in meta.json: the steps of
+    /// the trials this session wrote, the steps it played (fewer when settings shared
+    /// trials) and its wall time, `steps_per_s` being played steps per second (unless
+    /// this process appended nothing to a finished folder: its meta.json stays as it
+    /// was).
     pub fn finish(
         mut self,
         total_steps: u64,

@@ -167,20 +167,21 @@ pub fn run_many(
 ) -> anyhow::Result<RunSummary> {
     let mut env = LocalEnvironment::new(config, slots)?;
     let mut experiment = ExperimentLoop::new(config, setting, runs, slots);
-    play(&mut experiment, &mut env, setting, &mut sink)?;
+    play(&mut experiment, &mut env, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),
         faces: env.faces_tally(),
     })
 }
 
-/// Run `experiment` to its end, each trial's record (labelled `setting`) to `sink`.
+/// Run `experiment` to its end, each trial's record (labelled with its setting) to
+/// `sink`.
 fn play(
     experiment: &mut ExperimentLoop,
     env: &mut LocalEnvironment,
-    setting: Setting,
     sink: &mut impl FnMut(&TrialRecord) -> anyhow::Result<()>,
 ) -> anyhow::Result<()> {
+    let setting = experiment.setting();
     experiment
         .run(env, |done| {
             sink(&TrialRecord {
@@ -257,7 +258,7 @@ pub fn run_shared(
 ) -> anyhow::Result<SharedStart> {
     let mut env = LocalEnvironment::new(config, 1)?;
     let mut experiment = ExperimentLoop::new(config, lead, &[run], 1).pausing_after(trials);
-    play(&mut experiment, &mut env, lead, &mut sink)?;
+    play(&mut experiment, &mut env, &mut sink)?;
     let Some(paused) = experiment.take_paused().pop() else {
         anyhow::bail!("run {run} has no trial after the {trials} trials its settings share");
     };
@@ -284,7 +285,7 @@ pub fn run_rest(
         env.install_source(0, run, source);
     }
     let mut experiment = ExperimentLoop::resuming(config, setting, vec![start.paused], 1);
-    play(&mut experiment, &mut env, setting, &mut sink)?;
+    play(&mut experiment, &mut env, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),
         faces: env.faces_tally(),
