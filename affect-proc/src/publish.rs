@@ -89,6 +89,8 @@ pub struct PublishSummary {
     pub abstentions: u64,
     pub rejections: String,
     pub rejected: u64,
+    /// What the wait for views did.
+    pub waits: ipc::WaitStats,
 }
 
 enum Sources {
@@ -377,6 +379,7 @@ pub fn publish(
     };
     summary.rejected = rejections.total();
     summary.rejections = rejections.summary();
+    summary.waits = waiter.stats();
     Ok((end, summary))
 }
 

@@ -109,6 +109,9 @@ pub struct StepClient<'n> {
     next_seq: Vec<u64>,
     /// The batch sent and not yet answered.
     pending: Option<PendingBatch>,
+    /// When the last answer was received (CLOCK_MONOTONIC ns; 0 before the first): the
+    /// next act reports the time since as this agent's service time.
+    answered_ns: u64,
     /// After this long without an answer, check that the world is alive.
     pub idle_check: Duration,
 }
@@ -167,8 +170,14 @@ impl<'n> StepClient<'n> {
             waiter: Waiter::new(wait),
             next_seq: vec![1; count as usize],
             pending: None,
+            answered_ns: 0,
             idle_check: Duration::from_secs(1),
         })
+    }
+
+    /// What the wait for the world's answers did.
+    pub fn wait_stats(&self) -> ipc::WaitStats {
+        self.waiter.stats()
     }
 
     /// Are the world's server and its request listener there?
@@ -217,6 +226,13 @@ impl<'n> StepClient<'n> {
             ));
         }
         let t_send_ns = ipc::monotonic_ns();
+        let service_ns = if self.answered_ns == 0 {
+            0
+        } else {
+            t_send_ns
+                .saturating_sub(self.answered_ns)
+                .min(u64::from(u32::MAX)) as u32
+        };
         let (first, count) = (self.first, self.count as usize);
         let next_seq = &mut self.next_seq;
         let mut bad_slot = None;
@@ -234,6 +250,7 @@ impl<'n> StepClient<'n> {
                 next_seq[slot] += 1;
                 a.agent = first + slot as u32;
                 a.t_send_ns = t_send_ns;
+                a.service_ns = service_ns;
                 a
             });
         if let Some(slot) = bad_slot {
@@ -262,8 +279,12 @@ impl<'n> StepClient<'n> {
             ));
         };
         let answers = self.wait_answer(&pending)?;
+        self.answered_ns = ipc::monotonic_ns();
         let sent: &[Act] = pending.payload();
         let got: &[Transition] = answers.payload();
+        if let Some(t) = got.first() {
+            self.waiter.note_peer_service(t.service_ns);
+        }
         if got.len() != sent.len() {
             return Err(DriveError::Failed(format!(
                 "world answered a batch of {} acts with {} transitions",
@@ -319,14 +340,15 @@ impl<'n> StepClient<'n> {
     }
 
     /// Wake the world for a sent batch.
-    fn ring_world(&self, pending: &PendingBatch) -> Result<(), DriveError> {
+    fn ring_world(&mut self, pending: &PendingBatch) -> Result<(), DriveError> {
         if pending.number_of_server_connections() == 0 {
             return Err(DriveError::Failed(format!(
                 "no world-proc {} is connected to the step service",
                 self.pair
             )));
         }
-        self.bell.ring(ipc::Direction::Request);
+        let world_asleep = self.bell.ring(ipc::Direction::Request);
+        self.waiter.note_ring(world_asleep);
         Ok(())
     }
 
@@ -516,6 +538,11 @@ impl AffectInbox {
         &self.state.rejections
     }
 
+    /// What the wait for affect answers did.
+    pub fn wait_stats(&self) -> ipc::WaitStats {
+        self.waiter.stats()
+    }
+
     /// Answers that arrived after their step was done.
     pub fn late(&self) -> u64 {
         self.state.late
@@ -626,6 +653,9 @@ pub struct IpcEnvironment<'a, 'n> {
     /// The configured source (`affect.source`) is live: pace from the first step on,
     /// not only once a live sample has arrived.
     pub live_configured: bool,
+    /// A social setting: the world publishes the views of crossing steps and the loop
+    /// asks for their judgement (in setting none nothing is published or judged).
+    pub wants_views: bool,
     pub crossings: u64,
     /// Steps slowed to `social_step` for a live source.
     pub paced_steps: u64,
@@ -643,6 +673,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
         affect_timeout: Duration,
         social_step: Duration,
         live_configured: bool,
+        wants_views: bool,
     ) -> IpcEnvironment<'a, 'n> {
         let n = inboxes.len();
         IpcEnvironment {
@@ -654,6 +685,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             affect_timeout,
             social_step,
             live_configured,
+            wants_views,
             crossings: 0,
             paced_steps: 0,
             abort: None,
@@ -701,6 +733,7 @@ impl Environment for IpcEnvironment<'_, '_> {
         }
         self.sent_at = Instant::now();
         let (entries, slots) = (&self.entries, &self.slots);
+        let wants_views = u8::from(self.wants_views);
         self.client.send(entries.len(), |i| {
             let k = entries[i];
             let s = slots[k];
@@ -717,6 +750,7 @@ impl Environment for IpcEnvironment<'_, '_> {
                     kind: kind as u8,
                     action,
                     social_on: s.social_on,
+                    wants_views,
                     ..Default::default()
                 },
             )
@@ -731,6 +765,7 @@ impl Environment for IpcEnvironment<'_, '_> {
         let mut pace = false;
         let inboxes = &*self.inboxes;
         let live_configured = self.live_configured;
+        let wants_views = self.wants_views;
         let mut paced = 0u64;
         self.client.receive(|i, t| {
             let k = entries[i];
@@ -741,7 +776,7 @@ impl Environment for IpcEnvironment<'_, '_> {
                     s.step, s.run, s.trial, t.agent, t.run, t.trial, t.step
                 )));
             }
-            if t.crossing == 1 && t.view_seq == 0 {
+            if t.crossing == 1 && wants_views && t.view_seq == 0 {
                 return Err(DriveError::Failed(format!(
                     "world flagged step {} of agent {} as crossing but published no view",
                     s.step, t.agent
@@ -891,6 +926,10 @@ pub struct DriveSummary {
     /// Batches in turn over all threads (two per thread of two agents or more with
     /// `overlap`, else one): the clients of the step service.
     pub halves: u32,
+    /// What the waits for the world's answers did (all clients).
+    pub step_waits: ipc::WaitStats,
+    /// What the waits for affect answers did (all agents).
+    pub affect_waits: ipc::WaitStats,
 }
 
 fn setting_index(s: Setting) -> u8 {
@@ -989,6 +1028,8 @@ pub fn drive(
                 total.affect_late += s.affect_late;
                 total.wall_s = total.wall_s.max(s.wall_s);
                 total.halves += s.halves;
+                total.step_waits.add(&s.step_waits);
+                total.affect_waits.add(&s.affect_waits);
                 rejections.absorb(&rej);
             }
             Err(DriveError::Stopped) => stopped = true,
@@ -1155,6 +1196,7 @@ fn drive_group(
                 options.affect_timeout,
                 social_step,
                 live_configured,
+                social,
             )
             .with_abort(&shared.abort),
         );
@@ -1224,8 +1266,12 @@ fn drive_group(
             ..Default::default()
         })?;
     }
+    for c in &clients {
+        summary.step_waits.add(&c.wait_stats());
+    }
     let mut rejections = Rejections::new(format!("agent-proc {pair}"));
     for inbox in &inboxes {
+        summary.affect_waits.add(&inbox.wait_stats());
         summary.affect_timeouts += inbox.timeouts;
         summary.affect_late += inbox.late();
         rejections.absorb(inbox.rejections());

@@ -94,11 +94,13 @@ impl Bell {
         unsafe { &*self.words.add(2 * d as usize + 1) }
     }
 
-    /// Say "look now" in direction `d`: a system call only if someone sleeps.
-    pub fn ring(&self, d: Direction) {
+    /// Say "look now" in direction `d`: a system call only if someone sleeps. Returns
+    /// whether someone slept (then the answer waits for their wake-up).
+    pub fn ring(&self, d: Direction) -> bool {
         let counter = self.counter(d);
         counter.fetch_add(1, Ordering::SeqCst);
-        if self.sleepers(d).load(Ordering::SeqCst) > 0 {
+        let asleep = self.sleepers(d).load(Ordering::SeqCst) > 0;
+        if asleep {
             // SAFETY: futex(2) on a word of the shared mapping.
             unsafe {
                 libc::syscall(
@@ -109,6 +111,7 @@ impl Bell {
                 );
             }
         }
+        asleep
     }
 
     /// The counter of direction `d`, read before looking for the data.

@@ -17,6 +17,7 @@
 //! | `session.rs` | the session folder: ids, the base directory and its ownership checks, the shared-memory name space, nodes, the session's config and its `config/iceoryx2.toml` for upstream tools |
 //! | `services.rs` | service names, one builder per service with its limits, the typed port aliases |
 //! | `wait.rs` | [`WaitMode`], [`Waiter`], [`wait_for`], [`notify`], [`wait_until`] |
+//! | `wait_report.rs` | [`WaitReport`]: what each waiter did, written by each process into the session folder and read by the launcher |
 //! | `bell.rs` | [`Bell`]: the step service's futex doorbell (agent ↔ world wake-ups) |
 //! | `signals.rs` | the stop handler, [`stop_requested`], [`die_with_parent`], [`monotonic_ns`] |
 //! | `discovery.rs` | the sessions under the base directory, their nodes and services ([`list_sessions`], [`list_services`]), read-only |
@@ -38,6 +39,7 @@ mod services;
 mod session;
 mod signals;
 mod wait;
+mod wait_report;
 
 pub use alloc::{allocations, CountingAlloc};
 pub use bell::{Bell, Direction};
@@ -63,8 +65,10 @@ pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
 };
 pub use wait::{
-    notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, Waiter, Wake, AUTO_MAX_SPIN,
+    notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, WaitStats, Waiter, Wake,
+    AUTO_MAX_SPIN, AUTO_MAX_WAKE_SPIN,
 };
+pub use wait_report::{merge_wait_reports, read_wait_reports, write_wait_reports, WaitReport};
 
 /// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
 /// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.

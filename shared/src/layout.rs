@@ -163,7 +163,8 @@ pub fn layouts() -> Layouts {
             kind,
             action,
             social_on,
-            _pad
+            wants_views,
+            service_ns
         }),
         layout_of!(Transition {
             seq,
@@ -182,7 +183,9 @@ pub fn layouts() -> Layouts {
             crossing,
             in_social,
             moved,
-            _pad
+            _pad,
+            service_ns,
+            _pad_end
         }),
         layout_of!(ViewMsg {
             view,

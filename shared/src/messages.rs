@@ -295,7 +295,13 @@ pub struct Act {
     pub action: u8,
     /// 1 if the agent's schedule has a critical period on (copied into `View::social_on`).
     pub social_on: u8,
-    pub _pad: [u8; 5],
+    /// 1 if the agent asks for a judgement of the steps that cross a social cell's
+    /// border (a social setting): only then does the world publish their views.
+    pub wants_views: u8,
+    /// The agent's service time for this act, ns: from its receiving the answer to its
+    /// previous act to sending this one (0 for the first); the world's wait judges the
+    /// agent by it ([`Waiter::note_peer_service`](../../affectrl_ipc/struct.Waiter.html)).
+    pub service_ns: u32,
 }
 
 /// `Transition::status` of a served act.
@@ -339,6 +345,10 @@ pub struct Transition {
     /// 1 if a move was attempted and carried out.
     pub moved: u8,
     pub _pad: [u8; 2],
+    /// The world's service time for the batch this answer is in, ns: from its receiving
+    /// the batch of acts to sending the answers; the agent's wait judges the world by it.
+    pub service_ns: u32,
+    pub _pad_end: [u8; 4],
 }
 
 /// World → affect process (`view` pub-sub service): a view the affect source is asked
@@ -495,6 +505,7 @@ impl Act {
             ));
         }
         flag(self.social_on, "social_on")?;
+        flag(self.wants_views, "wants_views")?;
         if kind != ActKind::Quit && self.trial == 0 {
             return Err("trial 0 (trials count from 1)".into());
         }
@@ -649,7 +660,7 @@ mod tests {
     fn trio_messages_have_fixed_layouts_without_implicit_padding() {
         use std::mem::size_of;
         assert_eq!(size_of::<Act>(), 40);
-        assert_eq!(size_of::<Transition>(), 160);
+        assert_eq!(size_of::<Transition>(), 168);
         assert_eq!(size_of::<View>(), 48);
         assert_eq!(size_of::<ViewMsg>(), 56);
         assert_eq!(size_of::<Affect>(), 64);

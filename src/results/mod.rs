@@ -62,6 +62,11 @@ pub struct Meta {
     /// The folders a merge joined (merges only).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub merged_from: Vec<MergedFrom>,
+    /// Runs over the process trio: what each waiter of each process did (waits
+    /// answered spinning, waits that blocked, the spin budget, the crowd), summed over
+    /// the sessions of this command.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub waits: Vec<affectrl_ipc::WaitReport>,
 }
 
 /// One folder of a merge, as `merged_from` in meta.json records it.
@@ -353,6 +358,12 @@ impl ResultsDir {
             .sync_data()
             .context("syncing trials.csv")?;
         Ok(())
+    }
+
+    /// Record in meta.json what the waiters of this command's sessions did (written at
+    /// [`ResultsDir::finish`]).
+    pub fn record_waits(&mut self, waits: &[affectrl_ipc::WaitReport]) {
+        affectrl_ipc::merge_wait_reports(&mut self.meta.waits, waits);
     }
 
     /// Sort trials.csv and record the end of the experiment in meta.json: the steps of

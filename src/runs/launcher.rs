@@ -72,6 +72,8 @@ pub struct LaunchSummary {
     pub wall_s: f64,
     pub startup_s: f64,
     pub rejected: u64,
+    /// What each waiter of each process did (their reports in the session folder).
+    pub waits: Vec<ipc::WaitReport>,
 }
 
 impl LaunchSummary {
@@ -87,6 +89,7 @@ impl LaunchSummary {
             wall_s: 0.0,
             startup_s: 0.0,
             rejected: 0,
+            waits: Vec::new(),
         }
     }
 
@@ -251,6 +254,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let (ending, summary) = launch_into(options, &mut results, &todo, &mut NoProgress)?;
     match ending {
         Ending::Finished => {
+            results.record_waits(&summary.waits);
             results.finish(summary.steps, summary.steps, summary.wall_s)?;
             Ok(summary)
         }
@@ -357,6 +361,10 @@ pub fn launch_into(
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
+    let waits = ipc::read_wait_reports(&session).unwrap_or_else(|e| {
+        eprintln!("affectrl: {e}");
+        Vec::new()
+    });
     // Clients (viewers, recorders, notebooks, tools: every node that is not the
     // launcher's) saw `Control::Stop` or see the launcher leave; they get
     // CLIENT_GRACE to drop their nodes. One that stays does not keep the session.
@@ -384,6 +392,7 @@ pub fn launch_into(
     drop(lock);
     let (ending, mut summary) = outcome?;
     summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
+    summary.waits = waits;
     Ok((ending, summary))
 }
 

@@ -249,6 +249,7 @@ pub fn ipc_sweep(
             threads: plan.threads,
         };
         let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
+        results.record_waits(&summary.waits);
         progress.runs_before += summary.runs;
         progress.steps_before += summary.steps;
         match ending {

@@ -202,7 +202,9 @@ impl StepHandler {
                     crossing: u8::from(crossing),
                     _pad: [0; 3],
                 };
-                let view = crossing.then(|| {
+                // Only an agent in a social setting has its crossings judged: in
+                // setting none nobody asks, so nothing is published or judged.
+                let view = (crossing && act.wants_views == 1).then(|| {
                     self.view_seq += 1;
                     self.views += 1;
                     answer.view_seq = self.view_seq;
@@ -258,6 +260,8 @@ pub struct Served {
     pub rejections: Rejections,
     /// Heap allocations made while serving (0 unless the binary counts them).
     pub allocations: u64,
+    /// What the wait for the agent's acts did.
+    pub waits: ipc::WaitStats,
 }
 
 /// Serve agents `options.agent..options.agent + options.agents` of `session` until their
@@ -341,9 +345,13 @@ pub fn serve(
         )?;
         match got {
             Ok(request) => {
+                let received_ns = ipc::monotonic_ns();
                 served_any = true;
                 allocations_at_first.get_or_insert_with(ipc::allocations);
                 let acts: &[Act] = request.payload();
+                if let Some(first_act) = acts.first() {
+                    waiter.note_peer_service(first_act.service_ns);
+                }
                 let mut quit = false;
                 let mut views_sent = false;
                 let mut failed = None;
@@ -396,11 +404,18 @@ pub fn serve(
                 if views_sent {
                     ipc::notify(&wake_notifier)?;
                 }
+                let mut response = response;
+                let service_ns = ipc::monotonic_ns().saturating_sub(received_ns);
+                let service_ns = service_ns.min(u64::from(u32::MAX)) as u32;
+                for t in response.payload_mut() {
+                    t.service_ns = service_ns;
+                }
                 response
                     .send()
                     .map_err(ipc::err("answering a batch of acts"))?;
                 drop(request);
-                bell.ring(ipc::Direction::Response);
+                let agent_asleep = bell.ring(ipc::Direction::Response);
+                waiter.note_ring(agent_asleep);
                 // Every step for watchers, after the answer (off the agent's round trip),
                 // and only while one subscribes (a 10 ns check otherwise).
                 for (w, (watch, watch_pub)) in watched.iter_mut().zip(&watches) {
@@ -442,6 +457,7 @@ pub fn serve(
         views: handlers.iter().map(|h| h.views).sum(),
         rejections: batch_rejections,
         allocations,
+        waits: waiter.stats(),
     })
 }
 

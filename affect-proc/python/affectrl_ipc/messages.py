@@ -122,7 +122,8 @@ class Act(_Message):
         ("kind", ctypes.c_uint8),
         ("action", ctypes.c_uint8),
         ("social_on", ctypes.c_uint8),
-        ("_pad", ctypes.c_uint8 * 5),
+        ("wants_views", ctypes.c_uint8),
+        ("service_ns", ctypes.c_uint32),
     ]
 
 
@@ -146,6 +147,8 @@ class Transition(_Message):
         ("in_social", ctypes.c_uint8),
         ("moved", ctypes.c_uint8),
         ("_pad", ctypes.c_uint8 * 2),
+        ("service_ns", ctypes.c_uint32),
+        ("_pad_end", ctypes.c_uint8 * 4),
     ]
 
 

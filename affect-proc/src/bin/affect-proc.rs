@@ -51,8 +51,10 @@ fn main() {
     affectrl_ipc::cli::init_tracing();
     let args = Args::parse();
     ipc::init_iox_logging();
+    let mut opened = None;
     let result = (|| -> Result<(PublishEnd, publish::PublishSummary), ipc::IpcError> {
         let (session, config) = args.ipc.open_session(args.config.as_deref())?;
+        opened = Some((session.clone(), config.ipc.wait));
         let id = session.id();
         let info = session.read_info().ok();
         let agents = match (args.ipc.agents, &info) {
@@ -101,12 +103,24 @@ fn main() {
                 PublishEnd::Retired => "retired by a replacement",
                 PublishEnd::SessionGone => "the session's launcher is gone",
             };
+            let name = format!("affect-proc {}", std::process::id());
+            let mut wait = ipc::WaitMode::default();
+            if let Some((session, mode)) = &opened {
+                wait = *mode;
+                let report = ipc::WaitReport::new(&name, "views", wait, s.waits);
+                // The launcher reads it for meta.json; a session folder that is gone
+                // loses only the report.
+                if let Err(e) = ipc::write_wait_reports(session, &name, &[report]) {
+                    affectrl_ipc::say!("affect-proc: {e}");
+                }
+            }
             affectrl_ipc::say!(
-                "affect-proc: {how}; {} views, {} judgements, {} abstentions; {}",
+                "affect-proc: {how}; {} views, {} judgements, {} abstentions; {}; wait for views ({wait}): {}",
                 s.views,
                 s.judgements,
                 s.abstentions,
-                s.rejections
+                s.rejections,
+                s.waits
             );
         }
         Err(e) => {

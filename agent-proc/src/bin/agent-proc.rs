@@ -55,8 +55,12 @@ fn main() {
     let args = Args::parse();
     ipc::init_iox_logging();
     let name = format!("agent-proc {}", args.agent);
+    let mut session_for_report = None;
+    let mut args_wait = None;
     let result = (|| -> Result<drive::DriveSummary, DriveError> {
         let (session, config) = args.ipc.open_session(args.config.as_deref())?;
+        session_for_report = Some(session.clone());
+        args_wait = Some(config.ipc.wait);
         let runs = args
             .runs
             .clone()
@@ -77,8 +81,20 @@ fn main() {
     })();
     match result {
         Ok(s) => {
+            let wait = args_wait.unwrap_or_default();
+            let reports = [
+                ipc::WaitReport::new(&name, "step answers", wait, s.step_waits),
+                ipc::WaitReport::new(&name, "affect", wait, s.affect_waits),
+            ];
+            if let Some(session) = &session_for_report {
+                // The launcher reads it for meta.json; a session folder that is gone (a
+                // hand-run process) loses only the report.
+                if let Err(e) = ipc::write_wait_reports(session, &name, &reports) {
+                    affectrl_ipc::say!("{name}: {e}");
+                }
+            }
             affectrl_ipc::say!(
-                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads, {} batches in turn); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads, {} batches in turn); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step; wait for the world ({wait}): {}; for affect: {}",
                 s.runs,
                 s.trials,
                 s.steps,
@@ -91,7 +107,9 @@ fn main() {
                 s.affect_late,
                 s.paced_steps,
                 s.rejections,
-                s.allocations_per_step
+                s.allocations_per_step,
+                s.step_waits,
+                s.affect_waits
             );
         }
         Err(DriveError::Stopped) => {

@@ -72,13 +72,21 @@ fn main() {
             ServeEnd::Stopped => "stopped by a signal",
             ServeEnd::AgentGone => "the agent's process died",
         };
+        let waits = ipc::WaitReport::new(&name, "acts", options.wait, served.waits);
+        // The launcher reads it for meta.json; a session folder that is gone (a
+        // hand-run process) loses only the report.
+        if let Err(e) = ipc::write_wait_reports(&session, &name, std::slice::from_ref(&waits)) {
+            affectrl_ipc::say!("{name}: {e}");
+        }
         affectrl_ipc::say!(
-            "{name}: {how}; served {} steps of {} agents, published {} views; {}; {:.2} heap allocations per step",
+            "{name}: {how}; served {} steps of {} agents, published {} views; {}; {:.2} heap allocations per step; wait for acts ({}): {}",
             served.steps,
             options.agents,
             served.views,
             served.rejections.summary(),
-            served.allocations as f64 / served.steps.max(1) as f64
+            served.allocations as f64 / served.steps.max(1) as f64,
+            options.wait,
+            served.waits
         );
         Ok(if end == ServeEnd::AgentGone { 3 } else { 0 })
     })();
