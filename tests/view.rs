@@ -504,3 +504,68 @@ fn under_tmux_ctrl_c_sigterm_and_a_panic_give_the_terminal_back() {
         "the panic message is readable on the restored terminal:\n{panicked}"
     );
 }
+
+/// The state letter of `/proc/PID/stat` (None when the process is gone), and its CPU
+/// time in clock ticks (user + system).
+fn proc_state(pid: i32) -> Option<(char, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let state = fields.first()?.chars().next()?;
+    let ticks = fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+    Some((state, ticks))
+}
+
+#[test]
+fn a_viewer_whose_terminal_goes_away_exits() {
+    let dir = Scratch::new("hangup");
+    let bin = affectrl().display().to_string();
+    let pid_file = dir.path("viewer.pid");
+    let id = session_id("hup");
+    let script = format!(
+        "sh -c 'echo $$ > {pid}; exec {bin} view --session {id} --wait'; sleep 120",
+        pid = pid_file.display(),
+    );
+    let tmux = Tmux::start("hangup", 100, 30, &script);
+    tmux.wait_for("the viewer", Duration::from_secs(20), |s| {
+        s.contains(&format!("session {id} is not running"))
+    });
+    let pid: i32 = std::fs::read_to_string(&pid_file)
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    // Close the viewer's terminal as closing its window would: the pane goes, its
+    // terminal hangs up.
+    let killed = tmux
+        .cmd()
+        .args(["kill-session", "-t", "view"])
+        .status()
+        .unwrap();
+    assert!(killed.success(), "tmux kill-session");
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        match proc_state(pid) {
+            None | Some(('Z', _)) => break,
+            Some((state, ticks)) if Instant::now() >= deadline => {
+                std::thread::sleep(Duration::from_secs(1));
+                let spun = proc_state(pid).map_or(0, |(_, t)| t.saturating_sub(ticks));
+                // SAFETY: kill(2) on the viewer this test started.
+                unsafe {
+                    libc::kill(pid, libc::SIGTERM);
+                }
+                std::thread::sleep(Duration::from_secs(1));
+                let after_term = proc_state(pid);
+                unsafe {
+                    libc::kill(pid, libc::SIGKILL);
+                }
+                panic!(
+                    "the viewer (pid {pid}, state {state}) still runs 10 s after its terminal went away, \
+                     using {spun} clock ticks in the last second; after SIGTERM: {after_term:?}"
+                );
+            }
+            Some(_) => std::thread::sleep(Duration::from_millis(50)),
+        }
+    }
+    assert_clean(&id);
+}

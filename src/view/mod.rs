@@ -158,6 +158,49 @@ impl Drop for TerminalGuard {
     }
 }
 
+/// Has the terminal gone away (its window closed, its tmux pane killed)? poll(2) on
+/// stdin without waiting: a hung-up terminal reports POLLHUP (or POLLERR/POLLNVAL).
+/// The keyboard must not be read then: crossterm's reader retries a read that returns
+/// EIO or end-of-file forever, at a full core, without returning to this loop.
+fn terminal_gone() -> bool {
+    let mut fd = libc::pollfd {
+        fd: libc::STDIN_FILENO,
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    // SAFETY: poll(2) on one pollfd that lives across the call, zero timeout.
+    let rc = unsafe { libc::poll(&mut fd, 1, 0) };
+    rc > 0 && fd.revents & (libc::POLLHUP | libc::POLLERR | libc::POLLNVAL) != 0
+}
+
+/// How long the terminal loop gets to end by itself after a stop signal or a hangup
+/// before the watchdog ends the process.
+const STOP_GRACE: Duration = Duration::from_secs(2);
+
+/// A thread that ends the process if the terminal loop does not end within
+/// [`STOP_GRACE`] of a stop signal (SIGINT, SIGTERM, SIGHUP) or of the terminal hanging
+/// up: the loop checks both between frames, but a read of the keyboard inside crossterm
+/// can block or spin past them. The terminal is put back first (best effort).
+fn spawn_watchdog() {
+    let _ = std::thread::Builder::new()
+        .name("view-watchdog".into())
+        .spawn(|| {
+            let mut since: Option<Instant> = None;
+            loop {
+                std::thread::sleep(Duration::from_millis(100));
+                if since.is_none() && (ipc::stop_requested() || terminal_gone()) {
+                    since = Some(Instant::now());
+                }
+                if since.is_some_and(|t| t.elapsed() >= STOP_GRACE) {
+                    restore_terminal();
+                    // SAFETY: _exit(2) ends the process at once; nothing of it is used
+                    // afterwards (the session's nodes are the launcher's to remove).
+                    unsafe { libc::_exit(if ipc::stop_requested() { 0 } else { 1 }) };
+                }
+            }
+        });
+}
+
 fn terminal_loop(feed: &mut Feed, screen: &mut Screen, period: Duration) -> anyhow::Result<()> {
     use crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
     use crossterm::{cursor, execute, terminal};
@@ -184,6 +227,8 @@ fn terminal_loop(feed: &mut Feed, screen: &mut Screen, period: Duration) -> anyh
     let mut term =
         Terminal::new(CrosstermBackend::new(std::io::stdout())).context("opening the terminal")?;
     term.clear()?;
+    // Whatever the loop is doing, a stop signal or a hung-up terminal ends the process.
+    spawn_watchdog();
     // Test hook (tests/view.rs): panic after the first frame, to check that the panic
     // hook gives the terminal back.
     let test_panic = std::env::var_os("AFFECTRL_VIEW_TEST_PANIC").is_some();
@@ -202,7 +247,7 @@ fn terminal_loop(feed: &mut Feed, screen: &mut Screen, period: Duration) -> anyh
                 next = now + period;
             }
         }
-        if ipc::stop_requested() {
+        if ipc::stop_requested() || terminal_gone() {
             break;
         }
         let wait = next.saturating_duration_since(Instant::now()).min(POLL);
