@@ -2,11 +2,14 @@
 //! (the full config), `meta.json` (seed, version, git revision, host, command, times).
 //! A rerun with the same config resumes it: finished runs are kept, partial ones redone
 //! from their start (runs are deterministic, so the numbers are the same).
+//! A row is appended whole or not at all; a full or read-only disk, or a folder that
+//! disappears, ends the run with one line naming the file ([`disk`]).
 //!
 //! - [`trials`]: the record of one trial, a row of `trials.csv`.
 //! - [`merge`]: join the results folders of the shards of one sweep.
 //! - [`shard`]: which runs of a sweep a shard (`--shard I/N`) runs.
 
+pub mod disk;
 pub mod merge;
 pub mod shard;
 pub mod trials;
@@ -121,9 +124,11 @@ pub fn read_meta(dir: &Path) -> anyhow::Result<Option<Meta>> {
 pub fn write_meta(dir: &Path, meta: &Meta) -> anyhow::Result<()> {
     let path = dir.join(META_FILE);
     let tmp = dir.join("meta.json.tmp");
-    fs::write(&tmp, serde_json::to_string_pretty(meta)? + "\n")
-        .with_context(|| format!("writing {}", tmp.display()))?;
-    fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))?;
+    if let Err(e) = fs::write(&tmp, serde_json::to_string_pretty(meta)? + "\n") {
+        let _ = fs::remove_file(&tmp);
+        bail!(disk::describe("writing", &tmp, &e));
+    }
+    fs::rename(&tmp, &path).map_err(|e| anyhow::anyhow!(disk::describe("writing", &path, &e)))?;
     Ok(())
 }
 
@@ -137,10 +142,11 @@ pub fn now_rfc3339() -> String {
     humantime::format_rfc3339_seconds(SystemTime::now()).to_string()
 }
 
-/// Read trials.csv rows; the error names the file and line.
+/// Read trials.csv rows; the error names the file and line. A last line without its
+/// line end (a crash in the middle of a write) is dropped, never read as data.
 pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
-    let text = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let first = text.lines().next().unwrap_or("");
+    let all = fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let first = all.lines().next().unwrap_or("");
     if first.trim_end() != TrialRecord::CSV_HEADER {
         bail!(
             "{}: line 1 is not the header {:?}",
@@ -148,8 +154,7 @@ pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
             TrialRecord::CSV_HEADER
         );
     }
-    let lines = text.lines().count() as u64;
-    let torn_end = !text.ends_with('\n');
+    let (text, _torn) = disk::whole_rows(&all);
     let mut rows = trials::reader(text.as_bytes(), true);
     let mut out = Vec::new();
     for row in rows.deserialize::<TrialRecord>() {
@@ -157,10 +162,6 @@ pub fn read_trials(path: &Path) -> anyhow::Result<Vec<TrialRecord>> {
             Ok(r) => out.push(r),
             Err(e) => {
                 let line = e.position().map_or(0, |p| p.line());
-                // A torn last line from a crash mid-write: drop it, the run is redone.
-                if torn_end && line == lines {
-                    break;
-                }
                 bail!("{}: line {line}: {}", path.display(), trials::row_error(e));
             }
         }
@@ -236,25 +237,37 @@ pub fn complete_runs(records: &[TrialRecord], trials: u32) -> BTreeSet<(Setting,
 pub fn write_trials_sorted(path: &Path, records: &mut [TrialRecord]) -> anyhow::Result<()> {
     records.sort_by_key(|r| (r.setting, r.run, r.trial));
     let tmp = path.with_extension("csv.tmp");
-    {
-        let mut w = trials::writer(
-            File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?,
-        );
+    let written = (|| -> std::io::Result<()> {
+        let mut w = trials::writer(File::create(&tmp)?);
         trials::write_header(&mut w)?;
         for r in records.iter() {
             w.serialize(r)?;
         }
-        w.into_inner().map_err(|e| e.into_error())?.sync_all()?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = fs::remove_file(&tmp);
+        bail!(disk::describe("writing", &tmp, &e));
     }
-    fs::rename(&tmp, path)
-        .with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
+    fs::rename(&tmp, path).map_err(|e| {
+        let _ = fs::remove_file(&tmp);
+        anyhow::anyhow!(disk::describe("writing", path, &e))
+    })?;
     Ok(())
 }
 
 /// An open results folder.
 pub struct ResultsDir {
     dir: PathBuf,
-    trials: csv::Writer<File>,
+    trials_path: PathBuf,
+    /// trials.csv, opened for appending; `trials_len` bytes of whole rows.
+    trials: File,
+    trials_len: u64,
+    /// Which file trials.csv was when opened (device, inode): a folder removed or
+    /// unmounted under a running experiment is noticed at the next row.
+    trials_identity: (u64, u64),
+    /// The first write that failed: later appends fail with it, writing nothing.
+    broken: Option<String>,
     meta: Meta,
     /// The folder holds a finished session's meta.json that this process has not yet
     /// replaced: it is replaced at the first trial this process appends, and kept if it
@@ -268,7 +281,7 @@ impl ResultsDir {
     /// Create `dir`, or resume it if it holds results of the same config.
     pub fn open(dir: &Path, config: &Config, settings: &[Setting]) -> anyhow::Result<ResultsDir> {
         fs::create_dir_all(dir)
-            .with_context(|| format!("creating results folder {}", dir.display()))?;
+            .map_err(|e| anyhow::anyhow!(disk::describe("creating results folder", dir, &e)))?;
         let config_path = dir.join(CONFIG_FILE);
         let config_text = config.to_results_toml();
         if config_path.exists() {
@@ -283,11 +296,22 @@ impl ResultsDir {
             }
         } else {
             fs::write(&config_path, &config_text)
-                .with_context(|| format!("writing {}", config_path.display()))?;
+                .map_err(|e| anyhow::anyhow!(disk::describe("writing", &config_path, &e)))?;
         }
         let trials_path = dir.join(TRIALS_FILE);
         let mut done = BTreeSet::new();
         if trials_path.exists() {
+            let text = fs::read_to_string(&trials_path)
+                .with_context(|| format!("reading {}", trials_path.display()))?;
+            let (whole, torn) = disk::whole_rows(&text);
+            if !torn.is_empty() {
+                eprintln!(
+                    "affectrl: {}: dropped a torn last row (line {}, {:?}, cut off by a crash or a full disk); its run is redone",
+                    trials_path.display(),
+                    whole.lines().count() + 1,
+                    torn
+                );
+            }
             // A crash may have left a partial run that was begun again: repeats allowed.
             let mut records = read_trials_checked(&trials_path, config, true)?;
             done = complete_runs(&records, config.experiment.trials);
@@ -296,17 +320,22 @@ impl ResultsDir {
         } else {
             write_trials_sorted(&trials_path, &mut [])?;
         }
-        let trials = trials::writer(
-            OpenOptions::new()
-                .append(true)
-                .open(&trials_path)
-                .with_context(|| format!("opening {}", trials_path.display()))?,
-        );
+        let trials = OpenOptions::new()
+            .append(true)
+            .open(&trials_path)
+            .map_err(|e| anyhow::anyhow!(disk::describe("opening", &trials_path, &e)))?;
+        let opened = trials
+            .metadata()
+            .with_context(|| format!("reading {}", trials_path.display()))?;
         let previous = read_meta(dir)?;
         let keeps_finished_meta = previous.is_some_and(|m| m.finished.is_some());
         let results = ResultsDir {
             dir: dir.to_path_buf(),
+            trials_path,
             trials,
+            trials_len: opened.len(),
+            trials_identity: disk::identity(&opened),
+            broken: None,
             meta: Meta::for_this_process(config, settings),
             keeps_finished_meta,
             done,
@@ -334,24 +363,48 @@ impl ResultsDir {
         write_meta(&self.dir, &self.meta)
     }
 
-    /// Append one trial and flush it to the OS before returning.
+    /// Append one trial, whole or not at all, handed to the OS before returning. After
+    /// a failed write (a full disk, a folder that disappeared) every later append fails
+    /// with the same line and writes nothing.
     pub fn append(&mut self, record: &TrialRecord) -> anyhow::Result<()> {
+        if let Some(why) = &self.broken {
+            bail!("{why}");
+        }
+        if let Err(e) = self.append_row(record) {
+            let why = format!("{e:#}");
+            self.broken = Some(why.clone());
+            bail!("{why}");
+        }
+        Ok(())
+    }
+
+    fn append_row(&mut self, record: &TrialRecord) -> anyhow::Result<()> {
         if self.keeps_finished_meta {
             self.keeps_finished_meta = false;
             self.write_meta()?;
         }
-        self.trials.serialize(record)?;
-        self.trials.flush().context("writing trials.csv")?;
+        // Still the file we opened? (A removed or unmounted folder would swallow rows.)
+        let here = fs::metadata(&self.trials_path).map(|m| disk::identity(&m));
+        if here.as_ref().ok() != Some(&self.trials_identity) {
+            bail!(
+                "writing {}: the results folder is gone (removed, moved or unmounted while the experiment ran); rerun the same command to start it again",
+                self.trials_path.display()
+            );
+        }
+        let row = record.to_csv() + "\n";
+        self.trials_len = disk::append_whole(&mut self.trials, self.trials_len, row.as_bytes())
+            .map_err(|e| anyhow::anyhow!(disk::describe("writing", &self.trials_path, &e)))?;
         Ok(())
     }
 
     /// Make everything written so far durable (called when a run finishes).
     pub fn sync(&mut self) -> anyhow::Result<()> {
-        self.trials.flush()?;
+        if let Some(why) = &self.broken {
+            bail!("{why}");
+        }
         self.trials
-            .get_ref()
             .sync_data()
-            .context("syncing trials.csv")?;
+            .map_err(|e| anyhow::anyhow!(disk::describe("syncing", &self.trials_path, &e)))?;
         Ok(())
     }
 
