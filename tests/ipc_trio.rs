@@ -642,7 +642,8 @@ fn malformed_messages_are_rejected_and_counted() {
                 view: v,
                 run: 0,
                 crossing: 1,
-                _pad: [0; 3],
+                lineage: 0,
+                _pad: [0; 2],
             })
             .unwrap();
         }
@@ -1254,4 +1255,70 @@ fn a_multi_run_recording_replays_the_same_numbers_in_process_and_over_the_trio()
     );
     assert_clean(&id);
     assert_clean(&id2);
+}
+
+#[test]
+fn setting_none_over_the_trio_publishes_and_judges_nothing_and_every_wait_is_reported() {
+    let t = Scratch::new("none-quiet");
+    let config = t.config("none.toml", CFG_NONE);
+    let reference = t.path("none-in-process");
+    run_in_process(&config, &reference);
+    let out = t.path("none-ipc");
+    let id = session_id("nq");
+    let (ok, stderr) = ipc_run(&config, &out, &id, &["--agents", "2"]);
+    assert!(ok, "{stderr}");
+    assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
+    // No view is published, so the affect process judges nothing and the agents reject
+    // nothing (an answer to a view nobody asked for used to count as malformed).
+    let line = |prefix: &str| {
+        stderr
+            .lines()
+            .find(|l| l.starts_with(prefix))
+            .unwrap_or_else(|| panic!("no line starting {prefix:?}:\n{stderr}"))
+    };
+    assert!(
+        line("world-proc 0: the agent quit").contains("published 0 views"),
+        "{stderr}"
+    );
+    assert!(
+        line("affect-proc: stopped").contains("0 views, 0 judgements, 0 abstentions"),
+        "{stderr}"
+    );
+    let agent = line("agent-proc 0: done");
+    assert!(
+        agent.contains("0 judged steps") && agent.contains("rejected 0 messages"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("rejected affect"), "{stderr}");
+    // Every waiter of every process reports what it did, in its done line and in
+    // meta.json: the agent's and the world's waits add up to the steps and resets.
+    assert!(agent.contains("wait for the world (auto): "), "{agent}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("meta.json")).unwrap()).unwrap();
+    let waits = meta["waits"].as_array().expect("meta.json has waits");
+    let find = |process: &str, waiter: &str| {
+        waits
+            .iter()
+            .find(|w| w["process"] == process && w["waiter"] == waiter)
+            .unwrap_or_else(|| panic!("no {process} {waiter} in {waits:?}"))
+    };
+    let count =
+        |w: &serde_json::Value| w["spun"].as_u64().unwrap() + w["blocked"].as_u64().unwrap();
+    let steps: u64 = trials_without_wall(&out)
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(3).unwrap().parse::<u64>().unwrap())
+        .sum();
+    let resets = 4 * 8;
+    // One wait per batch: at most one per step and reset (two agents share batches).
+    let agent_waits = count(find("agent-proc 0", "step answers"));
+    let world_waits = count(find("world-proc 0", "acts"));
+    assert!(
+        agent_waits >= (steps + resets) / 2 && agent_waits <= steps + resets + 1,
+        "{agent_waits} waits for {steps} steps"
+    );
+    assert!(world_waits >= agent_waits, "{world_waits} < {agent_waits}");
+    assert_eq!(count(find("agent-proc 0", "affect")), 0, "{waits:?}");
+    assert_eq!(find("world-proc 0", "acts")["mode"], "auto", "{waits:?}");
+    assert_clean(&id);
 }

@@ -49,8 +49,11 @@ use affectrl_ipc::{
     Waiter,
 };
 use affectrl_shared::config::Config;
-use affectrl_shared::messages::{Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg};
+use affectrl_shared::messages::{
+    Affect, AffectKind, AffectMsg, Control, ControlKind, ViewMsg, LINEAGE_SHARED, LINEAGE_WHOLE,
+};
 use affectrl_shared::source_spec::SourceSpec;
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -94,11 +97,64 @@ pub struct PublishSummary {
 }
 
 enum Sources {
-    /// One source per agent, rebuilt when its run changes (oracle, noisy tutor, replay).
-    PerRun(Vec<Option<(u32, Box<dyn AffectSource + Send>)>>),
+    /// One source per agent, rebuilt when its run or lineage changes (oracle, noisy
+    /// tutor, replay, faces), and the shared sources of runs whose first trials several
+    /// settings share.
+    PerRun(RunSources),
     /// A live source (camera, video, images, python) for all agents: every view is
     /// answered with its newest sample (SPEC §3 "Live source"), see [`live_answer`].
     Live(Box<LiveSource>),
+}
+
+/// The deterministic sources of a session: per agent the source of the run (and
+/// lineage) it plays; per run whose first trials settings share, the source that
+/// judges those trials once ([`LINEAGE_SHARED`]); the rest of such a run in a setting
+/// ([`affectrl_shared::messages::lineage_rest`]) is judged by a copy of that source as
+/// it was after the shared trials, as in-process sweeps do.
+struct RunSources {
+    per_agent: Vec<Option<(u32, u8, Box<dyn AffectSource + Send>)>>,
+    shared: BTreeMap<u32, Box<dyn AffectSource + Send>>,
+}
+
+impl RunSources {
+    fn new(agents: usize) -> RunSources {
+        RunSources {
+            per_agent: (0..agents).map(|_| None).collect(),
+            shared: BTreeMap::new(),
+        }
+    }
+
+    /// The source that judges view `m` of agent `k`, opened (or forked) when needed.
+    fn source_for(
+        &mut self,
+        k: usize,
+        m: &ViewMsg,
+        mut open_run: impl FnMut(u32) -> Result<Box<dyn AffectSource + Send>, IpcError>,
+    ) -> Result<&mut (dyn AffectSource + Send), IpcError> {
+        if m.lineage == LINEAGE_SHARED {
+            let source = match self.shared.entry(m.run) {
+                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
+                std::collections::btree_map::Entry::Vacant(e) => e.insert(open_run(m.run)?),
+            };
+            return Ok(source.as_mut());
+        }
+        let slot = &mut self.per_agent[k];
+        if slot
+            .as_ref()
+            .is_none_or(|(run, lineage, _)| (*run, *lineage) != (m.run, m.lineage))
+        {
+            let fork = match m.lineage {
+                LINEAGE_WHOLE => None,
+                _ => self.shared.get(&m.run).and_then(|s| s.fork()),
+            };
+            let source = match fork {
+                Some(f) => f,
+                None => open_run(m.run)?,
+            };
+            *slot = Some((m.run, m.lineage, source));
+        }
+        Ok(slot.as_mut().map(|(_, _, s)| s.as_mut()).expect("just set"))
+    }
 }
 
 /// The answer of a live source to a view: the newest sample that arrived before the
@@ -178,7 +234,7 @@ pub fn publish(
         // Check the spec opens before connecting (a bad config or recording fails here,
         // not later; a replay's file is read here, once).
         open(&mut opener, config, 0, &options.live)?;
-        Sources::PerRun((0..n).map(|_| None).collect())
+        Sources::PerRun(RunSources::new(n as usize))
     } else {
         let live = LiveSource::start(&spec, &options.live).map_err(|e| IpcError(e.to_string()))?;
         match wait_first_sample(&live, Duration::from_secs(20)) {
@@ -338,13 +394,9 @@ pub fn publish(
                 }
                 let source: &mut (dyn AffectSource + Send) = match &mut sources {
                     Sources::Live(_) => unreachable!("answered above"),
-                    Sources::PerRun(per_agent) => {
-                        let slot = &mut per_agent[k as usize];
-                        if slot.as_ref().is_none_or(|(run, _)| *run != m.run) {
-                            *slot = Some((m.run, open(&mut opener, config, m.run, &options.live)?));
-                        }
-                        slot.as_mut().map(|(_, s)| s.as_mut()).expect("just set")
-                    }
+                    Sources::PerRun(runs) => runs.source_for(k as usize, &m, |run| {
+                        open(&mut opener, config, run, &options.live)
+                    })?,
                 };
                 let answer = source.observe(&m.view);
                 answer_view(port, k, &m, answer, &mut recorder, &mut summary)?;

@@ -44,7 +44,8 @@
 
 use crate::agent::Judgement;
 use crate::experiment_loop::{
-    run_interleaved, Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
+    run_interleaved, Environment, ExperimentLoop, LoopError, PausedRun, SlotAct, StepOutcome,
+    TrialDone,
 };
 use affectrl_ipc::{
     self as ipc, Client, EventService, IoxNode, Ipc, IpcError, Listener, Notifier, PubSub,
@@ -52,8 +53,8 @@ use affectrl_ipc::{
 };
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
-    Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg, ViewMsg,
-    RECORD_DONE, RECORD_TRIAL, STATUS_OK,
+    lineage_rest, Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg,
+    ViewMsg, LINEAGE_SHARED, LINEAGE_WHOLE, RECORD_DONE, RECORD_TRIAL, STATUS_OK,
 };
 use iceoryx2::prelude::PortFactory;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -656,6 +657,8 @@ pub struct IpcEnvironment<'a, 'n> {
     /// A social setting: the world publishes the views of crossing steps and the loop
     /// asks for their judgement (in setting none nothing is published or judged).
     pub wants_views: bool,
+    /// Which copy of the run's affect source judges the views (`Act::lineage`).
+    pub lineage: u8,
     pub crossings: u64,
     /// Steps slowed to `social_step` for a live source.
     pub paced_steps: u64,
@@ -686,6 +689,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             social_step,
             live_configured,
             wants_views,
+            lineage: LINEAGE_WHOLE,
             crossings: 0,
             paced_steps: 0,
             abort: None,
@@ -734,6 +738,7 @@ impl Environment for IpcEnvironment<'_, '_> {
         self.sent_at = Instant::now();
         let (entries, slots) = (&self.entries, &self.slots);
         let wants_views = u8::from(self.wants_views);
+        let lineage = self.lineage;
         self.client.send(entries.len(), |i| {
             let k = entries[i];
             let s = slots[k];
@@ -751,6 +756,7 @@ impl Environment for IpcEnvironment<'_, '_> {
                     action,
                     social_on: s.social_on,
                     wants_views,
+                    lineage,
                     ..Default::default()
                 },
             )
@@ -860,6 +866,12 @@ pub struct DriveOptions {
     /// world steps one half while the thread learns the other (a group of one agent
     /// has one half).
     pub overlap: bool,
+    /// Settings that play the same runs (each of `runs` in every one): their first
+    /// `shared_trials` trials are played once, in the config's setting (the lead), and
+    /// recorded under each; then each setting plays the rest from a copy of the learner
+    /// (`PausedRun::fork`). Empty: the config's setting alone.
+    pub share: Vec<Setting>,
+    pub shared_trials: u32,
 }
 
 /// The most learner threads an agent process runs (clients of one step service).
@@ -1201,38 +1213,83 @@ fn drive_group(
             .with_abort(&shared.abort),
         );
     }
-    let mut loops: Vec<ExperimentLoop> = halves
-        .iter()
-        .map(|h| {
-            ExperimentLoop::new(config, setting, &h.runs, h.count as usize)
-                .with_first_agent(h.first)
-        })
-        .collect();
     let mut runs_done = 0u32;
     summary.halves = halves.len() as u32;
-    let result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
-        let k = (halves[half].first - first) as usize + done.slot;
-        total_steps[k] += u64::from(done.outcome.steps);
-        record_seq[k] += 1;
-        publish(TrialRecordMsg {
-            seq: record_seq[k],
-            wall_s: done.wall_s,
-            total_steps: total_steps[k],
-            agent: first + k as u32,
-            run: done.run,
-            trial: done.trial,
-            steps: done.outcome.steps,
-            social_steps: done.outcome.social_steps,
-            missing_affect: done.outcome.missing_affect,
-            kind: RECORD_TRIAL,
-            setting: setting_index(setting),
-            censored: u8::from(done.outcome.censored),
-            _pad: [0; 5],
-        })?;
-        summary.trials += 1;
-        runs_done += u32::from(done.trial == config.experiment.trials);
-        Ok(())
-    });
+    let sharing = options.share.len() > 1 && options.shared_trials > 0;
+    // Phase 1 (sharing): the lead plays the shared trials of every run, recorded under
+    // each shared setting; the runs pause after them. Then each setting plays the rest.
+    let mut phases: Vec<(Setting, u8)> = Vec::new();
+    if sharing {
+        phases.push((setting, LINEAGE_SHARED));
+        phases.extend(options.share.iter().map(|&s| (s, lineage_rest(s))));
+    } else {
+        phases.push((setting, LINEAGE_WHOLE));
+    }
+    let mut paused: Vec<Vec<PausedRun>> = halves.iter().map(|_| Vec::new()).collect();
+    let mut result = Ok(());
+    for (i, &(phase_setting, lineage)) in phases.iter().enumerate() {
+        let first_of_shared = sharing && i == 0;
+        let mut loops: Vec<ExperimentLoop> = halves
+            .iter()
+            .zip(&paused)
+            .map(|(h, p)| {
+                let lp = if sharing && i > 0 {
+                    let forks = p.iter().map(|r| r.fork(config, phase_setting)).collect();
+                    ExperimentLoop::resuming(config, phase_setting, forks, h.count as usize)
+                } else {
+                    ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize)
+                };
+                let lp = lp.with_first_agent(h.first);
+                if first_of_shared {
+                    lp.pausing_after(options.shared_trials)
+                } else {
+                    lp
+                }
+            })
+            .collect();
+        for env in envs.iter_mut() {
+            env.wants_views = phase_setting != Setting::None;
+            env.lineage = lineage;
+        }
+        let record_settings: &[Setting] = if first_of_shared {
+            &options.share
+        } else {
+            std::slice::from_ref(&phases[i].0)
+        };
+        result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
+            let k = (halves[half].first - first) as usize + done.slot;
+            total_steps[k] += u64::from(done.outcome.steps);
+            for &record_setting in record_settings {
+                record_seq[k] += 1;
+                publish(TrialRecordMsg {
+                    seq: record_seq[k],
+                    wall_s: done.wall_s,
+                    total_steps: total_steps[k],
+                    agent: first + k as u32,
+                    run: done.run,
+                    trial: done.trial,
+                    steps: done.outcome.steps,
+                    social_steps: done.outcome.social_steps,
+                    missing_affect: done.outcome.missing_affect,
+                    kind: RECORD_TRIAL,
+                    setting: setting_index(record_setting),
+                    censored: u8::from(done.outcome.censored),
+                    _pad: [0; 5],
+                })?;
+                summary.trials += 1;
+                runs_done += u32::from(done.trial == config.experiment.trials);
+            }
+            Ok(())
+        });
+        if result.is_err() {
+            break;
+        }
+        if first_of_shared {
+            for (p, lp) in paused.iter_mut().zip(loops.iter_mut()) {
+                *p = lp.take_paused();
+            }
+        }
+    }
     summary.crossings = envs.iter().map(|e| e.crossings).sum();
     summary.paced_steps = envs.iter().map(|e| e.paced_steps).sum();
     drop(envs);

@@ -435,7 +435,8 @@ impl ExperimentLoop {
                     },
                     run: slot.run,
                     crossing: 1,
-                    _pad: [0; 3],
+                    lineage: 0,
+                    _pad: [0; 2],
                 };
                 env.judge(k, &view).map_err(LoopError::Env)?
             } else {

@@ -54,7 +54,8 @@ pub use services::{
     affect_event, affect_service, control_service, results_event, results_service,
     step_request_event, step_response_event, step_service, view_service, wake_event, watch_service,
     Client, EventService, IoxConfig, IoxNode, Ipc, Listener, Notifier, PubSub, Publisher, Server,
-    StepService, Subscriber, CLIENT_SLOTS, MAX_AGENTS, MAX_STEP_CLIENTS, RESULTS_BUFFER,
+    StepService, Subscriber, CLIENT_SLOTS, MAX_AGENTS, MAX_BORROWED_SAMPLES, MAX_STEP_CLIENTS,
+    RESULTS_BUFFER,
 };
 pub use session::{
     base_dir, check_private_dir, check_session_id, ensure_base_dir, init_iox_logging, load_config,

@@ -85,6 +85,10 @@ impl Session {
 /// recorder and two notebooks on `watch`, `view`, `affect` and `results` (each its own
 /// node), plus one spare. The memory this costs is in docs/clients.md.
 pub const CLIENT_SLOTS: usize = 5;
+/// Samples one subscriber may hold at once, on every publish-subscribe service (iceoryx2's
+/// default is 2): a notebook or tool that keeps the last few views or records in a list
+/// holds their samples. docs/clients.md states the limit and its memory cost.
+pub const MAX_BORROWED_SAMPLES: usize = 32;
 /// Nodes of a pair's services: world, agent (a node per learner thread), launcher, the
 /// old and the new affect process during a swap, and the clients.
 const PAIR_NODES: usize = 4 + MAX_STEP_CLIENTS + CLIENT_SLOTS;
@@ -170,6 +174,7 @@ pub fn view_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<Vi
     let name = s.view_name(agent)?;
     node.service_builder(&name)
         .publish_subscribe::<ViewMsg>()
+        .subscriber_max_borrowed_samples(MAX_BORROWED_SAMPLES)
         .max_publishers(2)
         .max_subscribers(2 + CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
@@ -186,6 +191,7 @@ pub fn view_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<Vi
 pub fn watch_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<ViewMsg>> {
     node.service_builder(&s.watch_name(agent)?)
         .publish_subscribe::<ViewMsg>()
+        .subscriber_max_borrowed_samples(MAX_BORROWED_SAMPLES)
         .max_publishers(1)
         .max_subscribers(CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
@@ -212,6 +218,7 @@ pub fn wake_event(node: &IoxNode, s: &Session) -> Result<EventService> {
 pub fn affect_service(node: &IoxNode, s: &Session, agent: u32) -> Result<PubSub<AffectMsg>> {
     node.service_builder(&s.affect_name(agent)?)
         .publish_subscribe::<AffectMsg>()
+        .subscriber_max_borrowed_samples(MAX_BORROWED_SAMPLES)
         .max_publishers(3)
         .max_subscribers(1 + CLIENT_SLOTS)
         .max_nodes(PAIR_NODES)
@@ -235,6 +242,7 @@ pub const RESULTS_BUFFER: usize = 1024;
 pub fn results_service(node: &IoxNode, s: &Session) -> Result<PubSub<TrialRecordMsg>> {
     node.service_builder(&s.results_name()?)
         .publish_subscribe::<TrialRecordMsg>()
+        .subscriber_max_borrowed_samples(MAX_BORROWED_SAMPLES)
         .max_publishers(MAX_AGENTS as usize + 2)
         .max_subscribers(1 + CLIENT_SLOTS)
         .max_nodes(SESSION_NODES)
@@ -260,6 +268,7 @@ pub fn results_event(node: &IoxNode, s: &Session) -> Result<EventService> {
 pub fn control_service(node: &IoxNode, s: &Session) -> Result<PubSub<Control>> {
     node.service_builder(&s.control_name()?)
         .publish_subscribe::<Control>()
+        .subscriber_max_borrowed_samples(MAX_BORROWED_SAMPLES)
         .max_publishers(4)
         .max_subscribers(4 + 2 * CLIENT_SLOTS)
         .max_nodes(SESSION_NODES)

@@ -164,7 +164,9 @@ pub fn layouts() -> Layouts {
             action,
             social_on,
             wants_views,
-            service_ns
+            service_ns,
+            lineage,
+            _pad
         }),
         layout_of!(Transition {
             seq,
@@ -191,6 +193,7 @@ pub fn layouts() -> Layouts {
             view,
             run,
             crossing,
+            lineage,
             _pad
         }),
         layout_of!(AffectMsg {

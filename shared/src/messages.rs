@@ -300,9 +300,31 @@ pub struct Act {
     pub wants_views: u8,
     /// The agent's service time for this act, ns: from its receiving the answer to its
     /// previous act to sending this one (0 for the first); the world's wait judges the
-    /// agent by it ([`Waiter::note_peer_service`](../../affectrl_ipc/struct.Waiter.html)).
+    /// agent by it (`affectrl_ipc::Waiter::note_peer_service`).
     pub service_ns: u32,
+    /// Which copy of the run's affect source judges this step's view (copied into
+    /// `ViewMsg::lineage`): [`LINEAGE_WHOLE`], [`LINEAGE_SHARED`] or
+    /// [`lineage_rest`] of a setting.
+    pub lineage: u8,
+    pub _pad: [u8; 7],
 }
+
+/// A run played whole in one setting: its views are judged by the run's source.
+pub const LINEAGE_WHOLE: u8 = 0;
+/// The trials several settings share, played once: judged by the run's shared source.
+pub const LINEAGE_SHARED: u8 = 1;
+
+/// The rest of a shared run in `setting`: judged by a copy of the shared source as it
+/// was after the shared trials.
+pub fn lineage_rest(setting: crate::config::Setting) -> u8 {
+    2 + crate::config::Setting::ALL
+        .iter()
+        .position(|s| *s == setting)
+        .unwrap_or(0) as u8
+}
+
+/// The largest lineage value.
+pub const LINEAGE_MAX: u8 = 2 + 3;
 
 /// `Transition::status` of a served act.
 pub const STATUS_OK: u8 = 0;
@@ -364,7 +386,9 @@ pub struct ViewMsg {
     /// 1 if the step crossed a social cell's border (always 1 for views the world
     /// publishes in this version).
     pub crossing: u8,
-    pub _pad: [u8; 3],
+    /// `Act::lineage` of the step: which copy of the run's source judges it.
+    pub lineage: u8,
+    pub _pad: [u8; 2],
 }
 
 /// What an [`AffectMsg`] says.
@@ -506,6 +530,9 @@ impl Act {
         }
         flag(self.social_on, "social_on")?;
         flag(self.wants_views, "wants_views")?;
+        if self.lineage > LINEAGE_MAX {
+            return Err(format!("lineage {} is above {LINEAGE_MAX}", self.lineage));
+        }
         if kind != ActKind::Quit && self.trial == 0 {
             return Err("trial 0 (trials count from 1)".into());
         }
@@ -560,6 +587,9 @@ impl ViewMsg {
         flag(v.food, "food")?;
         flag(v.social_on, "social_on")?;
         flag(self.crossing, "crossing")?;
+        if self.lineage > LINEAGE_MAX {
+            return Err(format!("lineage {} is above {LINEAGE_MAX}", self.lineage));
+        }
         if v.trial == 0 || v.step == 0 {
             return Err(format!(
                 "trial {} step {}: both count from 1",
@@ -659,7 +689,7 @@ mod tests {
     #[test]
     fn trio_messages_have_fixed_layouts_without_implicit_padding() {
         use std::mem::size_of;
-        assert_eq!(size_of::<Act>(), 40);
+        assert_eq!(size_of::<Act>(), 48);
         assert_eq!(size_of::<Transition>(), 168);
         assert_eq!(size_of::<View>(), 48);
         assert_eq!(size_of::<ViewMsg>(), 56);

@@ -88,18 +88,21 @@ pub struct Report {
     pub act_bytes: usize,
     pub transition_bytes: usize,
     pub rows: Vec<Row>,
-    /// The issue-8 goal ratios this run's rows give (p50 over p50).
+    /// The ratios the rows give: the waits against each other and the baselines.
     pub ratios: Vec<Ratio>,
 }
 
-/// One ratio of two rows' p50.
+/// The name of the rows whose agent side works between messages.
+const AGENT_WORK_ROW: &str = "step round trip with agent work";
+
+/// One ratio of two rows' figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct Ratio {
     pub what: String,
     pub value: f64,
 }
 
-/// The goal ratios of issue 8 that the rows allow: the `auto` wait's step round trip
+/// The ratios the rows allow: the `auto` wait's step round trip
 /// against busy polling and against the Unix socket, and the judged step (view → affect
 /// → answer) with `auto` against the busy-poll step round trip.
 pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
@@ -128,6 +131,40 @@ pub fn ratios(rows: &[Row]) -> Vec<Ratio> {
         judged,
         poll,
     );
+    out.extend(agent_work_ratios(rows));
+    out
+}
+
+/// With an agent's work between messages: the `auto` wait against the best fixed mode,
+/// by the p50, the mean (what a run pays per step) and the p99.
+fn agent_work_ratios(rows: &[Row]) -> Vec<Ratio> {
+    let mut out = Vec::new();
+    let working: Vec<&Row> = rows
+        .iter()
+        .filter(|r| r.name.starts_with(AGENT_WORK_ROW))
+        .collect();
+    let auto_working = working.iter().find(|r| r.name.ends_with("wait auto"));
+    if let Some(a) = auto_working {
+        for (what, get) in [
+            ("p50", (|r: &Row| r.p50_us) as fn(&Row) -> f64),
+            ("mean", |r: &Row| r.mean_us),
+            ("p99", |r: &Row| r.p99_us),
+        ] {
+            let best = working
+                .iter()
+                .filter(|r| !r.name.ends_with("wait auto"))
+                .map(|r| get(r))
+                .fold(f64::INFINITY, f64::min);
+            if best.is_finite() {
+                out.push(Ratio {
+                    what: format!(
+                        "step round trip with agent work {what}: wait auto / best fixed mode"
+                    ),
+                    value: get(a) / best,
+                });
+            }
+        }
+    }
     out
 }
 
@@ -252,9 +289,12 @@ fn step_act(trial: u32, step: u32, action: Action) -> Act {
     }
 }
 
-/// Drive `n` steps through `do_step` (resetting at the end of each trial).
+/// Drive `n` steps through `do_step` (resetting at the end of each trial), doing `work`
+/// of busy computation between steps as an agent learns between its messages (not
+/// timed: the latencies are of `do_step` alone).
 fn drive_steps(
     n: usize,
+    work: Duration,
     mut do_step: impl FnMut(Act) -> anyhow::Result<Transition>,
 ) -> anyhow::Result<(Vec<u64>, u64)> {
     let mut actions = Actions(7);
@@ -269,6 +309,7 @@ fn drive_steps(
         let t0 = Instant::now();
         let t = do_step(act)?;
         lat.push(t0.elapsed().as_nanos() as u64);
+        busy_work(work);
         if t.food == 1 || t.capped == 1 {
             trial += 1;
             step = 0;
@@ -278,10 +319,24 @@ fn drive_steps(
     Ok((lat, ipc::allocations() - allocs_before))
 }
 
+/// Spin for `work` (an agent's learning between two messages).
+fn busy_work(work: Duration) {
+    if work.is_zero() {
+        return;
+    }
+    let start = Instant::now();
+    while start.elapsed() < work {
+        core::hint::spin_loop();
+    }
+}
+
+/// The step round trip over iceoryx2 with `mode` on both sides; with `work`, the agent
+/// side spins that long between its messages, as a learning agent does.
 fn iox_round_trip(
     bins: &Path,
     config: &Config,
     mode: WaitMode,
+    work: Duration,
     opts: &LatencyOptions,
 ) -> anyhow::Result<Row> {
     let mut bench = Bench::new(config, 1)?;
@@ -297,18 +352,22 @@ fn iox_round_trip(
         client.world_connected()
     })?;
     let mut request = |a: Act| client.request(a).map_err(|e| anyhow::anyhow!("{e}"));
-    drive_steps(opts.warmup, &mut request)?;
-    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    drive_steps(opts.warmup, work, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, work, &mut request)?;
     let _ = client.request(Act {
         kind: ActKind::Quit as u8,
         ..Default::default()
     });
     let n = lat.len();
-    Ok(row(
-        format!("step round trip, iceoryx2, wait {mode}"),
-        lat,
-        Some(allocs as f64 / n as f64),
-    ))
+    let name = if work.is_zero() {
+        format!("step round trip, iceoryx2, wait {mode}")
+    } else {
+        format!(
+            "{AGENT_WORK_ROW} {:.1} µs, wait {mode}",
+            work.as_secs_f64() * 1e6
+        )
+    };
+    Ok(row(name, lat, Some(allocs as f64 / n as f64)))
 }
 
 fn uds_round_trip(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow::Result<Row> {
@@ -342,8 +401,8 @@ fn uds_round_trip(bins: &Path, config: &Config, opts: &LatencyOptions) -> anyhow
         }
         Ok(t)
     };
-    drive_steps(opts.warmup, &mut request)?;
-    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    drive_steps(opts.warmup, Duration::ZERO, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, Duration::ZERO, &mut request)?;
     let mut quit = Act {
         kind: ActKind::Quit as u8,
         ..Default::default()
@@ -368,8 +427,8 @@ fn in_process(config: &Config, opts: &LatencyOptions) -> anyhow::Result<Vec<Row>
         a.seq = seq;
         Ok(handler.handle(&a).answer)
     };
-    drive_steps(opts.warmup, &mut request)?;
-    let (lat, allocs) = drive_steps(opts.steps, &mut request)?;
+    drive_steps(opts.warmup, Duration::ZERO, &mut request)?;
+    let (lat, allocs) = drive_steps(opts.steps, Duration::ZERO, &mut request)?;
     let n = lat.len();
     let handled = row(
         "same step in-process (StepHandler::handle)",
@@ -474,7 +533,8 @@ fn affect_latency(
                 },
                 run: 0,
                 crossing: 1,
-                _pad: [0; 3],
+                lineage: 0,
+                _pad: [0; 2],
             })
             .map_err(ipc::err("publishing a view"))?;
         ipc::notify(&wake)?;
@@ -581,7 +641,22 @@ pub fn latency(opts: &LatencyOptions, mut progress: impl FnMut(&Row)) -> anyhow:
     }
     push(uds_round_trip(&bins, &config, opts)?, &mut rows);
     for &mode in &opts.modes {
-        push(iox_round_trip(&bins, &config, mode, opts)?, &mut rows);
+        push(
+            iox_round_trip(&bins, &config, mode, Duration::ZERO, opts)?,
+            &mut rows,
+        );
+    }
+    // An agent learns between its messages: the loop step less the world's step, as
+    // measured above. A peer that answers at once hides what a wait does in a run.
+    let mean = |prefix: &str| {
+        rows.iter()
+            .find(|r: &&Row| r.name.starts_with(prefix))
+            .map_or(0.0, |r| r.mean_us)
+    };
+    let learn_us = (mean("in-process loop step") - mean("same step in-process")).max(0.5);
+    let work = Duration::from_secs_f64(learn_us / 1e6);
+    for &mode in &opts.modes {
+        push(iox_round_trip(&bins, &config, mode, work, opts)?, &mut rows);
     }
     for &mode in &opts.affect_modes {
         for r in affect_latency(&bins, &config, mode, opts)? {

@@ -71,7 +71,12 @@ impl Default for ThroughputOptions {
             trials: 5,
             threads: vec![1, 2],
             agents: vec![1, 2, 4, 8, 16],
-            modes: vec![WaitMode::Auto, WaitMode::Block, WaitMode::Spin(1000)],
+            modes: vec![
+                WaitMode::Auto,
+                WaitMode::Block,
+                WaitMode::Spin(1000),
+                WaitMode::Poll,
+            ],
             layouts: vec![
                 Layout::Batched,
                 Layout::Serial,
@@ -106,6 +111,8 @@ pub struct Case {
     pub vs_in_process_2: Option<f64>,
     /// `/proc/loadavg` (1, 5, 15 min) when the case ended.
     pub loadavg: String,
+    /// Trio: what each waiter of each process did (spun, blocked, crowded, budget).
+    pub waits: Vec<affectrl_ipc::WaitReport>,
 }
 
 impl Case {
@@ -129,6 +136,7 @@ impl Case {
             vs_in_process_1: None,
             vs_in_process_2: None,
             loadavg: String::new(),
+            waits: Vec::new(),
         }
     }
 }
@@ -221,6 +229,8 @@ fn measure(
                     bin_dir: opts.bin_dir.clone(),
                     hold_for_clients: 0,
                     threads,
+                    share: Vec::new(),
+                    shared_trials: 0,
                 })
                 .with_context(|| {
                     format!("the trio with {agents} agents in {pairs} pairs on {threads} learner threads, wait {mode}")
@@ -232,6 +242,7 @@ fn measure(
                     (s.steps, s.wall_s, s.steps_per_s()),
                 );
                 case.overlap = overlap;
+                case.waits = s.waits;
                 finish(case, &mut cases, &base);
             }
         }
@@ -293,6 +304,46 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
             ratio(c.vs_in_process_2),
             c.loadavg
         );
+        for w in c.waits.iter().filter(|w| w.spun + w.blocked > 0) {
+            s += &format!("    {w}\n");
+        }
+    }
+    for (what, value) in default_vs_best(r) {
+        s += &format!("{what:<80} {value:>7.2}\n");
     }
     s
+}
+
+/// For each trio size and layout run with the default wait and a fixed one: the
+/// default's steps/s over the best fixed mode's (`block`, `spin:N`, `poll`) in this run.
+pub fn default_vs_best(r: &ThroughputReport) -> Vec<(String, f64)> {
+    let default = WaitMode::default().to_string();
+    let mut out = Vec::new();
+    for c in r
+        .cases
+        .iter()
+        .filter(|c| c.kind == "trio" && c.wait == default)
+    {
+        let same = |o: &&Case| {
+            o.kind == "trio"
+                && (o.agents, o.pairs, o.threads, o.overlap)
+                    == (c.agents, c.pairs, c.threads, c.overlap)
+                && o.wait != default
+        };
+        let best = r
+            .cases
+            .iter()
+            .filter(same)
+            .max_by(|a, b| a.steps_per_s.total_cmp(&b.steps_per_s));
+        if let Some(b) = best {
+            out.push((
+                format!(
+                    "trio, {} agents, {} pairs, {} threads: {default} / best fixed mode ({})",
+                    c.agents, c.pairs, c.threads, b.wait
+                ),
+                c.steps_per_s / b.steps_per_s,
+            ));
+        }
+    }
+    out
 }

@@ -196,6 +196,8 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         bin_dir: None,
         hold_for_clients: args.hold_for_clients.unwrap_or(0),
         threads: learner_threads(args.threads)?,
+        share: Vec::new(),
+        shared_trials: 0,
     };
     let summary = launch(&options)?;
     let records = read_trials(&args.out.join(TRIALS_FILE))?;

@@ -29,6 +29,7 @@ use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, RECORD_DONE};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::PortFactory;
+use std::collections::{BTreeMap, BTreeSet};
 use std::os::unix::process::{CommandExt, ExitStatusExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -57,6 +58,11 @@ pub struct LaunchOptions {
     pub hold_for_clients: u32,
     /// Learner threads of each agent process (its agents split over them).
     pub threads: u32,
+    /// Settings whose runs this session plays together, their first `shared_trials`
+    /// trials once (`Schedule::shared_trials`; the config's setting leads them); empty:
+    /// the config's setting alone.
+    pub share: Vec<Setting>,
+    pub shared_trials: u32,
 }
 
 /// What a finished IPC run did.
@@ -72,6 +78,8 @@ pub struct LaunchSummary {
     pub wall_s: f64,
     pub startup_s: f64,
     pub rejected: u64,
+    /// Steps the agents played (fewer than `steps` when settings shared trials).
+    pub played_steps: u64,
     /// What each waiter of each process did (their reports in the session folder).
     pub waits: Vec<ipc::WaitReport>,
 }
@@ -89,6 +97,7 @@ impl LaunchSummary {
             wall_s: 0.0,
             startup_s: 0.0,
             rejected: 0,
+            played_steps: 0,
             waits: Vec::new(),
         }
     }
@@ -212,11 +221,17 @@ fn signal(child: &Child, sig: i32) {
 struct AgentTrack {
     /// Its pair (index into `pairs`).
     pair: usize,
-    /// The run it plays and its next trial (None between runs).
-    current: Option<(u32, u32)>,
     next_seq: u64,
     done: bool,
-    total_steps: u64,
+}
+
+/// What the session still expects of its runs: the next trial of each (setting, run)
+/// begun and not finished, with the pair playing it, and per pair the (setting, run)s
+/// not begun. A run belongs to a pair, not to one agent: a run whose first trials
+/// settings share goes on in whichever agent of its pair is free.
+struct RunBook {
+    next_trial: BTreeMap<(Setting, u32), (usize, u32)>,
+    unstarted: Vec<BTreeSet<(Setting, u32)>>,
 }
 
 /// How long clients (viewers, notebooks, tools) get after the end of a session to drop
@@ -255,7 +270,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     match ending {
         Ending::Finished => {
             results.record_waits(&summary.waits);
-            results.finish(summary.steps, summary.steps, summary.wall_s)?;
+            results.finish(summary.steps, summary.played_steps, summary.wall_s)?;
             Ok(summary)
         }
         Ending::Interrupted(sig) => {
@@ -535,6 +550,15 @@ fn run_session(
         if options.threads > 1 {
             a.extend(["--threads".to_string(), options.threads.to_string()]);
         }
+        if options.share.len() > 1 {
+            let names: Vec<&str> = options.share.iter().map(|s| s.name()).collect();
+            a.extend([
+                "--share".to_string(),
+                names.join(","),
+                "--shared-trials".to_string(),
+                options.shared_trials.to_string(),
+            ]);
+        }
         if options.hold_for_clients > 0 {
             a.extend([
                 "--hold-for-clients".to_string(),
@@ -612,34 +636,42 @@ fn run_session(
     );
 
     let running = Instant::now();
-    let runs_total: usize = pairs.iter().map(|p| p.runs.len()).sum();
+    let settings = session_settings(options);
+    let runs_total: usize = pairs.iter().map(|p| p.runs.len()).sum::<usize>() * settings.len();
     let trials = config.experiment.trials;
     let max_steps = config.world.max_steps;
-    let setting = config.experiment.setting;
     let mut tracks: Vec<AgentTrack> = pairs
         .iter()
         .enumerate()
         .flat_map(|(g, pair)| {
             pair.agents().map(move |_| AgentTrack {
                 pair: g,
-                current: None,
                 next_seq: 1,
                 done: false,
-                total_steps: 0,
             })
         })
         .collect();
-    // The runs each pair has not started yet.
-    let mut unstarted: Vec<Vec<u32>> = pairs.iter().map(|p| p.runs.clone()).collect();
+    let mut book = RunBook {
+        next_trial: BTreeMap::new(),
+        unstarted: pairs
+            .iter()
+            .map(|p| {
+                settings
+                    .iter()
+                    .flat_map(|&s| p.runs.iter().map(move |&r| (s, r)))
+                    .collect()
+            })
+            .collect(),
+    };
     let mut rejections = ipc::Rejections::new("affectrl");
     let ending = loop {
         // Records first: a child that ended may have left its last ones.
         while let Some(sample) = records.receive().map_err(ipc::err("receiving a record"))? {
             let m: TrialRecordMsg = *sample;
             drop(sample);
-            match accept(&m, &mut tracks, &mut unstarted, trials, max_steps, setting) {
+            match accept(&m, &mut tracks, &mut book, trials, max_steps, &settings) {
                 Err(why) => rejections.reject("record", || why),
-                Ok(None) => {}
+                Ok(None) => summary.played_steps += m.total_steps,
                 Ok(Some(record)) => {
                     results.append(&record)?;
                     progress.trial_done(&record);
@@ -721,16 +753,25 @@ fn run_session(
     Ok((ending, summary))
 }
 
-/// Check a record against what this agent must send next (a trial of the run it
-/// plays, in order, or trial 1 of a run its pair has not started); a trial record is
-/// returned for the results folder, `Ok(None)` for "done".
+/// The settings a session plays: those it shares, else the config's one.
+fn session_settings(options: &LaunchOptions) -> Vec<Setting> {
+    if options.share.len() > 1 {
+        options.share.clone()
+    } else {
+        vec![options.config.experiment.setting]
+    }
+}
+
+/// Check a record against what the session expects next: a trial of a (setting, run)
+/// its pair plays, in order, from trial 1 of one not begun; a trial record is returned
+/// for the results folder, `Ok(None)` for an agent's "done".
 fn accept(
     m: &TrialRecordMsg,
     tracks: &mut [AgentTrack],
-    unstarted: &mut [Vec<u32>],
+    book: &mut RunBook,
     trials: u32,
     max_steps: u32,
-    setting: Setting,
+    settings: &[Setting],
 ) -> Result<Option<TrialRecord>, String> {
     m.validate(trials, max_steps)
         .map_err(|why| format!("agent {} seq {}: {why}", m.agent, m.seq))?;
@@ -746,62 +787,71 @@ fn accept(
     if track.done {
         return Err(format!("agent {}: record after its last", m.agent));
     }
-    let pool = &mut unstarted[track.pair];
+    let pair = track.pair;
     if m.kind == RECORD_DONE {
-        if let Some((run, trial)) = track.current {
-            return Err(format!(
-                "agent {}: done in run {run} before trial {trial}",
-                m.agent
-            ));
-        }
         track.next_seq += 1;
         track.done = true;
-        let pair = track.pair;
-        if !pool.is_empty() && tracks.iter().filter(|t| t.pair == pair).all(|t| t.done) {
-            return Err(format!(
-                "agent {}: its pair is done with runs {pool:?} not played",
-                m.agent
-            ));
+        if tracks.iter().filter(|t| t.pair == pair).all(|t| t.done) {
+            if let Some(((setting, run), (_, trial))) =
+                book.next_trial.iter().find(|(_, (p, _))| *p == pair)
+            {
+                return Err(format!(
+                    "agent {}: its pair is done in setting {setting} run {run} before trial {trial}",
+                    m.agent
+                ));
+            }
+            if !book.unstarted[pair].is_empty() {
+                let left: Vec<String> = book.unstarted[pair]
+                    .iter()
+                    .map(|(s, r)| format!("{s} {r}"))
+                    .collect();
+                return Err(format!(
+                    "agent {}: its pair is done with runs {} not played",
+                    m.agent,
+                    left.join(", ")
+                ));
+            }
         }
         return Ok(None);
     }
-    if Setting::ALL[usize::from(m.setting)] != setting {
+    let setting = Setting::ALL[usize::from(m.setting)];
+    if !settings.contains(&setting) {
+        let names: Vec<&str> = settings.iter().map(|s| s.name()).collect();
         return Err(format!(
-            "agent {}: setting {} is not the session's {setting}",
+            "agent {}: setting {setting} is not the session's {}",
             m.agent,
-            Setting::ALL[usize::from(m.setting)]
+            names.join(", ")
         ));
     }
-    let (run, trial) = match track.current {
-        Some(at) => at,
-        None => match pool.iter().position(|r| *r == m.run) {
-            Some(_) if m.trial == 1 => (m.run, 1),
-            Some(_) => {
-                return Err(format!(
-                    "agent {}: run {} starts with trial {}",
-                    m.agent, m.run, m.trial
-                ))
-            }
-            None => {
-                return Err(format!(
-                    "agent {}: run {} is not one its pair has still to play",
-                    m.agent, m.run
-                ))
-            }
-        },
-    };
-    if (m.run, m.trial) != (run, trial) {
-        return Err(format!(
-            "agent {}: run {} trial {}, expected run {run} trial {trial}",
-            m.agent, m.run, m.trial
-        ));
+    let key = (setting, m.run);
+    match book.next_trial.get(&key) {
+        Some(&(p, next)) if p == pair && next == m.trial => {}
+        Some(&(_, next)) => {
+            return Err(format!(
+                "agent {}: setting {setting} run {} trial {}, expected trial {next}",
+                m.agent, m.run, m.trial
+            ))
+        }
+        None if m.trial == 1 && book.unstarted[pair].remove(&key) => {}
+        None if m.trial == 1 => {
+            return Err(format!(
+                "agent {}: setting {setting} run {} is not one its pair has still to play",
+                m.agent, m.run
+            ))
+        }
+        None => {
+            return Err(format!(
+                "agent {}: setting {setting} run {} starts with trial {}",
+                m.agent, m.run, m.trial
+            ))
+        }
     }
-    if trial == 1 {
-        pool.retain(|r| *r != run);
+    if m.trial < trials {
+        book.next_trial.insert(key, (pair, m.trial + 1));
+    } else {
+        book.next_trial.remove(&key);
     }
     track.next_seq += 1;
-    track.total_steps += u64::from(m.steps);
-    track.current = (m.trial < trials).then_some((run, trial + 1));
     Ok(Some(TrialRecord {
         setting,
         run: m.run,

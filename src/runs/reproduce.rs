@@ -31,6 +31,7 @@ use crate::runs::sweep::{run_sweep, Job, Progress, SweepSummary};
 use affect_proc::{FaceSet, LiveOptions};
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::source_spec::SourceSpec;
+use agent_proc::Schedule;
 use anyhow::bail;
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -227,17 +228,20 @@ pub fn ipc_sweep(
         steps_before: 0,
         runs_total: todo.len(),
     };
-    for setting in Setting::ALL {
-        let runs: Vec<u32> = todo
-            .iter()
-            .filter(|j| j.setting == setting)
-            .map(|j| j.run)
-            .collect();
-        if runs.is_empty() || affectrl_ipc::stop_requested() {
-            continue;
+    let mut played = 0u64;
+    for (share, shared_trials, runs) in trio_sessions(config, &todo)? {
+        if affectrl_ipc::stop_requested() {
+            break;
         }
         let mut session_config = config.clone();
-        session_config.experiment.setting = setting;
+        // The lead: a social setting, so that the source judges the shared trials as it
+        // does in a social setting (as in-process sweeps do).
+        session_config.experiment.setting = share
+            .iter()
+            .copied()
+            .find(|&s| s != Setting::None)
+            .unwrap_or(share[0]);
+        let names: Vec<&str> = share.iter().map(|s| s.name()).collect();
         let options = LaunchOptions {
             config: session_config,
             out: results.path().to_path_buf(),
@@ -247,18 +251,26 @@ pub fn ipc_sweep(
             bin_dir: plan.bin_dir.clone(),
             hold_for_clients: 0,
             threads: plan.threads,
+            share: if share.len() > 1 {
+                share.clone()
+            } else {
+                Vec::new()
+            },
+            shared_trials,
         };
         let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
         results.record_waits(&summary.waits);
         progress.runs_before += summary.runs;
         progress.steps_before += summary.steps;
+        played += summary.played_steps;
         match ending {
             Ending::Finished => {}
             Ending::Interrupted(_) => break,
             Ending::Failed(line) => {
                 results.sync()?;
                 bail!(
-                    "setting {setting}: {line}; the finished runs are in {}; rerun the same command to resume",
+                    "setting {}: {line}; the finished runs are in {}; rerun the same command to resume",
+                    names.join(", "),
                     results.path().display()
                 );
             }
@@ -267,10 +279,67 @@ pub fn ipc_sweep(
     Ok(SweepSummary {
         runs: progress.runs_before,
         steps: progress.steps_before,
-        played_steps: progress.steps_before,
+        played_steps: played,
         wall_s: started.elapsed().as_secs_f64(),
         faces: Default::default(),
     })
+}
+
+/// The sessions of an IPC sweep over `todo`: first, the runs whose settings all still
+/// to play share their first trials (`Schedule::shared_trials`: none, a and b before
+/// the first critical period) in one session per group of settings, which plays those
+/// trials once and forks the rest (as in-process sweeps do; not for a live source,
+/// which cannot be copied, nor while the affect process records); then each setting's
+/// other runs in a session of its own, in the order of `Setting::ALL`. Each item:
+/// the settings, the shared trials (0 alone), the runs.
+fn trio_sessions(
+    config: &Config,
+    todo: &[Job],
+) -> anyhow::Result<Vec<(Vec<Setting>, u32, Vec<u32>)>> {
+    let mut left: std::collections::BTreeSet<Job> = todo.iter().copied().collect();
+    let mut out: Vec<(Vec<Setting>, u32, Vec<u32>)> = Vec::new();
+    let live = config.affect.source_spec()?.is_live();
+    let recording = std::env::var_os("AFFECTRL_AFFECT_RECORD").is_some();
+    if !live && !recording {
+        let mut runs: Vec<u32> = todo.iter().map(|j| j.run).collect();
+        runs.sort_unstable();
+        runs.dedup();
+        for run in runs {
+            let mut group: Vec<Setting> = Vec::new();
+            for setting in Setting::ALL {
+                if !left.contains(&Job { setting, run }) {
+                    continue;
+                }
+                group.push(setting);
+                if Schedule::shared_trials(config, &group) == 0 {
+                    group.pop();
+                }
+            }
+            let shared = Schedule::shared_trials(config, &group)
+                .min(config.experiment.trials.saturating_sub(1));
+            if group.len() < 2 || shared == 0 {
+                continue;
+            }
+            for &setting in &group {
+                left.remove(&Job { setting, run });
+            }
+            match out.iter_mut().find(|(g, t, _)| *g == group && *t == shared) {
+                Some((_, _, rs)) => rs.push(run),
+                None => out.push((group, shared, vec![run])),
+            }
+        }
+    }
+    for setting in Setting::ALL {
+        let runs: Vec<u32> = todo
+            .iter()
+            .filter(|j| j.setting == setting && left.contains(j))
+            .map(|j| j.run)
+            .collect();
+        if !runs.is_empty() {
+            out.push((vec![setting], 0, runs));
+        }
+    }
+    Ok(out)
 }
 
 /// A few lines for the terminal: the verdicts and where the files are.

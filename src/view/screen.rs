@@ -675,7 +675,8 @@ mod tests {
             },
             run: 3,
             crossing: 1,
-            _pad: [0; 3],
+            lineage: 0,
+            _pad: [0; 2],
         }
     }
 

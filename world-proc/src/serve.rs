@@ -200,7 +200,8 @@ impl StepHandler {
                     },
                     run: self.run,
                     crossing: u8::from(crossing),
-                    _pad: [0; 3],
+                    lineage: act.lineage,
+                    _pad: [0; 2],
                 };
                 // Only an agent in a social setting has its crossings judged: in
                 // setting none nobody asks, so nothing is published or judged.

@@ -124,6 +124,8 @@ class Act(_Message):
         ("social_on", ctypes.c_uint8),
         ("wants_views", ctypes.c_uint8),
         ("service_ns", ctypes.c_uint32),
+        ("lineage", ctypes.c_uint8),
+        ("_pad", ctypes.c_uint8 * 7),
     ]
 
 
@@ -160,7 +162,8 @@ class ViewMsg(_Message):
         ("view", View),
         ("run", ctypes.c_uint32),
         ("crossing", ctypes.c_uint8),
-        ("_pad", ctypes.c_uint8 * 3),
+        ("lineage", ctypes.c_uint8),
+        ("_pad", ctypes.c_uint8 * 2),
     ]
 
 

@@ -3,6 +3,7 @@ world, agent and affect processes, read and served from this Python process thro
 the upstream ``iceoryx2`` bindings.
 """
 
+import ctypes
 import os
 import re
 import subprocess
@@ -277,3 +278,50 @@ def test_the_live_plot_example_draws_the_trials_of_a_running_session(scratch):
         f = ln.split()
         assert rows[(int(f[1]), int(f[3]))] == int(f[4]), ln
     assert drawn[-1].split()[1:4:2] == ["9", "8"], drawn[-1]
+
+
+def test_a_raw_upstream_subscriber_may_hold_32_watch_samples_at_once(scratch):
+    """A notebook that keeps the samples it received (not copies) in a list: the
+    services let one subscriber borrow MAX_BORROWED_SAMPLES (32) at once."""
+    import iceoryx2 as iox
+
+    out = str(scratch / "out")
+    s = Session(sid("bw"), out, config_text=CFG_B.format(runs=20), extra=("--hold-for-clients", "1"))
+    held = []
+    try:
+        c = Client(s.sid, name="pytest", wait=60)
+        factory = c._node.service_builder(iox.ServiceName.new(f"affectrl/{s.sid}/0/watch")).publish_subscribe(m.ViewMsg).open()
+        sub = factory.subscriber_builder().buffer_size(256).create()
+        c.results()  # releases the agents' first step
+        deadline = time.monotonic() + 60
+        while len(held) < 32:
+            assert time.monotonic() < deadline, f"only {len(held)} watch samples arrived"
+            sample = sub.receive()
+            if sample is None:
+                time.sleep(0.001)
+                continue
+            held.append(sample)
+        # The 32 held samples are still readable, in order.
+        size = ctypes.sizeof(m.ViewMsg)
+        seqs = [m.ViewMsg.from_buffer_copy(ctypes.string_at(x.payload_ptr, size)).view.seq for x in held]
+        assert seqs == sorted(seqs) and len(set(seqs)) == 32, seqs
+        # One more than the limit is refused, as iceoryx2 says.
+        extra = None
+        while extra is None:
+            assert time.monotonic() < deadline, "no 33rd sample arrived"
+            try:
+                extra = sub.receive()
+            except Exception as e:  # noqa: BLE001
+                assert "ExceedsMaxBorrows" in f"{type(e).__name__} {e}", e
+                break
+            time.sleep(0.001)
+        assert extra is None, "a 33rd sample was lent"
+        for x in held:
+            x.delete()
+        held.clear()
+        del sub, factory
+        c.close()
+    finally:
+        held.clear()
+        code, err = s.wait()
+    assert code == 0, err

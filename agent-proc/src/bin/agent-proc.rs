@@ -3,6 +3,7 @@
 
 use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
+use affectrl_shared::config::Setting;
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -48,6 +49,14 @@ struct Args {
     /// its own thread (at most one per agent; the numbers do not change).
     #[arg(long, value_name = "T", default_value_t = 1)]
     threads: u32,
+    /// Settings that play the same runs (e.g. `none,a,b`): their first
+    /// `--shared-trials` trials are played once in the config's setting and recorded
+    /// under each, then each setting plays the rest from a copy of the learner.
+    #[arg(long, value_delimiter = ',', requires = "shared_trials")]
+    share: Vec<Setting>,
+    /// Trials the `--share` settings play once (they must be the same run there).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    shared_trials: u32,
 }
 
 fn main() {
@@ -76,7 +85,21 @@ fn main() {
             hold_for_clients: args.hold_for_clients,
             threads: args.threads,
             overlap: config.ipc.overlap,
+            share: args.share.clone(),
+            shared_trials: args.shared_trials,
         };
+        if !options.share.is_empty() {
+            let shared = agent_proc::Schedule::shared_trials(&config, &options.share);
+            if !options.share.contains(&config.experiment.setting)
+                || options.shared_trials > shared
+                || options.shared_trials >= config.experiment.trials
+            {
+                return Err(DriveError::Failed(format!(
+                    "--share {:?} --shared-trials {}: the settings share {shared} trials of {} and must include the config's setting {}",
+                    options.share, options.shared_trials, config.experiment.trials, config.experiment.setting
+                )));
+            }
+        }
         drive::drive(&session, &config, &options)
     })();
     match result {
