@@ -407,6 +407,44 @@ fn reproduce_over_the_trio_gives_the_in_process_trials_batched_and_in_pairs() {
     common::assert_clean(&id);
 }
 
+/// The trials none, a and b share (1-2 here) are played once over the trio too, and
+/// with a source that has state (the noisy tutor's draws and delays) each rest is
+/// judged by a copy of the source as it was after them: the rows equal in-process.
+#[test]
+fn reproduce_over_the_trio_shares_trials_with_the_noisy_tutor_and_gives_the_in_process_rows() {
+    common::ensure_children();
+    let dir = scratch("ipc-noisy");
+    let noisy = "[affect]\nsource = \"noisy-oracle\"\ndelay_steps = 2\nmiss_probability = 0.2\nerror_probability = 0.2\n";
+    let config = config_file(&dir, noisy);
+    let config = config.to_str().unwrap();
+    let reference = dir.join("in-process");
+    ok(affectrl(&reproduce_args(config, reference.to_str().unwrap())));
+    let out = dir.join("trio");
+    let id = common::session_id("rpn");
+    let stdout = ok(affectrl(&ipc_reproduce_args(
+        config,
+        out.to_str().unwrap(),
+        &id,
+        &["--agents", "3"],
+    )));
+    assert!(stdout.contains("played once"), "{stdout}");
+    assert_eq!(
+        trials_without_wall_time(&out),
+        trials_without_wall_time(&reference)
+    );
+    // Played once: fewer steps played than the rows add up to, as in-process.
+    let meta = |d: &Path| -> serde_json::Value {
+        serde_json::from_str(&fs::read_to_string(d.join("meta.json")).unwrap()).unwrap()
+    };
+    let (trio, inp) = (meta(&out), meta(&reference));
+    assert!(
+        trio["played_steps"].as_u64().unwrap() < trio["total_steps"].as_u64().unwrap(),
+        "{trio}"
+    );
+    assert_eq!(trio["played_steps"], inp["played_steps"], "{trio}\n{inp}");
+    common::assert_clean(&id);
+}
+
 #[test]
 fn reproduce_over_the_trio_stops_on_ctrl_c_and_a_rerun_resumes() {
     common::ensure_children();
