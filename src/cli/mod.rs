@@ -5,6 +5,7 @@
 //!   `config` flatten (`--config`, `--preset`, `--setting`, `--runs`, ...).
 //! - [`experiments`]: `run` (in-process or over the process trio) and `reproduce`.
 //! - [`folders`]: `plot`, `merge` and `faces-benefit` of results folders.
+//! - [`power`]: `power` (each claim's power against runs a setting) and `plan`.
 //! - [`session`]: `affect` (swap the affect source), `view`, `bench latency`.
 //! - [`sessions`]: `session list`, `session config ID`, `session layouts` (for clients).
 //! - [`world`]: `world percept` and `world show`.
@@ -15,6 +16,7 @@
 pub mod experiments;
 pub mod folders;
 pub mod overrides;
+pub mod power;
 pub mod session;
 pub mod sessions;
 pub mod world;
@@ -60,6 +62,14 @@ pub enum Command {
     /// against classifier accuracy, from `reproduce --affect faces:DIR` folders (and an
     /// oracle one as the perfect reader): faces-benefit.{csv,png,svg} in --out.
     FacesBenefit(folders::FacesBenefitArgs),
+    /// The power of each of the chapter's claims against the runs a setting, resampled
+    /// (paired by run) from `reproduce` folders: power.{csv,md} and
+    /// power-FOLDER.{png,svg} in --out.
+    Power(power::PowerArgs),
+    /// Plan a study: the participant's expected time (paced social steps) and the
+    /// power of each claim at its runs a setting, for a classifier accuracy, from
+    /// `reproduce` folders (the oracle's, face sets').
+    Plan(power::PlanArgs),
     /// Start a replacement affect process for a running session (IPC runs): it connects,
     /// then the session's current affect process ends; the agents keep learning through
     /// the gap (missing affect counts as neutral and is counted in trials.csv).
@@ -100,6 +110,8 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
         Command::Plot(args) => folders::plot(args),
         Command::Merge(args) => folders::merge(args),
         Command::FacesBenefit(args) => folders::faces_benefit(args),
+        Command::Power(args) => power::power(args),
+        Command::Plan(args) => power::plan_study(args),
         Command::Affect(args) => session::affect(args),
         Command::Bench { command } => session::bench(command),
         Command::View(args) => session::view(args),
