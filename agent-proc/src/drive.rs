@@ -44,7 +44,8 @@
 
 use crate::agent::Judgement;
 use crate::experiment_loop::{
-    run_interleaved, Environment, ExperimentLoop, LoopError, SlotAct, StepOutcome, TrialDone,
+    run_interleaved, Environment, ExperimentLoop, LoopError, PausedRun, SlotAct, StepOutcome,
+    TrialDone,
 };
 use affectrl_ipc::{
     self as ipc, Client, EventService, IoxNode, Ipc, IpcError, Listener, Notifier, PubSub,
@@ -52,8 +53,8 @@ use affectrl_ipc::{
 };
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{
-    Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg, ViewMsg,
-    RECORD_DONE, RECORD_TRIAL, STATUS_OK,
+    lineage_rest, Act, ActKind, AffectKind, AffectMsg, SourceKind, Transition, TrialRecordMsg,
+    ViewMsg, LINEAGE_SHARED, LINEAGE_WHOLE, RECORD_DONE, RECORD_TRIAL, STATUS_OK,
 };
 use iceoryx2::prelude::PortFactory;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -109,6 +110,9 @@ pub struct StepClient<'n> {
     next_seq: Vec<u64>,
     /// The batch sent and not yet answered.
     pending: Option<PendingBatch>,
+    /// When the last answer was received (CLOCK_MONOTONIC ns; 0 before the first): the
+    /// next act reports the time since as this agent's service time.
+    answered_ns: u64,
     /// After this long without an answer, check that the world is alive.
     pub idle_check: Duration,
 }
@@ -167,8 +171,14 @@ impl<'n> StepClient<'n> {
             waiter: Waiter::new(wait),
             next_seq: vec![1; count as usize],
             pending: None,
+            answered_ns: 0,
             idle_check: Duration::from_secs(1),
         })
+    }
+
+    /// What the wait for the world's answers did.
+    pub fn wait_stats(&self) -> ipc::WaitStats {
+        self.waiter.stats()
     }
 
     /// Are the world's server and its request listener there?
@@ -217,6 +227,13 @@ impl<'n> StepClient<'n> {
             ));
         }
         let t_send_ns = ipc::monotonic_ns();
+        let service_ns = if self.answered_ns == 0 {
+            0
+        } else {
+            t_send_ns
+                .saturating_sub(self.answered_ns)
+                .min(u64::from(u32::MAX)) as u32
+        };
         let (first, count) = (self.first, self.count as usize);
         let next_seq = &mut self.next_seq;
         let mut bad_slot = None;
@@ -234,6 +251,7 @@ impl<'n> StepClient<'n> {
                 next_seq[slot] += 1;
                 a.agent = first + slot as u32;
                 a.t_send_ns = t_send_ns;
+                a.service_ns = service_ns;
                 a
             });
         if let Some(slot) = bad_slot {
@@ -262,8 +280,12 @@ impl<'n> StepClient<'n> {
             ));
         };
         let answers = self.wait_answer(&pending)?;
+        self.answered_ns = ipc::monotonic_ns();
         let sent: &[Act] = pending.payload();
         let got: &[Transition] = answers.payload();
+        if let Some(t) = got.first() {
+            self.waiter.note_peer_service(t.service_ns);
+        }
         if got.len() != sent.len() {
             return Err(DriveError::Failed(format!(
                 "world answered a batch of {} acts with {} transitions",
@@ -319,14 +341,15 @@ impl<'n> StepClient<'n> {
     }
 
     /// Wake the world for a sent batch.
-    fn ring_world(&self, pending: &PendingBatch) -> Result<(), DriveError> {
+    fn ring_world(&mut self, pending: &PendingBatch) -> Result<(), DriveError> {
         if pending.number_of_server_connections() == 0 {
             return Err(DriveError::Failed(format!(
                 "no world-proc {} is connected to the step service",
                 self.pair
             )));
         }
-        self.bell.ring(ipc::Direction::Request);
+        let world_asleep = self.bell.ring(ipc::Direction::Request);
+        self.waiter.note_ring(world_asleep);
         Ok(())
     }
 
@@ -516,6 +539,11 @@ impl AffectInbox {
         &self.state.rejections
     }
 
+    /// What the wait for affect answers did.
+    pub fn wait_stats(&self) -> ipc::WaitStats {
+        self.waiter.stats()
+    }
+
     /// Answers that arrived after their step was done.
     pub fn late(&self) -> u64 {
         self.state.late
@@ -626,6 +654,11 @@ pub struct IpcEnvironment<'a, 'n> {
     /// The configured source (`affect.source`) is live: pace from the first step on,
     /// not only once a live sample has arrived.
     pub live_configured: bool,
+    /// A social setting: the world publishes the views of crossing steps and the loop
+    /// asks for their judgement (in setting none nothing is published or judged).
+    pub wants_views: bool,
+    /// Which copy of the run's affect source judges the views (`Act::lineage`).
+    pub lineage: u8,
     pub crossings: u64,
     /// Steps slowed to `social_step` for a live source.
     pub paced_steps: u64,
@@ -643,6 +676,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
         affect_timeout: Duration,
         social_step: Duration,
         live_configured: bool,
+        wants_views: bool,
     ) -> IpcEnvironment<'a, 'n> {
         let n = inboxes.len();
         IpcEnvironment {
@@ -654,6 +688,8 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             affect_timeout,
             social_step,
             live_configured,
+            wants_views,
+            lineage: LINEAGE_WHOLE,
             crossings: 0,
             paced_steps: 0,
             abort: None,
@@ -701,6 +737,8 @@ impl Environment for IpcEnvironment<'_, '_> {
         }
         self.sent_at = Instant::now();
         let (entries, slots) = (&self.entries, &self.slots);
+        let wants_views = u8::from(self.wants_views);
+        let lineage = self.lineage;
         self.client.send(entries.len(), |i| {
             let k = entries[i];
             let s = slots[k];
@@ -717,6 +755,8 @@ impl Environment for IpcEnvironment<'_, '_> {
                     kind: kind as u8,
                     action,
                     social_on: s.social_on,
+                    wants_views,
+                    lineage,
                     ..Default::default()
                 },
             )
@@ -731,6 +771,7 @@ impl Environment for IpcEnvironment<'_, '_> {
         let mut pace = false;
         let inboxes = &*self.inboxes;
         let live_configured = self.live_configured;
+        let wants_views = self.wants_views;
         let mut paced = 0u64;
         self.client.receive(|i, t| {
             let k = entries[i];
@@ -741,7 +782,7 @@ impl Environment for IpcEnvironment<'_, '_> {
                     s.step, s.run, s.trial, t.agent, t.run, t.trial, t.step
                 )));
             }
-            if t.crossing == 1 && t.view_seq == 0 {
+            if t.crossing == 1 && wants_views && t.view_seq == 0 {
                 return Err(DriveError::Failed(format!(
                     "world flagged step {} of agent {} as crossing but published no view",
                     s.step, t.agent
@@ -825,6 +866,12 @@ pub struct DriveOptions {
     /// world steps one half while the thread learns the other (a group of one agent
     /// has one half).
     pub overlap: bool,
+    /// Settings that play the same runs (each of `runs` in every one): their first
+    /// `shared_trials` trials are played once, in the config's setting (the lead), and
+    /// recorded under each; then each setting plays the rest from a copy of the learner
+    /// (`PausedRun::fork`). Empty: the config's setting alone.
+    pub share: Vec<Setting>,
+    pub shared_trials: u32,
 }
 
 /// The most learner threads an agent process runs (clients of one step service).
@@ -891,6 +938,10 @@ pub struct DriveSummary {
     /// Batches in turn over all threads (two per thread of two agents or more with
     /// `overlap`, else one): the clients of the step service.
     pub halves: u32,
+    /// What the waits for the world's answers did (all clients).
+    pub step_waits: ipc::WaitStats,
+    /// What the waits for affect answers did (all agents).
+    pub affect_waits: ipc::WaitStats,
 }
 
 fn setting_index(s: Setting) -> u8 {
@@ -989,6 +1040,8 @@ pub fn drive(
                 total.affect_late += s.affect_late;
                 total.wall_s = total.wall_s.max(s.wall_s);
                 total.halves += s.halves;
+                total.step_waits.add(&s.step_waits);
+                total.affect_waits.add(&s.affect_waits);
                 rejections.absorb(&rej);
             }
             Err(DriveError::Stopped) => stopped = true,
@@ -1155,42 +1208,88 @@ fn drive_group(
                 options.affect_timeout,
                 social_step,
                 live_configured,
+                social,
             )
             .with_abort(&shared.abort),
         );
     }
-    let mut loops: Vec<ExperimentLoop> = halves
-        .iter()
-        .map(|h| {
-            ExperimentLoop::new(config, setting, &h.runs, h.count as usize)
-                .with_first_agent(h.first)
-        })
-        .collect();
     let mut runs_done = 0u32;
     summary.halves = halves.len() as u32;
-    let result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
-        let k = (halves[half].first - first) as usize + done.slot;
-        total_steps[k] += u64::from(done.outcome.steps);
-        record_seq[k] += 1;
-        publish(TrialRecordMsg {
-            seq: record_seq[k],
-            wall_s: done.wall_s,
-            total_steps: total_steps[k],
-            agent: first + k as u32,
-            run: done.run,
-            trial: done.trial,
-            steps: done.outcome.steps,
-            social_steps: done.outcome.social_steps,
-            missing_affect: done.outcome.missing_affect,
-            kind: RECORD_TRIAL,
-            setting: setting_index(setting),
-            censored: u8::from(done.outcome.censored),
-            _pad: [0; 5],
-        })?;
-        summary.trials += 1;
-        runs_done += u32::from(done.trial == config.experiment.trials);
-        Ok(())
-    });
+    let sharing = options.share.len() > 1 && options.shared_trials > 0;
+    // Phase 1 (sharing): the lead plays the shared trials of every run, recorded under
+    // each shared setting; the runs pause after them. Then each setting plays the rest.
+    let mut phases: Vec<(Setting, u8)> = Vec::new();
+    if sharing {
+        phases.push((setting, LINEAGE_SHARED));
+        phases.extend(options.share.iter().map(|&s| (s, lineage_rest(s))));
+    } else {
+        phases.push((setting, LINEAGE_WHOLE));
+    }
+    let mut paused: Vec<Vec<PausedRun>> = halves.iter().map(|_| Vec::new()).collect();
+    let mut result = Ok(());
+    for (i, &(phase_setting, lineage)) in phases.iter().enumerate() {
+        let first_of_shared = sharing && i == 0;
+        let mut loops: Vec<ExperimentLoop> = halves
+            .iter()
+            .zip(&paused)
+            .map(|(h, p)| {
+                let lp = if sharing && i > 0 {
+                    let forks = p.iter().map(|r| r.fork(config, phase_setting)).collect();
+                    ExperimentLoop::resuming(config, phase_setting, forks, h.count as usize)
+                } else {
+                    ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize)
+                };
+                let lp = lp.with_first_agent(h.first);
+                if first_of_shared {
+                    lp.pausing_after(options.shared_trials)
+                } else {
+                    lp
+                }
+            })
+            .collect();
+        for env in envs.iter_mut() {
+            env.wants_views = phase_setting != Setting::None;
+            env.lineage = lineage;
+        }
+        let record_settings: &[Setting] = if first_of_shared {
+            &options.share
+        } else {
+            std::slice::from_ref(&phases[i].0)
+        };
+        result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
+            let k = (halves[half].first - first) as usize + done.slot;
+            total_steps[k] += u64::from(done.outcome.steps);
+            for &record_setting in record_settings {
+                record_seq[k] += 1;
+                publish(TrialRecordMsg {
+                    seq: record_seq[k],
+                    wall_s: done.wall_s,
+                    total_steps: total_steps[k],
+                    agent: first + k as u32,
+                    run: done.run,
+                    trial: done.trial,
+                    steps: done.outcome.steps,
+                    social_steps: done.outcome.social_steps,
+                    missing_affect: done.outcome.missing_affect,
+                    kind: RECORD_TRIAL,
+                    setting: setting_index(record_setting),
+                    censored: u8::from(done.outcome.censored),
+                    _pad: [0; 5],
+                })?;
+                summary.trials += 1;
+                runs_done += u32::from(done.trial == config.experiment.trials);
+            }
+            Ok(())
+        });
+        if result.is_err() {
+            break;
+        }
+        if first_of_shared {
+            for (p, lp) in paused.iter_mut().zip(loops.iter_mut()) {
+                *p = lp.take_paused();
+            }
+        }
+    }
     summary.crossings = envs.iter().map(|e| e.crossings).sum();
     summary.paced_steps = envs.iter().map(|e| e.paced_steps).sum();
     drop(envs);
@@ -1224,8 +1323,12 @@ fn drive_group(
             ..Default::default()
         })?;
     }
+    for c in &clients {
+        summary.step_waits.add(&c.wait_stats());
+    }
     let mut rejections = Rejections::new(format!("agent-proc {pair}"));
     for inbox in &inboxes {
+        summary.affect_waits.add(&inbox.wait_stats());
         summary.affect_timeouts += inbox.timeouts;
         summary.affect_late += inbox.late();
         rejections.absorb(inbox.rejections());

@@ -163,6 +163,9 @@ pub fn layouts() -> Layouts {
             kind,
             action,
             social_on,
+            wants_views,
+            service_ns,
+            lineage,
             _pad
         }),
         layout_of!(Transition {
@@ -182,12 +185,15 @@ pub fn layouts() -> Layouts {
             crossing,
             in_social,
             moved,
-            _pad
+            _pad,
+            service_ns,
+            _pad_end
         }),
         layout_of!(ViewMsg {
             view,
             run,
             crossing,
+            lineage,
             _pad
         }),
         layout_of!(AffectMsg {

@@ -122,7 +122,10 @@ class Act(_Message):
         ("kind", ctypes.c_uint8),
         ("action", ctypes.c_uint8),
         ("social_on", ctypes.c_uint8),
-        ("_pad", ctypes.c_uint8 * 5),
+        ("wants_views", ctypes.c_uint8),
+        ("service_ns", ctypes.c_uint32),
+        ("lineage", ctypes.c_uint8),
+        ("_pad", ctypes.c_uint8 * 7),
     ]
 
 
@@ -146,6 +149,8 @@ class Transition(_Message):
         ("in_social", ctypes.c_uint8),
         ("moved", ctypes.c_uint8),
         ("_pad", ctypes.c_uint8 * 2),
+        ("service_ns", ctypes.c_uint32),
+        ("_pad_end", ctypes.c_uint8 * 4),
     ]
 
 
@@ -157,7 +162,8 @@ class ViewMsg(_Message):
         ("view", View),
         ("run", ctypes.c_uint32),
         ("crossing", ctypes.c_uint8),
-        ("_pad", ctypes.c_uint8 * 3),
+        ("lineage", ctypes.c_uint8),
+        ("_pad", ctypes.c_uint8 * 2),
     ]
 
 

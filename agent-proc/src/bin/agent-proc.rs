@@ -3,6 +3,7 @@
 
 use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
+use affectrl_shared::config::Setting;
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -48,6 +49,14 @@ struct Args {
     /// its own thread (at most one per agent; the numbers do not change).
     #[arg(long, value_name = "T", default_value_t = 1)]
     threads: u32,
+    /// Settings that play the same runs (e.g. `none,a,b`): their first
+    /// `--shared-trials` trials are played once in the config's setting and recorded
+    /// under each, then each setting plays the rest from a copy of the learner.
+    #[arg(long, value_delimiter = ',', requires = "shared_trials")]
+    share: Vec<Setting>,
+    /// Trials the `--share` settings play once (they must be the same run there).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    shared_trials: u32,
 }
 
 fn main() {
@@ -55,8 +64,12 @@ fn main() {
     let args = Args::parse();
     ipc::init_iox_logging();
     let name = format!("agent-proc {}", args.agent);
+    let mut session_for_report = None;
+    let mut args_wait = None;
     let result = (|| -> Result<drive::DriveSummary, DriveError> {
         let (session, config) = args.ipc.open_session(args.config.as_deref())?;
+        session_for_report = Some(session.clone());
+        args_wait = Some(config.ipc.wait);
         let runs = args
             .runs
             .clone()
@@ -72,13 +85,39 @@ fn main() {
             hold_for_clients: args.hold_for_clients,
             threads: args.threads,
             overlap: config.ipc.overlap,
+            share: args.share.clone(),
+            shared_trials: args.shared_trials,
         };
+        if !options.share.is_empty() {
+            let shared = agent_proc::Schedule::shared_trials(&config, &options.share);
+            if !options.share.contains(&config.experiment.setting)
+                || options.shared_trials > shared
+                || options.shared_trials >= config.experiment.trials
+            {
+                return Err(DriveError::Failed(format!(
+                    "--share {:?} --shared-trials {}: the settings share {shared} trials of {} and must include the config's setting {}",
+                    options.share, options.shared_trials, config.experiment.trials, config.experiment.setting
+                )));
+            }
+        }
         drive::drive(&session, &config, &options)
     })();
     match result {
         Ok(s) => {
+            let wait = args_wait.unwrap_or_default();
+            let reports = [
+                ipc::WaitReport::new(&name, "step answers", wait, s.step_waits),
+                ipc::WaitReport::new(&name, "affect", wait, s.affect_waits),
+            ];
+            if let Some(session) = &session_for_report {
+                // The launcher reads it for meta.json; a session folder that is gone (a
+                // hand-run process) loses only the report.
+                if let Err(e) = ipc::write_wait_reports(session, &name, &reports) {
+                    affectrl_ipc::say!("{name}: {e}");
+                }
+            }
             affectrl_ipc::say!(
-                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads, {} batches in turn); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step",
+                "{name}: done: {} runs, {} trials, {} steps in {:.2} s ({:.0} steps/s, {} learner threads, {} batches in turn); {} judged steps, {} timed out, {} late; {} paced steps; {}; {:.2} heap allocations per step; wait for the world ({wait}): {}; for affect: {}",
                 s.runs,
                 s.trials,
                 s.steps,
@@ -91,7 +130,9 @@ fn main() {
                 s.affect_late,
                 s.paced_steps,
                 s.rejections,
-                s.allocations_per_step
+                s.allocations_per_step,
+                s.step_waits,
+                s.affect_waits
             );
         }
         Err(DriveError::Stopped) => {
