@@ -160,7 +160,10 @@ fn power_matches_the_paired_t_test_and_the_null_gives_alpha() {
     }
     // Seeded: the same seed gives the same numbers, another seed others.
     let again = power(&folder.paired, &[15], RESAMPLES, 7, &mut |_, _| {}).unwrap();
-    assert_eq!(again[0], get(again[0].claim.setting, again[0].claim.kind, 15));
+    assert_eq!(
+        again[0],
+        get(again[0].claim.setting, again[0].claim.kind, 15)
+    );
     let other = power(&folder.paired, &[15], RESAMPLES, 8, &mut |_, _| {}).unwrap();
     assert_ne!(other, again);
 }
@@ -238,7 +241,15 @@ fn too_few_runs_for_n_is_one_clear_line() {
     assert!(!scratch.path("out").join("power.csv").exists());
     // The planner refuses the same way.
     let out = Command::new(affectrl())
-        .args(["plan", "--settings", "a,b", "--runs", "15", "--resamples", "10"])
+        .args([
+            "plan",
+            "--settings",
+            "a,b",
+            "--runs",
+            "15",
+            "--resamples",
+            "10",
+        ])
         .arg(&dir)
         .output()
         .unwrap();
@@ -255,14 +266,30 @@ fn power_and_plan_write_and_print_their_tables() {
     synthetic_folder(&dir, 40, -80.0, 100.0);
     let out = scratch.path("out");
     let run = Command::new(affectrl())
-        .args(["power", "--n", "5,10,20", "--resamples", "200", "--compare", "10", "--out"])
+        .args([
+            "power",
+            "--n",
+            "5,10,20",
+            "--resamples",
+            "200",
+            "--compare",
+            "10",
+            "--out",
+        ])
         .arg(&out)
         .arg(&dir)
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    assert!(stdout.contains("P(claim holds) at n = 10 runs a setting"), "{stdout}");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("P(claim holds) at n = 10 runs a setting"),
+        "{stdout}"
+    );
     let csv = std::fs::read_to_string(out.join("power.csv")).unwrap();
     // 6 claims × 3 n + the header.
     assert_eq!(csv.lines().count(), 19, "{csv}");
@@ -280,10 +307,20 @@ fn power_and_plan_write_and_print_their_tables() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    assert!(stdout.contains("study of P01: settings c, 10 runs a setting"), "{stdout}");
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(
+        stdout.contains("study of P01: settings c, 10 runs a setting"),
+        "{stdout}"
+    );
     // 10 runs × 100 paced steps × 2 s.
-    assert!(stdout.contains("setting c: 10 runs × 100.0 steps × 2 s = 33 min 20 s"), "{stdout}");
+    assert!(
+        stdout.contains("setting c: 10 runs × 100.0 steps × 2 s = 33 min 20 s"),
+        "{stdout}"
+    );
     assert!(stdout.contains("| c benefit kept after it |"), "{stdout}");
     assert!(!stdout.contains("| a "), "{stdout}");
 }

@@ -84,11 +84,8 @@ pub fn paced_steps_per_run(folder: &Folder) -> BTreeMap<Setting, f64> {
             continue;
         };
         if complete.contains(&(r.setting, r.run)) && (p.first..=p.last).contains(&r.trial) {
-            *sums
-                .entry(r.setting)
-                .or_default()
-                .entry(r.run)
-                .or_default() += u64::from(r.social_steps);
+            *sums.entry(r.setting).or_default().entry(r.run).or_default() +=
+                u64::from(r.social_steps);
         }
     }
     sums.into_iter()
@@ -125,7 +122,9 @@ pub struct Plan {
 impl Plan {
     /// Participant seconds of one setting (runs × paced steps × step time).
     pub fn seconds(&self, s: Setting) -> f64 {
-        self.steps.get(&s).copied().unwrap_or(0.0) * self.study.runs as f64 * self.study.social_step_s
+        self.steps.get(&s).copied().unwrap_or(0.0)
+            * self.study.runs as f64
+            * self.study.social_step_s
     }
 
     pub fn total_seconds(&self) -> f64 {
@@ -134,7 +133,10 @@ impl Plan {
 }
 
 /// Which folders stand for `accuracy`, and with which weights (see the module text).
-pub fn weights(accuracies: &[Option<f64>], accuracy: Option<f64>) -> anyhow::Result<Vec<(usize, f64)>> {
+pub fn weights(
+    accuracies: &[Option<f64>],
+    accuracy: Option<f64>,
+) -> anyhow::Result<Vec<(usize, f64)>> {
     let Some(x) = accuracy else {
         if accuracies.len() == 1 {
             return Ok(vec![(0, 1.0)]);
@@ -335,7 +337,10 @@ mod tests {
         assert_eq!(weights(&accs, Some(0.8)).unwrap(), vec![(2, 1.0)]);
         let w = weights(&accs, Some(0.7)).unwrap();
         assert_eq!((w[0].0, w[1].0), (1, 2));
-        assert!((w[0].1 - 0.25).abs() < 1e-12 && (w[1].1 - 0.75).abs() < 1e-12, "{w:?}");
+        assert!(
+            (w[0].1 - 0.25).abs() < 1e-12 && (w[1].1 - 0.75).abs() < 1e-12,
+            "{w:?}"
+        );
         assert_eq!(weights(&accs, Some(0.1)).unwrap(), vec![(1, 1.0)]);
         assert!(weights(&accs, None).is_err());
         assert!(weights(&accs, Some(1.5)).is_err());
@@ -362,8 +367,13 @@ mod tests {
         );
         std::fs::write(&path, "runs_per_setting = \"many\"\n").unwrap();
         let e = read_study(&path).unwrap_err().to_string();
-        assert!(e.contains("study.toml") && e.contains("runs_per_setting") && !e.contains('\n'), "{e}");
-        let e = parse_settings(&["d".into()], "--settings").unwrap_err().to_string();
+        assert!(
+            e.contains("study.toml") && e.contains("runs_per_setting") && !e.contains('\n'),
+            "{e}"
+        );
+        let e = parse_settings(&["d".into()], "--settings")
+            .unwrap_err()
+            .to_string();
         assert_eq!(e, "--settings: setting \"d\" is not one of none, a, b, c");
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -24,8 +24,8 @@
 
 use crate::analysis::stats::{
     claims_for, comparison_blocks, group_runs, mean, paired_test, t_quantile, Block,
-    BlockComparison, BlockKind, BlockStats, PairedTest, SettingComparison, SettingRuns,
-    Verdict, ALPHA,
+    BlockComparison, BlockKind, BlockStats, PairedTest, SettingComparison, SettingRuns, Verdict,
+    ALPHA,
 };
 use crate::results::TrialRecord;
 use affectrl_shared::config::{Config, Setting};
@@ -144,13 +144,22 @@ pub struct PairedRuns {
     settings: Vec<SettingBlocks>,
 }
 
-fn block_means(data: &SettingRuns, index: &BTreeMap<u32, usize>, runs: &[u32], b: &Block) -> Vec<f64> {
+fn block_means(
+    data: &SettingRuns,
+    index: &BTreeMap<u32, usize>,
+    runs: &[u32],
+    b: &Block,
+) -> Vec<f64> {
     let range = (b.first - 1) as usize..b.last as usize;
     let len = range.len() as f64;
     runs.iter()
         .map(|r| {
             let steps = &data.steps[index[r]];
-            steps[range.clone()].iter().map(|&x| f64::from(x)).sum::<f64>() / len
+            steps[range.clone()]
+                .iter()
+                .map(|&x| f64::from(x))
+                .sum::<f64>()
+                / len
         })
         .collect()
 }
@@ -181,7 +190,9 @@ impl PairedRuns {
         let settings = social
             .iter()
             .map(|data| {
-                let p = config.period(data.setting).expect("social settings have a period");
+                let p = config
+                    .period(data.setting)
+                    .expect("social settings have a period");
                 let index = index_of(data);
                 let blocks = comparison_blocks(p.first, p.last, trials)
                     .into_iter()

@@ -109,8 +109,10 @@ pub fn power_of(
 /// Labels for folders: their names, or their paths where names repeat.
 pub fn labels(dirs: &[PathBuf]) -> Vec<String> {
     let name = |d: &PathBuf| {
-        d.file_name()
-            .map_or_else(|| d.display().to_string(), |f| f.to_string_lossy().into_owned())
+        d.file_name().map_or_else(
+            || d.display().to_string(),
+            |f| f.to_string_lossy().into_owned(),
+        )
     };
     dirs.iter()
         .map(|d| {
@@ -422,10 +424,7 @@ where
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled())))
                 .map_err(e)?,
             _ => chart
-                .draw_series(
-                    pts.iter()
-                        .map(|&p| TriangleMarker::new(p, 5, c.filled())),
-                )
+                .draw_series(pts.iter().map(|&p| TriangleMarker::new(p, 5, c.filled())))
                 .map_err(e)?,
         };
     }

@@ -128,9 +128,14 @@ pub fn power(args: PowerArgs) -> anyhow::Result<ExitStatus> {
     for (dir, label) in args.dirs.iter().zip(labels) {
         let folder = read_folder(dir)?;
         let mut p = Progress::new(label.clone(), args.n.len() * args.resamples);
-        let src = power_of(&folder, label, &args.n, args.resamples, args.seed, &mut |d, t| {
-            p.update(d, t)
-        })?;
+        let src = power_of(
+            &folder,
+            label,
+            &args.n,
+            args.resamples,
+            args.seed,
+            &mut |d, t| p.update(d, t),
+        )?;
         p.finish();
         eprintln!(
             "{}: {} paired runs, {} claims, {} resamples at each of n = {:?}",
@@ -168,12 +173,16 @@ pub fn plan_study(args: PlanArgs) -> anyhow::Result<ExitStatus> {
     let settings = match (&args.settings, &keys.settings) {
         (Some(s), _) => parse_settings(s, "--settings")?,
         (None, Some(s)) => parse_settings(s, &format!("{origin}: settings"))?,
-        (None, None) => bail!("no settings: give --settings a,b,c or a --study file with settings = [...]"),
+        (None, None) => {
+            bail!("no settings: give --settings a,b,c or a --study file with settings = [...]")
+        }
     };
     let runs = match (args.runs, keys.runs_per_setting) {
         (Some(r), _) => r,
         (None, Some(r)) => r as usize,
-        (None, None) => bail!("no runs a setting: give --runs N or a --study file with runs_per_setting = N"),
+        (None, None) => {
+            bail!("no runs a setting: give --runs N or a --study file with runs_per_setting = N")
+        }
     };
     let social_step_s = args.social_step_s.or(keys.social_step_s).unwrap_or(1.0);
     if !(social_step_s.is_finite() && social_step_s > 0.0) {
@@ -192,9 +201,14 @@ pub fn plan_study(args: PlanArgs) -> anyhow::Result<ExitStatus> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     // One bar per folder resampled (at most two: those around the accuracy).
     let mut p = Progress::new("plan".into(), args.resamples);
-    let result = plan(study, args.accuracy, &folders, args.resamples, args.seed, &mut |d, t| {
-        p.update(d, t)
-    })?;
+    let result = plan(
+        study,
+        args.accuracy,
+        &folders,
+        args.resamples,
+        args.seed,
+        &mut |d, t| p.update(d, t),
+    )?;
     p.finish();
     print!("{}", plan_text(&result));
     Ok(0)
