@@ -156,6 +156,9 @@ pub fn weights(
     }
     known.sort_by(|a, b| a.1.total_cmp(&b.1));
     let (lo, hi) = (known[0], known[known.len() - 1]);
+    if let Some(&(i, _)) = known.iter().find(|(_, a)| *a == x) {
+        return Ok(vec![(i, 1.0)]);
+    }
     if x <= lo.1 {
         return Ok(vec![(lo.0, 1.0)]);
     }
