@@ -139,10 +139,14 @@ fn bench_latency_measures_the_auto_wait_beside_the_socket_and_prints_the_ratios(
         "step round trip p50: wait auto / wait poll",
         "step round trip p50: wait auto / Unix socket",
         "judged step p50",
+        "step round trip with agent work",
+        "step round trip with agent work mean: wait auto / best fixed mode",
+        "step round trip with agent work p99: wait auto / best fixed mode",
     ] {
         assert!(stdout.contains(row), "no row {row:?} in\n{stdout}");
     }
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(report["ratios"].as_array().unwrap().len(), 3);
+    // Three of the plain rows, three of the rows with an agent's work (p50, mean, p99).
+    assert_eq!(report["ratios"].as_array().unwrap().len(), 6);
 }

@@ -418,7 +418,10 @@ fn reproduce_over_the_trio_shares_trials_with_the_noisy_tutor_and_gives_the_in_p
     let config = config_file(&dir, noisy);
     let config = config.to_str().unwrap();
     let reference = dir.join("in-process");
-    ok(affectrl(&reproduce_args(config, reference.to_str().unwrap())));
+    ok(affectrl(&reproduce_args(
+        config,
+        reference.to_str().unwrap(),
+    )));
     let out = dir.join("trio");
     let id = common::session_id("rpn");
     let stdout = ok(affectrl(&ipc_reproduce_args(

@@ -112,9 +112,12 @@ enum Sources {
 /// ([`affectrl_shared::messages::lineage_rest`]) is judged by a copy of that source as
 /// it was after the shared trials, as in-process sweeps do.
 struct RunSources {
-    per_agent: Vec<Option<(u32, u8, Box<dyn AffectSource + Send>)>>,
+    /// Per agent: the run and lineage of its source, and the source.
+    per_agent: Vec<Option<AgentSource>>,
     shared: BTreeMap<u32, Box<dyn AffectSource + Send>>,
 }
+
+type AgentSource = (u32, u8, Box<dyn AffectSource + Send>);
 
 impl RunSources {
     fn new(agents: usize) -> RunSources {

@@ -203,7 +203,11 @@ pub enum BenchCommand {
         #[arg(long, value_delimiter = ',', default_value = "1,2,4,8,16")]
         agents: Vec<u32>,
         /// Trio wait strategies (auto, block, spin:N, poll).
-        #[arg(long, value_delimiter = ',', default_value = "auto,block,spin:1000,poll")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "auto,block,spin:1000,poll"
+        )]
         modes: Vec<WaitMode>,
         /// Trio layouts: batched (one world and one agent process for all agents,
         /// `--pairs 1`, in two halves taking turns), serial (batched in one batch a step,
