@@ -285,6 +285,9 @@ pub fn ipc_sweep(
     })
 }
 
+/// One session of an IPC sweep: its settings, the trials they share (0 alone), its runs.
+type TrioSession = (Vec<Setting>, u32, Vec<u32>);
+
 /// The sessions of an IPC sweep over `todo`: first, the runs whose settings all still
 /// to play share their first trials (`Schedule::shared_trials`: none, a and b before
 /// the first critical period) in one session per group of settings, which plays those
