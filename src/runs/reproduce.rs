@@ -295,12 +295,9 @@ type TrioSession = (Vec<Setting>, u32, Vec<u32>);
 /// which cannot be copied, nor while the affect process records); then each setting's
 /// other runs in a session of its own, in the order of `Setting::ALL`. Each item:
 /// the settings, the shared trials (0 alone), the runs.
-fn trio_sessions(
-    config: &Config,
-    todo: &[Job],
-) -> anyhow::Result<Vec<(Vec<Setting>, u32, Vec<u32>)>> {
+fn trio_sessions(config: &Config, todo: &[Job]) -> anyhow::Result<Vec<TrioSession>> {
     let mut left: std::collections::BTreeSet<Job> = todo.iter().copied().collect();
-    let mut out: Vec<(Vec<Setting>, u32, Vec<u32>)> = Vec::new();
+    let mut out: Vec<TrioSession> = Vec::new();
     let live = config.affect.source_spec()?.is_live();
     let recording = std::env::var_os("AFFECTRL_AFFECT_RECORD").is_some();
     if !live && !recording {
