@@ -461,9 +461,11 @@ fn reproduce_over_the_trio_stops_on_ctrl_c_and_a_rerun_resumes() {
         &id,
         &["--agents", "2"],
     );
-    // 25 rows: with two runs in flight at most 22 rows are of unfinished runs, so at
-    // least one run is complete on disk.
-    let status = interrupt_after(&args, &out, 2, "INT");
+    // 73 rows: the session of none, a and b first plays the shared trials (1-2) of
+    // every run of each agent, recorded under the three settings (24 rows an agent),
+    // then each run's rest (10 rows); so once one of the two agents has written 34
+    // rows, at least one run is complete on disk.
+    let status = interrupt_after(&args, &out, 6, "INT");
     assert_eq!(status.code(), Some(130), "interrupted exit status");
     let on_disk = rows(&out);
     assert!(
