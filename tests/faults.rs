@@ -25,12 +25,12 @@ const CFG_LONG: &str = r#"
 max_steps = 3000
 [experiment]
 setting = "a"
-trials = 30
+trials = 400
 runs = 2
 seed = 31
 [social.a]
 first = 1
-last = 30
+last = 400
 magnitude = 0.5
 learned = false
 "#;

@@ -162,7 +162,14 @@ impl Drop for TerminalGuard {
 /// stdin without waiting: a hung-up terminal reports POLLHUP (or POLLERR/POLLNVAL).
 /// The keyboard must not be read then: crossterm's reader retries a read that returns
 /// EIO or end-of-file forever, at a full core, without returning to this loop.
+/// Only a terminal can hang up: a viewer whose stdin is a pipe, a file or /dev/null (a
+/// script, a test, CI) is never "gone" because that stdin ended.
 fn terminal_gone() -> bool {
+    static STDIN_IS_TERMINAL: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    // SAFETY: isatty(3) on the process's stdin, once, before any hang-up.
+    if !*STDIN_IS_TERMINAL.get_or_init(|| unsafe { libc::isatty(libc::STDIN_FILENO) } == 1) {
+        return false;
+    }
     let mut fd = libc::pollfd {
         fd: libc::STDIN_FILENO,
         events: libc::POLLIN,
