@@ -1,4 +1,4 @@
-//! Criterion benchmarks of the per-step hot path (issue 2): one world step (dynamics +
+//! Criterion benchmarks of the per-step hot path: one world step (dynamics +
 //! percept), one agent step (select + learn), and one whole in-process step (world +
 //! agent + oracle) through the one experiment loop, all with the calibrated default
 //! config.

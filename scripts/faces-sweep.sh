@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The classifier in the loop (issue 12): build face sets at a few difficulty levels
+# The classifier in the loop: build face sets at a few difficulty levels
 # from the test-data packages' photos and frames (affect-proc/python/make_face_set.py),
 # run `affectrl reproduce --affect faces:SET` on each (RUNS runs a setting), the same
 # with the scripted oracle as the perfect reader, then the figure of the critical-period

@@ -27,13 +27,13 @@ command -v "$python" >/dev/null 2>&1 \
     || die "$python not found on PATH; install Python 3.11+ (Debian: apt-get install python3 python3-venv)"
 
 want="$(cd "$pydir" && sha256sum requirements.txt requirements-nodeps.txt requirements-test.txt)"
-# --- iceoryx2 clients (issue 11): the upstream bindings and affectrl_ipc ----------
+# --- iceoryx2 clients: the upstream bindings and affectrl_ipc ----------
 clients_req="$pydir/requirements-clients.txt"
 [ -f "$clients_req" ] || die "requirement file $clients_req is missing"
 want="$want
 $(cd "$pydir" && sha256sum requirements-clients.txt)"
 # --- end of the iceoryx2 clients block ----------------------------------------------
-# The numba copy of the in-process step (issue 13: `affectrl bench numba`).
+# The numba copy of the in-process step (`affectrl bench numba`).
 numba_req="$root/benches/numba/requirements.txt"
 [ -f "$numba_req" ] || die "requirement file $numba_req is missing"
 want="$want
@@ -76,7 +76,7 @@ fi
 printf '%s\n' "$out" | grep -v -e '^$' -e "requires .*, which is not installed" \
     -e "pip's dependency resolver does not currently" >&2 || true
 
-# --- iceoryx2 clients (issue 11) ---------------------------------------------------
+# --- iceoryx2 clients ---------------------------------------------------
 # The upstream bindings (pinned to the Rust side's iceoryx2), and affectrl_ipc linked
 # into site-packages (a symlink: edits in the repo are live), so `import affectrl_ipc`
 # works in any interpreter of the venv, from any directory. Only the package is

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # docs/slurm-reproduce.sh on a real Slurm: a one-node cluster on this machine (Slurm
-# 22.05 from Debian's slurm-wlm, munge; ../shared/FIELD-NOTES.md "Slurm 22.05" has the
+# 22.05 from Debian's slurm-wlm, munge; the notes on Slurm 22.05 measured here give the
 # settings it needs), torn down on exit whatever happens.
 #   1. The script submits a small sweep (4 array tasks and the merge job); the merged
 #      trials.csv must equal the same sweep run unsharded here (wall times aside), with

@@ -1,4 +1,4 @@
-//! The agent's networks stacked (issue 13): all of them read the same 24 inputs, so their
+//! The agent's networks stacked: all of them read the same 24 inputs, so their
 //! first layers form one column-major matrix with 12·H rows, and the hidden layer of every
 //! network at a state is one matrix-vector product whose rows the compiler vectorises at
 //! full width. Networks can also be evaluated or trained one by one, on their own rows.

@@ -1,4 +1,4 @@
-"""A numba copy of affectrl's in-process experiment step (issue 13's baseline).
+"""A numba copy of affectrl's in-process experiment step.
 
 The same agent as `affectrl run --in-process --threads 1` with the oracle as the affect
 source, in plain numba `@njit` code (float32 networks, default numba flags: no fastmath,

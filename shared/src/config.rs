@@ -208,8 +208,7 @@ pub enum OracleRule {
 
 /// The face detector of the built-in face classifier (`affectrl_face.Classifier(detector=...)`,
 /// affect-proc/python/README.md): MediaPipe's BlazeFace short-range model (the default),
-/// its full-range model, or OpenCV's Haar frontal-face cascade (the detector before
-/// issue 12's item 6).
+/// its full-range model, or OpenCV's Haar frontal-face cascade (the earlier default).
 #[derive(
     Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
 )]

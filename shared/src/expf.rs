@@ -1,7 +1,7 @@
 //! `expf` over a lane array, with the bits of the host C library's `expf` (glibc 2.28+
 //! on x86-64 with FMA: `__expf_fma`), so that the percept's 24 kernel values and the
 //! Boltzmann terms are computed side by side instead of by one library call each, and
-//! every trial number stays the same (issue 13).
+//! every trial number stays the same.
 //!
 //! The method is the one glibc uses (from Arm's optimized-routines, MIT): with N = 32,
 //! k = round(x·N/ln 2) and r = x·N/ln 2 − k, exp(x) = 2^(k/N) · 2^(r/N), the first

@@ -1,5 +1,5 @@
 //! `affectrl bench numba`: the in-process step against a numba copy of the same agent
-//! (`benches/numba/agent_step.py`), in one run on this machine (issue 13's goal is
+//! (`benches/numba/agent_step.py`), in one run on this machine (the goal is
 //! stated as a ratio to it).
 //!
 //! First the Rust side: `runs` runs of `trials` trials of `setting` through the sweep

@@ -23,7 +23,7 @@ const WINDOW_SIDE: usize = 5;
 const ROW_LANES: usize = 8;
 
 /// The map's features on a padded grid, for lookups without bounds checks, and for each
-/// grid cell which cells of its 5 × 5 neighbourhood hold each feature (issue 13: that part
+/// grid cell which cells of its 5 × 5 neighbourhood hold each feature (that part
 /// of the percept depends on the map only).
 #[derive(Debug, Clone)]
 pub struct FeatureGrid {
