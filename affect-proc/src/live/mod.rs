@@ -321,7 +321,7 @@ pub struct StartTiming {
 }
 
 /// State shared by the frame loop and the `LiveSource`.
-pub(crate) struct Shared {
+pub(crate) struct LiveState {
     pub latest: LatestCell,
     pub stop: AtomicBool,
     pub frames: AtomicU64,
@@ -336,10 +336,10 @@ pub(crate) struct Shared {
     pub end: Mutex<Option<LiveEnd>>,
 }
 
-impl Shared {
+impl LiveState {
     #[cfg_attr(not(feature = "python"), allow(dead_code))]
-    pub(crate) fn new() -> Shared {
-        Shared {
+    pub(crate) fn new() -> LiveState {
+        LiveState {
             latest: LatestCell::new(),
             stop: AtomicBool::new(false),
             frames: AtomicU64::new(0),
@@ -374,7 +374,7 @@ pub fn monotonic_ns() -> u64 {
 pub struct LiveSource {
     spec: SourceSpec,
     description: String,
-    shared: Arc<Shared>,
+    shared: Arc<LiveState>,
     stream: mpsc::Receiver<LiveSample>,
     done: mpsc::Receiver<()>,
     finished: bool,
