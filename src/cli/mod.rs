@@ -4,22 +4,28 @@
 //! - [`overrides`]: the one struct of config overrides that `run`, `reproduce` and
 //!   `config` flatten (`--config`, `--preset`, `--setting`, `--runs`, ...).
 //! - [`experiments`]: `run` (in-process or over the process trio) and `reproduce`.
-//! - [`folders`]: `plot`, `merge` and `faces-benefit` of results folders.
+//! - [`results_folders`]: `plot`, `merge` and `faces-benefit` of results folders.
 //! - [`power`]: `power` (each claim's power against runs a setting) and `plan`.
-//! - [`session`]: `affect` (swap the affect source), `view`, `bench latency`.
-//! - [`sessions`]: `session list`, `session config ID`, `session layouts` (for clients).
+//! - [`study`]: `study` (a participant's session with its web gateway).
+//! - [`affect`]: `affect` (swap the affect source of a session) and `affect check`.
+//! - [`view`]: `view` (watch a session in the terminal).
+//! - [`bench`]: `bench latency`, `bench throughput`, `bench faces`, `bench numba`.
+//! - [`session_info`]: `session list`, `session config ID`, `session layouts` (for
+//!   clients).
 //! - [`world`]: `world percept` and `world show`.
 //!
 //! The IPC options (`--wait`, the timeouts, `--session`, `--agents`) are
 //! [`affectrl_ipc::cli::IpcArgs`], shared with the three process binaries.
 
+pub mod affect;
+pub mod bench;
 pub mod experiments;
-pub mod folders;
 pub mod overrides;
 pub mod power;
-pub mod session;
-pub mod sessions;
+pub mod results_folders;
+pub mod session_info;
 pub mod study;
+pub mod view;
 pub mod world;
 
 use clap::{Parser, Subcommand};
@@ -60,13 +66,13 @@ pub enum Command {
     /// figures and summary (resumable; Ctrl-C keeps finished runs).
     Reproduce(experiments::ReproduceArgs),
     /// Redraw the figures and summary of a results folder (reads config.toml, trials.csv).
-    Plot(folders::PlotArgs),
+    Plot(results_folders::PlotArgs),
     /// Join the results folders of the shards of one sweep into OUT.
-    Merge(folders::MergeArgs),
+    Merge(results_folders::MergeArgs),
     /// The critical-period benefit (social − none during the period, 95 % interval)
     /// against classifier accuracy, from `reproduce --affect faces:DIR` folders (and an
     /// oracle one as the perfect reader): faces-benefit.{csv,png,svg} in --out.
-    FacesBenefit(folders::FacesBenefitArgs),
+    FacesBenefit(results_folders::FacesBenefitArgs),
     /// The power of each of the chapter's claims against the runs a setting, resampled
     /// (paired by run) from `reproduce` folders: power.{csv,md} and
     /// power-FOLDER.{png,svg} in --out.
@@ -80,23 +86,26 @@ pub enum Command {
     /// the gap (missing affect counts as neutral and is counted in trials.csv).
     /// `affectrl affect check --affect S`: check a camera, video or image folder and the
     /// classifier before a session (no session needed).
-    Affect(session::AffectArgs),
+    Affect(affect::AffectArgs),
     /// Measure: `bench latency` (step round trips over iceoryx2 per wait strategy, the
-    /// affect latency, the same step in-process, and a Unix-socket baseline).
+    /// affect latency, the same step in-process, and a Unix-socket baseline), `bench
+    /// throughput` (steps/s in-process and over the process trio), `bench faces` (the
+    /// classifier path per face detector) and `bench numba` (against a numba copy of the
+    /// agent).
     Bench {
         #[command(subcommand)]
-        command: session::BenchCommand,
+        command: bench::BenchCommand,
     },
     /// Watch a running session in the terminal (IPC runs): the maze and the agent, the
     /// trial and step, the social period, the newest expression and its intensities.
     /// Read-only; q or Ctrl-C quits.
-    View(session::ViewArgs),
+    View(view::ViewArgs),
     /// Find and describe sessions for clients and upstream tools (docs/clients.md):
     /// `session list`, `session config ID` (its iceoryx2 config), `session layouts`
     /// (every message's memory layout as JSON).
     Session {
         #[command(subcommand)]
-        command: sessions::SessionCommand,
+        command: session_info::SessionCommand,
     },
 }
 
@@ -113,15 +122,15 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitStatus> {
             Ok(0)
         }
         Command::Reproduce(args) => experiments::reproduce(args),
-        Command::Plot(args) => folders::plot(args),
-        Command::Merge(args) => folders::merge(args),
-        Command::FacesBenefit(args) => folders::faces_benefit(args),
+        Command::Plot(args) => results_folders::plot(args),
+        Command::Merge(args) => results_folders::merge(args),
+        Command::FacesBenefit(args) => results_folders::faces_benefit(args),
         Command::Power(args) => power::power(args),
         Command::Plan(args) => power::plan_study(args),
-        Command::Affect(args) => session::affect(args),
-        Command::Bench { command } => session::bench(command),
-        Command::View(args) => session::view(args),
-        Command::Session { command } => sessions::session(command),
+        Command::Affect(args) => affect::affect(args),
+        Command::Bench { command } => bench::bench(command),
+        Command::View(args) => view::view(args),
+        Command::Session { command } => session_info::session(command),
         Command::World { command } => world::world(command),
     }
 }
