@@ -265,8 +265,8 @@ mod tests {
 
     /// A sink the test can read, and a clock it sets by hand (milliseconds).
     #[derive(Clone, Default)]
-    struct Shared(Arc<Mutex<Vec<u8>>>);
-    impl Write for Shared {
+    struct CapturedOutput(Arc<Mutex<Vec<u8>>>);
+    impl Write for CapturedOutput {
         fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
             self.0.lock().unwrap().extend_from_slice(b);
             Ok(b.len())
@@ -275,7 +275,7 @@ mod tests {
             Ok(())
         }
     }
-    impl Shared {
+    impl CapturedOutput {
         fn lines(&self) -> Vec<String> {
             String::from_utf8(self.0.lock().unwrap().clone())
                 .unwrap()
@@ -298,8 +298,12 @@ mod tests {
         }
     }
 
-    fn reporter(every_s: u64, runs: usize, trials: u32) -> (Reporter, Shared, Arc<AtomicU64>) {
-        let sink = Shared::default();
+    fn reporter(
+        every_s: u64,
+        runs: usize,
+        trials: u32,
+    ) -> (Reporter, CapturedOutput, Arc<AtomicU64>) {
+        let sink = CapturedOutput::default();
         let ms = Arc::new(AtomicU64::new(0));
         let clock = ms.clone();
         let r = Reporter::lines(

@@ -41,9 +41,9 @@
 //! is counted, logged (rate-limited) and not shown to the source.
 
 use crate::live::{LiveOptions, LiveSource};
-use crate::open::{OpenError, SourceOpener};
 use crate::record::{RecordWriter, ViewKey};
 use crate::source::AffectSource;
+use crate::source_opener::{OpenError, SourceOpener};
 use affectrl_ipc::{
     self as ipc, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
     Waiter,

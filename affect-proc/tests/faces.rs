@@ -25,7 +25,7 @@ fn lock() -> MutexGuard<'static, ()> {
 fn views(c: &Config, n: u32) -> Vec<View> {
     let map = c.map().unwrap();
     let size = c.world.cell_size;
-    let oracle = affect_proc::open::oracle(c).unwrap();
+    let oracle = affect_proc::source_opener::oracle(c).unwrap();
     let e = map.social_cells()[0];
     let g = oracle.good_exit(e).unwrap();
     let other = Map::neighbours4(e)
@@ -56,7 +56,7 @@ fn views(c: &Config, n: u32) -> Vec<View> {
 
 /// What the configured oracle intends on `views`.
 fn intended(c: &Config, views: &[View]) -> Vec<Expression> {
-    let oracle = affect_proc::open::oracle(c).unwrap();
+    let oracle = affect_proc::source_opener::oracle(c).unwrap();
     let size = c.world.cell_size;
     views
         .iter()

@@ -4,7 +4,7 @@
 
 use crate::mlp::Mlp;
 use crate::schedule::{Schedule, SocialPhase};
-use crate::stack::{bit, n, q, Acts, Nets, Stack, R, SLOTS, V};
+use crate::stacked_nets::{bit, n, q, Acts, Nets, StackedNets, R, SLOTS, V};
 use affectrl_shared::config::{
     ActionTarget, Compensation, Config, LearnedRewardWhere, NegationTarget, Setting,
 };
@@ -101,8 +101,8 @@ struct Params {
 #[derive(Clone)]
 #[repr(align(64))]
 pub struct Agent<const H: usize> {
-    /// V, Q_0..4, N_0..4 and R (setting c only), stacked (see `stack`).
-    nets: Stack<H>,
+    /// V, Q_0..4, N_0..4 and R (setting c only), stacked (see `stacked_nets`).
+    nets: StackedNets<H>,
     params: Params,
     schedule: Schedule,
     rng: Pcg64Mcg,
@@ -130,7 +130,7 @@ struct Cache<const H: usize> {
 impl<const H: usize> Cache<H> {
     /// Make the activations of `need` at `s` valid, computing only what is missing: all
     /// slots in one stacked pass when most are missing, else each on its own rows.
-    fn ensure(&mut self, nets: &Stack<H>, s: &Percept, need: Nets) {
+    fn ensure(&mut self, nets: &StackedNets<H>, s: &Percept, need: Nets) {
         let bits = s.map(f32::to_bits);
         if self.s != bits {
             self.s = bits;
@@ -174,7 +174,7 @@ impl<const H: usize> Agent<H> {
             mlps.push(Mlp::random(&mut rng, range));
         }
         Agent {
-            nets: Stack::new(&mlps),
+            nets: StackedNets::new(&mlps),
             params: Params {
                 gamma: a.gamma,
                 action_target: a.action_target,

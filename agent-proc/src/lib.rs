@@ -13,8 +13,8 @@ pub mod experiment_loop;
 pub mod hold;
 pub mod mlp;
 pub mod schedule;
-mod stack;
-mod wide;
+mod simd;
+mod stacked_nets;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
 pub use experiment_loop::{

@@ -115,7 +115,7 @@ impl<const H: usize> Mlp<H> {
         Mlp { w1, b1, w2, b2 }
     }
 
-    /// (w1, b1, w2, b2), for the stacked copy of the networks (`stack`).
+    /// (w1, b1, w2, b2), for the stacked copy of the networks (`stacked_nets`).
     pub(crate) fn parts(
         &self,
     ) -> (

@@ -44,7 +44,7 @@ pub enum EnvError {
     #[error(transparent)]
     Spec(#[from] affectrl_shared::source_spec::SpecError),
     #[error(transparent)]
-    Open(#[from] affect_proc::open::OpenError),
+    Open(#[from] affect_proc::source_opener::OpenError),
     #[error(
         "affect source {0:?} is a live source: it needs a person's pace, which only the process \
          trio gives (`affectrl run` without --in-process); use oracle, noisy-oracle, \
@@ -218,7 +218,11 @@ impl Envs {
             let set = self.faces.clone().ok_or_else(|| {
                 EnvError::FacesUnclassified(self.config.affect.source.to_string())
             })?;
-            return Ok(Box::new(affect_proc::open::faces(&self.config, set, run)?));
+            return Ok(Box::new(affect_proc::source_opener::faces(
+                &self.config,
+                set,
+                run,
+            )?));
         }
         Ok(self.opener.open(&self.config, run, &self.live)?)
     }

@@ -216,8 +216,8 @@ pub fn table(report: &Report) -> String {
 }
 
 /// A reproducible action sequence (the world's work per step does not depend on it much).
-struct Actions(u64);
-impl Actions {
+struct ActionSequence(u64);
+impl ActionSequence {
     fn next(&mut self) -> Action {
         self.0 = affectrl_shared::seed::splitmix64(self.0);
         Action::ALL[(self.0 % 5) as usize]
@@ -297,7 +297,7 @@ fn drive_steps(
     work: Duration,
     mut do_step: impl FnMut(Act) -> anyhow::Result<Transition>,
 ) -> anyhow::Result<(Vec<u64>, u64)> {
-    let mut actions = Actions(7);
+    let mut actions = ActionSequence(7);
     let mut lat = Vec::with_capacity(n);
     let mut trial = 1;
     let mut step = 0;

@@ -166,7 +166,7 @@ pub fn run_many(
 ) -> anyhow::Result<RunSummary> {
     let mut env = LocalEnvironment::new(config, slots)?;
     let mut experiment = ExperimentLoop::new(config, setting, runs, slots);
-    play(&mut experiment, &mut env, &mut sink)?;
+    run_to_end(&mut experiment, &mut env, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),
         faces: env.faces_tally(),
@@ -175,7 +175,7 @@ pub fn run_many(
 
 /// Run `experiment` to its end, each trial's record (labelled with its setting) to
 /// `sink`.
-fn play(
+fn run_to_end(
     experiment: &mut ExperimentLoop,
     env: &mut LocalEnvironment,
     sink: &mut impl FnMut(&TrialRecord) -> anyhow::Result<()>,
@@ -257,7 +257,7 @@ pub fn run_shared(
 ) -> anyhow::Result<SharedStart> {
     let mut env = LocalEnvironment::new(config, 1)?;
     let mut experiment = ExperimentLoop::new(config, lead, &[run], 1).pausing_after(trials);
-    play(&mut experiment, &mut env, &mut sink)?;
+    run_to_end(&mut experiment, &mut env, &mut sink)?;
     let Some(paused) = experiment.take_paused().pop() else {
         anyhow::bail!("run {run} has no trial after the {trials} trials its settings share");
     };
@@ -272,7 +272,7 @@ pub fn run_shared(
 }
 
 /// Play the rest of a shared run (a [`SharedStart::fork`] for `setting`).
-pub fn run_rest(
+pub fn run_after_shared(
     config: &Config,
     setting: Setting,
     start: SharedStart,
@@ -284,7 +284,7 @@ pub fn run_rest(
         env.install_source(0, run, source);
     }
     let mut experiment = ExperimentLoop::resuming(config, setting, vec![start.paused], 1);
-    play(&mut experiment, &mut env, &mut sink)?;
+    run_to_end(&mut experiment, &mut env, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),
         faces: env.faces_tally(),

@@ -11,7 +11,7 @@
 
 use crate::results::ResultsDir;
 use crate::runs::experiment::{
-    run_one, run_rest, run_shared, RunSummary, SharedStart, TrialRecord,
+    run_after_shared, run_one, run_shared, RunSummary, SharedStart, TrialRecord,
 };
 use affect_proc::FacesTally;
 use affectrl_shared::config::{Config, Setting};
@@ -315,7 +315,7 @@ fn do_work(
             let (run, shared) = (start.run(), start.steps);
             let result = start.fork(config, setting).and_then(|mine| {
                 drop(start);
-                run_rest(config, setting, mine, |r| send(*r))
+                run_after_shared(config, setting, mine, |r| send(*r))
             });
             finished(setting, run, result, shared)
         }

@@ -8,7 +8,7 @@
 //! the per-network code: the tests below check it.
 
 use crate::mlp::{sigmoid, Mlp};
-use crate::wide::{transpose8, F16, F8};
+use crate::simd::{transpose8, F16, F8};
 use affectrl_shared::messages::{Percept, PERCEPT_LEN};
 use affectrl_shared::ACTIONS;
 
@@ -86,7 +86,7 @@ impl<T> std::ops::DerefMut for Aligned<T> {
 
 /// The weights of all slots. Row `slot·H + j` is hidden unit j of that slot.
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) struct Stack<const H: usize> {
+pub(crate) struct StackedNets<const H: usize> {
     /// w1[c] is input c's column over all rows (the stacked matrix, column-major).
     w1: Box<Aligned<W1<H>>>,
     b1: Box<Aligned<[[f32; H]; SLOTS]>>,
@@ -96,11 +96,11 @@ pub(crate) struct Stack<const H: usize> {
     used: usize,
 }
 
-impl<const H: usize> Stack<H> {
+impl<const H: usize> StackedNets<H> {
     /// The networks in slot order (V, Q_0..4, N_0..4 and optionally R).
-    pub fn new(nets: &[Mlp<H>]) -> Stack<H> {
+    pub fn new(nets: &[Mlp<H>]) -> StackedNets<H> {
         assert!(nets.len() == SLOTS || nets.len() == SLOTS - 1);
-        let mut s = Stack {
+        let mut s = StackedNets {
             w1: Box::new(Aligned([[[0.0; H]; SLOTS]; PERCEPT_LEN])),
             b1: Box::new(Aligned([[0.0; H]; SLOTS])),
             w2: Box::new(Aligned([[0.0; H]; SLOTS])),
@@ -494,7 +494,7 @@ mod tests {
             // Large weights too, so sigmoids saturate and the clamp of exp is exercised.
             let range = [0.1, 0.5, 3.0, 20.0][round % 4];
             let mlps = nets::<H>(&mut rng, count, range);
-            let stack = Stack::new(&mlps);
+            let stack = StackedNets::new(&mlps);
             let x = percept(&mut rng);
             let mut all = Acts::<H>::default();
             stack.forward_all(&x, &mut all);
@@ -552,7 +552,7 @@ mod tests {
     fn training_a_slot_equals_training_its_network_and_touches_nothing_else() {
         let mut rng = Pcg64Mcg::new(9);
         let mut mlps = nets::<24>(&mut rng, SLOTS, 0.5);
-        let mut stack = Stack::new(&mlps);
+        let mut stack = StackedNets::new(&mlps);
         for round in 0..200 {
             let x = percept(&mut rng);
             let mut acts = Acts::default();
@@ -583,7 +583,7 @@ mod tests {
     #[test]
     fn unused_r_slot_stays_zero() {
         let mut rng = Pcg64Mcg::new(11);
-        let stack = Stack::new(&nets::<24>(&mut rng, SLOTS - 1, 0.5));
+        let stack = StackedNets::new(&nets::<24>(&mut rng, SLOTS - 1, 0.5));
         assert!(!stack.has_r());
         assert_eq!(stack.all().count_ones() as usize, SLOTS - 1);
         assert_eq!(stack.net(R), Mlp::random(&mut rng, 0.0));
