@@ -4,11 +4,10 @@
 
 use super::convert::{builtin_result, mapping_values, Outcome};
 use super::imports::describe;
-use super::start::{Classify, Setup};
 use crate::live::check::{self, shorten, RateLimit};
 use crate::live::{
     monotonic_ns, FrameTiming, LiveEnd, LiveOptions, LiveSample, LiveState, PreviewFrame,
-    PreviewSink, SampleStatus,
+    PreviewSink, SampleStatus, StartTiming,
 };
 use affectrl_shared::messages::{Affect, Expression, SourceKind, ALL_AGENTS};
 use affectrl_shared::source_spec::{FrameSpec, SourceSpec};
@@ -18,6 +17,24 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
+
+/// How frames are classified.
+pub(super) enum Classify<'py> {
+    Builtin(Bound<'py, PyAny>),
+    User(Bound<'py, PyAny>),
+}
+
+/// A live source set up: what the frame loop runs with.
+pub(super) struct Setup<'py> {
+    /// The opened `affectrl_face.FrameSource`.
+    pub(super) frames: Bound<'py, PyAny>,
+    pub(super) classify: Classify<'py>,
+    /// "frames → classifier", for the source's description.
+    pub(super) description: String,
+    /// The classifier, for warnings.
+    pub(super) who: String,
+    pub(super) timing: StartTiming,
+}
 
 pub(super) struct FrameLoop<'py, 'a> {
     py: Python<'py>,

@@ -3,7 +3,7 @@
 //! then the frame loop run as one job ([`start`]); and the check that the classifier
 //! loads at all ([`check_python`]).
 
-use super::frame_loop::FrameLoop;
+use super::frame_loop::{Classify, FrameLoop, Setup};
 use super::imports::{describe, import_face, is_module_not_found};
 use super::interpreter::{claim, face_sys_path, python_thread, release, Job};
 use crate::live::env::SETUP_HINT;
@@ -14,24 +14,6 @@ use pyo3::types::PyDict;
 use std::path::Path;
 use std::sync::{mpsc, Arc};
 use std::time::Instant;
-
-/// How frames are classified.
-pub(super) enum Classify<'py> {
-    Builtin(Bound<'py, PyAny>),
-    User(Bound<'py, PyAny>),
-}
-
-/// A live source set up: what the frame loop runs with.
-pub(super) struct Setup<'py> {
-    /// The opened `affectrl_face.FrameSource`.
-    pub(super) frames: Bound<'py, PyAny>,
-    pub(super) classify: Classify<'py>,
-    /// "frames → classifier", for the source's description.
-    pub(super) description: String,
-    /// The classifier, for warnings.
-    pub(super) who: String,
-    pub(super) timing: StartTiming,
-}
 
 fn setup<'py>(
     py: Python<'py>,
