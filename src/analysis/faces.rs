@@ -16,6 +16,7 @@ use affectrl_shared::messages::Expression;
 use affectrl_shared::source_spec::SourceSpec;
 use anyhow::{anyhow, bail, Context};
 use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -33,51 +34,71 @@ fn read_name(col: usize) -> &'static str {
     }
 }
 
+/// One row of `faces.csv`: how often an intended expression was read as `read`.
+#[derive(Debug, Serialize, Deserialize)]
+struct FacesRow<S> {
+    setting: Setting,
+    /// `all` or `critical`.
+    scope: S,
+    intended: S,
+    read: S,
+    count: u64,
+}
+
 /// `faces.csv`: `setting,scope,intended,read,count`, scope `all` or `critical`.
 pub fn faces_csv(tallies: &BTreeMap<Setting, FacesTally>) -> String {
-    let mut s = String::from("setting,scope,intended,read,count\n");
-    for (setting, t) in tallies {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for (&setting, t) in tallies {
         for (scope, c) in [("all", &t.all), ("critical", &t.critical)] {
             for (row, e) in c.counts.iter().zip(CLASSES) {
-                for (col, n) in row.iter().enumerate() {
-                    let _ = writeln!(s, "{setting},{scope},{},{},{n}", e.name(), read_name(col));
+                for (col, &count) in row.iter().enumerate() {
+                    // Serialising these fields into memory cannot fail.
+                    let _ = w.serialize(FacesRow {
+                        setting,
+                        scope,
+                        intended: e.name(),
+                        read: read_name(col),
+                        count,
+                    });
                 }
             }
         }
     }
-    s
+    let text = String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default();
+    if text.is_empty() {
+        "setting,scope,intended,read,count\n".into()
+    } else {
+        text
+    }
 }
 
 /// Read `faces.csv` back: (setting, scope) → confusion.
 pub fn read_faces_csv(path: &Path) -> anyhow::Result<BTreeMap<(Setting, String), Confusion>> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut reader = csv::ReaderBuilder::new()
+        .from_path(path)
+        .with_context(|| format!("reading {}", path.display()))?;
     let mut out: BTreeMap<(Setting, String), Confusion> = BTreeMap::new();
-    for (i, line) in text.lines().enumerate().skip(1) {
-        let bad = || {
+    for (i, row) in reader.deserialize::<FacesRow<String>>().enumerate() {
+        let line = i + 2;
+        let row = row.map_err(|e| {
             anyhow!(
-                "{}, line {}: not setting,scope,intended,read,count: {line}",
-                path.display(),
-                i + 1
+                "{}, line {line}: not setting,scope,intended,read,count ({e})",
+                path.display()
             )
+        })?;
+        let bad = |what: &str, value: &str| {
+            anyhow!("{}, line {line}: unknown {what} {value:?}", path.display())
         };
-        let f: Vec<&str> = line.split(',').collect();
-        let [setting, scope, intended, read, count] = f.as_slice() else {
-            return Err(bad());
-        };
-        let setting = Setting::ALL
-            .into_iter()
-            .find(|s| s.name() == *setting)
-            .ok_or_else(bad)?;
-        let row = CLASSES
+        let r = CLASSES
             .iter()
-            .position(|e| e.name() == *intended)
-            .ok_or_else(bad)?;
+            .position(|e| e.name() == row.intended)
+            .ok_or_else(|| bad("intended expression", &row.intended))?;
         let col = (0..READ_COLUMNS)
-            .find(|&c| read_name(c) == *read)
-            .ok_or_else(bad)?;
-        let n: u64 = count.parse().map_err(|_| bad())?;
-        out.entry((setting, scope.to_string())).or_default().counts[row][col] += n;
+            .find(|&c| read_name(c) == row.read)
+            .ok_or_else(|| bad("read expression", &row.read))?;
+        out.entry((row.setting, row.scope)).or_default().counts[r][col] += row.count;
     }
     Ok(out)
 }
@@ -317,6 +338,53 @@ fn colour(setting: Setting) -> RGBColor {
     }
 }
 
+/// One row of `faces-benefit.csv`: a folder's accuracy and one setting's benefit.
+#[derive(Debug, Serialize)]
+struct BenefitRow<'a> {
+    dir: &'a str,
+    source: String,
+    accuracy: f64,
+    setting: Setting,
+    during_diff: f64,
+    low: f64,
+    high: f64,
+}
+
+/// `x` to `digits` decimals, so the CSV does not print float noise.
+fn rounded(x: f64, digits: i32) -> f64 {
+    let scale = 10f64.powi(digits);
+    (x * scale).round() / scale
+}
+
+/// `faces-benefit.csv`: `dir,source,accuracy,setting,during_diff,low,high`, quoted
+/// where a path needs it.
+fn benefit_csv(points: &[BenefitPoint]) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(Vec::new());
+    for p in points {
+        let dir = p.dir.to_string_lossy();
+        for (&setting, &(m, lo, hi)) in &p.benefit {
+            // Serialising these fields into memory cannot fail.
+            let _ = w.serialize(BenefitRow {
+                dir: &dir,
+                source: p.source.to_string(),
+                accuracy: rounded(p.accuracy, 4),
+                setting,
+                during_diff: rounded(m, 2),
+                low: rounded(lo, 2),
+                high: rounded(hi, 2),
+            });
+        }
+    }
+    let text = String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default();
+    if text.is_empty() {
+        "dir,source,accuracy,setting,during_diff,low,high\n".into()
+    } else {
+        text
+    }
+}
+
 /// `faces-benefit.csv` and the figure (PNG, SVG) into `out`, from several results
 /// folders; returns the points (sorted by accuracy) and the files written.
 pub fn write_benefit(
@@ -329,20 +397,8 @@ pub fn write_benefit(
         .collect::<anyhow::Result<Vec<_>>>()?;
     points.sort_by(|a, b| a.accuracy.total_cmp(&b.accuracy));
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let mut csv = String::from("dir,source,accuracy,setting,during_diff,low,high\n");
-    for p in &points {
-        for (s, (m, lo, hi)) in &p.benefit {
-            let _ = writeln!(
-                csv,
-                "{},{},{:.4},{s},{m:.2},{lo:.2},{hi:.2}",
-                p.dir.display(),
-                p.source,
-                p.accuracy
-            );
-        }
-    }
     let csv_path = out.join(format!("{BENEFIT_STEM}.csv"));
-    write_atomic(&csv_path, &csv)?;
+    write_atomic(&csv_path, &benefit_csv(&points))?;
     register_font();
     let png = out.join(format!("{BENEFIT_STEM}.png"));
     {
@@ -483,5 +539,48 @@ mod tests {
             "{md}"
         );
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_benefit_row_whose_folder_has_a_comma_stays_seven_fields() {
+        let point = BenefitPoint {
+            dir: PathBuf::from("results/faces, second try/d0.4"),
+            source: "faces:sets/d0.4".parse().unwrap(),
+            accuracy: 0.845_04,
+            benefit: BTreeMap::from([(Setting::B, (-12.345, -40.0, 15.5))]),
+        };
+        let text = benefit_csv(&[point]);
+        let mut r = csv::Reader::from_reader(text.as_bytes());
+        assert_eq!(
+            r.headers().unwrap(),
+            vec![
+                "dir",
+                "source",
+                "accuracy",
+                "setting",
+                "during_diff",
+                "low",
+                "high"
+            ]
+        );
+        let rows: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+        assert_eq!(rows.len(), 1, "{text}");
+        assert_eq!(
+            rows[0],
+            vec![
+                "results/faces, second try/d0.4",
+                "faces:sets/d0.4",
+                "0.845",
+                "b",
+                "-12.35",
+                "-40.0",
+                "15.5"
+            ],
+            "{text}"
+        );
+        assert_eq!(
+            benefit_csv(&[]),
+            "dir,source,accuracy,setting,during_diff,low,high\n"
+        );
     }
 }
