@@ -34,9 +34,9 @@ impl PreviewPublisher {
         let width = match value.to_str().map(str::trim) {
             Some("") => 320,
             Some(v) => v.parse::<u32>().ok().filter(|w| (16..=1920).contains(w)).ok_or_else(|| {
-                IpcError(format!("{PREVIEW_ENV}={v}: expected an image width in pixels (16..=1920) or nothing"))
+                IpcError::Invalid(format!("{PREVIEW_ENV}={v}: expected an image width in pixels (16..=1920) or nothing"))
             })?,
-            None => return Err(IpcError(format!("{PREVIEW_ENV} is not UTF-8"))),
+            None => return Err(IpcError::Invalid(format!("{PREVIEW_ENV} is not UTF-8"))),
         };
         let (sink, rx) = PreviewSink::channel(width, 70);
         let stop = Arc::new(AtomicBool::new(false));
@@ -48,7 +48,7 @@ impl PreviewPublisher {
                     affectrl_ipc::say!("affect-proc: the preview stopped: {e}");
                 }
             })
-            .map_err(|e| IpcError(format!("starting the preview thread: {e}")))?;
+            .map_err(|e| IpcError::Invalid(format!("starting the preview thread: {e}")))?;
         Ok(Some((
             sink,
             PreviewPublisher {

@@ -40,9 +40,9 @@
 //! agent index of the service it came on, strictly increasing `seq` per agent): a bad one
 //! is counted, logged (rate-limited) and not shown to the source.
 
-use crate::live::{LiveOptions, LiveSource};
+use crate::live::{LiveError, LiveOptions, LiveSource};
 use crate::open::{OpenError, SourceOpener};
-use crate::record::{RecordWriter, ViewKey};
+use crate::record::{RecordError, RecordWriter, ViewKey};
 use crate::source::AffectSource;
 use affectrl_ipc::{
     self as ipc, IpcError, Listener, Notifier, PubSub, Publisher, Rejections, Session, Subscriber,
@@ -56,6 +56,20 @@ use affectrl_shared::source_spec::SourceSpec;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use thiserror::Error;
+
+/// Why the affect process stopped serving: the transport, or the source.
+#[derive(Debug, Error)]
+pub enum PublishError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Open(#[from] OpenError),
+    #[error(transparent)]
+    Live(#[from] LiveError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
 
 /// Options of the affect process.
 #[derive(Debug, Clone)]
@@ -132,8 +146,8 @@ impl RunSources {
         &mut self,
         k: usize,
         m: &ViewMsg,
-        mut open_run: impl FnMut(u32) -> Result<Box<dyn AffectSource + Send>, IpcError>,
-    ) -> Result<&mut (dyn AffectSource + Send), IpcError> {
+        mut open_run: impl FnMut(u32) -> Result<Box<dyn AffectSource + Send>, PublishError>,
+    ) -> Result<&mut (dyn AffectSource + Send), PublishError> {
         if m.lineage == LINEAGE_SHARED {
             let source = match self.shared.entry(m.run) {
                 std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
@@ -212,10 +226,8 @@ fn open(
     config: &Config,
     run: u32,
     live: &LiveOptions,
-) -> Result<Box<dyn AffectSource + Send>, IpcError> {
-    opener
-        .open(config, run, live)
-        .map_err(|e: OpenError| IpcError(e.to_string()))
+) -> Result<Box<dyn AffectSource + Send>, PublishError> {
+    opener.open(config, run, live).map_err(PublishError::from)
 }
 
 /// Serve the affect of `session` until stopped, retired, or the session ends.
@@ -223,14 +235,13 @@ pub fn publish(
     session: &Session,
     config: &Config,
     options: &PublishOptions,
-) -> Result<(PublishEnd, PublishSummary), IpcError> {
+) -> Result<(PublishEnd, PublishSummary), PublishError> {
     let spec = &options.source;
     let n = options.agents;
     if n == 0 || n > ipc::MAX_AGENTS {
-        return Err(IpcError(format!(
-            "--agents {n} must be in 1..={}",
-            ipc::MAX_AGENTS
-        )));
+        return Err(
+            IpcError::Invalid(format!("--agents {n} must be in 1..={}", ipc::MAX_AGENTS)).into(),
+        );
     }
     let mut opener = SourceOpener::new(spec.clone());
     // A study's live preview (its own thread and node), kept to the end.
@@ -247,7 +258,7 @@ pub fn publish(
             live_options.preview = Some(sink);
             _preview = Some(publisher);
         }
-        let live = LiveSource::start(spec, &live_options).map_err(|e| IpcError(e.to_string()))?;
+        let live = LiveSource::start(spec, &live_options)?;
         match wait_first_sample(&live, Duration::from_secs(20)) {
             Some(took) => affectrl_ipc::say!(
                 "affect-proc: {}: first frame classified after {:.0} ms",
@@ -263,14 +274,11 @@ pub fn publish(
     };
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
     let mut recorder = match &options.record {
-        Some(path) => Some(
-            RecordWriter::create(
-                path,
-                &spec.to_string(),
-                &format!("session {}", session.id()),
-            )
-            .map_err(|e| IpcError(e.to_string()))?,
-        ),
+        Some(path) => Some(RecordWriter::create(
+            path,
+            &spec.to_string(),
+            &format!("session {}", session.id()),
+        )?),
         None => None,
     };
 
@@ -458,7 +466,7 @@ fn answer_view(
     answer: Option<Affect>,
     recorder: &mut Option<RecordWriter>,
     summary: &mut PublishSummary,
-) -> Result<(), IpcError> {
+) -> Result<(), PublishError> {
     let answer = answer.map(|mut a| {
         a.agent = k;
         a
@@ -474,8 +482,7 @@ fn answer_view(
         }
     };
     if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
-        w.write(a, Some(ViewKey::from(m)))
-            .map_err(|e| IpcError(e.to_string()))?;
+        w.write(a, Some(ViewKey::from(m)))?;
     }
     port.affect
         .send_copy(AffectMsg {
@@ -490,5 +497,5 @@ fn answer_view(
             _pad: [0; 7],
         })
         .map_err(ipc::err("publishing affect"))?;
-    ipc::notify(&port.notify)
+    Ok(ipc::notify(&port.notify)?)
 }

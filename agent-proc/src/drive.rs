@@ -67,6 +67,8 @@ pub enum DriveError {
     Stopped,
     /// The world's process died.
     WorldGone,
+    /// The transport failed (what was being done, and why).
+    Ipc(IpcError),
     /// Anything else, with a message naming it.
     Failed(String),
 }
@@ -76,6 +78,7 @@ impl std::fmt::Display for DriveError {
         match self {
             DriveError::Stopped => f.write_str("stopped by a signal"),
             DriveError::WorldGone => f.write_str("the world's process died"),
+            DriveError::Ipc(e) => e.fmt(f),
             DriveError::Failed(m) => f.write_str(m),
         }
     }
@@ -83,7 +86,7 @@ impl std::fmt::Display for DriveError {
 
 impl From<IpcError> for DriveError {
     fn from(e: IpcError) -> Self {
-        DriveError::Failed(e.0)
+        DriveError::Ipc(e)
     }
 }
 
@@ -1065,10 +1068,10 @@ fn wait_for_peer(
     ready: impl FnMut() -> bool,
 ) -> Result<(), DriveError> {
     ipc::wait_until(timeout, what, ready).map_err(|e| {
-        if ipc::stop_requested() {
+        if e.is_stop() || ipc::stop_requested() {
             DriveError::Stopped
         } else {
-            DriveError::Failed(e.0)
+            DriveError::Ipc(e)
         }
     })
 }

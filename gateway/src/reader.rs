@@ -100,7 +100,7 @@ fn open<T: Debug + ZeroCopySend + IceoryxSend + 'static>(
     node: &IoxNode,
     name: ipc::Result<ServiceName>,
 ) -> Result<PubSub<T>, String> {
-    let name = name.map_err(|e| e.0)?;
+    let name = name.map_err(|e| e.to_string())?;
     match node.service_builder(&name).publish_subscribe::<T>().open() {
         Ok(s) => Ok(s),
         Err(PublishSubscribeOpenError::DoesNotExist) => {
@@ -111,15 +111,15 @@ fn open<T: Debug + ZeroCopySend + IceoryxSend + 'static>(
 }
 
 fn join(cmd: &SessionCmd) -> Result<Joined, String> {
-    let session = Session::new(&cmd.id).map_err(|e| e.0)?;
-    let node = session.node("gateway").map_err(|e| e.0)?;
+    let session = Session::new(&cmd.id).map_err(|e| e.to_string())?;
+    let node = session.node("gateway").map_err(|e| e.to_string())?;
     let watch_s = open::<ViewMsg>(&node, session.watch_name(0))?;
     let view_s = open::<ViewMsg>(&node, session.view_name(0))?;
     let affect_s = open::<AffectMsg>(&node, session.affect_name(0))?;
     let control_s = open::<Control>(&node, session.control_name())?;
     let results_s = open::<TrialRecordMsg>(&node, session.results_name())?;
-    let preview_s = ipc::preview_service(&node, &session).map_err(|e| e.0)?;
-    let hold_s = ipc::hold_service(&node, &session).map_err(|e| e.0)?;
+    let preview_s = ipc::preview_service(&node, &session).map_err(|e| e.to_string())?;
+    let hold_s = ipc::hold_service(&node, &session).map_err(|e| e.to_string())?;
     let sub = |what: &str, r: Result<Subscriber<_>, _>| {
         r.map_err(|e| format!("subscribing to {what}: {e:?}"))
     };
@@ -219,7 +219,8 @@ pub fn run(state: Arc<AppState>) {
                 let ready = session.as_ref().is_ok_and(|s| s.ready_file().exists());
                 if ready {
                     match join(cmd).and_then(|j| {
-                        let config = ipc::load_config(&j.session, None).map_err(|e| e.0)?;
+                        let config =
+                            ipc::load_config(&j.session, None).map_err(|e| e.to_string())?;
                         let (world, l) = world_json(&config, cmd)?;
                         Ok((j, world, l))
                     }) {

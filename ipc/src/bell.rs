@@ -49,15 +49,15 @@ impl Bell {
             .truncate(false)
             .mode(0o600)
             .open(&path)
-            .map_err(|e| IpcError(format!("opening the step bell {}: {e}", path.display())))?;
+            .map_err(|e| IpcError::io("opening the step bell", &path, e))?;
         // Both sides may create it at once: growing to the same size twice is harmless.
         let len = file
             .metadata()
-            .map_err(|e| IpcError(format!("reading the step bell {}: {e}", path.display())))?
+            .map_err(|e| IpcError::io("reading the step bell", &path, e))?
             .len();
         if len < BELL_BYTES as u64 {
             file.set_len(BELL_BYTES as u64)
-                .map_err(|e| IpcError(format!("sizing the step bell {}: {e}", path.display())))?;
+                .map_err(|e| IpcError::io("sizing the step bell", &path, e))?;
         }
         // SAFETY: a fresh shared mapping of BELL_BYTES of an open file; the fd may close
         // after mmap.
@@ -72,7 +72,7 @@ impl Bell {
             )
         };
         if ptr == libc::MAP_FAILED {
-            return Err(IpcError(format!(
+            return Err(IpcError::Invalid(format!(
                 "mapping the step bell {}: {}",
                 path.display(),
                 std::io::Error::last_os_error()

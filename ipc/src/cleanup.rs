@@ -110,7 +110,7 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
     if session.dir().join("iox").exists() {
         let nodes = list_nodes(session.iox_config()).unwrap_or_default();
         if let Some(n) = nodes.iter().find(|n| n.alive) {
-            return Err(IpcError(format!(
+            return Err(IpcError::Invalid(format!(
                 "session {} is in use: node {} (pid {}) is alive",
                 session.id(),
                 n.name,
@@ -190,7 +190,7 @@ pub fn lock_session(session: &Session) -> Result<std::fs::File> {
         .open(&path)
         .map_err(err(format!("opening {}", path.display())))?;
     if file.try_lock().is_err() {
-        return Err(IpcError(format!(
+        return Err(IpcError::Invalid(format!(
             "session {} is held by another launcher",
             session.id()
         )));

@@ -97,14 +97,16 @@ impl IpcArgs {
         let session = Session::new(self.session()?)?;
         let mut loaded = crate::load_config(&session, config)?;
         self.apply(&mut loaded.ipc);
-        loaded.validate().map_err(|e| IpcError(e.to_string()))?;
+        loaded.validate()?;
         Ok((session, loaded))
     }
 
     /// The session id, for the processes that need one.
     pub fn session(&self) -> Result<&str, crate::IpcError> {
         self.session.as_deref().ok_or_else(|| {
-            crate::IpcError("--session ID is required (the id `affectrl run` prints)".into())
+            crate::IpcError::Invalid(
+                "--session ID is required (the id `affectrl run` prints)".into(),
+            )
         })
     }
 }

@@ -59,7 +59,7 @@ impl SessionInfo {
 pub fn check_session_id(id: &str) -> Result<()> {
     if id.is_empty() || id.len() > MAX_SESSION_ID || !id.bytes().all(|b| b.is_ascii_alphanumeric())
     {
-        return Err(IpcError(format!(
+        return Err(IpcError::Invalid(format!(
             "session id {id:?} must be 1 to {MAX_SESSION_ID} ASCII letters or digits"
         )));
     }
@@ -143,26 +143,26 @@ pub fn shm_namespace(base: &StdPath) -> String {
 /// a link) owned by the current user and writable by nobody else.
 pub fn check_private_dir(dir: &StdPath, what: &str) -> Result<()> {
     use std::os::unix::fs::MetadataExt;
-    let meta = std::fs::symlink_metadata(dir)
-        .map_err(|e| IpcError(format!("{what} {}: {e}", dir.display())))?;
+    let meta =
+        std::fs::symlink_metadata(dir).map_err(|e| IpcError::io(what.to_string(), dir, e))?;
     // SAFETY: geteuid has no preconditions.
     let me = unsafe { libc::geteuid() };
     let fix = "remove it, or set AFFECTRL_IPC_DIR to a directory of your own (mode 0700)";
     if !meta.file_type().is_dir() {
-        return Err(IpcError(format!(
+        return Err(IpcError::Invalid(format!(
             "{what} {} is not a directory (a link or a file); {fix}",
             dir.display()
         )));
     }
     if meta.uid() != me {
-        return Err(IpcError(format!(
+        return Err(IpcError::Invalid(format!(
             "{what} {} is owned by uid {}, not by you (uid {me}); {fix}",
             dir.display(),
             meta.uid()
         )));
     }
     if meta.mode() & 0o022 != 0 {
-        return Err(IpcError(format!(
+        return Err(IpcError::Invalid(format!(
             "{what} {} is writable by others (mode {:o}); {fix}",
             dir.display(),
             meta.mode() & 0o7777
@@ -185,12 +185,7 @@ pub fn ensure_base_dir() -> Result<PathBuf> {
             Ok(()) => {}
             // Another process of ours may have created it meanwhile; checked below.
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => {
-                return Err(IpcError(format!(
-                    "creating the IPC base directory {}: {e}",
-                    base.display()
-                )))
-            }
+            Err(e) => return Err(IpcError::io("creating the IPC base directory", &base, e)),
         }
     }
     check_private_dir(&base, "the IPC base directory")?;
@@ -227,7 +222,7 @@ impl Session {
         let root = format!("{}/iox/", dir.display());
         let prefix = format!("{}{id}_", shm_namespace(&base));
         if root.len() + prefix.len() > PATH_BUDGET {
-            return Err(IpcError(format!(
+            return Err(IpcError::Invalid(format!(
                 "session root {root} is too long for iceoryx2's socket paths (root + prefix must be at most {PATH_BUDGET} bytes; set AFFECTRL_IPC_DIR to a shorter directory)"
             )));
         }
@@ -303,11 +298,11 @@ impl Session {
         match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => return Err(IpcError(format!("creating {}: {e}", dir.display()))),
+            Err(e) => return Err(IpcError::io("creating", &dir, e)),
         }
         let path = self.iox_config_file();
         std::fs::write(&path, self.iox_config_toml()?)
-            .map_err(|e| IpcError(format!("writing {}: {e}", path.display())))
+            .map_err(|e| IpcError::io("writing", &path, e))
     }
 
     /// Is the session running: `session.json` names a launcher that holds the lock?
@@ -327,7 +322,7 @@ impl Session {
         match std::fs::DirBuilder::new().mode(0o700).create(&self.dir) {
             Ok(()) => {}
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
-            Err(e) => return Err(IpcError(format!("creating {}: {e}", self.dir.display()))),
+            Err(e) => return Err(IpcError::io("creating", &self.dir, e)),
         }
         self.check_owned()
     }
@@ -345,7 +340,7 @@ impl Session {
         for f in shm_files(&self.prefix) {
             if let Ok(meta) = std::fs::symlink_metadata(&f) {
                 if meta.uid() != me || !meta.file_type().is_file() {
-                    return Err(IpcError(format!(
+                    return Err(IpcError::Invalid(format!(
                         "session {}: shared-memory file {} is owned by uid {}, not by you (uid {me}); remove it or use another session id",
                         self.id,
                         f.display(),
@@ -360,14 +355,14 @@ impl Session {
     pub fn read_info(&self) -> Result<SessionInfo> {
         let path = self.info_file();
         let text = std::fs::read_to_string(&path).map_err(|e| {
-            IpcError(format!(
+            IpcError::Invalid(format!(
                 "session {}: cannot read {} ({e}); is the session running?",
                 self.id,
                 path.display()
             ))
         })?;
         SessionInfo::from_json(&text)
-            .ok_or_else(|| IpcError(format!("{}: not a session file", path.display())))
+            .ok_or_else(|| IpcError::Invalid(format!("{}: not a session file", path.display())))
     }
 
     /// A node of this session, named `name` (e.g. `world0`), with iceoryx2's own signal
@@ -387,7 +382,7 @@ impl Session {
 /// `config.toml` (written by the launcher).
 pub fn load_config(session: &Session, path: Option<&StdPath>) -> Result<affectrl_shared::Config> {
     let path = path.map_or_else(|| session.config_file(), StdPath::to_path_buf);
-    affectrl_shared::Config::from_file(&path).map_err(|e| IpcError(e.to_string()))
+    Ok(affectrl_shared::Config::from_file(&path)?)
 }
 
 /// iceoryx2's own log: errors only, unless `IOX2_LOG_LEVEL` says otherwise (its warnings

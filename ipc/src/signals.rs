@@ -26,7 +26,7 @@ pub fn install_stop_handler() -> Result<()> {
             libc::sigaction(sig, &action, std::ptr::null_mut())
         };
         if rc != 0 {
-            return Err(IpcError(format!(
+            return Err(IpcError::Invalid(format!(
                 "installing the handler of signal {sig}: {}",
                 std::io::Error::last_os_error()
             )));

@@ -359,7 +359,7 @@ impl Wake for Listener {
             Ok(_) => Ok(()),
             // A signal interrupted the wait: the caller checks the stop flag.
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(()),
-            Err(e) => Err(IpcError(format!("waiting on a listener: {e:?}"))),
+            Err(e) => Err(IpcError::Invalid(format!("waiting on a listener: {e:?}"))),
         }
     }
 }
@@ -504,12 +504,13 @@ pub fn wait_until(timeout: Duration, what: &str, mut ready: impl FnMut() -> bool
     let deadline = Instant::now() + timeout;
     while !ready() {
         if stop_requested() {
-            return Err(IpcError(format!("stopped while waiting for {what}")));
+            return Err(IpcError::Stopped(what.to_string().into()));
         }
         if Instant::now() >= deadline {
-            return Err(IpcError(format!(
-                "{what} did not happen within {timeout:?}"
-            )));
+            return Err(IpcError::TimedOut {
+                what: what.to_string().into(),
+                timeout,
+            });
         }
         std::thread::sleep(Duration::from_millis(2));
     }

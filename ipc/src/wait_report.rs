@@ -84,8 +84,7 @@ fn reports_dir(session: &Session) -> PathBuf {
 /// never sees half a file.
 pub fn write_wait_reports(session: &Session, process: &str, reports: &[WaitReport]) -> Result<()> {
     let dir = reports_dir(session);
-    std::fs::create_dir_all(&dir)
-        .map_err(|e| IpcError(format!("creating {}: {e}", dir.display())))?;
+    std::fs::create_dir_all(&dir).map_err(|e| IpcError::io("creating", &dir, e))?;
     let name: String = process
         .chars()
         .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
@@ -93,10 +92,10 @@ pub fn write_wait_reports(session: &Session, process: &str, reports: &[WaitRepor
     let path = dir.join(format!("{name}.json"));
     let tmp = dir.join(format!(".{name}.json.tmp"));
     let text = serde_json::to_string_pretty(reports)
-        .map_err(|e| IpcError(format!("writing wait reports: {e}")))?;
-    std::fs::write(&tmp, text).map_err(|e| IpcError(format!("writing {}: {e}", tmp.display())))?;
+        .map_err(|e| IpcError::Invalid(format!("writing wait reports: {e}")))?;
+    std::fs::write(&tmp, text).map_err(|e| IpcError::io("writing", &tmp, e))?;
     std::fs::rename(&tmp, &path).map_err(|e| {
-        IpcError(format!(
+        IpcError::Invalid(format!(
             "renaming {} to {}: {e}",
             tmp.display(),
             path.display()
@@ -111,20 +110,18 @@ pub fn read_wait_reports(session: &Session) -> Result<Vec<WaitReport>> {
     let entries = match std::fs::read_dir(&dir) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
-        Err(e) => return Err(IpcError(format!("reading {}: {e}", dir.display()))),
+        Err(e) => return Err(IpcError::Invalid(format!("reading {}: {e}", dir.display()))),
     };
     let mut all = Vec::new();
     for entry in entries {
-        let path = entry
-            .map_err(|e| IpcError(format!("reading {}: {e}", dir.display())))?
-            .path();
+        let path = entry.map_err(|e| IpcError::io("reading", &dir, e))?.path();
         if path.extension().is_none_or(|x| x != "json") {
             continue;
         }
-        let text = std::fs::read_to_string(&path)
-            .map_err(|e| IpcError(format!("reading {}: {e}", path.display())))?;
-        let reports: Vec<WaitReport> = serde_json::from_str(&text)
-            .map_err(|e| IpcError(format!("{}: not a wait report: {e}", path.display())))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| IpcError::io("reading", &path, e))?;
+        let reports: Vec<WaitReport> = serde_json::from_str(&text).map_err(|e| {
+            IpcError::Invalid(format!("{}: not a wait report: {e}", path.display()))
+        })?;
         all.extend(reports);
     }
     all.sort_by(|a, b| (&a.process, &a.waiter).cmp(&(&b.process, &b.waiter)));

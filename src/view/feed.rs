@@ -151,7 +151,7 @@ impl Feed {
                 self.session.info_file().display()
             ));
         }
-        let info = self.session.read_info().map_err(|e| e.0)?;
+        let info = self.session.read_info().map_err(|e| e.to_string())?;
         // A live pid alone could be a reused one: the launcher also holds its lock.
         if !process_alive(info.launcher_pid) || !launcher_holds_lock(&self.session) {
             return Err(format!(
@@ -187,10 +187,10 @@ impl Feed {
                 self.agent
             ));
         }
-        let config = ipc::load_config(&self.session, None).map_err(|e| e.0)?;
+        let config = ipc::load_config(&self.session, None).map_err(|e| e.to_string())?;
         screen.world = Some(WorldInfo::from_config(&config)?);
         self.info = Some(info);
-        let node = self.session.node("viewer").map_err(|e| e.0)?;
+        let node = self.session.node("viewer").map_err(|e| e.to_string())?;
         self.phase = Phase::Joining {
             node,
             services: Services::default(),
@@ -231,7 +231,7 @@ impl Feed {
         else {
             return Ok(());
         };
-        let name = |r: ipc::Result<ServiceName>| r.map_err(|e| e.0);
+        let name = |r: ipc::Result<ServiceName>| r.map_err(|e| e.to_string());
         // Open what exists; remember a failure and give up only if it persists.
         let mut opened = || -> Result<(), String> {
             if services.watch.is_none() {

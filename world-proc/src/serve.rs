@@ -57,7 +57,7 @@ pub struct Handled {
 
 impl StepHandler {
     pub fn new(config: &Config, agent: u32) -> Result<StepHandler, IpcError> {
-        let world = World::new(&config.world).map_err(|e| IpcError(e.to_string()))?;
+        let world = World::new(&config.world)?;
         Ok(StepHandler {
             world,
             agent,
@@ -388,7 +388,7 @@ pub fn serve(
                             let done = handlers[k].handle(act);
                             if let Some(v) = done.view {
                                 if let Err(e) = view_pubs[k].send_copy(v) {
-                                    failed = Some(format!("publishing a view: {e:?}"));
+                                    failed = Some(ipc::err("publishing a view")(e));
                                 }
                                 views_sent = true;
                             }
@@ -399,8 +399,8 @@ pub fn serve(
                             done.answer
                         })
                 };
-                if let Some(why) = failed {
-                    return Err(IpcError(why));
+                if let Some(e) = failed {
+                    return Err(e);
                 }
                 if views_sent {
                     ipc::notify(&wake_notifier)?;

@@ -54,7 +54,7 @@ fn main() {
     let args = Args::parse();
     ipc::init_iox_logging();
     let mut opened = None;
-    let result = (|| -> Result<(PublishEnd, publish::PublishSummary), ipc::IpcError> {
+    let result = (|| -> Result<(PublishEnd, publish::PublishSummary), publish::PublishError> {
         let (session, config) = args.ipc.open_session(args.config.as_deref())?;
         opened = Some((session.clone(), config.ipc.wait));
         let id = session.id();
@@ -63,9 +63,10 @@ fn main() {
             (Some(n), _) => n,
             (None, Some(i)) => i.agents,
             (None, None) => {
-                return Err(ipc::IpcError(format!(
+                return Err(ipc::IpcError::Invalid(format!(
                     "session {id}: no session.json; give --agents N"
-                )))
+                ))
+                .into())
             }
         };
         let stop = Arc::new(AtomicBool::new(false));
