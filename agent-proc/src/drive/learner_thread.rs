@@ -82,10 +82,10 @@ fn wait_for_peer(
     ready: impl FnMut() -> bool,
 ) -> Result<(), DriveError> {
     ipc::wait_until(timeout, what, ready).map_err(|e| {
-        if ipc::stop_requested() {
+        if e.is_stop() || ipc::stop_requested() {
             DriveError::Stopped
         } else {
-            DriveError::Failed(e.0)
+            DriveError::Ipc(e)
         }
     })
 }

@@ -76,6 +76,8 @@ pub enum DriveError {
     Stopped,
     /// The world's process died.
     WorldGone,
+    /// The transport failed (what was being done, and why).
+    Ipc(IpcError),
     /// Anything else, with a message naming it.
     Failed(String),
 }
@@ -85,6 +87,7 @@ impl std::fmt::Display for DriveError {
         match self {
             DriveError::Stopped => f.write_str("stopped by a signal"),
             DriveError::WorldGone => f.write_str("the world's process died"),
+            DriveError::Ipc(e) => e.fmt(f),
             DriveError::Failed(m) => f.write_str(m),
         }
     }
@@ -92,7 +95,7 @@ impl std::fmt::Display for DriveError {
 
 impl From<IpcError> for DriveError {
     fn from(e: IpcError) -> Self {
-        DriveError::Failed(e.0)
+        DriveError::Ipc(e)
     }
 }
 
