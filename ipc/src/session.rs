@@ -258,6 +258,11 @@ impl Session {
         &self.prefix
     }
 
+    /// The session's files in /dev/shm (its iceoryx2 segments and the step bells).
+    pub fn shm_files(&self) -> Vec<PathBuf> {
+        shm_files(&self.prefix)
+    }
+
     pub fn config_file(&self) -> PathBuf {
         self.dir.join("config.toml")
     }

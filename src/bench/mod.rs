@@ -13,6 +13,7 @@
 
 pub mod faces;
 pub mod numba;
+pub mod soak;
 pub mod throughput;
 
 use crate::results::ResultsDir;
