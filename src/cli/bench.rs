@@ -1,13 +1,15 @@
-//! `affectrl bench latency|throughput|faces|numba`: the measurements, each printed as a
+//! `affectrl bench latency|throughput|faces|numba|soak`: the measurements, each printed as a
 //! table and written as JSON.
 
 use super::ExitStatus;
 use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
 use crate::bench::numba::{numba_bench, numba_table, NumbaOptions};
+use crate::bench::soak::{soak, soak_table, SoakOptions};
 use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
 use affectrl_shared::config::{FaceDetector, Setting};
+use affectrl_shared::source_spec::SourceSpec;
 use anyhow::Context;
 use clap::Subcommand;
 use std::path::PathBuf;
@@ -142,9 +144,41 @@ pub enum BenchCommand {
         #[arg(long, default_value = "bench-throughput.json")]
         json: PathBuf,
     },
+    /// A long session as a study runs it, watched for leaks: the trio with several
+    /// agents and a live source (paced), a viewer and a results client attached, the
+    /// affect source replaced every few seconds; samples each process's RSS and open
+    /// descriptors and the session's /dev/shm files, prints the growth per hour after
+    /// the warm-up. Needs the live sources (the `python` feature).
+    Soak {
+        /// Length of the session.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// Minutes at the start not counted in the growth.
+        #[arg(long, default_value_t = 5.0)]
+        warmup_minutes: f64,
+        /// Agents of the session.
+        #[arg(long, default_value_t = 4)]
+        agents: u32,
+        /// The live source (video:FILE, images:DIR, camera[:INDEX]); every replacement
+        /// uses it too.
+        #[arg(long = "affect", value_name = "SOURCE")]
+        affect: SourceSpec,
+        /// Seconds between replacements of the affect source.
+        #[arg(long, default_value_t = 5.0)]
+        swap_every_s: f64,
+        /// Seconds between samples.
+        #[arg(long, default_value_t = 10.0)]
+        sample_every_s: f64,
+        /// Seconds a paced judged step lasts (`affect.social_step_s`).
+        #[arg(long, default_value_t = 0.05)]
+        social_step_s: f64,
+        /// Where to write the JSON report (every sample).
+        #[arg(long, default_value = "bench-soak.json")]
+        json: PathBuf,
+    },
 }
 
-/// `affectrl bench latency`, `throughput`, `faces` and `numba`.
+/// `affectrl bench latency`, `throughput`, `faces`, `numba` and `soak`.
 pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
     ipc::init_iox_logging();
     let (text, json_text, json) = match command {
@@ -255,6 +289,33 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             })?;
             (
                 faces_table(&report),
+                serde_json::to_string_pretty(&report)?,
+                json,
+            )
+        }
+        BenchCommand::Soak {
+            minutes,
+            warmup_minutes,
+            agents,
+            affect,
+            swap_every_s,
+            sample_every_s,
+            social_step_s,
+            json,
+        } => {
+            let opts = SoakOptions {
+                minutes,
+                warmup_minutes,
+                agents,
+                affect,
+                swap_every_s,
+                sample_every_s,
+                social_step_s,
+                exe: std::env::current_exe().context("finding the affectrl binary")?,
+            };
+            let report = soak(&opts, |line| ipc::say!("{line}"))?;
+            (
+                soak_table(&report),
                 serde_json::to_string_pretty(&report)?,
                 json,
             )
