@@ -13,208 +13,61 @@
 //! (the screenshots of docs/study.md).
 
 mod common;
+use affectrl::bench::webdriver;
 use affectrl_ipc::{self as ipc, Session};
 use common::{affectrl, ensure_children, trials_without_wall, ROOT};
 use serde_json::{json, Value};
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::TcpStream;
+use std::io::{BufRead, BufReader};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-// ----- a minimal WebDriver client (HTTP/1.1 to chromedriver on localhost) -------------
+// ----- the browser: the library's WebDriver client, failing the test on an error ------
 
-struct Driver {
-    port: u16,
-    session: String,
-    process: Child,
-}
+/// Headless Chromium over WebDriver (`affectrl::bench::webdriver`): chromedriver in a
+/// process group of its own, killed with every browser process when this drops (also
+/// when a test panics).
+struct Driver(webdriver::Driver);
 
-fn http(port: u16, method: &str, path: &str, body: Option<&Value>) -> Value {
-    let body = body.map(|b| b.to_string()).unwrap_or_default();
-    let mut s = TcpStream::connect(("127.0.0.1", port)).expect("connecting to chromedriver");
-    s.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    // chromedriver says `Connection: close` but keeps the socket open: read the head,
-    // then exactly Content-Length bytes (reading to the end waits for the timeout).
-    let mut reader = BufReader::new(s);
-    let mut length = 0usize;
-    loop {
-        let mut line = String::new();
-        reader
-            .read_line(&mut line)
-            .unwrap_or_else(|e| panic!("chromedriver's answer to {method} {path}: {e}"));
-        let line = line.trim_end();
-        if line.is_empty() {
-            break;
-        }
-        if let Some((name, value)) = line.split_once(':') {
-            if name.eq_ignore_ascii_case("content-length") {
-                length = value.trim().parse().expect("a Content-Length");
-            }
-        }
-    }
-    let mut payload = vec![0u8; length];
-    reader
-        .read_exact(&mut payload)
-        .unwrap_or_else(|e| panic!("chromedriver's answer to {method} {path}: {e}"));
-    let payload = String::from_utf8_lossy(&payload);
-    serde_json::from_str(&payload).unwrap_or_else(|e| panic!("chromedriver said {payload:?}: {e}"))
+fn ok<T>(r: Result<T, webdriver::WebDriverError>) -> T {
+    r.unwrap_or_else(|e| panic!("{e}"))
 }
 
 impl Driver {
     fn start() -> Driver {
-        let port = free_port();
-        let process = Command::new("chromedriver")
-            .arg(format!("--port={port}"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect(
-                "chromedriver (apt-get install chromium chromium-driver; scripts/test.sh does)",
-            );
-        let t = Instant::now();
-        while TcpStream::connect(("127.0.0.1", port)).is_err() {
-            assert!(
-                t.elapsed() < Duration::from_secs(20),
-                "chromedriver did not listen"
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let caps = json!({"capabilities": {"alwaysMatch": {"browserName": "chrome",
-            "goog:chromeOptions": {"binary": "/usr/bin/chromium",
-              "args": ["--headless=new", "--no-sandbox", "--disable-gpu", "--window-size=1000,800",
-                       "--disable-dev-shm-usage"]}}}});
-        let r = http(port, "POST", "/session", Some(&caps));
-        let session = r["value"]["sessionId"]
-            .as_str()
-            .unwrap_or_else(|| panic!("no WebDriver session: {r}"))
-            .to_string();
-        Driver {
-            port,
-            session,
-            process,
-        }
-    }
-    fn cmd(&self, method: &str, tail: &str, body: Value) -> Value {
-        let path = format!("/session/{}{tail}", self.session);
-        let r = http(
-            self.port,
-            method,
-            &path,
-            if method == "GET" || method == "DELETE" {
-                None
-            } else {
-                Some(&body)
-            },
-        );
-        if r["value"].get("error").is_some() {
-            panic!("WebDriver {tail}: {}", r["value"]);
-        }
-        r["value"].clone()
+        Driver(ok(webdriver::Driver::start()))
     }
     fn goto(&self, url: &str) {
-        self.cmd("POST", "/url", json!({"url": url}));
+        ok(self.0.goto(url))
     }
     fn js(&self, script: &str) -> Value {
-        self.cmd(
-            "POST",
-            "/execute/sync",
-            json!({"script": script, "args": []}),
-        )
+        ok(self.0.js(script))
     }
     fn new_window(&self) -> String {
-        self.cmd("POST", "/window/new", json!({"type": "window"}))["handle"]
-            .as_str()
-            .unwrap()
-            .to_string()
+        ok(self.0.new_window())
     }
     fn window(&self) -> String {
-        self.cmd("GET", "/window", json!({}))
-            .as_str()
-            .unwrap()
-            .to_string()
+        ok(self.0.window())
     }
     fn switch(&self, handle: &str) {
-        self.cmd("POST", "/window", json!({"handle": handle}));
+        ok(self.0.switch(handle))
     }
     /// Close the current window (switch to another one after).
     fn close(&self) {
-        self.cmd("DELETE", "/window", json!({}));
+        ok(self.0.close())
     }
     fn refresh(&self) {
-        self.cmd("POST", "/refresh", json!({}));
+        ok(self.0.refresh())
     }
     fn screenshot(&self, path: &Path) {
-        let b64 = self.cmd("GET", "/screenshot", json!({}));
-        std::fs::write(path, base64(b64.as_str().unwrap())).unwrap();
+        ok(self.0.screenshot(path))
     }
     /// Wait until `script` returns true.
     fn wait(&self, what: &str, timeout: Duration, script: &str) {
-        let t = Instant::now();
-        loop {
-            if self.js(script) == json!(true) {
-                return;
-            }
-            let text = self.js("return document.body ? document.body.innerText : ''");
-            assert!(
-                t.elapsed() < timeout,
-                "{what} did not happen within {timeout:?}; page: {text}"
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        ok(self.0.wait(what, timeout, script))
     }
-}
-
-impl Drop for Driver {
-    fn drop(&mut self) {
-        let _ = http(
-            self.port,
-            "DELETE",
-            &format!("/session/{}", self.session),
-            None,
-        );
-        let _ = self.process.kill();
-        let _ = self.process.wait();
-    }
-}
-
-fn base64(s: &str) -> Vec<u8> {
-    let val = |c: u8| match c {
-        b'A'..=b'Z' => c - b'A',
-        b'a'..=b'z' => c - b'a' + 26,
-        b'0'..=b'9' => c - b'0' + 52,
-        b'+' => 62,
-        _ => 63,
-    };
-    let clean: Vec<u8> = s
-        .bytes()
-        .filter(|c| *c != b'=' && !c.is_ascii_whitespace())
-        .collect();
-    let mut out = Vec::with_capacity(clean.len() * 3 / 4);
-    for chunk in clean.chunks(4) {
-        let v: Vec<u32> = chunk.iter().map(|c| u32::from(val(*c))).collect();
-        let n = v
-            .iter()
-            .enumerate()
-            .fold(0u32, |acc, (i, x)| acc | (x << (18 - 6 * i)));
-        out.extend_from_slice(&n.to_be_bytes()[1..chunk.len()]);
-    }
-    out
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 // ----- the study -------------------------------------------------------------------
@@ -230,51 +83,6 @@ fn venv_python() -> PathBuf {
         venv.display()
     );
     py
-}
-
-/// A video alternating 2 s of a smiling face (single_face.mp4's last frames) and 2 s
-/// of a fearful one (WolfgangLanger_Pexels.mp4 frames 188-200), 10 frames a second.
-fn make_video(path: &Path, seconds: u32) {
-    let script = r#"
-import sys, cv2
-from affectrl_face import testdata
-out, seconds = sys.argv[1], int(sys.argv[2])
-def frames(name, lo, hi):
-    cap = cv2.VideoCapture(str(testdata.path(name))); got = []; i = 0
-    while True:
-        ok, f = cap.read()
-        if not ok: break
-        if lo <= i <= hi: got.append(f)
-        i += 1
-    return got
-fear = frames("WolfgangLanger_Pexels.mp4", 188, 200)
-happy = frames("single_face.mp4", 0, 10**6)[-13:]
-assert fear and happy
-w, h = 480, 360
-def fit(f):
-    fh, fw = f.shape[:2]; s = min(w / fw, h / fh)
-    r = cv2.resize(f, (int(fw * s), int(fh * s)))
-    return cv2.copyMakeBorder(r, 0, h - r.shape[0], 0, w - r.shape[1], cv2.BORDER_CONSTANT)
-vw = cv2.VideoWriter(out, cv2.VideoWriter_fourcc(*"mp4v"), 10, (w, h))
-n = 0
-while n < seconds * 10:
-    for src in (happy, fear):
-        for k in range(20):
-            vw.write(fit(src[k % len(src)])); n += 1
-vw.release()
-"#;
-    let o = Command::new(venv_python())
-        .env("PYTHONPATH", Path::new(ROOT).join("affect-proc/python"))
-        .args(["-c", script])
-        .arg(path)
-        .arg(seconds.to_string())
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "making the test video: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
 }
 
 fn ensure_gateway() {
@@ -294,11 +102,38 @@ fn ensure_gateway() {
     );
 }
 
+/// A running `affectrl study` in a process group of its own. Dropped (the test ended
+/// or panicked), the whole group goes: SIGTERM (the study and its children shut down
+/// cleanly), SIGKILL after 10 s; a group already ended is swept with SIGKILL (a child
+/// left behind by a study that failed).
 struct Study {
     child: Child,
     participant: String,
     experimenter: String,
     stderr: Arc<Mutex<String>>,
+}
+
+fn kill_group(leader: u32, signal: i32) {
+    // SAFETY: kill(2) on the process group the test created for the study.
+    unsafe { libc::kill(-(leader as i32), signal) };
+}
+
+impl Drop for Study {
+    fn drop(&mut self) {
+        let pid = self.child.id();
+        if self.child.try_wait().ok().flatten().is_none() {
+            kill_group(pid, libc::SIGTERM);
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(10) {
+                if self.child.try_wait().ok().flatten().is_some() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        kill_group(pid, libc::SIGKILL);
+        let _ = self.child.wait();
+    }
 }
 
 fn start_study(dir: &Path, resume: bool) -> Study {
@@ -310,8 +145,10 @@ fn start_study(dir: &Path, resume: bool) -> Study {
             "AFFECTRL_VENV",
             venv_python().parent().unwrap().parent().unwrap(),
         )
+        .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
+        .process_group(0)
         .spawn()
         .unwrap();
     let stderr = Arc::new(Mutex::new(String::new()));
@@ -426,14 +263,15 @@ fn robot_red(rgb: &[u64]) -> bool {
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// A study folder: the video, a short experiment (12 trials of at most 600 steps,
-/// feedback counting in trials 2-11) and a study file of `runs` runs of setting a.
-fn study_folder(name: &str, runs: u32) -> PathBuf {
+/// feedback counting in trials 2-11) and a study file of `runs` runs of setting a with
+/// the `[breaks]` table `breaks`.
+fn study_folder(name: &str, runs: u32, breaks: &str) -> PathBuf {
     ensure_children();
     ensure_gateway();
     let dir = std::env::temp_dir().join(format!("affectrl-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    make_video(&dir.join("faces.mp4"), 120);
+    affectrl::study::rehearsal::make_faces_video(&dir.join("faces.mp4"), 120).unwrap();
     let config = Command::new(affectrl())
         .args(["config", "--trials", "12"])
         .output()
@@ -450,7 +288,7 @@ fn study_folder(name: &str, runs: u32) -> PathBuf {
         dir.join("study.toml"),
         format!(
             "participant = \"T1\"\nsettings = [\"a\"]\nruns_per_setting = {runs}\naffect = \"video:faces.mp4\"\n\
-             social_step_s = 0.02\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\nevery_minutes = 0\n\
+             social_step_s = 0.02\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\n{breaks}\n\
              [faults]\nwait_for_face = false\n"
         ),
     )
@@ -521,7 +359,7 @@ fn wait_end(study: &mut Study, within: Duration) -> (std::process::ExitStatus, S
 #[test]
 fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = study_folder("study-browser", 1);
+    let dir = study_folder("study-browser", 1, "every_minutes = 0");
     let mut study = start_study(&dir, false);
     let shots = std::env::var_os("AFFECTRL_STUDY_SCREENSHOTS").map(PathBuf::from);
     let d = Driver::start();
@@ -778,7 +616,7 @@ fn child_named(parent: u32, name: &str) -> Option<u32> {
 #[test]
 fn a_study_whose_gateway_died_stops_with_a_line_naming_it_and_resume_goes_on_with_the_next_run() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = study_folder("study-resume", 2);
+    let dir = study_folder("study-resume", 2, "every_minutes = 0");
     let mut study = start_study(&dir, false);
     let d = Driver::start();
     walk_to_the_task(&d, &study.participant, true, None);
@@ -847,5 +685,191 @@ fn a_study_whose_gateway_died_stops_with_a_line_naming_it_and_resume_goes_on_wit
             .any(|(e, v)| e == "stopped" && v.to_string().contains("the web gateway")),
         "{events:?}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every session id the study's stderr named, in order.
+fn sessions_of(stderr: &str) -> Vec<String> {
+    stderr
+        .lines()
+        .filter_map(|l| {
+            l.strip_prefix("affectrl: session ")?
+                .split(':')
+                .next()
+                .map(str::to_string)
+        })
+        .collect()
+}
+
+/// The newest session the study named (waits for a new one after `after`).
+fn newest_session(study: &Study, after: Option<&str>) -> String {
+    let t = Instant::now();
+    loop {
+        let all = sessions_of(&study.stderr.lock().unwrap());
+        if let Some(id) = all.last().filter(|id| Some(id.as_str()) != after) {
+            return id.clone();
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "no new session named after {after:?}: {}",
+            study.stderr.lock().unwrap()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn event_names(res: &Path) -> Vec<(String, Value)> {
+    let meta: Value =
+        serde_json::from_str(&std::fs::read_to_string(res.join("meta.json")).unwrap()).unwrap();
+    meta["study"]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| (e["event"].as_str().unwrap().to_string(), e.clone()))
+        .collect()
+}
+
+#[test]
+fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resume_goes_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // Two runs, a break of 3 s after each.
+    let dir = study_folder(
+        "study-faults",
+        2,
+        "every_minutes = 0\nafter_each_run = true\nminutes = 0.05",
+    );
+    let mut study = start_study(&dir, false);
+    let d = Driver::start();
+    let participant_window = d.window();
+    let experimenter_window = d.new_window();
+    d.switch(&experimenter_window);
+    d.goto(&study.experimenter);
+    d.switch(&participant_window);
+    walk_to_the_task(&d, &study.participant, true, None);
+    let first = newest_session(&study, None);
+    let mut watch = Watch::join(&first);
+
+    // The participant's tab closes during the task: at the next paced social step the
+    // session waits, and the experimenter page says why.
+    d.close();
+    d.switch(&experimenter_window);
+    d.wait(
+        "the hold for a missing participant page",
+        Duration::from_secs(60),
+        "return document.getElementById('hold').textContent === 'no participant' && document.getElementById('participants').textContent === '0'",
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let held = watch.drain().expect("steps before the hold");
+    assert!(
+        held.view.social_on == 1,
+        "held at a step outside the social period: {:?}",
+        held.view
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    let still = watch.drain().unwrap();
+    assert_eq!(
+        held.view.seq, still.view.seq,
+        "steps went on without a participant page"
+    );
+    // The tab reopens: the task again, the steps go on.
+    let participant_window = d.new_window();
+    d.switch(&participant_window);
+    d.goto(&study.participant);
+    d.wait(
+        "the task on the reopened page",
+        Duration::from_secs(10),
+        &shown("task"),
+    );
+    let t = Instant::now();
+    while !watch.drain().is_some_and(|v| v.view.seq > still.view.seq) {
+        assert!(
+            t.elapsed() < Duration::from_secs(10),
+            "no step after the page reopened"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(watch);
+
+    // Run 1 ends: the break, on the participant page, before run 2 starts; the page
+    // lets the participant continue once its 3 s are up.
+    d.wait("the break", Duration::from_secs(90), &shown("break"));
+    let text = d.js("return document.getElementById('break').innerText");
+    let text = text.as_str().unwrap();
+    assert!(
+        text.contains("Time for a break") && text.contains("You can continue in"),
+        "the break page says {text:?}"
+    );
+    assert_eq!(
+        d.js("return document.getElementById('continue').disabled && window.studyState.index === 1 && !window.studyState.step"),
+        json!(true),
+        "during the break: continue not yet allowed, run 2 not started"
+    );
+    let second = newest_session(&study, Some(&first));
+    d.wait(
+        "continue to be allowed",
+        Duration::from_secs(10),
+        "return !document.getElementById('continue').disabled",
+    );
+    d.js("document.getElementById('continue').click()");
+    d.wait(
+        "the task after the break",
+        Duration::from_secs(10),
+        &shown("task"),
+    );
+    d.wait(
+        "a step of run 2",
+        Duration::from_secs(20),
+        "return !!(window.studyState && window.studyState.index === 1 && window.studyState.step)",
+    );
+
+    // Abort from the experimenter page: the study ends with a line saying so, the
+    // finished run kept, nothing of the sessions left in shared memory.
+    d.switch(&experimenter_window);
+    d.js("window.confirm = () => true; document.getElementById('abort').click()");
+    let (status, stderr) = wait_end(&mut study, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(2), "the aborted study's exit: {stderr}");
+    assert!(
+        stderr.contains("aborted from the experimenter page; the study stopped after 1 of 2 runs"),
+        "{stderr}"
+    );
+    for id in [&first, &second] {
+        common::assert_clean(id);
+    }
+    let res = dir.join("res");
+    assert_eq!(common::rows(&res), 12, "run 1's trials are kept");
+    let events = event_names(&res);
+    let has = |name: &str| events.iter().any(|(e, _)| e == name);
+    for e in ["hold", "release", "break_start", "break_end", "abort"] {
+        assert!(has(e), "no {e} event in {events:?}");
+    }
+    assert!(
+        events
+            .iter()
+            .any(|(e, v)| e == "hold" && v["why"] == json!("no participant")),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|(e, v)| e == "stopped" && v["why"] == json!("aborted from the experimenter page")),
+        "{events:?}"
+    );
+    // The held steps were waited for, not counted as missing.
+    let text = std::fs::read_to_string(res.join("trials.csv")).unwrap();
+    assert!(
+        text.lines()
+            .skip(1)
+            .all(|l| l.split(',').nth(6) == Some("0")),
+        "missing affect counted: {text}"
+    );
+
+    // --resume goes on with run 2.
+    d.switch(&participant_window);
+    let mut study = start_study(&dir, true);
+    walk_to_the_task(&d, &study.participant, false, None);
+    let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
+    assert!(status.success(), "the resumed study failed: {stderr}");
+    assert!(stderr.contains("run 2 of 2 done"), "{stderr}");
+    assert_eq!(common::rows(&res), 24);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -266,13 +266,12 @@ pub fn run(state: Arc<AppState>) {
                 joined = None;
             }
         }
-        // Snapshots: thinned, but every new step of a paced (slow) phase goes at once.
-        let new_step = live.step.is_some_and(|s| s.0 != sent_seq);
-        let slow = live
+        // Snapshots: thinned, but every new paced step (a social step during the
+        // period, slowed to `social_step_s`) goes at once.
+        let paced = live
             .step
-            .is_some_and(|s| now.duration_since(s.7) < Duration::from_millis(5))
-            && new_step;
-        if now.duration_since(last_snapshot) >= SNAPSHOT_EVERY || slow {
+            .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
+        if now.duration_since(last_snapshot) >= SNAPSHOT_EVERY || paced {
             last_snapshot = now;
             if let Some(s) = live.step {
                 sent_seq = s.0;

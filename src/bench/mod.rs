@@ -13,7 +13,9 @@
 
 pub mod faces;
 pub mod numba;
+pub mod study;
 pub mod throughput;
+pub mod webdriver;
 
 use crate::results::ResultsDir;
 use crate::runs::sweep::{all_jobs, run_sweep, Progress, SweepSummary};

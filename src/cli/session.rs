@@ -5,6 +5,7 @@
 use super::ExitStatus;
 use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
 use crate::bench::numba::{numba_bench, numba_table, NumbaOptions};
+use crate::bench::study::{study_bench, study_table, StudyBenchOptions};
 use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affect_proc::publish::{publish, PublishEnd, PublishOptions};
@@ -162,6 +163,38 @@ pub enum BenchCommand {
         trials: u32,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-faces.json")]
+        json: PathBuf,
+    },
+    /// What the study's gateway and pages cost the session: alternating rounds of one
+    /// short run of setting a, the process trio alone (as `run`) against `affectrl
+    /// study` with both pages open in headless Chromium (chromium and chromium-driver
+    /// installed); steps/s of each (of the trials outside the social period, where no
+    /// step is paced, and of all), their ratio, and the pages' latencies. Needs the
+    /// venv build (the face is a rehearsal video made from the test data).
+    Study {
+        /// Rounds of each kind (without pages, then with, alternately).
+        #[arg(long, default_value_t = 2)]
+        rounds: u32,
+        /// Trials of the run.
+        #[arg(long, default_value_t = 40)]
+        trials: u32,
+        /// Step cap of a trial.
+        #[arg(long, default_value_t = 2000)]
+        max_steps: u32,
+        /// First trial of setting a's social period.
+        #[arg(long, default_value_t = 11)]
+        period_first: u32,
+        /// Last trial of setting a's social period.
+        #[arg(long, default_value_t = 15)]
+        period_last: u32,
+        /// Seconds a paced social step lasts.
+        #[arg(long, default_value_t = 0.02)]
+        social_step_s: f64,
+        /// Where the rounds' folders go (kept).
+        #[arg(long, default_value = "bench-study")]
+        dir: PathBuf,
+        /// Where to write the JSON report.
+        #[arg(long, default_value = "bench-study.json")]
         json: PathBuf,
     },
     /// The in-process step on one thread against a numba copy of the same agent
@@ -405,6 +438,38 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             let report = numba_bench(&opts, |line| eprintln!("{line}"))?;
             (
                 numba_table(&report),
+                serde_json::to_string_pretty(&report)?,
+                json,
+            )
+        }
+        BenchCommand::Study {
+            rounds,
+            trials,
+            max_steps,
+            period_first,
+            period_last,
+            social_step_s,
+            dir,
+            json,
+        } => {
+            let opts = StudyBenchOptions {
+                rounds,
+                trials,
+                max_steps,
+                period: (period_first, period_last),
+                social_step_s,
+                dir,
+            };
+            let report = study_bench(&opts, |r| {
+                eprintln!(
+                    "measured: {} pages: {:.0} steps/s outside the social period, {:.0} over all trials",
+                    if r.pages { "both" } else { "no" },
+                    r.unpaced_steps_per_s,
+                    r.steps_per_s
+                )
+            })?;
+            (
+                study_table(&report),
                 serde_json::to_string_pretty(&report)?,
                 json,
             )

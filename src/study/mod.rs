@@ -9,6 +9,7 @@
 pub mod budget;
 pub mod file;
 pub mod record;
+pub mod rehearsal;
 pub mod session;
 
 pub use file::{StudyFile, StudyFileError, INIT_TEXT};

@@ -1,0 +1,539 @@
+//! `affectrl bench study`: what the study's gateway and its two pages cost the session.
+//!
+//! One short study of one run of setting a is played in alternating rounds, each in a
+//! fresh folder, the face a rehearsal video ([`crate::study::rehearsal`]):
+//! - **without**: the process trio alone, as `affectrl run` starts it (no gateway, no
+//!   page, no hold watcher, no preview frames), from the study's own experiment config;
+//! - **with**: `affectrl study` (the trio, the gateway, the preview frames), both pages
+//!   open in a real headless Chromium (participant and experimenter, over WebDriver)
+//!   from the consent to the end.
+//!
+//! Steps/s come from each round's trials.csv (played steps over the trials' own wall
+//! times, so the wait for consent and calibration is not counted). Paced social steps
+//! (`social_step_s` each) are wall time by design, the same with or without pages, so
+//! the headline is the steps/s of the trials outside the social period (no paced step
+//! in them); the steps/s of all trials are printed too. The pages' latencies (world
+//! step → page drawn, camera frame → preview shown) are the ones the study prints.
+
+use super::webdriver::Driver;
+use crate::results::trials::{reader, TrialRecord};
+use crate::study::rehearsal::make_faces_video;
+use crate::study::StudyFile;
+use affectrl_shared::config::Config;
+use anyhow::{bail, Context};
+use serde::Serialize;
+use std::io::{BufRead, BufReader, Read};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Clone)]
+pub struct StudyBenchOptions {
+    /// Rounds of each kind (played alternately, without first).
+    pub rounds: u32,
+    pub trials: u32,
+    pub max_steps: u32,
+    /// The social period of setting a (trials, inclusive).
+    pub period: (u32, u32),
+    pub social_step_s: f64,
+    /// Where the rounds' folders go (kept).
+    pub dir: PathBuf,
+}
+
+/// One round.
+#[derive(Debug, Clone, Serialize)]
+pub struct Round {
+    pub pages: bool,
+    pub steps: u64,
+    /// Steps/s over all trials (paced ones included).
+    pub steps_per_s: f64,
+    /// Steps and steps/s over the trials outside the social period.
+    pub unpaced_steps: u64,
+    pub unpaced_steps_per_s: f64,
+    /// From the study's `pages:` line (with pages only).
+    pub step_to_drawn_p50_ms: Option<f64>,
+    pub step_to_drawn_p99_ms: Option<f64>,
+    pub steps_drawn: Option<u64>,
+    pub frame_to_shown_p50_ms: Option<f64>,
+    pub frames_shown: Option<u64>,
+    /// CPU seconds of the round's processes by command name (sampled every 0.2 s).
+    pub cpu_s: Vec<(String, f64)>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StudyBenchReport {
+    pub host: String,
+    pub cpus: usize,
+    pub trials: u32,
+    pub max_steps: u32,
+    pub period: (u32, u32),
+    pub social_step_s: f64,
+    pub rounds: Vec<Round>,
+    /// Unpaced steps/s with pages over without (sums of all rounds of each kind).
+    pub unpaced_ratio: f64,
+    /// All trials' steps/s with pages over without.
+    pub all_ratio: f64,
+}
+
+/// A child `affectrl` in a process group of its own; the group is ended when dropped
+/// (SIGTERM, then SIGKILL after 5 s).
+struct Group(Child);
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        if let Ok(Some(_)) = self.0.try_wait() {
+            return;
+        }
+        let pid = self.0.id() as libc::pid_t;
+        // SAFETY: kill(2) on the process group this bench created.
+        unsafe { libc::kill(-pid, libc::SIGTERM) };
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        // SAFETY: as above.
+        unsafe { libc::kill(-pid, libc::SIGKILL) };
+        let _ = self.0.wait();
+    }
+}
+
+/// CPU time used by the processes of some process groups, by command name, as seen by
+/// sampling /proc (a process's last sample before it ends counts).
+#[derive(Default)]
+struct CpuSampler {
+    seen: std::collections::HashMap<u32, (String, u64)>,
+}
+
+impl CpuSampler {
+    fn sample(&mut self, groups: &[u32]) {
+        let Ok(dir) = std::fs::read_dir("/proc") else {
+            return;
+        };
+        for entry in dir.flatten() {
+            let Some(pid) = entry
+                .file_name()
+                .to_str()
+                .and_then(|n| n.parse::<u32>().ok())
+            else {
+                continue;
+            };
+            let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+                continue;
+            };
+            // comm is in parentheses (may hold spaces); the fields after it from 3 on.
+            let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
+                continue;
+            };
+            let comm = stat[open + 1..close].to_string();
+            let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
+            let field = |n: usize| fields.get(n - 3).and_then(|v| v.parse::<u64>().ok());
+            let (Some(pgrp), Some(utime), Some(stime)) = (field(5), field(14), field(15)) else {
+                continue;
+            };
+            if groups.contains(&(pgrp as u32)) {
+                self.seen.insert(pid, (comm, utime + stime));
+            }
+        }
+    }
+
+    /// CPU seconds by command name, largest first.
+    fn by_command(&self) -> Vec<(String, f64)> {
+        // SAFETY: sysconf has no preconditions.
+        let tick = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+        let mut sums: std::collections::BTreeMap<String, u64> = Default::default();
+        for (comm, ticks) in self.seen.values() {
+            *sums.entry(comm.clone()).or_default() += ticks;
+        }
+        let mut v: Vec<(String, f64)> = sums
+            .into_iter()
+            .map(|(c, t)| (c, t as f64 / tick))
+            .collect();
+        v.sort_by(|a, b| b.1.total_cmp(&a.1));
+        v
+    }
+}
+
+fn affectrl_command() -> anyhow::Result<Command> {
+    let exe = std::env::current_exe().context("finding the affectrl executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.process_group(0).stdin(Stdio::null());
+    Ok(cmd)
+}
+
+/// Played steps over wall time: (all trials, trials outside `period`), each (steps, s).
+fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<((u64, f64), (u64, f64))> {
+    let path = out.join("trials.csv");
+    let file = std::fs::File::open(&path).with_context(|| format!("reading {}", path.display()))?;
+    let (mut all, mut unpaced) = ((0u64, 0f64), (0u64, 0f64));
+    for row in reader(file, true).deserialize::<TrialRecord>() {
+        let r = row.with_context(|| format!("a row of {}", path.display()))?;
+        all.0 += u64::from(r.steps);
+        all.1 += r.wall_s;
+        if r.trial < period.0 || r.trial > period.1 {
+            unpaced.0 += u64::from(r.steps);
+            unpaced.1 += r.wall_s;
+        }
+    }
+    if all.0 == 0 {
+        bail!("{} holds no steps", path.display());
+    }
+    Ok((all, unpaced))
+}
+
+fn rate((steps, s): (u64, f64)) -> f64 {
+    steps as f64 / s.max(1e-9)
+}
+
+/// The folder of one round: its study file, experiment config and video.
+fn prepare(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(dir)?;
+    let mut config = Config::default();
+    config.experiment.trials = options.trials;
+    config.world.max_steps = options.max_steps;
+    config.social.a.first = options.period.0;
+    config.social.a.last = options.period.1;
+    config.validate()?;
+    std::fs::write(dir.join("exp.toml"), config.to_toml())?;
+    let study = format!(
+        "participant = \"bench\"\nsettings = [\"a\"]\nruns_per_setting = 1\naffect = \"video:{}\"\n\
+         social_step_s = {}\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\nevery_minutes = 0\n\
+         [faults]\nwait_for_face = false\n",
+        video.display(),
+        options.social_step_s
+    );
+    let file = dir.join("study.toml");
+    std::fs::write(&file, study)?;
+    Ok(file)
+}
+
+/// Without pages: the trio from the study's experiment config, as `affectrl run`.
+fn round_without(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Result<Round> {
+    let file = prepare(dir, options, video)?;
+    let config = StudyFile::from_file(&file)?.experiment_config()?;
+    let config_file = dir.join("run.toml");
+    std::fs::write(&config_file, config.to_toml())?;
+    let out = dir.join("res");
+    std::fs::create_dir_all(out.join("affect"))?;
+    let mut cmd = affectrl_command()?;
+    cmd.args(["run", "--threads", "1", "--pairs", "1", "--config"])
+        .arg(&config_file)
+        .arg("--out")
+        .arg(&out)
+        // The study records its affect: so does this run.
+        .env("AFFECTRL_AFFECT_RECORD", out.join("affect/a-run00.jsonl"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    let mut child = Group(cmd.spawn().context("starting affectrl run")?);
+    let err = child.0.stderr.take().context("its stderr")?;
+    let reader = std::thread::spawn(move || {
+        let mut stderr = String::new();
+        let _ = BufReader::new(err).read_to_string(&mut stderr);
+        stderr
+    });
+    let mut cpu = CpuSampler::default();
+    let group = child.0.id();
+    let status = loop {
+        cpu.sample(&[group]);
+        if let Some(s) = child.0.try_wait()? {
+            break s;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let stderr = reader.join().unwrap_or_default();
+    if !status.success() {
+        bail!("the run without pages failed ({status}): {stderr}");
+    }
+    let (all, unpaced) = steps_of(&out, options.period)?;
+    Ok(Round {
+        pages: false,
+        steps: all.0,
+        steps_per_s: rate(all),
+        unpaced_steps: unpaced.0,
+        unpaced_steps_per_s: rate(unpaced),
+        step_to_drawn_p50_ms: None,
+        step_to_drawn_p99_ms: None,
+        steps_drawn: None,
+        frame_to_shown_p50_ms: None,
+        frames_shown: None,
+        cpu_s: cpu.by_command(),
+    })
+}
+
+/// The numbers of the study's `pages:` line: step → drawn p50, p99, steps drawn,
+/// frame → preview p50, frames.
+fn pages_line(
+    line: &str,
+) -> (
+    Option<f64>,
+    Option<f64>,
+    Option<u64>,
+    Option<f64>,
+    Option<u64>,
+) {
+    let after = |key: &str| -> Option<&str> {
+        let i = line.find(key)? + key.len();
+        line[i..].split_whitespace().next()
+    };
+    let f = |key: &str| after(key).and_then(|v| v.parse::<f64>().ok());
+    let n = |key: &str| after(key).and_then(|v| v.trim_start_matches('(').parse::<u64>().ok());
+    (
+        f("drawn p50 "),
+        f(" ms p99 "),
+        n(" ms ("),
+        f("shown p50 "),
+        line.rsplit_once("shown p50 ")
+            .and_then(|(_, r)| r.split_once(" ms ("))
+            .and_then(|(_, r)| r.split_whitespace().next())
+            .and_then(|v| v.parse().ok()),
+    )
+}
+
+/// With pages: `affectrl study`, both pages in headless Chromium throughout.
+fn round_with(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Result<Round> {
+    let file = prepare(dir, options, video)?;
+    let mut cmd = affectrl_command()?;
+    cmd.arg("study")
+        .arg(&file)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = Group(cmd.spawn().context("starting affectrl study")?);
+    let stderr = Arc::new(Mutex::new(String::new()));
+    let (err, sink) = (child.0.stderr.take().context("its stderr")?, stderr.clone());
+    std::thread::spawn(move || {
+        for line in BufReader::new(err).lines().map_while(Result::ok) {
+            let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
+            s.push_str(&line);
+            s.push('\n');
+        }
+    });
+    let mut lines = BufReader::new(child.0.stdout.take().context("its stdout")?).lines();
+    let (mut participant, mut experimenter) = (None, None);
+    for line in lines.by_ref() {
+        let line = line?;
+        if let Some(u) = line.strip_prefix("Participant page:") {
+            participant = Some(u.trim().to_string());
+        }
+        if let Some(u) = line.strip_prefix("Experimenter page:") {
+            experimenter = Some(u.trim().to_string());
+            break;
+        }
+    }
+    let said =
+        |stderr: &Arc<Mutex<String>>| stderr.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let (Some(participant), Some(experimenter)) = (participant, experimenter) else {
+        bail!("the study printed no page links: {}", said(&stderr));
+    };
+    let last = Arc::new(Mutex::new(String::new()));
+    let keep = last.clone();
+    let stdout = std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            if line.starts_with("pages:") {
+                *keep.lock().unwrap_or_else(|p| p.into_inner()) = line;
+            }
+        }
+    });
+    let d = Driver::start()?;
+    let participant_window = d.window()?;
+    let experimenter_window = d.new_window()?;
+    d.switch(&experimenter_window)?;
+    d.goto(&experimenter)?;
+    d.switch(&participant_window)?;
+    d.goto(&participant)?;
+    let shown =
+        |id: &str| format!("return !document.getElementById('{id}').classList.contains('hidden')");
+    d.wait(
+        "the consent page",
+        Duration::from_secs(30),
+        &shown("consent"),
+    )?;
+    d.js("document.getElementById('consent-yes').click()")?;
+    d.wait(
+        "the instructions",
+        Duration::from_secs(10),
+        &shown("instructions"),
+    )?;
+    d.js("document.getElementById('instructions-done').click()")?;
+    // The calibration passes by itself with the rehearsal video; then the run plays
+    // with both pages open until the study ends.
+    let t = Instant::now();
+    let mut cpu = CpuSampler::default();
+    let groups = [child.0.id(), d.pid()];
+    let status = loop {
+        cpu.sample(&groups);
+        if let Some(s) = child.0.try_wait()? {
+            break s;
+        }
+        if t.elapsed() > Duration::from_secs(1800) {
+            bail!("the study did not end within 30 min: {}", said(&stderr));
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    drop(d);
+    let _ = stdout.join();
+    if !status.success() {
+        bail!("the study with pages failed ({status}): {}", said(&stderr));
+    }
+    let (all, unpaced) = steps_of(&dir.join("res"), options.period)?;
+    let line = last.lock().unwrap_or_else(|p| p.into_inner()).clone();
+    let (drawn50, drawn99, drawn_n, shown50, shown_n) = pages_line(&line);
+    Ok(Round {
+        pages: true,
+        steps: all.0,
+        steps_per_s: rate(all),
+        unpaced_steps: unpaced.0,
+        unpaced_steps_per_s: rate(unpaced),
+        step_to_drawn_p50_ms: drawn50,
+        step_to_drawn_p99_ms: drawn99,
+        steps_drawn: drawn_n,
+        frame_to_shown_p50_ms: shown50,
+        frames_shown: shown_n,
+        cpu_s: cpu.by_command(),
+    })
+}
+
+/// Play the rounds; `progress` hears of each as it ends.
+pub fn study_bench(
+    options: &StudyBenchOptions,
+    mut progress: impl FnMut(&Round),
+) -> anyhow::Result<StudyBenchReport> {
+    if options.rounds == 0 {
+        bail!("--rounds 0: nothing to measure");
+    }
+    if !(options.period.0 >= 1
+        && options.period.0 <= options.period.1
+        && options.period.1 < options.trials)
+    {
+        bail!(
+            "--period {}-{}: must lie within trials 1..{} and leave trials after it",
+            options.period.0,
+            options.period.1,
+            options.trials
+        );
+    }
+    std::fs::create_dir_all(&options.dir)
+        .with_context(|| format!("creating {}", options.dir.display()))?;
+    let video = options.dir.join("faces.mp4");
+    // Long enough for the slowest round (the video ends the affect source).
+    make_faces_video(&video, 300)?;
+    let mut rounds = Vec::new();
+    for i in 0..options.rounds {
+        for pages in [false, true] {
+            let dir = options
+                .dir
+                .join(format!("{}-{i}", if pages { "with" } else { "without" }));
+            let _ = std::fs::remove_dir_all(&dir);
+            let round = if pages {
+                round_with(&dir, options, &video)?
+            } else {
+                round_without(&dir, options, &video)?
+            };
+            progress(&round);
+            rounds.push(round);
+        }
+    }
+    let sum = |pages: bool, unpaced: bool| -> f64 {
+        let (steps, s) = rounds
+            .iter()
+            .filter(|r| r.pages == pages)
+            .map(|r| {
+                if unpaced {
+                    (
+                        r.unpaced_steps as f64,
+                        r.unpaced_steps as f64 / r.unpaced_steps_per_s.max(1e-9),
+                    )
+                } else {
+                    (r.steps as f64, r.steps as f64 / r.steps_per_s.max(1e-9))
+                }
+            })
+            .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        steps / s.max(1e-9)
+    };
+    Ok(StudyBenchReport {
+        host: crate::results::hostname(),
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        trials: options.trials,
+        max_steps: options.max_steps,
+        period: options.period,
+        social_step_s: options.social_step_s,
+        unpaced_ratio: sum(true, true) / sum(false, true),
+        all_ratio: sum(true, false) / sum(false, false),
+        rounds,
+    })
+}
+
+/// The report as a table.
+pub fn study_table(r: &StudyBenchReport) -> String {
+    let ms = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.1}"));
+    let n = |v: Option<u64>| v.map_or("–".to_string(), |v| v.to_string());
+    let mut s = format!(
+        "study of 1 run of setting a: {} trials of at most {} steps, social period trials {}-{} (paced at {} s a social step); {} cpus on {}\n",
+        r.trials, r.max_steps, r.period.0, r.period.1, r.social_step_s, r.cpus, r.host
+    );
+    s += &format!(
+        "{:<8} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+        "pages",
+        "steps",
+        "steps/s",
+        "unpaced steps",
+        "unpaced steps/s",
+        "drawn p50",
+        "drawn p99",
+        "drawn",
+        "preview p50",
+        "frames"
+    );
+    for x in &r.rounds {
+        s += &format!(
+            "{:<8} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+            if x.pages { "both" } else { "none" },
+            x.steps,
+            x.steps_per_s,
+            x.unpaced_steps,
+            x.unpaced_steps_per_s,
+            ms(x.step_to_drawn_p50_ms),
+            ms(x.step_to_drawn_p99_ms),
+            n(x.steps_drawn),
+            ms(x.frame_to_shown_p50_ms),
+            n(x.frames_shown),
+        );
+    }
+    for x in &r.rounds {
+        let cpu: Vec<String> = x
+            .cpu_s
+            .iter()
+            .filter(|(_, s)| *s >= 0.05)
+            .map(|(c, s)| format!("{c} {s:.1}"))
+            .collect();
+        s += &format!(
+            "cpu s, {} pages: {}\n",
+            if x.pages { "both" } else { "no" },
+            cpu.join(", ")
+        );
+    }
+    s += &format!(
+        "with pages / without, steps/s of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
+        r.unpaced_ratio, r.all_ratio
+    );
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_pages_line_is_read() {
+        let l = "pages: step → drawn p50 23.9 ms p99 52.5 ms (233 steps drawn); frame → preview shown p50 17.1 ms (98 frames); 0 page messages rejected";
+        assert_eq!(
+            pages_line(l),
+            (Some(23.9), Some(52.5), Some(233), Some(17.1), Some(98))
+        );
+        let l = "pages: step → drawn p50 – ms p99 – ms (0 steps drawn); frame → preview shown p50 – ms (0 frames); 0 page messages rejected";
+        assert_eq!(pages_line(l), (None, None, Some(0), None, Some(0)));
+    }
+}
