@@ -836,7 +836,14 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
         common::assert_clean(id);
     }
     let res = dir.join("res");
-    assert_eq!(common::rows(&res), 12, "run 1's trials are kept");
+    let run_rows = |run: u32| {
+        std::fs::read_to_string(res.join("trials.csv"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.starts_with(&format!("a,{run},")))
+            .count()
+    };
+    assert_eq!(run_rows(0), 12, "run 1's trials are kept");
     let events = event_names(&res);
     let has = |name: &str| events.iter().any(|(e, _)| e == name);
     for e in ["hold", "release", "break_start", "break_end", "abort"] {
@@ -845,13 +852,12 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
     assert!(
         events
             .iter()
-            .any(|(e, v)| e == "hold" && v["why"] == json!("no participant")),
+            .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!("no participant")),
         "{events:?}"
     );
     assert!(
-        events
-            .iter()
-            .any(|(e, v)| e == "stopped" && v["why"] == json!("aborted from the experimenter page")),
+        events.iter().any(|(e, v)| e == "stopped"
+            && v["detail"]["why"] == json!("aborted from the experimenter page")),
         "{events:?}"
     );
     // The held steps were waited for, not counted as missing.
@@ -870,6 +876,6 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
     let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
     assert!(status.success(), "the resumed study failed: {stderr}");
     assert!(stderr.contains("run 2 of 2 done"), "{stderr}");
-    assert_eq!(common::rows(&res), 24);
+    assert_eq!((run_rows(0), run_rows(1)), (12, 12));
     let _ = std::fs::remove_dir_all(&dir);
 }

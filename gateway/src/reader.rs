@@ -29,8 +29,11 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Least time between two snapshots to the pages (fast steps are thinned to this).
-pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(33);
+/// Least time between two snapshots to the pages (fast steps are thinned to this; a
+/// paced step goes at once). Each snapshot costs the browser a repaint of both pages,
+/// which on the study's own machine competes with the session for the CPU: ten a
+/// second keep the pages live while the robot explores at thousands of steps a second.
+pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
