@@ -1,5 +1,6 @@
 //! `affectrl bench latency` (here), `affectrl bench throughput` ([`throughput`]),
-//! `affectrl bench faces` ([`faces`]) and `affectrl bench numba` ([`numba`]).
+//! `affectrl bench faces` ([`faces`]), `affectrl bench numba` ([`numba`]) and `affectrl
+//! bench study` ([`study`], over the [`webdriver`] client).
 //!
 //! `bench latency`: the world↔agent step round trip over iceoryx2 for each wait
 //! strategy, the affect process's publish→receive latency, the same step in-process, and
@@ -13,6 +14,7 @@
 
 pub mod faces;
 pub mod numba;
+pub mod soak;
 pub mod study;
 pub mod throughput;
 pub mod webdriver;
