@@ -781,7 +781,7 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
         &shown("task"),
     );
     let t = Instant::now();
-    while !watch.drain().is_some_and(|v| v.view.seq > still.view.seq) {
+    while watch.drain().is_none_or(|v| v.view.seq <= still.view.seq) {
         assert!(
             t.elapsed() < Duration::from_secs(10),
             "no step after the page reopened"

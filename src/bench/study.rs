@@ -264,17 +264,17 @@ fn round_without(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyho
     })
 }
 
-/// The numbers of the study's `pages:` line: step → drawn p50, p99, steps drawn,
-/// frame → preview p50, frames.
-fn pages_line(
-    line: &str,
-) -> (
+/// The numbers of the study's `pages:` line: step → drawn p50, p99 (ms), steps drawn,
+/// frame → preview p50 (ms), frames.
+type PagesLine = (
     Option<f64>,
     Option<f64>,
     Option<u64>,
     Option<f64>,
     Option<u64>,
-) {
+);
+
+fn pages_line(line: &str) -> PagesLine {
     let after = |key: &str| -> Option<&str> {
         let i = line.find(key)? + key.len();
         line[i..].split_whitespace().next()
