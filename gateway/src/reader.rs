@@ -29,8 +29,11 @@ use std::sync::atomic::Ordering;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Least time between two snapshots to the pages (fast steps are thinned to this).
-pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(33);
+/// Least time between two snapshots to the pages (fast steps are thinned to this; a
+/// paced step goes at once). Each snapshot costs the browser a repaint of both pages,
+/// which on the study's own machine competes with the session for the CPU: ten a
+/// second keep the pages live while the robot explores at thousands of steps a second.
+pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
@@ -267,13 +270,12 @@ pub fn run(state: Arc<AppState>) {
                 joined = None;
             }
         }
-        // Snapshots: thinned, but every new step of a paced (slow) phase goes at once.
-        let new_step = live.step.is_some_and(|s| s.0 != sent_seq);
-        let slow = live
+        // Snapshots: thinned, but every new paced step (a social step during the
+        // period, slowed to `social_step_s`) goes at once.
+        let paced = live
             .step
-            .is_some_and(|s| now.duration_since(s.7) < Duration::from_millis(5))
-            && new_step;
-        if now.duration_since(last_snapshot) >= SNAPSHOT_EVERY || slow {
+            .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
+        if now.duration_since(last_snapshot) >= SNAPSHOT_EVERY || paced {
             last_snapshot = now;
             if let Some(s) = live.step {
                 sent_seq = s.0;
