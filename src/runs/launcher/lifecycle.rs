@@ -1,0 +1,542 @@
+//! A session's lifecycle: create it, start the children, wait until every port is
+//! connected, collect the trial records until the end, stop everything and remove the
+//! session.
+
+use super::children::{check_children, spawn, stop_children, Proc, Role};
+use super::pairs::{split_pairs, Pair};
+use super::records::{accept, session_settings, AgentTrack, RunBook};
+use super::{Ending, LaunchOptions, LaunchSummary};
+use crate::results::ResultsDir;
+use crate::runs::sweep::Progress;
+use affectrl_ipc::{
+    self as ipc, IoxNode, Listener, Notifier, PubSub, Publisher, Session, SessionInfo, Subscriber,
+};
+use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg};
+use anyhow::{bail, Context};
+use iceoryx2::prelude::PortFactory;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// How long clients (viewers, notebooks, tools) get after the end of a session to drop
+/// their nodes before the session is removed anyway. A client that reads `control` sees
+/// `Stop` at once; one that watches the launcher sees it gone within its poll period
+/// (the viewer: 0.5 s; `affectrl_ipc`: 0.2 s).
+const CLIENT_GRACE: Duration = Duration::from_secs(3);
+
+/// One session over IPC playing `todo` (runs of `options.config`'s setting) into
+/// `results`, which the caller opened and finishes; each trial also goes to
+/// `progress`. Returns how the session ended once it is over and its shared memory
+/// removed (`Interrupted` after SIGINT/SIGTERM/SIGHUP: the stop flag of
+/// `ipc::stop_requested` stays set).
+pub fn launch_into(
+    options: &LaunchOptions,
+    results: &mut ResultsDir,
+    todo: &[u32],
+    progress: &mut dyn Progress,
+) -> anyhow::Result<(Ending, LaunchSummary)> {
+    let config = &options.config;
+    config.validate()?;
+    let live = config.affect.source.is_live();
+    let affect_timeout = Duration::from_millis(config.ipc.affect_timeout_ms);
+    if live && Duration::from_secs_f64(config.affect.social_step_s) >= affect_timeout {
+        bail!(
+            "affect.social_step_s = {} s is not below the affect timeout ({} ms): every live \
+             judgement in a critical period would time out; raise --affect-timeout-ms (ipc.affect_timeout_ms) \
+             or lower affect.social_step_s",
+            config.affect.social_step_s,
+            affect_timeout.as_millis()
+        );
+    }
+    let bins = super::bin_dir(options.bin_dir.as_deref())?;
+    ipc::install_stop_handler()?;
+    for (id, removed) in ipc::sweep_stale_sessions() {
+        eprintln!(
+            "affectrl: removed stale session {id} ({} dead nodes, {} shared-memory files)",
+            removed.dead_nodes, removed.shm_files
+        );
+    }
+    let id = options.session.clone().unwrap_or_else(ipc::new_session_id);
+    let session = Session::new(&id)?;
+    if options.agents == 0 || options.agents > ipc::MAX_AGENTS {
+        bail!(
+            "--agents {} must be in 1..={}",
+            options.agents,
+            ipc::MAX_AGENTS
+        );
+    }
+    let n = options.agents.min(todo.len() as u32);
+    if options.pairs == 0 || options.pairs > options.agents {
+        bail!(
+            "--pairs {} must be in 1..={} (--agents)",
+            options.pairs,
+            options.agents
+        );
+    }
+    if options.threads == 0 || options.threads > agent_proc::drive::MAX_LEARNER_THREADS {
+        bail!(
+            "--threads {} must be in 1..={} (learner threads of each agent process)",
+            options.threads,
+            agent_proc::drive::MAX_LEARNER_THREADS
+        );
+    }
+    let pairs = split_pairs(n, options.pairs.min(n), todo);
+
+    if session.dir().exists() {
+        ipc::remove_session(&session).with_context(|| format!("session {id} exists"))?;
+    }
+    session.create_dir()?;
+    let lock = ipc::lock_session(&session)?;
+    // For upstream tools and clients: `cd BASE/ID && iox2 service list`.
+    session.write_iox_config()?;
+    std::fs::write(session.config_file(), config.to_toml())
+        .with_context(|| format!("writing {}", session.config_file().display()))?;
+    std::fs::write(
+        session.info_file(),
+        SessionInfo {
+            agents: n,
+            launcher_pid: std::process::id(),
+        }
+        .to_json(),
+    )
+    .with_context(|| format!("writing {}", session.info_file().display()))?;
+
+    let started = Instant::now();
+    let mut procs: Vec<Proc> = Vec::new();
+    let outcome = run_session(
+        options, &session, &bins, &pairs, &mut procs, results, progress,
+    );
+    // Whatever happened: every child ends, then the session is removed.
+    stop_children(&mut procs, Duration::from_secs(3));
+    let waits = ipc::read_wait_reports(&session).unwrap_or_else(|e| {
+        eprintln!("affectrl: {e}");
+        Vec::new()
+    });
+    // Clients (viewers, recorders, notebooks, tools: every node that is not the
+    // launcher's) saw `Control::Stop` or see the launcher leave; they get
+    // CLIENT_GRACE to drop their nodes. One that stays does not keep the session.
+    let deadline = Instant::now() + CLIENT_GRACE;
+    while Instant::now() < deadline
+        && ipc::list_nodes(session.iox_config())
+            .is_ok_and(|nodes| nodes.iter().any(|n| n.alive && n.name != "launcher"))
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Removed while the lock is held, so no other launcher's sweep races with it.
+    match ipc::remove_ended_session(&session) {
+        Ok((_, stayed)) => {
+            for n in stayed {
+                eprintln!(
+                    "affectrl: client {} (pid {}) was still attached to session {id} {:.0} s after its end; removed the session anyway (that client's ports no longer reach anything)",
+                    n.name,
+                    n.pid,
+                    CLIENT_GRACE.as_secs_f64()
+                );
+            }
+        }
+        Err(e) => eprintln!("affectrl: could not remove session {id}: {e}"),
+    }
+    drop(lock);
+    let (ending, mut summary) = outcome?;
+    summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
+    summary.waits = waits;
+    Ok((ending, summary))
+}
+
+/// The launcher's own ports of a session.
+struct Ports {
+    node: IoxNode,
+    results_service: PubSub<TrialRecordMsg>,
+    records: Subscriber<TrialRecordMsg>,
+    records_listener: Listener,
+    control: Publisher<Control>,
+    wake: Notifier,
+}
+
+impl Ports {
+    fn open(session: &Session) -> anyhow::Result<Ports> {
+        let node: IoxNode = session.node("launcher")?;
+        let results_service = ipc::results_service(&node, session)?;
+        let results_event = ipc::results_event(&node, session)?;
+        let records = results_service
+            .subscriber_builder()
+            .buffer_size(ipc::RESULTS_BUFFER)
+            .create()
+            .map_err(ipc::err("subscribing to the results"))?;
+        let records_listener = results_event
+            .listener_builder()
+            .create()
+            .map_err(ipc::err("creating the results listener"))?;
+        let control = ipc::control_service(&node, session)?
+            .publisher_builder()
+            .create()
+            .map_err(ipc::err("creating the control publisher"))?;
+        let wake = ipc::wake_event(&node, session)?
+            .notifier_builder()
+            .create()
+            .map_err(ipc::err("creating the wake notifier"))?;
+        Ok(Ports {
+            node,
+            results_service,
+            records,
+            records_listener,
+            control,
+            wake,
+        })
+    }
+}
+
+/// Starts the children of a session from the directory of the binaries.
+struct Spawner<'a> {
+    options: &'a LaunchOptions,
+    bins: &'a Path,
+    id: String,
+    /// Agents of the session.
+    agents: u32,
+}
+
+impl Spawner<'_> {
+    fn start(
+        &self,
+        procs: &mut Vec<Proc>,
+        role: Role,
+        first: u32,
+        bin: &str,
+        args: Vec<String>,
+    ) -> anyhow::Result<()> {
+        let child =
+            spawn(&self.bins.join(bin), &args).with_context(|| format!("starting {bin}"))?;
+        procs.push(Proc {
+            role,
+            first,
+            child,
+            status: None,
+            exited_at: None,
+            settled: false,
+        });
+        Ok(())
+    }
+
+    fn affect(&self, procs: &mut Vec<Proc>) -> anyhow::Result<()> {
+        let args = vec![
+            "--session".into(),
+            self.id.clone(),
+            "--agents".into(),
+            self.agents.to_string(),
+        ];
+        self.start(procs, Role::Affect, 0, "affect-proc", args)
+    }
+
+    fn common(&self, pair: &Pair) -> Vec<String> {
+        vec![
+            "--session".to_string(),
+            self.id.clone(),
+            "--agent".to_string(),
+            pair.first.to_string(),
+            "--agents".to_string(),
+            pair.count.to_string(),
+        ]
+    }
+
+    /// The world process and the agent process of pair `g`.
+    fn pair(&self, procs: &mut Vec<Proc>, g: usize, pair: &Pair) -> anyhow::Result<()> {
+        let options = self.options;
+        self.start(
+            procs,
+            Role::World(g),
+            pair.first,
+            "world-proc",
+            self.common(pair),
+        )?;
+        let mut a = self.common(pair);
+        let runs: Vec<String> = pair.runs.iter().map(|r| r.to_string()).collect();
+        a.extend(["--runs".to_string(), runs.join(",")]);
+        if options.threads > 1 {
+            a.extend(["--threads".to_string(), options.threads.to_string()]);
+        }
+        if options.share.len() > 1 {
+            let names: Vec<&str> = options.share.iter().map(|s| s.name()).collect();
+            a.extend([
+                "--share".to_string(),
+                names.join(","),
+                "--shared-trials".to_string(),
+                options.shared_trials.to_string(),
+            ]);
+        }
+        if options.hold_for_clients > 0 {
+            a.extend([
+                "--hold-for-clients".to_string(),
+                options.hold_for_clients.to_string(),
+            ]);
+        }
+        self.start(procs, Role::Agent(g), pair.first, "agent-proc", a)
+    }
+}
+
+fn run_session(
+    options: &LaunchOptions,
+    session: &Session,
+    bins: &Path,
+    pairs: &[Pair],
+    procs: &mut Vec<Proc>,
+    results: &mut ResultsDir,
+    progress: &mut dyn Progress,
+) -> anyhow::Result<(Ending, LaunchSummary)> {
+    let n: u32 = pairs.iter().map(|p| p.count).sum();
+    let id = session.id().to_string();
+    let ports = Ports::open(session)?;
+    let spawner = Spawner {
+        options,
+        bins,
+        id: id.clone(),
+        agents: n,
+    };
+    let spawned = Instant::now();
+    spawner.affect(procs)?;
+    for (g, pair) in pairs.iter().enumerate() {
+        spawner.pair(procs, g, pair)?;
+    }
+
+    let mut summary = LaunchSummary::empty(id.clone(), n, pairs.len() as u32);
+    if let Some(end) = wait_connected(options, session, pairs, procs, &ports, spawned)? {
+        return Ok((end, summary));
+    }
+    summary.startup_s = spawned.elapsed().as_secs_f64();
+    // Clients (viewers, notebooks, an external affect source) join from now on.
+    std::fs::write(session.ready_file(), format!("{}\n", std::process::id()))
+        .with_context(|| format!("writing {}", session.ready_file().display()))?;
+    eprintln!(
+        "affectrl: session {id}: {n} agents in {} world/agent process pair{} and one affect process connected in {:.0} ms",
+        pairs.len(),
+        if pairs.len() == 1 { "" } else { "s" },
+        summary.startup_s * 1e3
+    );
+
+    let running = Instant::now();
+    let ending = collect_records(
+        options,
+        session,
+        pairs,
+        procs,
+        &ports,
+        results,
+        progress,
+        &mut summary,
+    )?;
+    summary.wall_s = running.elapsed().as_secs_f64();
+    stop_affect(ending == Ending::Finished, session, procs, &ports);
+    drop(ports);
+    Ok((ending, summary))
+}
+
+/// Wait until every port of the session is connected: `None`, or how the session ended
+/// meanwhile (a signal, a child that died, or one that did not connect in time).
+fn wait_connected(
+    options: &LaunchOptions,
+    session: &Session,
+    pairs: &[Pair],
+    procs: &mut [Proc],
+    ports: &Ports,
+    spawned: Instant,
+) -> anyhow::Result<Option<Ending>> {
+    let connect_timeout = Duration::from_millis(options.config.ipc.connect_timeout_ms);
+    let node = &ports.node;
+    let mut steps = Vec::new();
+    let mut services = Vec::new();
+    for pair in pairs {
+        steps.push((pair.first, ipc::step_service(node, session, pair.first)?));
+        for k in pair.agents() {
+            services.push((
+                pair.first,
+                ipc::view_service(node, session, k)?,
+                ipc::affect_service(node, session, k)?,
+            ));
+        }
+    }
+    let missing = || -> Option<String> {
+        for (first, step) in &steps {
+            let s = step.dynamic_config();
+            if s.number_of_servers() == 0 {
+                return Some(format!("world-proc {first}"));
+            }
+            if s.number_of_clients() == 0 {
+                return Some(format!("agent-proc {first}"));
+            }
+        }
+        for (first, view, affect) in &services {
+            if view.dynamic_config().number_of_subscribers() == 0
+                || affect.dynamic_config().number_of_publishers() == 0
+            {
+                return Some("affect-proc".to_string());
+            }
+            if affect.dynamic_config().number_of_subscribers() == 0 {
+                return Some(format!("agent-proc {first}"));
+            }
+        }
+        (ports
+            .results_service
+            .dynamic_config()
+            .number_of_publishers()
+            < pairs.len())
+        .then(|| "an agent-proc's results port".to_string())
+    };
+    loop {
+        if ipc::stop_requested() {
+            return Ok(Some(Ending::Interrupted(ipc::stop_signal())));
+        }
+        if let Some(end) = check_children(procs, &[], pairs, options, node, session) {
+            return Ok(Some(end));
+        }
+        match missing() {
+            None => return Ok(None),
+            Some(who) if spawned.elapsed() >= connect_timeout => {
+                return Ok(Some(Ending::Failed(format!(
+                    "{who} did not connect within {connect_timeout:?}"
+                ))));
+            }
+            Some(_) => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
+/// Receive the trial records, check each and append it to the results, until every
+/// agent is done, a signal, or a child's end stops the session.
+#[allow(clippy::too_many_arguments)]
+fn collect_records(
+    options: &LaunchOptions,
+    session: &Session,
+    pairs: &[Pair],
+    procs: &mut [Proc],
+    ports: &Ports,
+    results: &mut ResultsDir,
+    progress: &mut dyn Progress,
+    summary: &mut LaunchSummary,
+) -> anyhow::Result<Ending> {
+    let config = &options.config;
+    let n: u32 = pairs.iter().map(|p| p.count).sum();
+    let settings = session_settings(options);
+    let runs_total: usize = pairs.iter().map(|p| p.runs.len()).sum::<usize>() * settings.len();
+    let trials = config.experiment.trials;
+    let max_steps = config.world.max_steps;
+    let mut tracks: Vec<AgentTrack> = pairs
+        .iter()
+        .enumerate()
+        .flat_map(|(g, pair)| {
+            pair.agents().map(move |_| AgentTrack {
+                pair: g,
+                next_seq: 1,
+                done: false,
+            })
+        })
+        .collect();
+    let mut book = RunBook {
+        next_trial: BTreeMap::new(),
+        unstarted: pairs
+            .iter()
+            .map(|p| {
+                settings
+                    .iter()
+                    .flat_map(|&s| p.runs.iter().map(move |&r| (s, r)))
+                    .collect()
+            })
+            .collect(),
+    };
+    let mut rejections = ipc::Rejections::new("affectrl");
+    let ending = loop {
+        // Records first: a child that ended may have left its last ones.
+        while let Some(sample) = ports
+            .records
+            .receive()
+            .map_err(ipc::err("receiving a record"))?
+        {
+            let m: TrialRecordMsg = *sample;
+            drop(sample);
+            match accept(&m, &mut tracks, &mut book, trials, max_steps, &settings) {
+                Err(why) => rejections.reject("record", || why),
+                Ok(None) => summary.played_steps += m.total_steps,
+                Ok(Some(record)) => {
+                    results.append(&record)?;
+                    progress.trial_done(&record);
+                    summary.trials += 1;
+                    summary.steps += u64::from(record.steps);
+                    if record.trial == trials {
+                        results.sync()?;
+                        summary.runs += 1;
+                        progress.run_done(summary.runs, runs_total, summary.steps);
+                    }
+                }
+            }
+        }
+        if ipc::stop_requested() {
+            break Ending::Interrupted(ipc::stop_signal());
+        }
+        let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
+        if let Some(end) = check_children(procs, &done, pairs, options, &ports.node, session) {
+            break end;
+        }
+        if done.len() == n as usize {
+            let pairs_ended = procs
+                .iter()
+                .filter(|p| p.role != Role::Affect)
+                .all(|p| p.status.is_some());
+            if pairs_ended {
+                break Ending::Finished;
+            }
+        }
+        match ports
+            .records_listener
+            .timed_wait(|_| {}, Duration::from_millis(50))
+        {
+            Ok(_) | Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
+            Err(e) => bail!("waiting for records: {e:?}"),
+        }
+    };
+    summary.rejected = rejections.total();
+    if rejections.total() > 0 {
+        eprintln!("affectrl: {}", rejections.summary());
+    }
+    Ok(ending)
+}
+
+/// Tell every affect process (also a replacement that is not our child) to end; after a
+/// finished session give ours a moment to end on `Stop`, else SIGTERM what still runs.
+/// Then wait for replacement affect processes to leave the session.
+fn stop_affect(finished: bool, session: &Session, procs: &mut [Proc], ports: &Ports) {
+    let _ = ports.control.send_copy(Control {
+        seq: 1,
+        generation: ipc::monotonic_ns(),
+        sender_pid: std::process::id(),
+        kind: ControlKind::Stop as u8,
+        _pad: [0; 3],
+    });
+    let _ = ipc::notify(&ports.wake);
+    if finished {
+        // The affect process ends on Stop; give it a moment before SIGTERM.
+        let deadline = Instant::now() + Duration::from_secs(2);
+        loop {
+            for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+                if let Ok(Some(s)) = p.child.try_wait() {
+                    p.status = Some(s);
+                }
+            }
+            if procs.iter().all(|p| p.status.is_some()) || Instant::now() >= deadline {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    } else {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            super::children::signal(&p.child, libc::SIGTERM);
+        }
+    }
+    // Wait for replacement affect processes (not our children) to leave the session.
+    let _ = ipc::wait_until(
+        Duration::from_secs(2),
+        "the affect processes to end",
+        || {
+            ipc::list_nodes(session.iox_config())
+                .map(|v| !v.iter().any(|x| x.alive && x.name == "affect"))
+                .unwrap_or(true)
+        },
+    );
+}
