@@ -310,8 +310,14 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
 }
 
 /// SIGKILL one child mid-run: the launcher names it, keeps the finished trials, cleans
-/// up; a rerun resumes and ends with the in-process numbers.
+/// up; a rerun resumes and ends with the in-process numbers. (The affect process: with
+/// `--no-restart`, else the launcher restarts it, `tests/faults.rs`.)
 fn kill_child_and_resume(which: &str) {
+    let no_restart: &[&str] = if which == "affect-proc" {
+        &["--no-restart"]
+    } else {
+        &[]
+    };
     let t = Scratch::new(&format!("kill-{which}"));
     let config = t.config("long.toml", CFG_LONG);
     let reference = t.path("in-process");
@@ -319,10 +325,9 @@ fn kill_child_and_resume(which: &str) {
     let out = t.path("ipc");
     let id = session_id(&format!("k{}", &which[..2]));
     let (c, o) = (config.display().to_string(), out.display().to_string());
-    let run = Running::start(
-        &["run", "--config", &c, "--out", &o, "--session", &id],
-        false,
-    );
+    let mut args = vec!["run", "--config", &c, "--out", &o, "--session", &id];
+    args.extend_from_slice(no_restart);
+    let run = Running::start(&args, false);
     wait_for("two finished trials", Duration::from_secs(60), || {
         rows(&out) >= 2
     });
@@ -1053,6 +1058,7 @@ fn the_affect_source_can_be_swapped_while_the_agents_run() {
             &id,
             "--on-affect-exit",
             "continue",
+            "--no-restart",
             "--affect-timeout-ms",
             "300",
         ],

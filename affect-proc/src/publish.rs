@@ -70,6 +70,11 @@ pub struct PublishOptions {
     pub retire_others: bool,
     /// End when the session's launcher is gone (checked every second).
     pub follow_launcher: bool,
+    /// Keep the session's affect journal (a deterministic source): note every view
+    /// before the source sees it, and, if the journal holds views (this process
+    /// restarts a dead one), show them to fresh sources first and answer the view the
+    /// dead one left unanswered (see [`affectrl_ipc::Journal`]).
+    pub journal: bool,
     pub live: LiveOptions,
 }
 
@@ -204,6 +209,36 @@ struct AgentPorts {
     notify: Notifier,
     /// Last accepted `View::seq`.
     last_seq: u64,
+    /// A view read from the world's latest views at a restart (it may also arrive).
+    recovered_seq: u64,
+}
+
+/// What a restarted affect process rebuilt from the journal: per agent the last view
+/// the dead process was shown and its answer.
+type Restored = Vec<Option<(ViewMsg, Option<Affect>)>>;
+
+/// Show the journal's views to the (fresh) sources in their order, so each source is
+/// in the state the dead process left it in.
+fn replay_journal(
+    past: &[ViewMsg],
+    n: u32,
+    sources: &mut RunSources,
+    mut open_run: impl FnMut(u32) -> Result<Box<dyn AffectSource + Send>, IpcError>,
+) -> Result<Restored, IpcError> {
+    let mut last: Restored = (0..n).map(|_| None).collect();
+    for m in past {
+        let k = m.view.agent;
+        if k >= n {
+            return Err(IpcError(format!(
+                "the affect journal holds a view of agent {k}; the session has {n} agents"
+            )));
+        }
+        let answer = sources
+            .source_for(k as usize, m, &mut open_run)?
+            .observe(&m.view);
+        last[k as usize] = Some((*m, answer));
+    }
+    Ok(last)
 }
 
 /// Open the source for `agent`'s `run`.
@@ -235,11 +270,27 @@ pub fn publish(
     let mut opener = SourceOpener::new(spec.clone());
     // A study's live preview (its own thread and node), kept to the end.
     let mut _preview: Option<crate::preview::PreviewPublisher> = None;
+    let mut journal = None;
+    let mut restored: Restored = (0..n).map(|_| None).collect();
     let mut sources = if !spec.is_live() {
         // Check the spec opens before connecting (a bad config or recording fails here,
         // not later; a replay's file is read here, once).
         open(&mut opener, config, 0, &options.live)?;
-        Sources::PerRun(RunSources::new(n as usize))
+        let mut runs = RunSources::new(n as usize);
+        if options.journal {
+            let (j, past) = ipc::Journal::open(&session.affect_journal_file())?;
+            if !past.is_empty() {
+                restored = replay_journal(&past, n, &mut runs, |run| {
+                    open(&mut opener, config, run, &options.live)
+                })?;
+                affectrl_ipc::say!(
+                    "affect-proc: restarted: showed the {} views of the affect journal to fresh sources",
+                    past.len()
+                );
+            }
+            journal = Some(j);
+        }
+        Sources::PerRun(runs)
     } else {
         let mut live_options = options.live.clone();
         if let Some((sink, publisher)) = crate::preview::PreviewPublisher::start_if_asked(session)?
@@ -310,11 +361,16 @@ pub fn publish(
             .map_err(ipc::err(format!(
                 "creating the affect notifier of agent {k}"
             )))?;
+        let last_seq = restored
+            .get(k as usize)
+            .and_then(|r| r.as_ref())
+            .map_or(0, |(m, _)| m.view.seq);
         ports.push(AgentPorts {
             views,
             affect,
             notify,
-            last_seq: 0,
+            last_seq,
+            recovered_seq: 0,
         });
     }
     // Kept to the end: a message stays readable while its publisher lives.
@@ -347,6 +403,34 @@ pub fn publish(
 
     let mut rejections = Rejections::new("affect-proc");
     let mut summary = PublishSummary::default();
+    if let (Some(journal), Sources::PerRun(runs)) = (journal.as_mut(), &mut sources) {
+        {
+            // Read after the subscribers exist: a view published before they did is in
+            // the world's latest views; one published after reaches them (and is
+            // recognised by its sequence number).
+            let latest = ipc::read_latest_views(session, n)?;
+            for (k, port) in ports.iter_mut().enumerate() {
+                let Some(v) = latest[k] else { continue };
+                if v.view.seq > port.last_seq {
+                    // Published, never shown to the source: the dead process's queue.
+                    journal.append(&v)?;
+                    port.last_seq = v.view.seq;
+                    port.recovered_seq = v.view.seq;
+                    summary.views += 1;
+                    let answer = runs
+                        .source_for(k, &v, |run| open(&mut opener, config, run, &options.live))?
+                        .observe(&v.view);
+                    answer_view(port, k as u32, &v, answer, &mut recorder, &mut summary)?;
+                } else if let Some((m, answer)) = restored[k].filter(|(m, _)| m.view.seq == v.view.seq)
+                {
+                    // Shown to the dead process, perhaps never answered: answer again
+                    // (an agent that had the answer drops this one as late).
+                    port.recovered_seq = m.view.seq;
+                    answer_view(port, k as u32, &m, answer, &mut None, &mut summary)?;
+                }
+            }
+        }
+    }
     let mut last_check = Instant::now();
     let mut waiter = Waiter::new(config.ipc.wait);
     let end = 'serve: loop {
@@ -392,6 +476,10 @@ pub fn publish(
                     });
                     continue;
                 }
+                if m.view.seq == port.recovered_seq {
+                    // Read from the world's latest views at the restart already.
+                    continue;
+                }
                 if m.view.seq <= port.last_seq {
                     let (seq, last) = (m.view.seq, port.last_seq);
                     rejections.reject("view", || {
@@ -413,6 +501,9 @@ pub fn publish(
                         open(&mut opener, config, run, &options.live)
                     })?,
                 };
+                if let Some(j) = journal.as_mut() {
+                    j.append(&m)?;
+                }
                 let answer = source.observe(&m.view);
                 answer_view(port, k, &m, answer, &mut recorder, &mut summary)?;
             }

@@ -478,6 +478,9 @@ pub struct AffectInbox {
     pub last_source: Option<SourceKind>,
     /// The last view a judgement was asked for.
     last_want: Option<ViewKey>,
+    /// The launcher restarts a dead affect process (`[supervise]`): a deterministic
+    /// source's view waits for the restarted one, which answers it.
+    pub supervised: bool,
 }
 
 impl AffectInbox {
@@ -510,6 +513,7 @@ impl AffectInbox {
             timeouts: 0,
             last_source: None,
             last_want: None,
+            supervised: false,
         })
     }
 
@@ -568,8 +572,19 @@ impl AffectInbox {
         let limit = match patience {
             Patience::Live(t) | Patience::Deterministic(t) => t,
         };
+        let waits_for_restart = self.supervised && matches!(patience, Patience::Deterministic(_));
         loop {
-            if self.publishers() == 0 {
+            if self.publishers() == 0 && waits_for_restart {
+                if let Some(m) = self.state.drain(want)? {
+                    return Ok(self.accept(&m));
+                }
+                if started.elapsed() >= limit {
+                    return Err(DriveError::Failed(format!(
+                        "no affect process answered view {} (run {} trial {} step {}) within {:?}; the launcher did not restart it",
+                        want.view_seq, want.run, want.trial, want.step, limit
+                    )));
+                }
+            } else if self.publishers() == 0 {
                 // No affect process (killed and cleaned up, or not yet started): neutral.
                 if let Some(m) = self.state.drain(want)? {
                     return Ok(self.accept(&m));
@@ -1110,7 +1125,12 @@ fn drive_group(
         .map(|h| StepClient::open_in(node, session, pair, h.first, h.count, options.wait))
         .collect::<Result<Vec<_>, _>>()?;
     let mut inboxes = (first..first + count)
-        .map(|k| AffectInbox::open(node, session, k, options.wait))
+        .map(|k| {
+            AffectInbox::open(node, session, k, options.wait).map(|mut inbox| {
+                inbox.supervised = config.supervise.max_restarts > 0;
+                inbox
+            })
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let results = ipc::results_service(node, session)?;
     let results_event = ipc::results_event(node, session)?;

@@ -50,6 +50,10 @@ pub struct IpcArgs {
     /// (false). Overrides ipc.overlap (default true).
     #[arg(long, value_name = "BOOL")]
     pub overlap: Option<bool>,
+    /// IPC: never restart a dead affect process: the session ends with one line and the
+    /// same command resumes it (supervise.max_restarts = 0; default: up to 5 restarts).
+    #[arg(long)]
+    pub no_restart: bool,
 }
 
 impl IpcArgs {
@@ -72,6 +76,15 @@ impl IpcArgs {
         }
     }
 
+    /// Write the given flags over the config: its `[ipc]` section, and `--no-restart`
+    /// over `[supervise]`.
+    pub fn apply_to(&self, config: &mut Config) {
+        self.apply(&mut config.ipc);
+        if self.no_restart {
+            config.supervise.max_restarts = 0;
+        }
+    }
+
     /// The flags given on the command line, as `--name`, for a command to refuse those
     /// that do not apply to what it runs (e.g. `affectrl run --in-process`).
     pub fn given(&self) -> Vec<&'static str> {
@@ -83,6 +96,7 @@ impl IpcArgs {
             (self.connect_timeout_ms.is_some(), "--connect-timeout-ms"),
             (self.on_affect_exit.is_some(), "--on-affect-exit"),
             (self.overlap.is_some(), "--overlap"),
+            (self.no_restart, "--no-restart"),
         ]
         .into_iter()
         .filter_map(|(given, name)| given.then_some(name))
@@ -96,7 +110,7 @@ impl IpcArgs {
         crate::install_stop_handler()?;
         let session = Session::new(self.session()?)?;
         let mut loaded = crate::load_config(&session, config)?;
-        self.apply(&mut loaded.ipc);
+        self.apply_to(&mut loaded);
         loaded.validate().map_err(|e| IpcError(e.to_string()))?;
         Ok((session, loaded))
     }

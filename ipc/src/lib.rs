@@ -38,6 +38,7 @@ mod rejections;
 mod services;
 mod session;
 mod signals;
+mod view_log;
 mod wait;
 mod wait_report;
 
@@ -70,6 +71,7 @@ pub use wait::{
     notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, WaitStats, Waiter, Wake,
     AUTO_MAX_SPIN, AUTO_MAX_WAKE_SPIN,
 };
+pub use view_log::{read_latest_views, Journal, LatestViews};
 pub use wait_report::{merge_wait_reports, read_wait_reports, write_wait_reports, WaitReport};
 
 /// `eprintln!` in one write(2): the processes of a session share the launcher's stderr

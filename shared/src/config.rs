@@ -46,6 +46,9 @@ pub struct Config {
     pub affect: AffectConfig,
     pub experiment: ExperimentConfig,
     pub ipc: IpcConfig,
+    /// How the launcher restarts a dead affect process (`--no-restart`: never).
+    #[serde(default)]
+    pub supervise: SuperviseConfig,
 }
 
 fn default_preset_name() -> String {
@@ -368,6 +371,36 @@ fn wait_from_text<'de, D: Deserializer<'de>>(d: D) -> Result<WaitMode, D::Error>
         .map_err(|e| serde::de::Error::custom(format!("ipc.wait: {e}")))
 }
 
+/// How `affectrl run` over the trio restarts an affect process that died. Not part of
+/// the experiment: like `[ipc]` it changes no number and is left out of a results
+/// folder's config.toml.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuperviseConfig {
+    /// Restarts of a dead affect process a session allows; one more death ends the session (0: none, as `--no-restart`).
+    pub max_restarts: u32,
+    /// Wait (ms) before the first restart; doubled for each further restart whose predecessor lived less than healthy_s, up to max_restart_delay_ms.
+    pub restart_delay_ms: u64,
+    /// Longest wait (ms) before a restart.
+    pub max_restart_delay_ms: u64,
+    /// A restarted affect process that dies within this many ms of its start is a fault loop: the session ends with one line naming it.
+    pub min_uptime_ms: u64,
+    /// An affect process that lived this long (s) resets the restart delay to restart_delay_ms.
+    pub healthy_s: u64,
+}
+
+impl Default for SuperviseConfig {
+    fn default() -> SuperviseConfig {
+        SuperviseConfig {
+            max_restarts: 5,
+            restart_delay_ms: 100,
+            max_restart_delay_ms: 2000,
+            min_uptime_ms: 1000,
+            healthy_s: 10,
+        }
+    }
+}
+
 /// What the launcher does when the affect process ends before the agents.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -490,6 +523,7 @@ impl Config {
                 on_affect_exit: OnAffectExit::Stop,
                 overlap: true,
             },
+            supervise: SuperviseConfig::default(),
         }
     }
 
@@ -557,7 +591,7 @@ impl Config {
     /// number, so a folder resumes and shards merge whatever the processes waited with
     /// (and folders written before `[ipc]` existed compare byte for byte).
     pub fn to_results_toml(&self) -> String {
-        /// The config's sections but `[ipc]`, in the same order.
+        /// The config's sections but `[ipc]` and `[supervise]`, in the same order.
         #[derive(Serialize)]
         struct Recorded<'a> {
             preset: &'a str,
@@ -575,6 +609,7 @@ impl Config {
             affect,
             experiment,
             ipc: _,
+            supervise: _,
         } = self;
         let recorded = Recorded {
             preset,
@@ -764,6 +799,27 @@ impl Config {
                 format!("{ms} must be in 1..=3600000 (ms)")
             })?;
         }
+        let v = &self.supervise;
+        for (key, ms) in [
+            ("supervise.restart_delay_ms", v.restart_delay_ms),
+            ("supervise.max_restart_delay_ms", v.max_restart_delay_ms),
+            ("supervise.min_uptime_ms", v.min_uptime_ms),
+            ("supervise.healthy_s", v.healthy_s.saturating_mul(1000)),
+        ] {
+            check(ms <= 3_600_000, key, || {
+                format!("{ms} must be at most 3600000 (ms)")
+            })?;
+        }
+        check(
+            v.restart_delay_ms <= v.max_restart_delay_ms,
+            "supervise.restart_delay_ms",
+            || {
+                format!(
+                    "{} must not exceed supervise.max_restart_delay_ms ({})",
+                    v.restart_delay_ms, v.max_restart_delay_ms
+                )
+            },
+        )?;
         Ok(())
     }
 }

@@ -15,6 +15,7 @@ fn struct_of(section: &str) -> Option<&'static str> {
         "affect" => "AffectConfig",
         "experiment" => "ExperimentConfig",
         "ipc" => "IpcConfig",
+        "supervise" => "SuperviseConfig",
         _ => return None,
     })
 }

@@ -139,7 +139,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
         )?;
     }
     let mut config = args.config.load()?;
-    args.ipc.apply(&mut config.ipc);
+    args.ipc.apply_to(&mut config);
     config.validate()?;
     if !args.in_process {
         return run_ipc(args, config);
@@ -203,7 +203,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
     println!("{}", summary_line(&records, trials));
     println!(
-        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms) → {}",
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms, {} affect-process restarts) → {}",
         summary.runs,
         summary.steps,
         summary.wall_s,
@@ -212,6 +212,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         summary.pairs,
         summary.session,
         summary.startup_s * 1e3,
+        summary.affect_restarts,
         args.out.display()
     );
     Ok(0)
@@ -262,7 +263,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
     }
     let mut config = args.config.load()?;
     config.experiment.runs = args.config.runs.unwrap_or(DEFAULT_RUNS);
-    args.ipc_args.apply(&mut config.ipc);
+    args.ipc_args.apply_to(&mut config);
     config.validate()?;
     let learners = if args.ipc {
         learner_threads(args.threads)?

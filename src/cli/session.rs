@@ -289,6 +289,7 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
         record: args.record,
         retire_others: true,
         follow_launcher: true,
+        journal: false,
         live: affect_proc::LiveOptions {
             frames,
             realtime: true,

@@ -70,6 +70,15 @@ pub struct Meta {
     /// the sessions of this command.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub waits: Vec<affectrl_ipc::WaitReport>,
+    /// Runs over the process trio: restarts of a dead affect process, summed over the
+    /// sessions of this command.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub affect_restarts: Option<u32>,
+    /// Runs over the process trio: judged steps without affect in the trials this
+    /// command's sessions wrote (the sum of their `missing_affect`; with a live source
+    /// the gaps of its restarts among them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub missing_affect: Option<u64>,
 }
 
 /// One folder of a merge, as `merged_from` in meta.json records it.
@@ -417,6 +426,13 @@ impl ResultsDir {
     /// [`ResultsDir::finish`]).
     pub fn record_waits(&mut self, waits: &[affectrl_ipc::WaitReport]) {
         affectrl_ipc::merge_wait_reports(&mut self.meta.waits, waits);
+    }
+
+    /// Record in meta.json the restarts of the affect process in this command's sessions
+    /// and the judged steps without affect in their trials.
+    pub fn record_affect_restarts(&mut self, restarts: u32, missing_affect: u64) {
+        *self.meta.affect_restarts.get_or_insert(0) += restarts;
+        *self.meta.missing_affect.get_or_insert(0) += missing_affect;
     }
 
     /// Sort trials.csv and record the end of the experiment in meta.json: the steps of

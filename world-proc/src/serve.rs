@@ -303,6 +303,13 @@ pub fn serve(
     // The wake-ups of the step itself go through the pair's bell; the event ports above
     // stay so that peers see this world connected.
     let bell = ipc::Bell::open(session, first)?;
+    // With a supervised affect process, each view is noted before it is published, so
+    // a restarted affect process reads one its dead predecessor never did.
+    let latest_views = if config.supervise.max_restarts > 0 {
+        Some(ipc::LatestViews::open(session)?)
+    } else {
+        None
+    };
     let mut view_pubs = Vec::with_capacity(count as usize);
     let mut watches = Vec::with_capacity(count as usize);
     for k in first..first + count {
@@ -387,6 +394,10 @@ pub fn serve(
                                 .unwrap_or(0) as usize;
                             let done = handlers[k].handle(act);
                             if let Some(v) = done.view {
+                                if let Some(Err(e)) = latest_views.as_ref().map(|l| l.write(&v))
+                                {
+                                    failed = Some(e.to_string());
+                                }
                                 if let Err(e) = view_pubs[k].send_copy(v) {
                                     failed = Some(format!("publishing a view: {e:?}"));
                                 }

@@ -44,6 +44,11 @@ struct Args {
     /// Take over from the session's running affect process, which then ends.
     #[arg(long)]
     retire_others: bool,
+    /// Keep the session's affect journal, and if it holds views (a restart of a dead
+    /// affect process by the launcher) rebuild the deterministic sources from it and
+    /// answer the view the dead process left unanswered.
+    #[arg(long)]
+    journal: bool,
     /// For python:MODULE:FUNCTION: where the frames come from (camera:0, video:FILE, images:DIR).
     #[arg(long)]
     frames: Option<affect_proc::FrameSpec>,
@@ -82,6 +87,7 @@ fn main() {
                 .or_else(|| std::env::var_os("AFFECTRL_AFFECT_RECORD").map(PathBuf::from)),
             retire_others: args.retire_others,
             follow_launcher: info.is_some(),
+            journal: args.journal,
             live: LiveOptions {
                 frames,
                 realtime: true,

@@ -3,6 +3,7 @@
 //! session).
 
 use super::pairs::Pair;
+use super::supervise::{Supervisor, Verdict};
 use super::{Ending, LaunchOptions, OnAffectExit};
 use affectrl_ipc::{self as ipc, IoxNode, Session};
 use anyhow::{bail, Context};
@@ -146,7 +147,9 @@ pub(super) fn stop_children(procs: &mut [Proc], grace: Duration) {
     }
 }
 
-/// Reap children that ended; decide whether that ends the session.
+/// Reap children that ended; decide whether that ends the session. A dead affect
+/// process goes to `supervisor` (if given), which schedules its restart or ends the
+/// session.
 pub(super) fn check_children(
     procs: &mut [Proc],
     done: &[u32],
@@ -154,6 +157,7 @@ pub(super) fn check_children(
     options: &LaunchOptions,
     node: &IoxNode,
     session: &Session,
+    mut supervisor: Option<&mut Supervisor>,
 ) -> Option<Ending> {
     let pair_done = |g: usize| pairs[g].agents().all(|k| done.contains(&k));
     let all_done = !procs.is_empty()
@@ -207,6 +211,14 @@ pub(super) fn check_children(
                     p.child.id()
                 );
                 continue;
+            }
+            // A crash is restarted; an affect process that ended well (SIGTERM from
+            // someone, or it stopped) was asked to end, which ends the session.
+            let crashed = supervisor.as_deref_mut().filter(|_| !status.success());
+            match crashed.map(|s| s.died(p.child.id(), status)) {
+                Some(Verdict::Restart) => continue,
+                Some(Verdict::Stop(line)) => return Some(Ending::Failed(line)),
+                Some(Verdict::Unsupervised) | None => {}
             }
             if options.config.ipc.on_affect_exit == OnAffectExit::Continue {
                 eprintln!(

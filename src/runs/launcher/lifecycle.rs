@@ -5,6 +5,7 @@
 use super::children::{check_children, spawn, stop_children, Proc, Role};
 use super::pairs::{split_pairs, Pair};
 use super::records::{accept, session_settings, AgentTrack, RunBook};
+use super::supervise::Supervisor;
 use super::{Ending, LaunchOptions, LaunchSummary};
 use crate::results::ResultsDir;
 use crate::runs::sweep::Progress;
@@ -218,12 +219,15 @@ impl Spawner<'_> {
     }
 
     fn affect(&self, procs: &mut Vec<Proc>) -> anyhow::Result<()> {
-        let args = vec![
+        let mut args = vec![
             "--session".into(),
             self.id.clone(),
             "--agents".into(),
             self.agents.to_string(),
         ];
+        if self.options.config.supervise.max_restarts > 0 {
+            args.push("--journal".into());
+        }
         self.start(procs, Role::Affect, 0, "affect-proc", args)
     }
 
@@ -292,6 +296,7 @@ fn run_session(
         agents: n,
     };
     let spawned = Instant::now();
+    let mut supervisor = Supervisor::new(&options.config.supervise);
     spawner.affect(procs)?;
     for (g, pair) in pairs.iter().enumerate() {
         spawner.pair(procs, g, pair)?;
@@ -319,10 +324,28 @@ fn run_session(
         pairs,
         procs,
         &ports,
+        (&spawner, &mut supervisor),
         results,
         progress,
         &mut summary,
     )?;
+    summary.affect_restarts = supervisor.restarts;
+    if supervisor.restarts > 0 {
+        let live = options.config.affect.source.is_live();
+        eprintln!(
+            "affectrl: the affect process was restarted {} time{}; {}",
+            supervisor.restarts,
+            if supervisor.restarts == 1 { "" } else { "s" },
+            if live {
+                format!(
+                    "the agents learned on through the gaps: {} judged steps of this session's trials had no affect (missing_affect in trials.csv)",
+                    summary.missing_affect
+                )
+            } else {
+                "each restart rebuilt the source from the affect journal and answered the view its predecessor left, so the numbers are those of an uninterrupted run".to_string()
+            }
+        );
+    }
     summary.wall_s = running.elapsed().as_secs_f64();
     stop_affect(ending == Ending::Finished, session, procs, &ports);
     drop(ports);
@@ -384,7 +407,7 @@ fn wait_connected(
         if ipc::stop_requested() {
             return Ok(Some(Ending::Interrupted(ipc::stop_signal())));
         }
-        if let Some(end) = check_children(procs, &[], pairs, options, node, session) {
+        if let Some(end) = check_children(procs, &[], pairs, options, node, session, None) {
             return Ok(Some(end));
         }
         match missing() {
@@ -406,8 +429,9 @@ fn collect_records(
     options: &LaunchOptions,
     session: &Session,
     pairs: &[Pair],
-    procs: &mut [Proc],
+    procs: &mut Vec<Proc>,
     ports: &Ports,
+    (spawner, supervisor): (&Spawner, &mut Supervisor),
     results: &mut ResultsDir,
     progress: &mut dyn Progress,
     summary: &mut LaunchSummary,
@@ -459,6 +483,7 @@ fn collect_records(
                     progress.trial_done(&record);
                     summary.trials += 1;
                     summary.steps += u64::from(record.steps);
+                    summary.missing_affect += u64::from(record.missing_affect);
                     if record.trial == trials {
                         results.sync()?;
                         summary.runs += 1;
@@ -471,8 +496,22 @@ fn collect_records(
             break Ending::Interrupted(ipc::stop_signal());
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
-        if let Some(end) = check_children(procs, &done, pairs, options, &ports.node, session) {
+        if let Some(end) = check_children(
+            procs,
+            &done,
+            pairs,
+            options,
+            &ports.node,
+            session,
+            Some(supervisor),
+        ) {
             break end;
+        }
+        if supervisor.take_due() {
+            // Its ports gone, the successor finds the slots free and the agents see it.
+            ports.node.try_cleanup_dead_nodes();
+            spawner.affect(procs)?;
+            supervisor.started();
         }
         if done.len() == n as usize {
             let pairs_ended = procs

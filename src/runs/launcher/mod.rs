@@ -25,6 +25,7 @@ mod children;
 mod lifecycle;
 mod pairs;
 mod records;
+mod supervise;
 
 use crate::results::ResultsDir;
 use crate::runs::sweep::NoProgress;
@@ -82,6 +83,11 @@ pub struct LaunchSummary {
     pub played_steps: u64,
     /// What each waiter of each process did (their reports in the session folder).
     pub waits: Vec<ipc::WaitReport>,
+    /// Restarts of a dead affect process (`[supervise]`).
+    pub affect_restarts: u32,
+    /// Judged steps without affect in the trials of this session (`missing_affect`:
+    /// with a live source, the gaps of its restarts among them).
+    pub missing_affect: u64,
 }
 
 impl LaunchSummary {
@@ -99,6 +105,8 @@ impl LaunchSummary {
             rejected: 0,
             played_steps: 0,
             waits: Vec::new(),
+            affect_restarts: 0,
+            missing_affect: 0,
         }
     }
 
@@ -137,6 +145,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     match ending {
         Ending::Finished => {
             results.record_waits(&summary.waits);
+            results.record_affect_restarts(summary.affect_restarts, summary.missing_affect);
             results.finish(summary.steps, summary.played_steps, summary.wall_s)?;
             Ok(summary)
         }

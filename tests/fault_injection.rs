@@ -1,0 +1,305 @@
+//! Injected faults over real processes and real iceoryx2: a seeded driver SIGKILLs the
+//! affect process and SIGSTOPs children (for a while) every few hundred milliseconds
+//! while `affectrl run` plays 4 agents in 2 world/agent process pairs with a noisy
+//! tutor (a generator and a delay queue to rebuild at each restart), and SIGKILLs the
+//! launcher itself once (the same command resumes). Checked: the run completes, its
+//! trial rows equal those of an in-process run of the same config, no row is
+//! duplicated or torn, nothing of the session is left in /dev/shm, and the restarts
+//! the launcher reports (its lines, its summary, meta.json) equal the kills.
+
+mod common;
+use common::{
+    assert_clean, ensure_children, kill, run_in_process, session_id, trials_without_wall,
+    Running, Scratch,
+};
+use std::collections::BTreeSet;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Long enough (≈ 10-20 s over the trio on 2 cores) for the faults; a critical period
+/// over most trials, so most faults land while views are being judged.
+const CFG: &str = r#"
+[world]
+max_steps = 3000
+[experiment]
+setting = "a"
+trials = 150
+runs = 8
+seed = 41
+[affect]
+source = "noisy-oracle"
+[social.a]
+first = 1
+last = 140
+magnitude = 0.5
+learned = false
+[supervise]
+max_restarts = 1000
+restart_delay_ms = 0
+max_restart_delay_ms = 20
+min_uptime_ms = 50
+"#;
+
+/// xorshift64*: the driver's choices, the same for every run of the test.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    /// Uniform in lo..hi.
+    fn range(&mut self, lo: u64, hi: u64) -> u64 {
+        lo + self.next() % (hi - lo)
+    }
+}
+
+#[derive(Default, Debug)]
+struct Faults {
+    affect_kills: u32,
+    stops: u32,
+    launcher_kills: u32,
+}
+
+impl Faults {
+    fn total(&self) -> u32 {
+        self.affect_kills + self.stops + self.launcher_kills
+    }
+}
+
+fn restart_lines(stderr: &str) -> u32 {
+    stderr
+        .lines()
+        .filter(|l| l.contains("restarting it in"))
+        .count() as u32
+}
+
+/// Inject faults into `run` until it ends, or (with `launcher_after`) until that many
+/// faults, then SIGKILL the launcher. Returns the affect kills of this run.
+fn inject(run: &Running, rng: &mut Rng, faults: &mut Faults, launcher_after: Option<u32>) -> u32 {
+    let mut kills = 0;
+    let mut last_affect = 0;
+    loop {
+        std::thread::sleep(Duration::from_millis(rng.range(150, 450)));
+        if run.child.try_wait().ok().flatten().is_some() {
+            return kills;
+        }
+        if launcher_after.is_some_and(|n| faults.total() >= n) {
+            kill(run.child.id() as i32, libc::SIGKILL);
+            faults.launcher_kills += 1;
+            return kills;
+        }
+        let children = run.children();
+        let affect = children.iter().find(|(_, c)| c == "affect-proc");
+        if rng.range(0, 10) < 7 {
+            // SIGKILL the affect process (one that the launcher already restarted).
+            let Some(&(pid, _)) = affect else { continue };
+            if pid == last_affect {
+                continue;
+            }
+            kill(pid, libc::SIGKILL);
+            kills += 1;
+            faults.affect_kills += 1;
+            last_affect = pid;
+            // The launcher saw it and restarted it before the next fault.
+            let deadline = Instant::now() + Duration::from_secs(20);
+            while restart_lines(&run.stderr()) < kills
+                && run.child.try_wait().ok().flatten().is_none()
+            {
+                assert!(
+                    Instant::now() < deadline,
+                    "no restart after kill {kills}:\n{}",
+                    run.stderr()
+                );
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        } else {
+            // SIGSTOP a child for a while.
+            if children.is_empty() {
+                continue;
+            }
+            let (pid, _) = children[rng.range(0, children.len() as u64) as usize];
+            kill(pid, libc::SIGSTOP);
+            std::thread::sleep(Duration::from_millis(rng.range(50, 300)));
+            kill(pid, libc::SIGCONT);
+            faults.stops += 1;
+        }
+    }
+}
+
+/// Every line whole (8 fields, a line end at the end) and no (setting, run, trial) twice.
+fn assert_whole_and_unique(out: &Path) -> usize {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    assert!(text.ends_with('\n'), "a torn last row");
+    let mut keys = BTreeSet::new();
+    for (i, line) in text.lines().enumerate().skip(1) {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), 8, "line {}: {line:?}", i + 1);
+        assert!(
+            keys.insert((fields[0], fields[1], fields[2])),
+            "line {}: a duplicated row {line:?}",
+            i + 1
+        );
+    }
+    keys.len()
+}
+
+fn meta_restarts(out: &Path) -> u64 {
+    let text = std::fs::read_to_string(out.join("meta.json")).unwrap();
+    let meta: serde_json::Value = serde_json::from_str(&text).unwrap();
+    meta["affect_restarts"].as_u64().unwrap_or(0)
+}
+
+#[test]
+fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run() {
+    ensure_children();
+    let t = Scratch::new("fault-injection");
+    let config = t.config("faults.toml", CFG);
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    let out = t.path("ipc");
+    let id = session_id("fi");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let args = [
+        "run",
+        "--config",
+        &c,
+        "--out",
+        &o,
+        "--session",
+        &id,
+        "--agents",
+        "4",
+        "--pairs",
+        "2",
+    ];
+    let mut rng = Rng(0x5eed_0f_fa17);
+    let mut faults = Faults::default();
+
+    // The first command: faults, then SIGKILL of the launcher.
+    let run = Running::start(&args, false);
+    let first_kills = inject(&run, &mut rng, &mut faults, Some(12));
+    let children: Vec<i32> = run.children().into_iter().map(|(p, _)| p).collect();
+    let (ok, first) = run.finish(Duration::from_secs(30));
+    assert!(!ok && faults.launcher_kills == 1, "the run ended before the launcher was killed:\n{first}");
+    assert_eq!(restart_lines(&first), first_kills, "{first}");
+    for pid in children {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::fs::read_to_string(format!("/proc/{pid}/stat"))
+            .is_ok_and(|s| !s.contains(") Z"))
+        {
+            assert!(Instant::now() < deadline, "child {pid} outlived its launcher");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let rows_then = assert_whole_and_unique(&out);
+
+    // The same command resumes; faults until it ends.
+    let run = Running::start(&args, false);
+    let second_kills = inject(&run, &mut rng, &mut faults, None);
+    let (ok, second) = run.finish(Duration::from_secs(120));
+    assert!(ok, "the resumed run under faults:\n{second}");
+    eprintln!(
+        "faults: {} affect-process kills, {} stops, {} launcher kill ({} in all); {rows_then} rows before the launcher's kill",
+        faults.affect_kills,
+        faults.stops,
+        faults.launcher_kills,
+        faults.total()
+    );
+    assert!(
+        faults.total() >= 20,
+        "only {} faults: the run ended too soon (make CFG longer)",
+        faults.total()
+    );
+    assert_eq!(restart_lines(&second), second_kills, "{second}");
+    if second_kills > 0 {
+        assert!(
+            second.contains(&format!(
+                "the affect process was restarted {second_kills} time"
+            )),
+            "{second}"
+        );
+    }
+    assert_eq!(meta_restarts(&out), u64::from(second_kills));
+    let rows = assert_whole_and_unique(&out);
+    assert_eq!(rows, 8 * 150);
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "the rows differ from the in-process run's:\n{second}"
+    );
+    assert_clean(&id);
+    eprintln!(
+        "faults: restarts reported {} + {} = kills {}; {rows} rows equal to the in-process run's",
+        restart_lines(&first),
+        restart_lines(&second),
+        faults.affect_kills
+    );
+}
+
+/// A restarted affect process that dies at once is a fault loop: one line naming it,
+/// the session ends, nothing is left; `--no-restart` ends the session at the first death.
+#[test]
+fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
+    ensure_children();
+    let t = Scratch::new("fault-loop");
+    let config = t.config(
+        "loop.toml",
+        &CFG.replace("min_uptime_ms = 50", "min_uptime_ms = 60000"),
+    );
+    let out = t.path("ipc");
+    let id = session_id("fl");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(&["run", "--config", &c, "--out", &o, "--session", &id], false);
+    common::wait_for("a finished trial", Duration::from_secs(60), || {
+        common::rows(&out) >= 1
+    });
+    let killed = run.child_pid("affect-proc");
+    kill(killed, libc::SIGKILL);
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let pid = loop {
+        assert!(Instant::now() < deadline, "no restarted affect-proc:\n{}", run.stderr());
+        if let Some((p, _)) = run
+            .children()
+            .into_iter()
+            .find(|(p, c)| c == "affect-proc" && *p != killed)
+        {
+            break p;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    kill(pid, libc::SIGKILL);
+    let (ok, stderr) = run.finish(Duration::from_secs(30));
+    assert!(!ok, "{stderr}");
+    let lines: Vec<&str> = stderr.lines().filter(|l| l.contains("fault loop")).collect();
+    assert_eq!(lines.len(), 1, "{stderr}");
+    assert!(
+        lines[0].contains(&format!("affect-proc (pid {pid})"))
+            && lines[0].contains("rerun the same command to resume"),
+        "{stderr}"
+    );
+    assert_clean(&id);
+
+    let run = Running::start(
+        &["run", "--config", &c, "--out", &o, "--session", &id, "--no-restart"],
+        false,
+    );
+    common::wait_for("the session", Duration::from_secs(60), || {
+        run.stderr().contains("connected in")
+    });
+    let pid = run.child_pid("affect-proc");
+    kill(pid, libc::SIGKILL);
+    let (ok, stderr) = run.finish(Duration::from_secs(30));
+    assert!(!ok, "{stderr}");
+    assert_eq!(restart_lines(&stderr), 0, "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "affect-proc (pid {pid}) was killed by signal 9 (SIGKILL); stopping the session"
+        )),
+        "{stderr}"
+    );
+    assert_clean(&id);
+}
