@@ -9,8 +9,8 @@
 
 mod common;
 use common::{
-    assert_clean, ensure_children, kill, run_in_process, session_id, trials_without_wall,
-    Running, Scratch,
+    assert_clean, ensure_children, kill, run_in_process, session_id, trials_without_wall, Running,
+    Scratch,
 };
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -79,7 +79,12 @@ fn restart_lines(stderr: &str) -> u32 {
 
 /// Inject faults into `run` until it ends, or (with `launcher_after`) until that many
 /// faults, then SIGKILL the launcher. Returns the affect kills of this run.
-fn inject(run: &Running, rng: &mut Rng, faults: &mut Faults, launcher_after: Option<u32>) -> u32 {
+fn inject(
+    run: &mut Running,
+    rng: &mut Rng,
+    faults: &mut Faults,
+    launcher_after: Option<u32>,
+) -> u32 {
     let mut kills = 0;
     let mut last_affect = 0;
     loop {
@@ -101,17 +106,23 @@ fn inject(run: &Running, rng: &mut Rng, faults: &mut Faults, launcher_after: Opt
                 continue;
             }
             kill(pid, libc::SIGKILL);
-            kills += 1;
-            faults.affect_kills += 1;
             last_affect = pid;
-            // The launcher saw it and restarted it before the next fault.
+            // The launcher saw it and restarted it before the next fault (a kill after
+            // the agents were done is no fault to survive: not counted).
             let deadline = Instant::now() + Duration::from_secs(20);
-            while restart_lines(&run.stderr()) < kills
-                && run.child.try_wait().ok().flatten().is_none()
-            {
+            loop {
+                if restart_lines(&run.stderr()) > kills {
+                    kills += 1;
+                    faults.affect_kills += 1;
+                    break;
+                }
+                if run.child.try_wait().ok().flatten().is_some() {
+                    break;
+                }
                 assert!(
                     Instant::now() < deadline,
-                    "no restart after kill {kills}:\n{}",
+                    "no restart after kill {}:\n{}",
+                    kills + 1,
                     run.stderr()
                 );
                 std::thread::sleep(Duration::from_millis(5));
@@ -180,26 +191,31 @@ fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run()
     let mut faults = Faults::default();
 
     // The first command: faults, then SIGKILL of the launcher.
-    let run = Running::start(&args, false);
-    let first_kills = inject(&run, &mut rng, &mut faults, Some(12));
+    let mut run = Running::start(&args, false);
+    let first_kills = inject(&mut run, &mut rng, &mut faults, Some(12));
     let children: Vec<i32> = run.children().into_iter().map(|(p, _)| p).collect();
     let (ok, first) = run.finish(Duration::from_secs(30));
-    assert!(!ok && faults.launcher_kills == 1, "the run ended before the launcher was killed:\n{first}");
+    assert!(
+        !ok && faults.launcher_kills == 1,
+        "the run ended before the launcher was killed:\n{first}"
+    );
     assert_eq!(restart_lines(&first), first_kills, "{first}");
     for pid in children {
         let deadline = Instant::now() + Duration::from_secs(10);
-        while std::fs::read_to_string(format!("/proc/{pid}/stat"))
-            .is_ok_and(|s| !s.contains(") Z"))
+        while std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z"))
         {
-            assert!(Instant::now() < deadline, "child {pid} outlived its launcher");
+            assert!(
+                Instant::now() < deadline,
+                "child {pid} outlived its launcher"
+            );
             std::thread::sleep(Duration::from_millis(20));
         }
     }
     let rows_then = assert_whole_and_unique(&out);
 
     // The same command resumes; faults until it ends.
-    let run = Running::start(&args, false);
-    let second_kills = inject(&run, &mut rng, &mut faults, None);
+    let mut run = Running::start(&args, false);
+    let second_kills = inject(&mut run, &mut rng, &mut faults, None);
     let (ok, second) = run.finish(Duration::from_secs(120));
     assert!(ok, "the resumed run under faults:\n{second}");
     eprintln!(
@@ -253,7 +269,10 @@ fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
     let out = t.path("ipc");
     let id = session_id("fl");
     let (c, o) = (config.display().to_string(), out.display().to_string());
-    let run = Running::start(&["run", "--config", &c, "--out", &o, "--session", &id], false);
+    let run = Running::start(
+        &["run", "--config", &c, "--out", &o, "--session", &id],
+        false,
+    );
     common::wait_for("a finished trial", Duration::from_secs(60), || {
         common::rows(&out) >= 1
     });
@@ -261,7 +280,11 @@ fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
     kill(killed, libc::SIGKILL);
     let deadline = Instant::now() + Duration::from_secs(20);
     let pid = loop {
-        assert!(Instant::now() < deadline, "no restarted affect-proc:\n{}", run.stderr());
+        assert!(
+            Instant::now() < deadline,
+            "no restarted affect-proc:\n{}",
+            run.stderr()
+        );
         if let Some((p, _)) = run
             .children()
             .into_iter()
@@ -274,7 +297,10 @@ fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
     kill(pid, libc::SIGKILL);
     let (ok, stderr) = run.finish(Duration::from_secs(30));
     assert!(!ok, "{stderr}");
-    let lines: Vec<&str> = stderr.lines().filter(|l| l.contains("fault loop")).collect();
+    let lines: Vec<&str> = stderr
+        .lines()
+        .filter(|l| l.contains("fault loop"))
+        .collect();
     assert_eq!(lines.len(), 1, "{stderr}");
     assert!(
         lines[0].contains(&format!("affect-proc (pid {pid})"))
@@ -284,7 +310,16 @@ fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
     assert_clean(&id);
 
     let run = Running::start(
-        &["run", "--config", &c, "--out", &o, "--session", &id, "--no-restart"],
+        &[
+            "run",
+            "--config",
+            &c,
+            "--out",
+            &o,
+            "--session",
+            &id,
+            "--no-restart",
+        ],
         false,
     );
     common::wait_for("the session", Duration::from_secs(60), || {

@@ -421,7 +421,8 @@ pub fn publish(
                         .source_for(k, &v, |run| open(&mut opener, config, run, &options.live))?
                         .observe(&v.view);
                     answer_view(port, k as u32, &v, answer, &mut recorder, &mut summary)?;
-                } else if let Some((m, answer)) = restored[k].filter(|(m, _)| m.view.seq == v.view.seq)
+                } else if let Some((m, answer)) =
+                    restored[k].filter(|(m, _)| m.view.seq == v.view.seq)
                 {
                     // Shown to the dead process, perhaps never answered: answer again
                     // (an agent that had the answer drops this one as late).

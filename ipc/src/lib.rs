@@ -67,11 +67,11 @@ pub use session::{
 pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
 };
+pub use view_log::{read_latest_views, Journal, LatestViews};
 pub use wait::{
     notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, WaitStats, Waiter, Wake,
     AUTO_MAX_SPIN, AUTO_MAX_WAKE_SPIN,
 };
-pub use view_log::{read_latest_views, Journal, LatestViews};
 pub use wait_report::{merge_wait_reports, read_wait_reports, write_wait_reports, WaitReport};
 
 /// `eprintln!` in one write(2): the processes of a session share the launcher's stderr

@@ -394,8 +394,7 @@ pub fn serve(
                                 .unwrap_or(0) as usize;
                             let done = handlers[k].handle(act);
                             if let Some(v) = done.view {
-                                if let Some(Err(e)) = latest_views.as_ref().map(|l| l.write(&v))
-                                {
+                                if let Some(Err(e)) = latest_views.as_ref().map(|l| l.write(&v)) {
                                     failed = Some(e.to_string());
                                 }
                                 if let Err(e) = view_pubs[k].send_copy(v) {

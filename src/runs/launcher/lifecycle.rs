@@ -303,7 +303,15 @@ fn run_session(
     }
 
     let mut summary = LaunchSummary::empty(id.clone(), n, pairs.len() as u32);
-    if let Some(end) = wait_connected(options, session, pairs, procs, &ports, spawned)? {
+    if let Some(end) = wait_connected(
+        options,
+        session,
+        pairs,
+        procs,
+        &ports,
+        (&spawner, &mut supervisor),
+        spawned,
+    )? {
         return Ok((end, summary));
     }
     summary.startup_s = spawned.elapsed().as_secs_f64();
@@ -358,8 +366,9 @@ fn wait_connected(
     options: &LaunchOptions,
     session: &Session,
     pairs: &[Pair],
-    procs: &mut [Proc],
+    procs: &mut Vec<Proc>,
     ports: &Ports,
+    (spawner, supervisor): (&Spawner, &mut Supervisor),
     spawned: Instant,
 ) -> anyhow::Result<Option<Ending>> {
     let connect_timeout = Duration::from_millis(options.config.ipc.connect_timeout_ms);
@@ -407,9 +416,12 @@ fn wait_connected(
         if ipc::stop_requested() {
             return Ok(Some(Ending::Interrupted(ipc::stop_signal())));
         }
-        if let Some(end) = check_children(procs, &[], pairs, options, node, session, None) {
+        if let Some(end) =
+            check_children(procs, &[], pairs, options, node, session, Some(supervisor))
+        {
             return Ok(Some(end));
         }
+        restart_if_due(spawner, supervisor, procs, node)?;
         match missing() {
             None => return Ok(None),
             Some(who) if spawned.elapsed() >= connect_timeout => {
@@ -420,6 +432,22 @@ fn wait_connected(
             Some(_) => std::thread::sleep(Duration::from_millis(5)),
         }
     }
+}
+
+/// Start the successor of a dead affect process once its restart is due.
+fn restart_if_due(
+    spawner: &Spawner,
+    supervisor: &mut Supervisor,
+    procs: &mut Vec<Proc>,
+    node: &IoxNode,
+) -> anyhow::Result<()> {
+    if supervisor.take_due() {
+        // The dead one's ports removed, the agents count publishers that live.
+        node.try_cleanup_dead_nodes();
+        spawner.affect(procs)?;
+        supervisor.started();
+    }
+    Ok(())
 }
 
 /// Receive the trial records, check each and append it to the results, until every
@@ -507,12 +535,7 @@ fn collect_records(
         ) {
             break end;
         }
-        if supervisor.take_due() {
-            // Its ports gone, the successor finds the slots free and the agents see it.
-            ports.node.try_cleanup_dead_nodes();
-            spawner.affect(procs)?;
-            supervisor.started();
-        }
+        restart_if_due(spawner, supervisor, procs, &ports.node)?;
         if done.len() == n as usize {
             let pairs_ended = procs
                 .iter()
