@@ -187,7 +187,7 @@ fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run()
         "--pairs",
         "2",
     ];
-    let mut rng = Rng(0x5eed_0f_fa17);
+    let mut rng = Rng(0x005e_ed0f_fa17);
     let mut faults = Faults::default();
 
     // The first command: faults, then SIGKILL of the launcher.

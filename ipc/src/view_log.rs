@@ -113,8 +113,8 @@ pub fn decode(b: &[u8]) -> Option<ViewMsg> {
     })
 }
 
-fn io_err(what: &str, path: &Path, e: std::io::Error) -> IpcError {
-    IpcError(format!("{what} {}: {e}", path.display()))
+fn io_err(what: &'static str, path: &Path, e: std::io::Error) -> IpcError {
+    IpcError::io(what, path, e)
 }
 
 /// The affect journal, open for appending.
