@@ -105,6 +105,9 @@ pub struct AffectInbox {
     pub last_source: Option<SourceKind>,
     /// The last view a judgement was asked for.
     last_want: Option<ViewKey>,
+    /// The launcher restarts a dead affect process (`[supervise]`): a deterministic
+    /// source's view waits for the restarted one, which answers it.
+    pub supervised: bool,
 }
 
 impl AffectInbox {
@@ -137,6 +140,7 @@ impl AffectInbox {
             timeouts: 0,
             last_source: None,
             last_want: None,
+            supervised: false,
         })
     }
 
@@ -195,8 +199,19 @@ impl AffectInbox {
         let limit = match patience {
             Patience::Live(t) | Patience::Deterministic(t) => t,
         };
+        let waits_for_restart = self.supervised && matches!(patience, Patience::Deterministic(_));
         loop {
-            if self.publishers() == 0 {
+            if self.publishers() == 0 && waits_for_restart {
+                if let Some(m) = self.state.drain(want)? {
+                    return Ok(self.accept(&m));
+                }
+                if started.elapsed() >= limit {
+                    return Err(DriveError::Failed(format!(
+                        "no affect process answered view {} (run {} trial {} step {}) within {:?}; the launcher did not restart it",
+                        want.view_seq, want.run, want.trial, want.step, limit
+                    )));
+                }
+            } else if self.publishers() == 0 {
                 // No affect process (killed and cleaned up, or not yet started): neutral.
                 if let Some(m) = self.state.drain(want)? {
                     return Ok(self.accept(&m));

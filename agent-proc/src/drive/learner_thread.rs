@@ -371,7 +371,12 @@ impl<'n> Ports<'n> {
             .map(|h| StepClient::open_in(node, session, pair, h.first, h.count, wait))
             .collect::<Result<Vec<_>, _>>()?;
         let inboxes = (first..first + count)
-            .map(|k| AffectInbox::open(node, session, k, wait))
+            .map(|k| {
+                AffectInbox::open(node, session, k, wait).map(|mut inbox| {
+                    inbox.supervised = plan.config.supervise.max_restarts > 0;
+                    inbox
+                })
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let results = RecordPublisher::open(node, session)?;
         let views = (first..first + count)
