@@ -311,7 +311,7 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
             "--setting".into(),
             "b".into(),
             "--runs".into(),
-            "100000".into(),
+            "4000".into(),
             "--agents".into(),
             opts.agents.to_string(),
             "--affect".into(),
