@@ -1,5 +1,5 @@
-//! The fixed-size messages exchanged between the processes (ARCHITECTURE "Processes and
-//! messages"). Every payload is `#[repr(C)]`, plain data and `ZeroCopySend`, so it crosses
+//! The fixed-size messages exchanged between the processes (docs/ipc.md "Messages and the
+//! judged-step protocol"). Every payload is `#[repr(C)]`, plain data and `ZeroCopySend`, so it crosses
 //! iceoryx2 shared memory without serialization. Receivers validate every field
 //! (`validate()`): another process may be buggy or hostile.
 
@@ -257,7 +257,7 @@ pub struct View {
 }
 
 // ---------------------------------------------------------------------------------------
-// Messages of the process trio (ARCHITECTURE "Processes and messages"). Service names and
+// Messages of the process trio (docs/ipc.md "Messages and the judged-step protocol"). Service names and
 // limits are in `ipc`. Every flag is a `u8` (0 or 1), never a `bool` or an enum: any bit
 // pattern of these types is a valid value, so reading one another process wrote is never
 // undefined behaviour, and `validate()` decides what is acceptable.
