@@ -45,33 +45,37 @@ struct FacesRow<S> {
     count: u64,
 }
 
+/// `rows` as CSV text under `header` (the header also when there is no row).
+fn csv_text<R: Serialize>(header: &str, rows: impl IntoIterator<Item = R>) -> String {
+    let mut w = csv::WriterBuilder::new()
+        .has_headers(false)
+        .terminator(csv::Terminator::Any(b'\n'))
+        .from_writer(format!("{header}\n").into_bytes());
+    for row in rows {
+        // Serialising plain fields into memory cannot fail.
+        let _ = w.serialize(row);
+    }
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
+}
+
 /// `faces.csv`: `setting,scope,intended,read,count`, scope `all` or `critical`.
 pub fn faces_csv(tallies: &BTreeMap<Setting, FacesTally>) -> String {
-    let mut w = csv::WriterBuilder::new()
-        .terminator(csv::Terminator::Any(b'\n'))
-        .from_writer(Vec::new());
-    for (&setting, t) in tallies {
-        for (scope, c) in [("all", &t.all), ("critical", &t.critical)] {
-            for (row, e) in c.counts.iter().zip(CLASSES) {
-                for (col, &count) in row.iter().enumerate() {
-                    // Serialising these fields into memory cannot fail.
-                    let _ = w.serialize(FacesRow {
+    let rows = tallies.iter().flat_map(|(&setting, t)| {
+        [("all", &t.all), ("critical", &t.critical)]
+            .into_iter()
+            .flat_map(move |(scope, c)| {
+                c.counts.iter().zip(CLASSES).flat_map(move |(row, e)| {
+                    row.iter().enumerate().map(move |(col, &count)| FacesRow {
                         setting,
                         scope,
                         intended: e.name(),
                         read: read_name(col),
                         count,
-                    });
-                }
-            }
-        }
-    }
-    let text = String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default();
-    if text.is_empty() {
-        "setting,scope,intended,read,count\n".into()
-    } else {
-        text
-    }
+                    })
+                })
+            })
+    });
+    csv_text("setting,scope,intended,read,count", rows)
 }
 
 /// Read `faces.csv` back: (setting, scope) → confusion.
@@ -340,8 +344,8 @@ fn colour(setting: Setting) -> RGBColor {
 
 /// One row of `faces-benefit.csv`: a folder's accuracy and one setting's benefit.
 #[derive(Debug, Serialize)]
-struct BenefitRow<'a> {
-    dir: &'a str,
+struct BenefitRow {
+    dir: String,
     source: String,
     accuracy: f64,
     setting: Setting,
@@ -359,30 +363,20 @@ fn rounded(x: f64, digits: i32) -> f64 {
 /// `faces-benefit.csv`: `dir,source,accuracy,setting,during_diff,low,high`, quoted
 /// where a path needs it.
 fn benefit_csv(points: &[BenefitPoint]) -> String {
-    let mut w = csv::WriterBuilder::new()
-        .terminator(csv::Terminator::Any(b'\n'))
-        .from_writer(Vec::new());
-    for p in points {
-        let dir = p.dir.to_string_lossy();
-        for (&setting, &(m, lo, hi)) in &p.benefit {
-            // Serialising these fields into memory cannot fail.
-            let _ = w.serialize(BenefitRow {
-                dir: &dir,
+    let rows = points.iter().flat_map(|p| {
+        p.benefit
+            .iter()
+            .map(move |(&setting, &(m, lo, hi))| BenefitRow {
+                dir: p.dir.to_string_lossy().into_owned(),
                 source: p.source.to_string(),
                 accuracy: rounded(p.accuracy, 4),
                 setting,
                 during_diff: rounded(m, 2),
                 low: rounded(lo, 2),
                 high: rounded(hi, 2),
-            });
-        }
-    }
-    let text = String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default();
-    if text.is_empty() {
-        "dir,source,accuracy,setting,during_diff,low,high\n".into()
-    } else {
-        text
-    }
+            })
+    });
+    csv_text("dir,source,accuracy,setting,during_diff,low,high", rows)
 }
 
 /// `faces-benefit.csv` and the figure (PNG, SVG) into `out`, from several results

@@ -14,6 +14,7 @@
 
 pub mod faces;
 pub mod numba;
+pub mod procfs;
 pub mod soak;
 pub mod study;
 pub mod throughput;

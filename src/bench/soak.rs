@@ -93,20 +93,10 @@ fn read_proc(pid: u32) -> Option<(u64, u64)> {
 
 /// The children of `parent` with their command names (`comm`).
 fn children_of(parent: u32) -> Vec<(u32, String)> {
-    let Ok(procs) = std::fs::read_dir("/proc") else {
-        return Vec::new();
-    };
-    procs
-        .filter_map(|e| e.ok())
-        .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
-        .filter_map(|pid| {
-            let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-            // "pid (comm) state ppid ...": comm may hold spaces, so split at the last ')'.
-            let close = stat.rfind(')')?;
-            let comm = stat[stat.find('(')? + 1..close].to_string();
-            let ppid: u32 = stat[close + 1..].split_whitespace().nth(1)?.parse().ok()?;
-            (ppid == parent).then_some((pid, comm))
-        })
+    crate::bench::procfs::processes()
+        .into_iter()
+        .filter(|p| p.ppid == parent)
+        .map(|p| (p.pid, p.comm))
         .collect()
 }
 

@@ -111,32 +111,9 @@ struct CpuSampler {
 
 impl CpuSampler {
     fn sample(&mut self, groups: &[u32]) {
-        let Ok(dir) = std::fs::read_dir("/proc") else {
-            return;
-        };
-        for entry in dir.flatten() {
-            let Some(pid) = entry
-                .file_name()
-                .to_str()
-                .and_then(|n| n.parse::<u32>().ok())
-            else {
-                continue;
-            };
-            let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
-                continue;
-            };
-            // comm is in parentheses (may hold spaces); the fields after it from 3 on.
-            let (Some(open), Some(close)) = (stat.find('('), stat.rfind(')')) else {
-                continue;
-            };
-            let comm = stat[open + 1..close].to_string();
-            let fields: Vec<&str> = stat[close + 1..].split_whitespace().collect();
-            let field = |n: usize| fields.get(n - 3).and_then(|v| v.parse::<u64>().ok());
-            let (Some(pgrp), Some(utime), Some(stime)) = (field(5), field(14), field(15)) else {
-                continue;
-            };
-            if groups.contains(&(pgrp as u32)) {
-                self.seen.insert(pid, (comm, utime + stime));
+        for p in crate::bench::procfs::processes() {
+            if groups.contains(&p.pgrp) {
+                self.seen.insert(p.pid, (p.comm, p.utime + p.stime));
             }
         }
     }
