@@ -113,10 +113,6 @@ pub fn decode(b: &[u8]) -> Option<ViewMsg> {
     })
 }
 
-fn io_err(what: &'static str, path: &Path, e: std::io::Error) -> IpcError {
-    IpcError::io(what, path, e)
-}
-
 /// The affect journal, open for appending.
 pub struct Journal {
     file: File,
@@ -130,7 +126,7 @@ impl Journal {
         let bytes = match std::fs::read(path) {
             Ok(b) => b,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-            Err(e) => return Err(io_err("reading", path, e)),
+            Err(e) => return Err(IpcError::io("reading", path, e)),
         };
         let mut views = Vec::with_capacity(bytes.len() / RECORD_BYTES);
         for record in bytes.chunks(RECORD_BYTES) {
@@ -144,10 +140,10 @@ impl Journal {
             .truncate(false)
             .write(true)
             .open(path)
-            .map_err(|e| io_err("opening", path, e))?;
+            .map_err(|e| IpcError::io("opening", path, e))?;
         let whole = (views.len() * RECORD_BYTES) as u64;
         file.set_len(whole)
-            .map_err(|e| io_err("cutting a torn record off", path, e))?;
+            .map_err(|e| IpcError::io("cutting a torn record off", path, e))?;
         let mut journal = Journal {
             file,
             path: path.to_path_buf(),
@@ -156,7 +152,7 @@ impl Journal {
         journal
             .file
             .seek(std::io::SeekFrom::Start(whole))
-            .map_err(|e| io_err("seeking in", path, e))?;
+            .map_err(|e| IpcError::io("seeking in", path, e))?;
         Ok((journal, views))
     }
 
@@ -164,7 +160,7 @@ impl Journal {
     pub fn append(&mut self, m: &ViewMsg) -> Result<()> {
         self.file
             .write_all(&encode(m))
-            .map_err(|e| io_err("writing", &self.path, e))
+            .map_err(|e| IpcError::io("writing", &self.path, e))
     }
 }
 
@@ -182,7 +178,7 @@ impl LatestViews {
             .truncate(false)
             .write(true)
             .open(&path)
-            .map_err(|e| io_err("opening", &path, e))?;
+            .map_err(|e| IpcError::io("opening", &path, e))?;
         Ok(LatestViews { file, path })
     }
 
@@ -191,7 +187,7 @@ impl LatestViews {
         let offset = u64::from(m.view.agent) * RECORD_BYTES as u64;
         self.file
             .write_all_at(&encode(m), offset)
-            .map_err(|e| io_err("writing", &self.path, e))
+            .map_err(|e| IpcError::io("writing", &self.path, e))
     }
 }
 
@@ -202,7 +198,7 @@ pub fn read_latest_views(session: &Session, agents: u32) -> Result<Vec<Option<Vi
     let bytes = match std::fs::read(&path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-        Err(e) => return Err(io_err("reading", &path, e)),
+        Err(e) => return Err(IpcError::io("reading", &path, e)),
     };
     Ok((0..agents as usize)
         .map(|k| {
