@@ -35,25 +35,35 @@ if [ "${#missing[@]}" -gt 0 ]; then
     fi
 fi
 
+# Each stage prints its name, and the previous stage's seconds, so a CI log shows
+# where the time went.
+stage_name="" stage_start=$SECONDS
+stage() {
+    if [ -n "$stage_name" ]; then echo "== $stage_name: $((SECONDS - stage_start)) s"; fi
+    stage_name="$1" stage_start=$SECONDS
+    [ -z "$1" ] || echo "== $1"
+}
+
+stage "python environment (scripts/setup-python.sh)"
 bash scripts/setup-python.sh
 export AFFECTRL_VENV="${AFFECTRL_VENV:-$root/.venv}"
 # PyO3 builds against the venv's interpreter (and so links its libpython).
 export PYO3_PYTHON="$AFFECTRL_VENV/bin/python"
 
-echo "== cargo fmt --check"
+stage "cargo fmt --check"
 cargo fmt --all -- --check
-echo "== cargo clippy"
+stage "cargo clippy"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
-echo "== cargo test"
+stage "cargo test"
 cargo test --workspace --all-features
 # `cargo test` built the command in the test profile (opt-level 2): no second build.
 target="${CARGO_TARGET_DIR:-target}"
 [[ "$target" == /* ]] || target="$root/$target"
-echo "== python tests"
+stage "python tests"
 # The affectrl_ipc tests (test_ipc_*.py) run real sessions with the binaries `cargo
 # test` built, through the upstream iceoryx2 bindings setup-python.sh installed.
 AFFECTRL_BIN_DIR="$target/debug" "$AFFECTRL_VENV/bin/python" -m pytest affect-proc/python/tests -q
-echo "== gymnasium package (gym/): its wheel, check_env, the vector checks, the identity tests, the example"
+stage "gymnasium package (gym/): its wheel, check_env, the vector checks, the identity tests, the example"
 # The wheel of affectrl_gym, built as `pip install ./gym` builds it (pyproject.toml,
 # maturin's build backend, the release profile), with the venv's pinned maturin (no build
 # isolation: no download; the backend runs `maturin` from PATH), then installed into the
@@ -63,5 +73,7 @@ PATH="$AFFECTRL_VENV/bin:$PATH" "$AFFECTRL_VENV/bin/python" -m pip wheel --disab
     --no-build-isolation --no-deps ./gym -w "$target/gym-wheel"
 "$AFFECTRL_VENV/bin/python" -m pip install --disable-pip-version-check --no-input -q --force-reinstall --no-deps "$target"/gym-wheel/affectrl_gym-*.whl
 AFFECTRL_BIN_DIR="$target/debug" "$AFFECTRL_VENV/bin/python" -m pytest gym/tests -v -p no:cacheprovider
-echo "== slurm (docs/slurm-reproduce.sh on a one-node cluster)"
+stage "slurm (docs/slurm-reproduce.sh on a one-node cluster)"
 AFFECTRL="$target/debug/affectrl" bash scripts/test-slurm.sh
+stage ""
+echo "== all passed in $SECONDS s"
