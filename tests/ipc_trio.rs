@@ -1329,3 +1329,47 @@ fn setting_none_over_the_trio_publishes_and_judges_nothing_and_every_wait_is_rep
     assert_eq!(find("world-proc 0", "acts")["mode"], "auto", "{waits:?}");
     assert_clean(&id);
 }
+
+/// A sweep far larger than a command line could list run by run: each agent process
+/// gets its share of 200 000 runs (every second one) as one short argument, the session
+/// starts and plays, and an interrupt ends it as usual.
+#[test]
+fn a_sweep_of_200000_runs_over_two_pairs_starts_and_plays() {
+    let s = Scratch::new("bigsweep");
+    let out = s.path("out");
+    let id = session_id("big");
+    let out_arg = out.display().to_string();
+    let run = Running::start(
+        &[
+            "run",
+            "--setting",
+            "none",
+            "--runs",
+            "200000",
+            "--trials",
+            "1",
+            "--agents",
+            "2",
+            "--pairs",
+            "2",
+            "--out",
+            &out_arg,
+            "--session",
+            &id,
+        ],
+        false,
+    );
+    wait_for(
+        "the first trials of the sweep",
+        Duration::from_secs(60),
+        || rows(&out) >= 4 || run.stderr().contains("error"),
+    );
+    kill(run.child.id() as i32, libc::SIGINT);
+    let (_, stderr) = run.finish(Duration::from_secs(30));
+    assert!(rows(&out) >= 4, "the sweep did not play:\n{stderr}");
+    assert!(
+        stderr.contains("rerun the same command to resume"),
+        "not ended by the interrupt:\n{stderr}"
+    );
+    assert_clean(&id);
+}

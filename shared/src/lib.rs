@@ -15,6 +15,7 @@ pub mod geometry;
 pub mod layout;
 pub mod map;
 pub mod messages;
+pub mod run_list;
 pub mod seed;
 pub mod source_spec;
 pub mod study_messages;

@@ -4,6 +4,7 @@
 use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
 use affectrl_shared::config::Setting;
+use affectrl_shared::run_list::RunList;
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -35,9 +36,10 @@ struct Args {
     /// Experiment config (default: the session's config.toml, written by the launcher).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// The runs to play, e.g. `0,2,4` (default: all runs of the config).
-    #[arg(long, value_delimiter = ',')]
-    runs: Option<Vec<u32>>,
+    /// The runs to play, e.g. `0,2,4`, `0-99` or `1-99:2` (every second run from 1 to
+    /// 99); default: all runs of the config.
+    #[arg(long)]
+    runs: Option<RunList>,
     /// Start without a launcher subscribed to the results (the records are lost).
     #[arg(long)]
     without_results: bool,
@@ -73,6 +75,7 @@ fn main() {
         let runs = args
             .runs
             .clone()
+            .map(|r| r.0)
             .unwrap_or_else(|| (0..config.experiment.runs).collect());
         let options = DriveOptions {
             agent: args.agent,

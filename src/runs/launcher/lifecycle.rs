@@ -253,8 +253,9 @@ impl Spawner<'_> {
             self.common(pair),
         )?;
         let mut a = self.common(pair);
-        let runs: Vec<String> = pair.runs.iter().map(|r| r.to_string()).collect();
-        a.extend(["--runs".to_string(), runs.join(",")]);
+        // Ranges, not every run: a sweep's share is one short argument at any size.
+        let runs = affectrl_shared::run_list::format_run_list(&pair.runs);
+        a.extend(["--runs".to_string(), runs]);
         if options.threads > 1 {
             a.extend(["--threads".to_string(), options.threads.to_string()]);
         }
