@@ -14,7 +14,7 @@ fn main() {
     match affectrl::cli::execute(cli) {
         Ok(status) => std::process::exit(status),
         Err(e) => {
-            eprintln!("affectrl: {e:#}");
+            affectrl_ipc::say!("affectrl: {e:#}");
             std::process::exit(2);
         }
     }

@@ -62,7 +62,7 @@ pub fn interval_from_env() -> Duration {
         Ok(v) => match v.trim().parse::<f64>() {
             Ok(s) if s > 0.0 && s.is_finite() => Duration::from_secs_f64(s),
             _ => {
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl: ignoring {INTERVAL_ENV}={v:?} (not a number of seconds > 0); progress every {DEFAULT_INTERVAL_S} s"
                 );
                 default

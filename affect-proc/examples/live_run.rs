@@ -86,17 +86,14 @@ fn parse_args() -> Result<Args, String> {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_target(false)
-        .init();
+    affectrl_ipc::cli::init_tracing();
     let args = match parse_args() {
         Ok(a) => a,
         Err(e) => {
             if !e.is_empty() {
-                eprintln!("live_run: {e}");
+                affectrl_ipc::say!("live_run: {e}");
             }
-            eprintln!(
+            affectrl_ipc::say!(
                 "usage: live_run --affect SPEC [--frames SPEC] [--realtime] [--max-frames N] \
                  [--record FILE] [--python-path DIR]... [--stop-timeout-ms MS] [--quiet] [--check]"
             );
@@ -106,7 +103,7 @@ fn main() -> ExitCode {
     match run(args) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("live_run: error: {e}");
+            affectrl_ipc::say!("live_run: error: {e}");
             ExitCode::from(1)
         }
     }
@@ -128,7 +125,7 @@ fn run(args: Args) -> Result<ExitCode, String> {
     };
     if args.check {
         let (info, t) = check_python(&options).map_err(|e| e.to_string())?;
-        eprintln!(
+        affectrl_ipc::say!(
             "python ok: {} ({}), venv {}, interpreter {:.0} ms, import {:.0} ms, classifier {:.0} ms",
             info.version.split_whitespace().next().unwrap_or(""),
             info.libpython,
@@ -153,7 +150,7 @@ fn run(args: Args) -> Result<ExitCode, String> {
     };
     let mut source = LiveSource::start(&spec, &options).map_err(|e| e.to_string())?;
     let t = source.start_timing();
-    eprintln!(
+    affectrl_ipc::say!(
         "ready {}: interpreter {:.0} ms, import {:.0} ms, classifier {:.0} ms, open {:.0} ms",
         source.description(),
         t.interpreter_ms,
@@ -193,7 +190,7 @@ fn run(args: Args) -> Result<ExitCode, String> {
             let wait = Duration::from_millis(args.stop_timeout_ms);
             match source.stop(wait) {
                 Ok(stats) => summary(&LiveEnd::Stopped, &stats),
-                Err(e) => eprintln!("live_run: {e}; exiting anyway"),
+                Err(e) => affectrl_ipc::say!("live_run: {e}; exiting anyway"),
             }
             return Ok(ExitCode::from(130));
         }
@@ -207,7 +204,7 @@ fn run(args: Args) -> Result<ExitCode, String> {
 }
 
 fn summary(end: &LiveEnd, stats: &affect_proc::live::LiveStats) {
-    eprintln!(
+    affectrl_ipc::say!(
         "end {end:?}: {} frames, {} with a face, {} without, {} invalid, {} exceptions, {} skipped images",
         stats.frames, stats.faces, stats.no_face, stats.invalid, stats.exceptions, stats.skipped_images
     );

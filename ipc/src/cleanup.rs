@@ -120,6 +120,7 @@ pub fn remove_session(session: &Session) -> Result<Removed> {
         removed.dead_nodes = remove_dead_nodes(session.iox_config());
     }
     remove_files(session, &mut removed)?;
+    tracing::debug!("session {}: removed ({removed:?})", session.id());
     Ok(removed)
 }
 
@@ -142,6 +143,11 @@ pub fn remove_ended_session(session: &Session) -> Result<(Removed, Vec<NodeInfo>
         removed.dead_nodes = remove_dead_nodes(session.iox_config());
     }
     remove_files(session, &mut removed)?;
+    tracing::debug!(
+        "session {}: removed at its end ({removed:?}, {} nodes still alive)",
+        session.id(),
+        stayed.len()
+    );
     Ok((removed, stayed))
 }
 
@@ -228,6 +234,7 @@ pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
                 continue;
             };
             if session.check_owned().is_err() || launcher_holds_lock(&session) {
+                tracing::debug!("sweep: session {id} is another user's or its launcher's; kept");
                 continue;
             }
             // A session younger than 10 s without a launcher may be starting up by hand.
@@ -239,6 +246,7 @@ pub fn sweep_stale_sessions() -> Vec<(String, Removed)> {
                 .is_some_and(|age| age < Duration::from_secs(10));
             let nodes = list_nodes(session.iox_config()).unwrap_or_default();
             if nodes.iter().any(|n| n.alive) || (young && !session.lock_file().exists()) {
+                tracing::debug!("sweep: session {id} has a live node or is starting; kept");
                 continue;
             }
             if let Ok(r) = remove_session(&session) {

@@ -74,8 +74,12 @@ pub use wait::{
 };
 pub use wait_report::{merge_wait_reports, read_wait_reports, write_wait_reports, WaitReport};
 
-/// `eprintln!` in one write(2): the processes of a session share the launcher's stderr
-/// pipe, and `eprintln!` writes a formatted line in pieces, so their lines interleaved.
+/// A line for the user on stderr (progress, a done line, a warning they must see, a
+/// binary's one-line error), written in one write(2): the processes of a session share
+/// the launcher's stderr pipe, and `eprintln!` writes a formatted line in pieces, so
+/// their lines interleaved. The one way the workspace's code writes to stderr besides the
+/// progress bar; diagnostics go through `tracing` instead ([`cli::init_tracing`]), the
+/// command's data to stdout (docs/architecture.md, "Logging").
 #[macro_export]
 macro_rules! say {
     ($($arg:tt)*) => {{

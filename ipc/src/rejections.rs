@@ -46,7 +46,7 @@ impl Rejections {
             } else {
                 String::new()
             };
-            eprintln!("{}: rejected {what}: {}{held}", self.who, why());
+            crate::say!("{}: rejected {what}: {}{held}", self.who, why());
             self.logged += 1;
             self.last_log = Some(now);
             self.held_back = 0;

@@ -374,12 +374,18 @@ impl Session {
     /// handling off: every process installs [`install_stop_handler`](crate::install_stop_handler) instead.
     pub fn node(&self, name: &str) -> Result<IoxNode> {
         self.check_owned()?;
-        NodeBuilder::new()
+        let node = NodeBuilder::new()
             .name(&NodeName::new(name).map_err(err(format!("node name {name}")))?)
             .config(&self.config)
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
-            .map_err(err(format!("session {}: creating node {name}", self.id)))
+            .map_err(err(format!("session {}: creating node {name}", self.id)))?;
+        tracing::debug!(
+            "session {}: node {name} created (pid {})",
+            self.id,
+            std::process::id()
+        );
+        Ok(node)
     }
 }
 
@@ -387,6 +393,11 @@ impl Session {
 /// `config.toml` (written by the launcher).
 pub fn load_config(session: &Session, path: Option<&StdPath>) -> Result<affectrl_shared::Config> {
     let path = path.map_or_else(|| session.config_file(), StdPath::to_path_buf);
+    tracing::debug!(
+        "session {}: reading the config {}",
+        session.id(),
+        path.display()
+    );
     Ok(affectrl_shared::Config::from_file(&path)?)
 }
 

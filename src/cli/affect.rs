@@ -137,9 +137,11 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
             ..affect_proc::LiveOptions::for_config(&config)
         },
     };
-    eprintln!(
+    affectrl_ipc::say!(
         "affectrl: affect source {} takes over session {} ({} agents)",
-        args.affect, session_id, info.agents
+        args.affect,
+        session_id,
+        info.agents
     );
     let (end, s) = publish(&session, &config, &options)?;
     let how = match end {
@@ -147,9 +149,12 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
         PublishEnd::Retired => "retired by another replacement",
         PublishEnd::SessionGone => "the session ended",
     };
-    eprintln!(
+    affectrl_ipc::say!(
         "affectrl affect: {how}; {} views, {} judgements, {} abstentions; {}",
-        s.views, s.judgements, s.abstentions, s.rejections
+        s.views,
+        s.judgements,
+        s.abstentions,
+        s.rejections
     );
     Ok(0)
 }

@@ -232,7 +232,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 bin_dir: None,
             };
             let report = latency(&opts, |r| {
-                eprintln!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
+                affectrl_ipc::say!("measured: {} (p50 {:.2} µs)", r.name, r.p50_us)
             })?;
             (table(&report), serde_json::to_string_pretty(&report)?, json)
         }
@@ -262,9 +262,14 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 bin_dir: None,
             };
             let report = throughput(&opts, |c| {
-                eprintln!(
+                affectrl_ipc::say!(
                     "measured: {} threads {} agents {} pairs {} wait {}: {:.0} steps/s",
-                    c.kind, c.threads, c.agents, c.pairs, c.wait, c.steps_per_s
+                    c.kind,
+                    c.threads,
+                    c.agents,
+                    c.pairs,
+                    c.wait,
+                    c.steps_per_s
                 )
             })?;
             (
@@ -288,7 +293,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 seed,
                 script,
             };
-            let report = numba_bench(&opts, |line| eprintln!("{line}"))?;
+            let report = numba_bench(&opts, |line| affectrl_ipc::say!("{line}"))?;
             (
                 numba_table(&report),
                 serde_json::to_string_pretty(&report)?,
@@ -314,7 +319,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 dir,
             };
             let report = study_bench(&opts, |r| {
-                eprintln!(
+                affectrl_ipc::say!(
                     "measured: {} pages: {:.0} steps/s outside the social period, {:.0} over all trials",
                     if r.pages { "both" } else { "no" },
                     r.unpaced_steps_per_s,
@@ -347,9 +352,12 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 trials,
             };
             let report = faces_bench(&opts, |c| {
-                eprintln!(
+                affectrl_ipc::say!(
                     "measured: {}: {:.1} images/s, {:.0} judged steps/s, {:.1} frames/s",
-                    c.detector, c.images_per_s, c.judged_per_s, c.frames_per_s
+                    c.detector,
+                    c.images_per_s,
+                    c.judged_per_s,
+                    c.frames_per_s
                 )
             })?;
             (

@@ -92,7 +92,9 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
         if flag.swap(true, Ordering::SeqCst) {
             std::process::exit(130);
         }
-        eprintln!("affectrl: stopping; finished runs are kept, rerun the same command to resume");
+        affectrl_ipc::say!(
+            "affectrl: stopping; finished runs are kept, rerun the same command to resume"
+        );
     })
     .context("installing the Ctrl-C handler")?;
     Ok(stop)

@@ -106,7 +106,7 @@ impl Progress {
         let t = self.start.elapsed();
         if t >= self.next {
             self.next = t + self.every;
-            eprintln!(
+            affectrl_ipc::say!(
                 "progress: {}: {done}/{total} resamples, {} elapsed",
                 self.what,
                 format_duration(t)
@@ -137,7 +137,7 @@ pub fn power(args: PowerArgs) -> anyhow::Result<ExitStatus> {
             &mut |d, t| p.update(d, t),
         )?;
         p.finish();
-        eprintln!(
+        affectrl_ipc::say!(
             "{}: {} paired runs, {} claims, {} resamples at each of n = {:?}",
             dir.display(),
             src.runs,

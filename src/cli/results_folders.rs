@@ -72,7 +72,7 @@ pub fn plot(args: PlotArgs) -> anyhow::Result<ExitStatus> {
 pub fn merge(args: MergeArgs) -> anyhow::Result<ExitStatus> {
     let m = merge_folders(&args.out, &args.dirs)?;
     for (dir, setting, run) in &m.dropped_partial {
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: left out partial run {run} of setting {setting} in {}",
             dir.display()
         );
@@ -80,7 +80,7 @@ pub fn merge(args: MergeArgs) -> anyhow::Result<ExitStatus> {
     let runs: Vec<String> = m.runs.iter().map(|(s, n)| format!("{s} {n}")).collect();
     println!("merged runs: {} → {}", runs.join(", "), args.out.display());
     if let Some((setting, run)) = m.missing.first() {
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: {} runs of the sweep are in no folder (e.g. run {run} of setting {setting}); merge the missing shards too, or run `affectrl reproduce --out {}` with the same config to complete them",
             m.missing.len(),
             args.out.display()

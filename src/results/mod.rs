@@ -319,7 +319,7 @@ impl ResultsDir {
                 .with_context(|| format!("reading {}", trials_path.display()))?;
             let (whole, torn) = disk::whole_rows(&text);
             if !torn.is_empty() {
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl: {}: dropped a torn last row (line {}, {:?}, cut off by a crash or a full disk); its run is redone",
                     trials_path.display(),
                     whole.lines().count() + 1,

@@ -220,7 +220,7 @@ fn start_gateway(
                 };
                 r.push(&name, detail);
                 let _ = r.save(&out);
-                eprintln!("affectrl study: {name}");
+                affectrl_ipc::say!("affectrl study: {name}");
             }
             // Its stdout closed: it ended (or is about to). Unless the study ended it,
             // the session that runs (or waits for the participant) stops now.
@@ -285,7 +285,7 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
     let mut results = ResultsDir::open(&out, &config, &study.settings)?;
     std::fs::create_dir_all(out.join(AFFECT_DIR))?;
 
-    eprintln!(
+    affectrl_ipc::say!(
         "affectrl study: planning participant {}'s time (the runs played with the oracle)…",
         study.participant
     );
@@ -335,7 +335,7 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
     let (mut gateway, participant_url, experimenter_url) =
         start_gateway(&bins, &plan_file, &listen, record.clone(), out.clone())?;
     if options.listen.is_some() {
-        eprintln!("affectrl study: WARNING: the pages listen on {listen}, not only on this machine (--listen): anyone who can reach it and has the link can watch; the token is the only protection");
+        affectrl_ipc::say!("affectrl study: WARNING: the pages listen on {listen}, not only on this machine (--listen): anyone who can reach it and has the link can watch; the token is the only protection");
     }
     println!("Participant page:  {participant_url}");
     println!("Experimenter page: {experimenter_url}");
@@ -395,7 +395,7 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
                 r.save(&out)?;
                 drop(r);
                 gateway.send(json!({"cmd": "run_done", "index": index}));
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl study: run {} of {} done (setting {setting}, run {run})",
                     index + 1,
                     plan.runs.len()

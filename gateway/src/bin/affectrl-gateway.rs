@@ -22,9 +22,10 @@ struct Args {
 }
 
 fn main() {
+    affectrl_ipc::cli::init_tracing();
     let args = Args::parse();
     if let Err(e) = run(args) {
-        eprintln!("affectrl-gateway: {e:#}");
+        affectrl_ipc::say!("affectrl-gateway: {e:#}");
         std::process::exit(2);
     }
 }
@@ -56,7 +57,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                         flow.phase = affectrl_gateway::Phase::End;
                     }
                     Err(e) => {
-                        eprintln!("affectrl-gateway: a command it does not know: {e}: {line}")
+                        affectrl_ipc::say!(
+                            "affectrl-gateway: a command it does not know: {e}: {line}"
+                        )
                     }
                 }
             }

@@ -98,6 +98,7 @@ pub(super) fn spawn(bin: &Path, args: &[String]) -> std::io::Result<Child> {
             Ok(())
         });
     }
+    tracing::debug!("starting {} {}", bin.display(), args.join(" "));
     cmd.spawn()
 }
 
@@ -137,7 +138,7 @@ pub(super) fn stop_children(procs: &mut [Proc], grace: Duration) {
         std::thread::sleep(Duration::from_millis(10));
     }
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: {} (pid {}) did not end within {grace:?} of SIGTERM; killing it",
             p.name(),
             p.child.id()
@@ -206,7 +207,7 @@ pub(super) fn check_children(
                 .map(|v| v.iter().any(|x| x.alive && x.name == "affect"))
                 .unwrap_or(false);
             if status.success() && replacement {
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl: affect-proc (pid {}) was retired by a replacement",
                     p.child.id()
                 );
@@ -221,7 +222,7 @@ pub(super) fn check_children(
                 Some(Verdict::Unsupervised) | None => {}
             }
             if options.config.ipc.on_affect_exit == OnAffectExit::Continue {
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl: affect-proc (pid {}) {}; the agents continue, judged steps count as missing affect until a replacement connects (affectrl affect --session {})",
                     p.child.id(),
                     describe_status(status),

@@ -52,9 +52,10 @@ pub fn launch_into(
     let bins = super::bin_dir(options.bin_dir.as_deref())?;
     ipc::install_stop_handler()?;
     for (id, removed) in ipc::sweep_stale_sessions() {
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: removed stale session {id} ({} dead nodes, {} shared-memory files)",
-            removed.dead_nodes, removed.shm_files
+            removed.dead_nodes,
+            removed.shm_files
         );
     }
     let id = options.session.clone().unwrap_or_else(ipc::new_session_id);
@@ -110,7 +111,7 @@ pub fn launch_into(
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
     let waits = ipc::read_wait_reports(&session).unwrap_or_else(|e| {
-        eprintln!("affectrl: {e}");
+        affectrl_ipc::say!("affectrl: {e}");
         Vec::new()
     });
     // Clients (viewers, recorders, notebooks, tools: every node that is not the
@@ -127,7 +128,7 @@ pub fn launch_into(
     match ipc::remove_ended_session(&session) {
         Ok((_, stayed)) => {
             for n in stayed {
-                eprintln!(
+                affectrl_ipc::say!(
                     "affectrl: client {} (pid {}) was still attached to session {id} {:.0} s after its end; removed the session anyway (that client's ports no longer reach anything)",
                     n.name,
                     n.pid,
@@ -135,7 +136,7 @@ pub fn launch_into(
                 );
             }
         }
-        Err(e) => eprintln!("affectrl: could not remove session {id}: {e}"),
+        Err(e) => affectrl_ipc::say!("affectrl: could not remove session {id}: {e}"),
     }
     drop(lock);
     let (ending, mut summary) = outcome?;
@@ -318,7 +319,7 @@ fn run_session(
     // Clients (viewers, notebooks, an external affect source) join from now on.
     std::fs::write(session.ready_file(), format!("{}\n", std::process::id()))
         .with_context(|| format!("writing {}", session.ready_file().display()))?;
-    eprintln!(
+    affectrl_ipc::say!(
         "affectrl: session {id}: {n} agents in {} world/agent process pair{} and one affect process connected in {:.0} ms",
         pairs.len(),
         if pairs.len() == 1 { "" } else { "s" },
@@ -340,7 +341,7 @@ fn run_session(
     summary.affect_restarts = supervisor.restarts;
     if supervisor.restarts > 0 {
         let live = options.config.affect.source.is_live();
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: the affect process was restarted {} time{}; {}",
             supervisor.restarts,
             if supervisor.restarts == 1 { "" } else { "s" },
@@ -555,7 +556,7 @@ fn collect_records(
     };
     summary.rejected = rejections.total();
     if rejections.total() > 0 {
-        eprintln!("affectrl: {}", rejections.summary());
+        affectrl_ipc::say!("affectrl: {}", rejections.summary());
     }
     Ok(ending)
 }

@@ -80,7 +80,7 @@ impl Supervisor {
         }
         self.restarts += 1;
         self.due = Some(Instant::now() + self.delay);
-        eprintln!(
+        affectrl_ipc::say!(
             "affectrl: affect-proc (pid {pid}) {how}; restarting it in {} ms (restart {} of at most {})",
             self.delay.as_millis(),
             self.restarts,
