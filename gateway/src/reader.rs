@@ -13,13 +13,16 @@
 use crate::flow::Phase;
 use crate::protocol::{emit, Event, SessionCmd};
 use crate::AppState;
-use affectrl_ipc::{self as ipc, IoxNode, PubSub, Publisher, Session, Subscriber};
-use affectrl_shared::config::Config;
+use affectrl_ipc::{self as ipc, IoxNode, IpcError, PubSub, Publisher, Session, Subscriber};
+use affectrl_shared::config::{Config, ConfigError};
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, Expression, TrialRecordMsg, ViewMsg, RECORD_DONE,
 };
 use affectrl_shared::study_messages::{HoldKind, HoldMsg, PreviewMsg};
 use affectrl_shared::CellPos;
+use iceoryx2::port::publisher::PublisherCreateError;
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::{ReceiveError, SendError};
 use iceoryx2::prelude::{IceoryxSend, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use serde_json::json;
@@ -99,58 +102,101 @@ struct Live {
     arrivals: VecDeque<(u64, u64)>,
 }
 
+/// Why joining or following a session failed: the text of the gateway's line.
+#[derive(Debug, thiserror::Error)]
+pub enum ReaderError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The session's config has no map the pages can draw.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// The service (named) is not there yet.
+    #[error("{0} does not exist yet")]
+    NotYet(String),
+    #[error("opening {name}: {source:?}")]
+    Open {
+        name: String,
+        source: PublishSubscribeOpenError,
+    },
+    /// Subscribing to `what` ("watch", "the results") failed.
+    #[error("subscribing to {what}: {source:?}")]
+    Subscribe {
+        what: &'static str,
+        source: SubscriberCreateError,
+    },
+    #[error("publishing the hold: {0:?}")]
+    HoldPort(#[source] PublisherCreateError),
+    #[error("publishing the hold: {0:?}")]
+    Hold(#[source] SendError),
+    /// Receiving `what` ("a step", "control") failed.
+    #[error("receiving {what}: {source:?}")]
+    Receive {
+        what: &'static str,
+        source: ReceiveError,
+    },
+}
+
 fn open<T: Debug + ZeroCopySend + IceoryxSend + 'static>(
     node: &IoxNode,
     name: ipc::Result<ServiceName>,
-) -> Result<PubSub<T>, String> {
-    let name = name.map_err(|e| e.to_string())?;
+) -> Result<PubSub<T>, ReaderError> {
+    let name = name?;
     match node.service_builder(&name).publish_subscribe::<T>().open() {
         Ok(s) => Ok(s),
         Err(PublishSubscribeOpenError::DoesNotExist) => {
-            Err(format!("{} does not exist yet", name.as_str()))
+            Err(ReaderError::NotYet(name.as_str().to_string()))
         }
-        Err(e) => Err(format!("opening {}: {e:?}", name.as_str())),
+        Err(source) => Err(ReaderError::Open {
+            name: name.as_str().to_string(),
+            source,
+        }),
     }
 }
 
-fn join(cmd: &SessionCmd) -> Result<Joined, String> {
-    let session = Session::new(&cmd.id).map_err(|e| e.to_string())?;
-    let node = session.node("gateway").map_err(|e| e.to_string())?;
+/// `map_err` for subscribing to `what`.
+fn subscribing(what: &'static str) -> impl FnOnce(SubscriberCreateError) -> ReaderError {
+    move |source| ReaderError::Subscribe { what, source }
+}
+
+fn join(cmd: &SessionCmd) -> Result<Joined, ReaderError> {
+    let session = Session::new(&cmd.id)?;
+    let node = session.node("gateway")?;
     let watch_s = open::<ViewMsg>(&node, session.watch_name(0))?;
     let view_s = open::<ViewMsg>(&node, session.view_name(0))?;
     let affect_s = open::<AffectMsg>(&node, session.affect_name(0))?;
     let control_s = open::<Control>(&node, session.control_name())?;
     let results_s = open::<TrialRecordMsg>(&node, session.results_name())?;
-    let preview_s = ipc::preview_service(&node, &session).map_err(|e| e.to_string())?;
-    let hold_s = ipc::hold_service(&node, &session).map_err(|e| e.to_string())?;
-    let sub = |what: &str, r: Result<Subscriber<_>, _>| {
-        r.map_err(|e| format!("subscribing to {what}: {e:?}"))
-    };
+    let preview_s = ipc::preview_service(&node, &session)?;
+    let hold_s = ipc::hold_service(&node, &session)?;
     let ports = Ports {
         watch: watch_s
             .subscriber_builder()
             .buffer_size(64)
             .create()
-            .map_err(|e| format!("subscribing to watch: {e:?}"))?,
-        view: sub("view", view_s.subscriber_builder().buffer_size(16).create())?,
+            .map_err(subscribing("watch"))?,
+        view: view_s
+            .subscriber_builder()
+            .buffer_size(16)
+            .create()
+            .map_err(subscribing("view"))?,
         affect: affect_s
             .subscriber_builder()
             .buffer_size(16)
             .create()
-            .map_err(|e| format!("subscribing to affect: {e:?}"))?,
+            .map_err(subscribing("affect"))?,
         preview: preview_s
             .subscriber_builder()
             .create()
-            .map_err(|e| format!("subscribing to preview: {e:?}"))?,
+            .map_err(subscribing("preview"))?,
         control: control_s
             .subscriber_builder()
             .create()
-            .map_err(|e| format!("subscribing to control: {e:?}"))?,
+            .map_err(subscribing("control"))?,
         results: None,
         hold: hold_s
             .publisher_builder()
             .create()
-            .map_err(|e| format!("publishing the hold: {e:?}"))?,
+            .map_err(ReaderError::HoldPort)?,
     };
     Ok(Joined {
         cmd: cmd.clone(),
@@ -162,8 +208,8 @@ fn join(cmd: &SessionCmd) -> Result<Joined, String> {
     })
 }
 
-fn world_json(config: &Config, cmd: &SessionCmd) -> Result<(String, Live), String> {
-    let map = config.map().map_err(|e| e.to_string())?;
+fn world_json(config: &Config, cmd: &SessionCmd) -> Result<(String, Live), ReaderError> {
+    let map = config.map()?;
     let setting = config.experiment.setting;
     let period = config.period(setting).map(|p| (p.first, p.last));
     let social: Vec<(i32, i32)> = map.social_cells().iter().map(|c| (c.col, c.row)).collect();
@@ -222,8 +268,7 @@ pub fn run(state: Arc<AppState>) {
                 let ready = session.as_ref().is_ok_and(|s| s.ready_file().exists());
                 if ready {
                     match join(cmd).and_then(|j| {
-                        let config =
-                            ipc::load_config(&j.session, None).map_err(|e| e.to_string())?;
+                        let config = ipc::load_config(&j.session, None)?;
                         let (world, l) = world_json(&config, cmd)?;
                         Ok((j, world, l))
                     }) {
@@ -243,6 +288,7 @@ pub fn run(state: Arc<AppState>) {
                             joined = Some(j);
                         }
                         Err(e) => {
+                            let e = e.to_string();
                             if last_error.as_ref().is_none_or(|(m, t)| {
                                 *m != e && now.duration_since(*t) > Duration::from_secs(5)
                             }) {
@@ -293,10 +339,13 @@ fn in_social(live: &Live, x: f32, y: f32) -> bool {
     live.social.contains(&(c.col, c.row))
 }
 
-fn poll(j: &mut Joined, live: &mut Live, state: &AppState, now: Instant) -> Result<(), String> {
-    let e = |what: &'static str| {
-        move |err: iceoryx2::port::ReceiveError| format!("receiving {what}: {err:?}")
-    };
+fn poll(
+    j: &mut Joined,
+    live: &mut Live,
+    state: &AppState,
+    now: Instant,
+) -> Result<(), ReaderError> {
+    let e = |what: &'static str| move |source: ReceiveError| ReaderError::Receive { what, source };
     while let Some(s) = j.ports.control.receive().map_err(e("control"))? {
         if ControlKind::from_u8(s.kind) == Some(ControlKind::Stop) {
             live.ended = true;
@@ -377,7 +426,7 @@ fn poll(j: &mut Joined, live: &mut Live, state: &AppState, now: Instant) -> Resu
                 .subscriber_builder()
                 .buffer_size(64)
                 .create()
-                .map_err(|e| format!("subscribing to the results: {e:?}"))?,
+                .map_err(subscribing("the results"))?,
         );
     }
     if let Some(results) = &j.ports.results {
@@ -416,7 +465,7 @@ fn poll(j: &mut Joined, live: &mut Live, state: &AppState, now: Instant) -> Resu
                 kind: kind as u8,
                 _pad: [0; 7],
             })
-            .map_err(|e| format!("publishing the hold: {e:?}"))?;
+            .map_err(ReaderError::Hold)?;
         if kind != live.hold {
             match kind {
                 HoldKind::Release => emit(&Event::Release),

@@ -21,13 +21,52 @@ use affectrl_ipc::{
     self as ipc, launcher_holds_lock, process_alive, IoxNode, IpcError, PubSub, Session,
     SessionInfo, Subscriber,
 };
+use affectrl_shared::config::ConfigError;
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, TrialRecordMsg, ViewMsg, RECORD_DONE,
 };
+use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::ReceiveError;
 use iceoryx2::prelude::{IceoryxSend, PortFactory, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
+
+/// Why the feed failed (or, for [`FeedError::Failed`], waits): the text the screen shows.
+#[derive(Debug, thiserror::Error)]
+pub enum FeedError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The session's config has no map the viewer can draw.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("opening {name}: {source:?}")]
+    Open {
+        name: String,
+        source: PublishSubscribeOpenError,
+    },
+    /// Subscribing to `what` ("the steps of agent 0") failed.
+    #[error("subscribing to {what}: {source:?}")]
+    Subscribe {
+        what: String,
+        source: SubscriberCreateError,
+    },
+    /// Receiving `what` ("a view", "control") failed.
+    #[error("receiving {what}: {source:?}")]
+    Receive {
+        what: &'static str,
+        source: ReceiveError,
+    },
+    /// A message built from the values that are wrong: the session is not running, has
+    /// no such agent, or a service has no free subscriber slot.
+    #[error("{0}")]
+    Failed(String),
+}
+
+/// `map_err` for a receive of `what`.
+fn receiving(what: &'static str) -> impl FnOnce(ReceiveError) -> FeedError {
+    move |source| FeedError::Receive { what, source }
+}
 
 /// How often the viewer looks for a session that is not running yet.
 const LOOK_EVERY: Duration = Duration::from_millis(200);
@@ -64,7 +103,7 @@ enum Phase {
         node: IoxNode,
         services: Services,
         since: Instant,
-        last_error: Option<String>,
+        last_error: Option<FeedError>,
     },
     Live {
         // Field order is drop order: the ports before their node.
@@ -92,11 +131,14 @@ pub struct Feed {
 fn open<T: Debug + ZeroCopySend + IceoryxSend + 'static>(
     node: &IoxNode,
     name: &ServiceName,
-) -> Result<Option<PubSub<T>>, String> {
+) -> Result<Option<PubSub<T>>, FeedError> {
     match node.service_builder(name).publish_subscribe::<T>().open() {
         Ok(s) => Ok(Some(s)),
         Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
-        Err(e) => Err(format!("opening {}: {e:?}", name.as_str())),
+        Err(source) => Err(FeedError::Open {
+            name: name.as_str().to_string(),
+            source,
+        }),
     }
 }
 
@@ -138,31 +180,31 @@ impl Feed {
             Phase::Done => Ok(()),
         };
         if let Err(why) = result {
-            self.end(screen, Status::Failed(why));
+            self.end(screen, Status::Failed(why.to_string()));
         }
     }
 
     /// Is the session running? Reads `session.json` and checks its launcher.
-    fn running(&self) -> Result<SessionInfo, String> {
+    fn running(&self) -> Result<SessionInfo, FeedError> {
         let id = self.session.id();
         if !self.session.info_file().exists() {
-            return Err(format!(
+            return Err(FeedError::Failed(format!(
                 "session {id} is not running ({} does not exist)",
                 self.session.info_file().display()
-            ));
+            )));
         }
-        let info = self.session.read_info().map_err(|e| e.to_string())?;
+        let info = self.session.read_info()?;
         // A live pid alone could be a reused one: the launcher also holds its lock.
         if !process_alive(info.launcher_pid) || !launcher_holds_lock(&self.session) {
-            return Err(format!(
+            return Err(FeedError::Failed(format!(
                 "session {id} is not running (its launcher, pid {}, is gone)",
                 info.launcher_pid
-            ));
+            )));
         }
         Ok(info)
     }
 
-    fn look(&mut self, screen: &mut Screen, now: Instant) -> Result<(), String> {
+    fn look(&mut self, screen: &mut Screen, now: Instant) -> Result<(), FeedError> {
         let Phase::Absent { last_look } = &mut self.phase else {
             return Ok(());
         };
@@ -173,24 +215,24 @@ impl Feed {
         let info = match self.running() {
             Ok(info) => info,
             Err(why) => {
-                screen.status = Status::Waiting(why);
+                screen.status = Status::Waiting(why.to_string());
                 return Ok(());
             }
         };
         if self.agent >= info.agents {
-            return Err(format!(
+            return Err(FeedError::Failed(format!(
                 "session {} has {} agent{} (--agent 0..{}), not agent {}",
                 self.session.id(),
                 info.agents,
                 if info.agents == 1 { "" } else { "s" },
                 info.agents - 1,
                 self.agent
-            ));
+            )));
         }
-        let config = ipc::load_config(&self.session, None).map_err(|e| e.to_string())?;
+        let config = ipc::load_config(&self.session, None)?;
         screen.world = Some(WorldInfo::from_config(&config)?);
         self.info = Some(info);
-        let node = self.session.node("viewer").map_err(|e| e.to_string())?;
+        let node = self.session.node("viewer")?;
         self.phase = Phase::Joining {
             node,
             services: Services::default(),
@@ -216,7 +258,7 @@ impl Feed {
             .then(|| format!("the launcher (pid {}) is gone", info.launcher_pid))
     }
 
-    fn join(&mut self, screen: &mut Screen, now: Instant) -> Result<(), String> {
+    fn join(&mut self, screen: &mut Screen, now: Instant) -> Result<(), FeedError> {
         if let Some(why) = self.gone(now) {
             self.end(screen, Status::Ended(why));
             return Ok(());
@@ -231,20 +273,19 @@ impl Feed {
         else {
             return Ok(());
         };
-        let name = |r: ipc::Result<ServiceName>| r.map_err(|e| e.to_string());
         // Open what exists; remember a failure and give up only if it persists.
-        let mut opened = || -> Result<(), String> {
+        let mut opened = || -> Result<(), FeedError> {
             if services.watch.is_none() {
-                services.watch = open(node, &name(session.watch_name(agent))?)?;
+                services.watch = open(node, &session.watch_name(agent)?)?;
             }
             if services.affect.is_none() {
-                services.affect = open(node, &name(session.affect_name(agent))?)?;
+                services.affect = open(node, &session.affect_name(agent)?)?;
             }
             if services.control.is_none() {
-                services.control = open(node, &name(session.control_name())?)?;
+                services.control = open(node, &session.control_name()?)?;
             }
             if services.results.is_none() {
-                services.results = open(node, &name(session.results_name())?)?;
+                services.results = open(node, &session.results_name()?)?;
             }
             Ok(())
         };
@@ -284,9 +325,9 @@ impl Feed {
         let watch_service = services.watch.as_ref().expect("checked");
         let affect_service = services.affect.as_ref().expect("checked");
         let full = |what: &str, limit: usize| {
-            format!(
+            FeedError::Failed(format!(
                 "the {what} service of agent {agent} has no free subscriber slot (at most {limit}; another viewer or recorder holds one); raise max_subscribers in ipc::{what}_service"
-            )
+            ))
         };
         let view = watch_service
             .subscriber_builder()
@@ -296,7 +337,10 @@ impl Feed {
                 iceoryx2::port::subscriber::SubscriberCreateError::ExceedsMaxSupportedSubscribers => {
                     full("watch", watch_service.static_config().max_subscribers())
                 }
-                e => format!("subscribing to the steps of agent {agent}: {e:?}"),
+                source => FeedError::Subscribe {
+                    what: format!("the steps of agent {agent}"),
+                    source,
+                },
             })?;
         // Without a free slot (another viewer holds it) the viewer goes on without the
         // expression and says why.
@@ -305,13 +349,17 @@ impl Feed {
             Err(
                 iceoryx2::port::subscriber::SubscriberCreateError::ExceedsMaxSupportedSubscribers,
             ) => {
-                screen.affect_unavailable = Some(full(
-                    "affect",
-                    affect_service.static_config().max_subscribers(),
-                ));
+                screen.affect_unavailable = Some(
+                    full("affect", affect_service.static_config().max_subscribers()).to_string(),
+                );
                 None
             }
-            Err(e) => return Err(format!("subscribing to the affect of agent {agent}: {e:?}")),
+            Err(source) => {
+                return Err(FeedError::Subscribe {
+                    what: format!("the affect of agent {agent}"),
+                    source,
+                })
+            }
         };
         // Optional: the end of the session and the finished trials.
         let control = services
@@ -341,7 +389,7 @@ impl Feed {
         Ok(())
     }
 
-    fn drain(&mut self, screen: &mut Screen, now: Instant) -> Result<(), String> {
+    fn drain(&mut self, screen: &mut Screen, now: Instant) -> Result<(), FeedError> {
         let agent = self.agent;
         let Phase::Live { ports, .. } = &mut self.phase else {
             return Ok(());
@@ -352,10 +400,7 @@ impl Feed {
 
         if let Some(control) = &ports.control {
             for _ in 0..DRAIN_MAX {
-                let Some(s) = control
-                    .receive()
-                    .map_err(|e| format!("receiving control: {e:?}"))?
-                else {
+                let Some(s) = control.receive().map_err(receiving("control"))? else {
                     break;
                 };
                 if ControlKind::from_u8(s.kind) == Some(ControlKind::Stop) {
@@ -365,10 +410,7 @@ impl Feed {
         }
         if let Some(results) = &ports.results {
             for _ in 0..DRAIN_MAX {
-                let Some(s) = results
-                    .receive()
-                    .map_err(|e| format!("receiving a record: {e:?}"))?
-                else {
+                let Some(s) = results.receive().map_err(receiving("a record"))? else {
                     break;
                 };
                 let m: TrialRecordMsg = *s;
@@ -392,11 +434,7 @@ impl Feed {
         }
         let mut newest: Option<ViewMsg> = None;
         for _ in 0..DRAIN_MAX {
-            let Some(s) = ports
-                .view
-                .receive()
-                .map_err(|e| format!("receiving a view: {e:?}"))?
-            else {
+            let Some(s) = ports.view.receive().map_err(receiving("a view"))? else {
                 break;
             };
             let m: ViewMsg = *s;
@@ -417,10 +455,7 @@ impl Feed {
             let Some(affect) = &ports.affect else {
                 break;
             };
-            let Some(s) = affect
-                .receive()
-                .map_err(|e| format!("receiving affect: {e:?}"))?
-            else {
+            let Some(s) = affect.receive().map_err(receiving("affect"))? else {
                 break;
             };
             let m: AffectMsg = *s;

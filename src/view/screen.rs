@@ -2,7 +2,7 @@
 //! time "now", for ages) to a ratatui [`Buffer`]. No terminal, no IPC: the unit tests
 //! draw into a buffer and read it back.
 
-use affectrl_shared::config::{Config, Setting};
+use affectrl_shared::config::{Config, ConfigError, Setting};
 use affectrl_shared::messages::{AffectMsg, Expression, SourceKind, ViewMsg};
 use affectrl_shared::{Action, Cell, CellPos, Map};
 use ratatui::buffer::Buffer;
@@ -26,8 +26,8 @@ pub struct WorldInfo {
 }
 
 impl WorldInfo {
-    pub fn from_config(config: &Config) -> Result<WorldInfo, String> {
-        let map = config.map().map_err(|e| e.to_string())?;
+    pub fn from_config(config: &Config) -> Result<WorldInfo, ConfigError> {
+        let map = config.map()?;
         let setting = config.experiment.setting;
         Ok(WorldInfo {
             map,

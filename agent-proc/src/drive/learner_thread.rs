@@ -240,7 +240,9 @@ impl<'a> Plan<'a> {
         match result {
             Ok(()) => Ok(played),
             Err(LoopError::Env(e)) => Err(e),
-            Err(e @ LoopError::Diverged { .. }) => Err(DriveError::Failed(e.to_string())),
+            Err(LoopError::Diverged { run, trial }) => {
+                Err(DriveError::Diverged(LoopError::Diverged { run, trial }))
+            }
         }
     }
 
@@ -343,7 +345,7 @@ impl RecordPublisher {
     fn publish(&self, m: TrialRecordMsg) -> Result<(), DriveError> {
         self.records
             .send_copy(m)
-            .map_err(|e| DriveError::Failed(format!("publishing a trial record: {e:?}")))?;
+            .map_err(DriveError::PublishRecord)?;
         ipc::notify(&self.notifier)?;
         Ok(())
     }

@@ -64,39 +64,56 @@ pub use environment::IpcEnvironment;
 pub use options::{split_groups, DriveOptions, Group, MAX_LEARNER_THREADS};
 pub use step_client::StepClient;
 
+use crate::experiment_loop::LoopError;
 use affectrl_ipc::{self as ipc, IpcError, Rejections, Session};
 use affectrl_shared::config::Config;
 use learner_thread::{drive_group, GroupEnd, LearnerThreads};
 use std::sync::atomic::Ordering;
 
 /// Why driving stopped early.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum DriveError {
     /// A stop signal arrived.
+    #[error("stopped by a signal")]
     Stopped,
     /// The world's process died.
+    #[error("the world's process died")]
     WorldGone,
     /// The transport failed (what was being done, and why).
-    Ipc(IpcError),
-    /// Anything else, with a message naming it.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// No shared memory for `what` (e.g. "a batch of 16 acts").
+    #[error("loaning {what}: {source:?}")]
+    Loan {
+        what: String,
+        source: iceoryx2::port::LoanError,
+    },
+    /// Sending `what` ("a batch of acts", "an act") to the world failed.
+    #[error("sending {what}: {source:?}")]
+    SendActs {
+        what: &'static str,
+        source: iceoryx2::port::client::RequestSendError,
+    },
+    /// Publishing a trial record to the launcher failed.
+    #[error("publishing a trial record: {0:?}")]
+    PublishRecord(#[source] iceoryx2::port::SendError),
+    /// A network output stopped being finite (always [`LoopError::Diverged`]).
+    #[error(transparent)]
+    Diverged(LoopError<std::convert::Infallible>),
+    /// More learner threads than an agent process runs.
+    #[error("{0} learner threads asked; an agent process runs at most {MAX_LEARNER_THREADS}")]
+    TooManyThreads(u32),
+    /// A learner thread panicked.
+    #[error("a learner thread panicked")]
+    LearnerPanicked,
+    /// No world process of `pair` serves the step service.
+    #[error("no world-proc {0} is connected to the step service")]
+    NoWorld(u32),
+    /// Anything else: a message built from the values that are wrong (an answer of the
+    /// world that does not fit its act, an affect process that does not answer, flags
+    /// that do not fit the config).
+    #[error("{0}")]
     Failed(String),
-}
-
-impl std::fmt::Display for DriveError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            DriveError::Stopped => f.write_str("stopped by a signal"),
-            DriveError::WorldGone => f.write_str("the world's process died"),
-            DriveError::Ipc(e) => e.fmt(f),
-            DriveError::Failed(m) => f.write_str(m),
-        }
-    }
-}
-
-impl From<IpcError> for DriveError {
-    fn from(e: IpcError) -> Self {
-        DriveError::Ipc(e)
-    }
 }
 
 /// What the agent did.
@@ -152,10 +169,7 @@ pub fn drive(
     options: &DriveOptions,
 ) -> Result<DriveSummary, DriveError> {
     if options.threads > MAX_LEARNER_THREADS {
-        return Err(DriveError::Failed(format!(
-            "{} learner threads asked; an agent process runs at most {MAX_LEARNER_THREADS}",
-            options.threads
-        )));
+        return Err(DriveError::TooManyThreads(options.threads));
     }
     let groups = split_groups(
         options.agent,
@@ -185,9 +199,8 @@ pub fn drive(
             handles
                 .into_iter()
                 .map(|h| {
-                    h.join().unwrap_or_else(|_| {
-                        Err(DriveError::Failed("a learner thread panicked".into()))
-                    })
+                    h.join()
+                        .unwrap_or_else(|_| Err(DriveError::LearnerPanicked))
                 })
                 .collect()
         })

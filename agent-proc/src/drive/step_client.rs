@@ -163,7 +163,10 @@ impl<'n> StepClient<'n> {
         let request = self
             .client
             .loan_slice_uninit(n)
-            .map_err(|e| DriveError::Failed(format!("loaning a batch of {n} acts: {e:?}")))?
+            .map_err(|source| DriveError::Loan {
+                what: format!("a batch of {n} acts"),
+                source,
+            })?
             .write_from_fn(|i| {
                 let (slot, mut a) = act(i);
                 if slot >= count {
@@ -182,9 +185,10 @@ impl<'n> StepClient<'n> {
                 "slot {slot} is not one of this pair's {count} agents"
             )));
         }
-        let pending = request
-            .send()
-            .map_err(|e| DriveError::Failed(format!("sending a batch of acts: {e:?}")))?;
+        let pending = request.send().map_err(|source| DriveError::SendActs {
+            what: "a batch of acts",
+            source,
+        })?;
         self.ring_world(&pending)?;
         self.pending = Some(pending);
         Ok(())
@@ -246,10 +250,16 @@ impl<'n> StepClient<'n> {
         let pending = self
             .client
             .loan_slice_uninit(1)
-            .map_err(|e| DriveError::Failed(format!("loaning an act: {e:?}")))?
+            .map_err(|source| DriveError::Loan {
+                what: "an act".into(),
+                source,
+            })?
             .write_from_fn(|_| act)
             .send()
-            .map_err(|e| DriveError::Failed(format!("sending an act: {e:?}")))?;
+            .map_err(|source| DriveError::SendActs {
+                what: "an act",
+                source,
+            })?;
         self.ring_world(&pending)?;
         let answer = self.wait_answer(&pending)?;
         let t = answer.payload().first().copied().ok_or_else(|| {
@@ -266,10 +276,7 @@ impl<'n> StepClient<'n> {
     /// Wake the world for a sent batch.
     fn ring_world(&mut self, pending: &PendingBatch) -> Result<(), DriveError> {
         if pending.number_of_server_connections() == 0 {
-            return Err(DriveError::Failed(format!(
-                "no world-proc {} is connected to the step service",
-                self.pair
-            )));
+            return Err(DriveError::NoWorld(self.pair));
         }
         let world_asleep = self.bell.ring(ipc::Direction::Request);
         self.waiter.note_ring(world_asleep);
