@@ -298,7 +298,7 @@ fn power_and_plan_write_and_print_their_tables() {
     }
     let study = scratch.config(
         "study.toml",
-        "participant = \"P01\"\nsettings = [\"c\"]\nruns_per_setting = 10\nsocial_step_s = 2.0\naffect = \"camera:0\"\nseed = 9\n[breaks]\nevery = 3\n",
+        "participant = \"P01\"\nsettings = [\"c\"]\nruns_per_setting = 10\nsocial_step_s = 2.0\naffect = \"camera:0\"\nseed = 9\nout = \"P01\"\n[breaks]\nevery_minutes = 3\n",
     );
     let run = Command::new(affectrl())
         .args(["plan", "--resamples", "100", "--study"])
@@ -323,4 +323,24 @@ fn power_and_plan_write_and_print_their_tables() {
     );
     assert!(stdout.contains("| c benefit kept after it |"), "{stdout}");
     assert!(!stdout.contains("| a "), "{stdout}");
+    // The study file is checked as `affectrl study` checks it: a misspelt key is one
+    // line naming the file and the key.
+    let typo = scratch.config(
+        "typo.toml",
+        "participant = \"P01\"\nsettings = [\"c\"]\nruns_per_settings = 10\nout = \"P01\"\n",
+    );
+    let run = Command::new(affectrl())
+        .args(["plan", "--resamples", "100", "--study"])
+        .arg(&typo)
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("typo.toml")
+            && stderr.contains("runs_per_settings")
+            && stderr.lines().count() == 1,
+        "{stderr}"
+    );
 }

@@ -18,35 +18,10 @@ use crate::analysis::power::{check_n, power, ClaimId, PowerRow};
 use crate::analysis::power_report::Folder;
 use crate::results::complete_runs;
 use affectrl_shared::config::Setting;
-use anyhow::{anyhow, bail, Context};
-use serde::Deserialize;
+use anyhow::{anyhow, bail};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
-
-/// The keys of a participant study file that the planner reads; every other key (and
-/// table: breaks, texts, faults) is accepted and ignored.
-#[derive(Debug, Clone, Default, Deserialize, PartialEq)]
-pub struct StudyKeys {
-    pub participant: Option<String>,
-    pub settings: Option<Vec<String>>,
-    pub runs_per_setting: Option<u32>,
-    pub affect: Option<String>,
-    pub social_step_s: Option<f64>,
-}
-
-/// Read the planner's keys of a study file; the error names the file and the key.
-pub fn read_study(path: &Path) -> anyhow::Result<StudyKeys> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    toml::from_str(&text).map_err(|e| {
-        anyhow!(
-            "{}: {}",
-            path.display(),
-            e.to_string().lines().collect::<Vec<_>>().join(" ")
-        )
-    })
-}
+use std::path::PathBuf;
 
 /// Parse setting names (`a`, `b`, `c`, `none`); `origin` names where they came from.
 pub fn parse_settings(names: &[String], origin: &str) -> anyhow::Result<Vec<Setting>> {
@@ -351,34 +326,15 @@ mod tests {
     }
 
     #[test]
-    fn study_keys_ignore_what_the_planner_does_not_read() {
-        let dir = std::env::temp_dir().join(format!("affectrl-plan-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("study.toml");
-        std::fs::write(
-            &path,
-            "participant = \"P07\"\nsettings = [\"a\", \"c\"]\nruns_per_setting = 15\naffect = \"camera:0\"\nsocial_step_s = 1.5\nseed = 3\nsomething_new = true\n[breaks]\nevery_runs = 5\n[texts]\nwelcome = \"hi\"\n[faults]\nx = 1\n",
-        )
-        .unwrap();
-        let k = read_study(&path).unwrap();
-        assert_eq!(k.participant.as_deref(), Some("P07"));
-        assert_eq!(k.runs_per_setting, Some(15));
-        assert_eq!(k.social_step_s, Some(1.5));
+    fn settings_parse_and_name_a_bad_one() {
         assert_eq!(
-            parse_settings(&k.settings.unwrap(), "study.toml").unwrap(),
+            parse_settings(&["a".into(), " c".into(), "a".into()], "--settings").unwrap(),
             vec![Setting::A, Setting::C]
-        );
-        std::fs::write(&path, "runs_per_setting = \"many\"\n").unwrap();
-        let e = read_study(&path).unwrap_err().to_string();
-        assert!(
-            e.contains("study.toml") && e.contains("runs_per_setting") && !e.contains('\n'),
-            "{e}"
         );
         let e = parse_settings(&["d".into()], "--settings")
             .unwrap_err()
             .to_string();
         assert_eq!(e, "--settings: setting \"d\" is not one of none, a, b, c");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

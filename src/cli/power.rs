@@ -2,11 +2,12 @@
 //! results folders) and `affectrl plan` (a study's participant time and power).
 
 use super::ExitStatus;
-use crate::analysis::plan::{parse_settings, plan, plan_text, read_study, Study};
+use crate::analysis::plan::{parse_settings, plan, plan_text, Study};
 use crate::analysis::power::{DEFAULT_RESAMPLES, DEFAULT_SEED};
 use crate::analysis::power_report::{labels, power_of, read_folder, write_power};
 use crate::analysis::report::command_line;
 use crate::progress::{format_duration, interval_from_env};
+use crate::study::file::StudyFile;
 use anyhow::bail;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -39,9 +40,9 @@ pub struct PowerArgs {
 
 #[derive(Args)]
 pub struct PlanArgs {
-    /// A participant study file (TOML; reads `participant`, `settings`,
-    /// `runs_per_setting`, `social_step_s` and ignores the rest). --settings, --runs
-    /// and --social-step-s override its keys.
+    /// A participant study file (TOML), read and checked as `affectrl study` reads it;
+    /// the plan uses its `participant`, `settings`, `runs_per_setting` and
+    /// `social_step_s`. --settings, --runs and --social-step-s override them.
     #[arg(long)]
     pub study: Option<PathBuf>,
     /// The study's social settings, comma-separated (as `reproduce --settings`).
@@ -162,34 +163,34 @@ pub fn power(args: PowerArgs) -> anyhow::Result<ExitStatus> {
 
 /// Print a study's expected participant time and power.
 pub fn plan_study(args: PlanArgs) -> anyhow::Result<ExitStatus> {
-    let keys = match &args.study {
-        Some(path) => read_study(path)?,
-        None => Default::default(),
-    };
-    let origin = args
+    let file = args
         .study
-        .as_ref()
-        .map_or("the command line".to_string(), |p| p.display().to_string());
-    let settings = match (&args.settings, &keys.settings) {
+        .as_deref()
+        .map(StudyFile::from_file)
+        .transpose()?;
+    let settings = match (&args.settings, &file) {
         (Some(s), _) => parse_settings(s, "--settings")?,
-        (None, Some(s)) => parse_settings(s, &format!("{origin}: settings"))?,
+        (None, Some(f)) => f.settings.clone(),
         (None, None) => {
             bail!("no settings: give --settings a,b,c or a --study file with settings = [...]")
         }
     };
-    let runs = match (args.runs, keys.runs_per_setting) {
+    let runs = match (args.runs, &file) {
         (Some(r), _) => r,
-        (None, Some(r)) => r as usize,
+        (None, Some(f)) => f.runs_per_setting as usize,
         (None, None) => {
             bail!("no runs a setting: give --runs N or a --study file with runs_per_setting = N")
         }
     };
-    let social_step_s = args.social_step_s.or(keys.social_step_s).unwrap_or(1.0);
+    let social_step_s = args
+        .social_step_s
+        .or(file.as_ref().map(|f| f.social_step_s))
+        .unwrap_or(1.0);
     if !(social_step_s.is_finite() && social_step_s > 0.0) {
-        bail!("{origin}: social_step_s = {social_step_s} is not a time > 0 s");
+        bail!("--social-step-s {social_step_s} is not a time > 0 s");
     }
     let study = Study {
-        participant: keys.participant.clone(),
+        participant: file.map(|f| f.participant),
         settings,
         runs,
         social_step_s,
