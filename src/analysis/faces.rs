@@ -6,7 +6,7 @@
 //! interval) against the classifier's accuracy over several face sets
 //! (`affectrl faces-benefit`).
 
-use crate::analysis::plot::{register_font, FONT, SIZE};
+use crate::analysis::plot::{draw_legend, styled, write_figure, Drawing, FONT};
 use crate::analysis::stats::{analyse, BlockKind};
 use crate::results::disk::write_atomic;
 use crate::results::{read_trials_checked, CONFIG_FILE, TRIALS_FILE};
@@ -393,22 +393,23 @@ pub fn write_benefit(
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let csv_path = out.join(format!("{BENEFIT_STEM}.csv"));
     write_atomic(&csv_path, &benefit_csv(&points))?;
-    register_font();
-    let png = out.join(format!("{BENEFIT_STEM}.png"));
-    {
-        let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
-        draw_benefit(&root, &points).with_context(|| format!("drawing {}", png.display()))?;
-        root.present()
-            .map_err(|e| anyhow!("writing {}: {e}", png.display()))?;
-    }
-    let svg = out.join(format!("{BENEFIT_STEM}.svg"));
-    {
-        let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
-        draw_benefit(&root, &points).with_context(|| format!("drawing {}", svg.display()))?;
-        root.present()
-            .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
-    }
+    let [png, svg] = write_figure(out, BENEFIT_STEM, &Benefit(&points))?;
     Ok((points, vec![csv_path, png, svg]))
+}
+
+/// The benefit figure of the points, by accuracy.
+struct Benefit<'a>(&'a [BenefitPoint]);
+
+impl Drawing for Benefit<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, plotters::coord::Shift>,
+    ) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_benefit(root, self.0)
+    }
 }
 
 fn draw_benefit<DB: DrawingBackend>(
@@ -436,18 +437,16 @@ where
         .y_label_area_size(80)
         .build_cartesian_2d(0.0..1.05, (lo - pad)..(hi + pad))
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("classifier accuracy on the judged steps (oracle = 1)")
-        .y_desc("steps social − none during the period (95 % CI)")
-        .x_label_formatter(&|x| format!("{x:.1}"))
-        .y_label_formatter(&|y| format!("{y:.0}"))
-        .axis_desc_style((FONT, 17))
-        .label_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .draw()
-        .map_err(e)?;
+    styled(
+        chart
+            .configure_mesh()
+            .x_desc("classifier accuracy on the judged steps (oracle = 1)")
+            .y_desc("steps social − none during the period (95 % CI)")
+            .x_label_formatter(&|x| format!("{x:.1}"))
+            .y_label_formatter(&|y| format!("{y:.0}")),
+    )
+    .draw()
+    .map_err(e)?;
     chart
         .draw_series(std::iter::once(PathElement::new(
             vec![(0.0, 0.0), (1.05, 0.0)],
@@ -485,14 +484,7 @@ where
             )
             .map_err(e)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerLeft)
-        .background_style(WHITE.mix(0.9))
-        .border_style(RGBColor(180, 180, 180))
-        .label_font((FONT, 15))
-        .draw()
-        .map_err(e)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerLeft).map_err(e)?;
     Ok(())
 }
 

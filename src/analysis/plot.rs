@@ -9,6 +9,7 @@
 use crate::analysis::stats::{Analysis, Curve, SMOOTHING_WINDOW};
 use affectrl_shared::config::{Config, Setting};
 use anyhow::{anyhow, Context};
+use plotters::chart::MeshStyle;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -33,6 +34,72 @@ pub(crate) fn register_font() {
         // error naming the missing font.
         let _ = plotters::style::register_font(FONT, FontStyle::Normal, dejavu::sans::regular());
     });
+}
+
+/// A figure that draws itself on any plotters backend (the PNG's and the SVG's alike).
+pub(crate) trait Drawing {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static;
+}
+
+/// Write `figure` as `dir/{stem}.png` and `dir/{stem}.svg` ([`SIZE`], the bundled
+/// font), each drawn under a temporary name and renamed into place, so an interrupted
+/// command leaves no half-drawn figure. Returns the two paths.
+pub(crate) fn write_figure(
+    dir: &Path,
+    stem: &str,
+    figure: &impl Drawing,
+) -> anyhow::Result<[PathBuf; 2]> {
+    register_font();
+    let png = dir.join(format!("{stem}.png"));
+    let tmp = dir.join(format!("{stem}.tmp.png"));
+    {
+        let root = BitMapBackend::new(&tmp, SIZE).into_drawing_area();
+        figure
+            .draw(&root)
+            .with_context(|| format!("drawing {}", png.display()))?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, &png).with_context(|| format!("writing {}", png.display()))?;
+    let svg = dir.join(format!("{stem}.svg"));
+    let tmp = dir.join(format!("{stem}.tmp.svg"));
+    {
+        let root = SVGBackend::new(&tmp, SIZE).into_drawing_area();
+        figure
+            .draw(&root)
+            .with_context(|| format!("drawing {}", svg.display()))?;
+        root.present()
+            .map_err(|e| anyhow!("writing {}: {e}", tmp.display()))?;
+    }
+    std::fs::rename(&tmp, &svg).with_context(|| format!("writing {}", svg.display()))?;
+    Ok([png, svg])
+}
+
+/// The axes' look every figure shares (text sizes, grid colours), over what `mesh`
+/// was told (descriptions, label formats).
+pub(crate) fn styled<'m, 'a, 'b, X: Ranged, Y: Ranged, DB: DrawingBackend>(
+    mesh: &'m mut MeshStyle<'a, 'b, X, Y, DB>,
+) -> &'m mut MeshStyle<'a, 'b, X, Y, DB> {
+    mesh.axis_desc_style((FONT, 17))
+        .label_style((FONT, 14))
+        .light_line_style(RGBColor(235, 235, 235))
+        .bold_line_style(RGBColor(215, 215, 215))
+}
+
+/// Draw the series' legend at `position`, as every figure does.
+pub(crate) fn draw_legend<'a, DB: DrawingBackend + 'a, CT: CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.9))
+        .border_style(RGBColor(180, 180, 180))
+        .label_font((FONT, 15))
+        .draw()
 }
 
 fn colour(setting: Setting) -> RGBColor {
@@ -97,29 +164,18 @@ pub fn draw_figures(
             period: (period.first, period.last),
             curves,
         };
-        let stem = figure_stem(setting);
-        let png = dir.join(format!("{stem}.png"));
-        let tmp = dir.join(format!("{stem}.tmp.png"));
-        {
-            let root = BitMapBackend::new(&tmp, SIZE).into_drawing_area();
-            draw(&root, &figure).with_context(|| format!("drawing {}", png.display()))?;
-            root.present()
-                .map_err(|e| anyhow!("writing {}: {e}", tmp.display()))?;
-        }
-        std::fs::rename(&tmp, &png).with_context(|| format!("writing {}", png.display()))?;
-        let svg = dir.join(format!("{stem}.svg"));
-        let tmp = dir.join(format!("{stem}.tmp.svg"));
-        {
-            let root = SVGBackend::new(&tmp, SIZE).into_drawing_area();
-            draw(&root, &figure).with_context(|| format!("drawing {}", svg.display()))?;
-            root.present()
-                .map_err(|e| anyhow!("writing {}: {e}", tmp.display()))?;
-        }
-        std::fs::rename(&tmp, &svg).with_context(|| format!("writing {}", svg.display()))?;
-        written.push(png);
-        written.push(svg);
+        written.extend(write_figure(dir, &figure_stem(setting), &figure)?);
     }
     Ok(written)
+}
+
+impl Drawing for Figure<'_> {
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw(root, self)
+    }
 }
 
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, figure: &Figure) -> anyhow::Result<()>
@@ -144,20 +200,18 @@ where
         .y_label_area_size(70)
         .build_cartesian_2d(0.5..trials + 0.5, 0.0..y_max)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("trial")
-        .y_desc(format!(
-            "mean steps to food (trailing mean of {SMOOTHING_WINDOW} trials)"
-        ))
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.0}"))
-        .axis_desc_style((FONT, 17))
-        .label_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .draw()
-        .map_err(e)?;
+    styled(
+        chart
+            .configure_mesh()
+            .x_desc("trial")
+            .y_desc(format!(
+                "mean steps to food (trailing mean of {SMOOTHING_WINDOW} trials)"
+            ))
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.0}")),
+    )
+    .draw()
+    .map_err(e)?;
 
     let (first, last) = figure.period;
     let shade = RGBColor(255, 200, 90).mix(0.3);
@@ -216,13 +270,6 @@ where
             .label(label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(RGBColor(180, 180, 180))
-        .label_font((FONT, 15))
-        .draw()
-        .map_err(e)?;
+    draw_legend(&mut chart, SeriesLabelPosition::UpperRight).map_err(e)?;
     Ok(())
 }

@@ -6,7 +6,7 @@
 //! one line per claim). The resampling itself is `power`.
 
 use crate::analysis::faces::benefit_point;
-use crate::analysis::plot::{register_font, FONT, SIZE};
+use crate::analysis::plot::{draw_legend, styled, write_figure, Drawing, FONT};
 use crate::analysis::power::{power, ClaimId, ClaimKind, ClaimOutcome, PairedRuns, PowerRow};
 use crate::analysis::stats::Verdict;
 use crate::results::disk::write_atomic;
@@ -308,27 +308,23 @@ pub fn write_power(
     let md = out.join(POWER_MD);
     write_atomic(&md, &power_markdown(sources, compare_n, command))?;
     files.push(md);
-    register_font();
     for src in sources {
         let stem = format!("{POWER_STEM}-{}", file_label(&src.label));
-        let png = out.join(format!("{stem}.png"));
-        {
-            let root = BitMapBackend::new(&png, SIZE).into_drawing_area();
-            draw_power(&root, src).with_context(|| format!("drawing {}", png.display()))?;
-            root.present()
-                .map_err(|e| anyhow!("writing {}: {e}", png.display()))?;
-        }
-        let svg = out.join(format!("{stem}.svg"));
-        {
-            let root = SVGBackend::new(&svg, SIZE).into_drawing_area();
-            draw_power(&root, src).with_context(|| format!("drawing {}", svg.display()))?;
-            root.present()
-                .map_err(|e| anyhow!("writing {}: {e}", svg.display()))?;
-        }
-        files.push(png);
-        files.push(svg);
+        files.extend(write_figure(out, &stem, src)?);
     }
     Ok(files)
+}
+
+impl Drawing for PowerSource {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, plotters::coord::Shift>,
+    ) -> anyhow::Result<()>
+    where
+        DB::ErrorType: 'static,
+    {
+        draw_power(root, self)
+    }
 }
 
 fn colour(claim: ClaimId) -> RGBColor {
@@ -374,18 +370,16 @@ where
         .y_label_area_size(64)
         .build_cartesian_2d(0.0..x_hi, 0.0..1.02)
         .map_err(e)?;
-    chart
-        .configure_mesh()
-        .x_desc("runs a setting (n)")
-        .y_desc("P(claim holds)")
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y:.1}"))
-        .axis_desc_style((FONT, 17))
-        .label_style((FONT, 14))
-        .light_line_style(RGBColor(235, 235, 235))
-        .bold_line_style(RGBColor(215, 215, 215))
-        .draw()
-        .map_err(e)?;
+    styled(
+        chart
+            .configure_mesh()
+            .x_desc("runs a setting (n)")
+            .y_desc("P(claim holds)")
+            .x_label_formatter(&|x| format!("{x:.0}"))
+            .y_label_formatter(&|y| format!("{y:.1}")),
+    )
+    .draw()
+    .map_err(e)?;
     let grey = RGBColor(150, 150, 150);
     chart
         .draw_series(std::iter::once(PathElement::new(
@@ -428,13 +422,6 @@ where
                 .map_err(e)?,
         };
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .background_style(WHITE.mix(0.9))
-        .border_style(RGBColor(180, 180, 180))
-        .label_font((FONT, 15))
-        .draw()
-        .map_err(e)?;
+    draw_legend(&mut chart, SeriesLabelPosition::LowerRight).map_err(e)?;
     Ok(())
 }
