@@ -198,10 +198,7 @@ pub fn drive(
                 .collect();
             handles
                 .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err(DriveError::LearnerPanicked))
-                })
+                .map(|h| h.join().unwrap_or(Err(DriveError::LearnerPanicked)))
                 .collect()
         })
     };
