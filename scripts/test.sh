@@ -45,7 +45,11 @@ cargo fmt --all -- --check
 echo "== cargo clippy"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
 echo "== cargo test"
-cargo test --workspace --all-features
+# This one build makes every binary the integration tests start (world-proc, agent-proc,
+# affect-proc and affectrl-gateway have integration tests of their own, so `cargo test`
+# builds them with the features of the whole build); the tests then run no cargo
+# build of their own (tests/common: ensure_children).
+AFFECTRL_TEST_CHILDREN_BUILT=1 cargo test --workspace --all-features
 # `cargo test` built the command in the test profile (opt-level 2): no second build.
 target="${CARGO_TARGET_DIR:-target}"
 [[ "$target" == /* ]] || target="$root/$target"

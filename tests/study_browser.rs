@@ -85,23 +85,6 @@ fn venv_python() -> PathBuf {
     py
 }
 
-fn ensure_gateway() {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    let release = affectrl().components().any(|c| c.as_os_str() == "release");
-    let mut cmd = Command::new(cargo);
-    cmd.current_dir(ROOT)
-        .args(["build", "-p", "affectrl-gateway", "--bins"]);
-    if release {
-        cmd.arg("--release");
-    } else {
-        cmd.args(["--profile", "test"]);
-    }
-    assert!(
-        cmd.status().unwrap().success(),
-        "building affectrl-gateway failed"
-    );
-}
-
 /// A running `affectrl study` in a process group of its own. Dropped (the test ended
 /// or panicked), the whole group goes: SIGTERM (the study and its children shut down
 /// cleanly), SIGKILL after 10 s; a group already ended is swept with SIGKILL (a child
@@ -262,16 +245,24 @@ fn robot_red(rgb: &[u64]) -> bool {
 /// The tests of this file one at a time (each drives a browser and a study).
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// A study folder: the video, a short experiment (12 trials of at most 600 steps,
-/// feedback counting in trials 2-11) and a study file of `runs` runs of setting a with
-/// the `[breaks]` table `breaks`.
-fn study_folder(name: &str, runs: u32, breaks: &str) -> PathBuf {
+/// A study folder: the video (`empty_s` seconds without a face after each fearful
+/// face), a short experiment (12 trials of at most 600 steps, feedback counting in
+/// trials 2-11) and a study file of `runs` runs of setting a, paced social steps of
+/// `social_step_s`, the `[breaks]` table `breaks` and the `[faults]` table `faults`.
+fn study_folder(
+    name: &str,
+    runs: u32,
+    social_step_s: f64,
+    breaks: &str,
+    faults: &str,
+    empty_s: u32,
+) -> PathBuf {
     ensure_children();
-    ensure_gateway();
     let dir = std::env::temp_dir().join(format!("affectrl-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    affectrl::study::rehearsal::make_faces_video(&dir.join("faces.mp4"), 120).unwrap();
+    affectrl::study::rehearsal::make_faces_video_with_empty(&dir.join("faces.mp4"), 240, empty_s)
+        .unwrap();
     let config = Command::new(affectrl())
         .args(["config", "--trials", "12"])
         .output()
@@ -288,8 +279,8 @@ fn study_folder(name: &str, runs: u32, breaks: &str) -> PathBuf {
         dir.join("study.toml"),
         format!(
             "participant = \"T1\"\nsettings = [\"a\"]\nruns_per_setting = {runs}\naffect = \"video:faces.mp4\"\n\
-             social_step_s = 0.02\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\n{breaks}\n\
-             [faults]\nwait_for_face = false\n"
+             social_step_s = {social_step_s}\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\n{breaks}\n\
+             [faults]\n{faults}\n"
         ),
     )
     .unwrap();
@@ -359,7 +350,14 @@ fn wait_end(study: &mut Study, within: Duration) -> (std::process::ExitStatus, S
 #[test]
 fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = study_folder("study-browser", 1, "every_minutes = 0");
+    let dir = study_folder(
+        "study-browser",
+        1,
+        0.02,
+        "every_minutes = 0",
+        "wait_for_face = false",
+        0,
+    );
     let mut study = start_study(&dir, false);
     let shots = std::env::var_os("AFFECTRL_STUDY_SCREENSHOTS").map(PathBuf::from);
     let d = Driver::start();
@@ -613,81 +611,6 @@ fn child_named(parent: u32, name: &str) -> Option<u32> {
         })
 }
 
-#[test]
-fn a_study_whose_gateway_died_stops_with_a_line_naming_it_and_resume_goes_on_with_the_next_run() {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let dir = study_folder("study-resume", 2, "every_minutes = 0");
-    let mut study = start_study(&dir, false);
-    let d = Driver::start();
-    walk_to_the_task(&d, &study.participant, true, None);
-    // Run 1 of 2 finishes; then the gateway is killed.
-    let t = Instant::now();
-    while !study.stderr.lock().unwrap().contains("run 1 of 2 done") {
-        assert!(
-            t.elapsed() < Duration::from_secs(120),
-            "run 1 did not finish: {}",
-            study.stderr.lock().unwrap()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    let gateway = child_named(study.child.id(), "affectrl-gateway").expect("the gateway process");
-    // SAFETY: kill(2) on a pid of our own child's child, read just now.
-    assert_eq!(unsafe { libc::kill(gateway as i32, libc::SIGKILL) }, 0);
-    let (status, stderr) = wait_end(&mut study, Duration::from_secs(30));
-    assert!(!status.success(), "the study went on without its gateway");
-    let line = stderr
-        .lines()
-        .find(|l| l.contains("the web gateway"))
-        .unwrap_or_else(|| panic!("no line naming the gateway: {stderr}"));
-    assert!(
-        line.contains(&format!("pid {gateway}"))
-            && line.contains("the study stopped after 1 of 2 runs")
-            && line.contains("--resume"),
-        "{line}"
-    );
-    let res = dir.join("res");
-    assert_eq!(common::rows(&res), 12, "the finished run's trials are kept");
-
-    // --resume: no consent asked again, the calibration is; run 2 is played, run 1 not.
-    let mut study = start_study(&dir, true);
-    walk_to_the_task(&d, &study.participant, false, None);
-    let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
-    assert!(status.success(), "the resumed study failed: {stderr}");
-    assert!(
-        !stderr.contains("run 1 of 2 done"),
-        "run 1 was played again: {stderr}"
-    );
-    assert!(stderr.contains("run 2 of 2 done"), "{stderr}");
-    let text = std::fs::read_to_string(res.join("trials.csv")).unwrap();
-    for run in 0..2 {
-        let rows: Vec<&str> = text
-            .lines()
-            .filter(|l| l.starts_with(&format!("a,{run},")))
-            .collect();
-        assert_eq!(rows.len(), 12, "run {run}'s trials: {rows:?}");
-    }
-    let meta: Value =
-        serde_json::from_str(&std::fs::read_to_string(res.join("meta.json")).unwrap()).unwrap();
-    let events: Vec<(String, Value)> = meta["study"]["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| (e["event"].as_str().unwrap().to_string(), e.clone()))
-        .collect();
-    let count = |name: &str| events.iter().filter(|(e, _)| e == name).count();
-    assert_eq!(count("consent"), 1, "{events:?}");
-    assert_eq!(count("calibrated"), 2, "{events:?}");
-    assert_eq!(count("run_done"), 2, "{events:?}");
-    assert_eq!(count("resumed"), 1, "{events:?}");
-    assert!(
-        events
-            .iter()
-            .any(|(e, v)| e == "stopped" && v.to_string().contains("the web gateway")),
-        "{events:?}"
-    );
-    let _ = std::fs::remove_dir_all(&dir);
-}
-
 /// Every session id the study's stderr named, in order.
 fn sessions_of(stderr: &str) -> Vec<String> {
     stderr
@@ -730,13 +653,19 @@ fn event_names(res: &Path) -> Vec<(String, Value)> {
 }
 
 #[test]
-fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resume_goes_on() {
+fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_gateway_dies_and_resume_goes_on(
+) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    // Two runs, a break of 3 s after each.
+    // Two runs, a break of 3 s after each; in the first sitting the camera sees no face
+    // for 6 s after each fearful face, and the session waits for a face after 1 s
+    // without one.
     let dir = study_folder(
         "study-faults",
         2,
+        0.02,
         "every_minutes = 0\nafter_each_run = true\nminutes = 0.05",
+        "wait_for_face = true\nno_face_warning_s = 1",
+        6,
     );
     let mut study = start_study(&dir, false);
     let d = Driver::start();
@@ -749,50 +678,55 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
     let first = newest_session(&study, None);
     let mut watch = Watch::join(&first);
 
-    // The participant's tab closes during the task: at the next paced social step the
-    // session waits, and the experimenter page says why.
-    d.close();
+    // No face during the paced social steps: the session waits, both pages say so,
+    // no step is taken; the face back, the steps go on.
     d.switch(&experimenter_window);
-    d.wait(
-        "the hold for a missing participant page",
-        Duration::from_secs(60),
-        "return document.getElementById('hold').textContent === 'no participant' && document.getElementById('participants').textContent === '0'",
-    );
-    std::thread::sleep(Duration::from_millis(300));
-    let held = watch.drain().expect("steps before the hold");
-    assert!(
-        held.view.social_on == 1,
-        "held at a step outside the social period: {:?}",
-        held.view
-    );
-    std::thread::sleep(Duration::from_millis(1000));
-    let still = watch.drain().unwrap();
-    assert_eq!(
-        held.view.seq, still.view.seq,
-        "steps went on without a participant page"
-    );
-    // The tab reopens: the task again, the steps go on.
-    let participant_window = d.new_window();
+    let no_face_hold = "return document.getElementById('hold').textContent === 'no face'";
+    let t = Instant::now();
+    let held = loop {
+        d.wait(
+            "the hold for a missing face",
+            Duration::from_secs(60),
+            &format!("{no_face_hold} && /no face for/.test(document.getElementById('no-face-warn').textContent) && document.getElementById('face').textContent === 'no face'"),
+        );
+        std::thread::sleep(Duration::from_millis(300));
+        let held = watch.drain().unwrap();
+        std::thread::sleep(Duration::from_millis(700));
+        let still = watch.drain().unwrap();
+        // The same hold throughout (a face stretch of the video lasts 4 s).
+        if d.js(no_face_hold) == json!(true) {
+            assert_eq!(
+                held.view.seq, still.view.seq,
+                "steps went on while no face was seen"
+            );
+            assert!(held.view.social_on == 1, "{:?}", held.view);
+            break held;
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "no hold for a missing face lasted a second"
+        );
+    };
     d.switch(&participant_window);
-    d.goto(&study.participant);
     d.wait(
-        "the task on the reopened page",
-        Duration::from_secs(10),
-        &shown("task"),
+        "the participant page to say it waits for the face",
+        Duration::from_secs(30),
+        "return document.getElementById('banner').textContent === 'Waiting: the camera cannot see your face'",
     );
     let t = Instant::now();
-    while watch.drain().is_none_or(|v| v.view.seq <= still.view.seq) {
+    while watch.drain().is_none_or(|v| v.view.seq <= held.view.seq) {
         assert!(
-            t.elapsed() < Duration::from_secs(10),
-            "no step after the page reopened"
+            t.elapsed() < Duration::from_secs(30),
+            "no step once the face was back"
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+
     drop(watch);
 
     // Run 1 ends: the break, on the participant page, before run 2 starts; the page
     // lets the participant continue once its 3 s are up.
-    d.wait("the break", Duration::from_secs(90), &shown("break"));
+    d.wait("the break", Duration::from_secs(120), &shown("break"));
     let text = d.js("return document.getElementById('break').innerText");
     let text = text.as_str().unwrap();
     assert!(
@@ -849,12 +783,14 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
     for e in ["hold", "release", "break_start", "break_end", "abort"] {
         assert!(has(e), "no {e} event in {events:?}");
     }
-    assert!(
-        events
-            .iter()
-            .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!("no participant")),
-        "{events:?}"
-    );
+    for why in ["no face"] {
+        assert!(
+            events
+                .iter()
+                .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!(why)),
+            "no hold for {why}: {events:?}"
+        );
+    }
     assert!(
         events.iter().any(|(e, v)| e == "stopped"
             && v["detail"]["why"] == json!("aborted from the experimenter page")),
@@ -869,13 +805,118 @@ fn a_study_waits_for_its_participant_rests_in_a_break_ends_when_aborted_and_resu
         "missing affect counted: {text}"
     );
 
-    // --resume goes on with run 2.
+    // --resume: no consent asked again, the calibration is; run 2 plays (the camera
+    // sees the face throughout from now on), waits while the participant's tab is
+    // closed, goes on when it reopens, until the gateway is killed: the study stops
+    // with a line naming it, nothing of the session is left.
+    affectrl::study::rehearsal::make_faces_video(&dir.join("faces.mp4"), 240).unwrap();
+    let mut study = start_study(&dir, true);
+    d.switch(&experimenter_window);
+    d.goto(&study.experimenter);
     d.switch(&participant_window);
+    walk_to_the_task(&d, &study.participant, false, None);
+    d.wait(
+        "a step of run 2 in the second sitting",
+        Duration::from_secs(20),
+        "return !!(window.studyState && window.studyState.index === 1 && window.studyState.step)",
+    );
+    let third = newest_session(&study, None);
+    let mut watch = Watch::join(&third);
+    // The participant's tab closes during the task: at the next paced social step the
+    // session waits, and the experimenter page says why.
+    d.close();
+    d.switch(&experimenter_window);
+    d.wait(
+        "the hold for a missing participant page",
+        Duration::from_secs(60),
+        "return document.getElementById('hold').textContent === 'no participant' && document.getElementById('participants').textContent === '0'",
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let held = watch.drain().expect("steps before the hold");
+    assert!(
+        held.view.social_on == 1,
+        "held at a step outside the social period: {:?}",
+        held.view
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    let still = watch.drain().unwrap();
+    assert_eq!(
+        held.view.seq, still.view.seq,
+        "steps went on without a participant page"
+    );
+    // The tab reopens: the task again, the steps go on (after a hold for a missing
+    // face, if the camera sees none now).
+    let participant_window = d.new_window();
+    d.switch(&participant_window);
+    d.goto(&study.participant);
+    d.wait(
+        "the task on the reopened page",
+        Duration::from_secs(10),
+        &shown("task"),
+    );
+    let t = Instant::now();
+    while watch.drain().is_none_or(|v| v.view.seq <= still.view.seq) {
+        assert!(
+            t.elapsed() < Duration::from_secs(20),
+            "no step after the page reopened"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    drop(watch);
+    let gateway = child_named(study.child.id(), "affectrl-gateway").expect("the gateway process");
+    // SAFETY: kill(2) on a pid of our own child's child, read just now.
+    assert_eq!(unsafe { libc::kill(gateway as i32, libc::SIGKILL) }, 0);
+    let (status, stderr) = wait_end(&mut study, Duration::from_secs(30));
+    assert!(!status.success(), "the study went on without its gateway");
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("the web gateway"))
+        .unwrap_or_else(|| panic!("no line naming the gateway: {stderr}"));
+    assert!(
+        line.contains(&format!("pid {gateway}"))
+            && line.contains("the study stopped after 1 of 2 runs")
+            && line.contains("--resume"),
+        "{line}"
+    );
+    common::assert_clean(&third);
+    assert_eq!(run_rows(0), 12, "run 1's trials are kept");
+
+    // --resume again: run 2 is played to its end, run 1 not again.
     let mut study = start_study(&dir, true);
     walk_to_the_task(&d, &study.participant, false, None);
-    let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
+    let (status, stderr) = wait_end(&mut study, Duration::from_secs(180));
     assert!(status.success(), "the resumed study failed: {stderr}");
+    assert!(
+        !stderr.contains("run 1 of 2 done"),
+        "run 1 was played again: {stderr}"
+    );
     assert!(stderr.contains("run 2 of 2 done"), "{stderr}");
     assert_eq!((run_rows(0), run_rows(1)), (12, 12));
+    let events = event_names(&res);
+    let count = |name: &str| events.iter().filter(|(e, _)| e == name).count();
+    assert_eq!(count("consent"), 1, "{events:?}");
+    assert_eq!(count("calibrated"), 3, "{events:?}");
+    assert_eq!(count("run_done"), 2, "{events:?}");
+    assert_eq!(count("resumed"), 2, "{events:?}");
+    assert!(
+        events
+            .iter()
+            .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!("no participant")),
+        "no hold for no participant: {events:?}"
+    );
+    let text = std::fs::read_to_string(res.join("trials.csv")).unwrap();
+    assert!(
+        text.lines()
+            .skip(1)
+            .all(|l| l.split(',').nth(6) == Some("0")),
+        "missing affect counted: {text}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|(e, v)| e == "stopped" && v.to_string().contains("the web gateway")),
+        "{events:?}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -10,10 +10,17 @@
 //!
 //! Steps/s come from each round's trials.csv (played steps over the trials' own wall
 //! times, so the wait for consent and calibration is not counted). Paced social steps
-//! (`social_step_s` each) are wall time by design, the same with or without pages, so
-//! the headline is the steps/s of the trials outside the social period (no paced step
-//! in them); the steps/s of all trials are printed too. The pages' latencies (world
-//! step → page drawn, camera frame → preview shown) are the ones the study prints.
+//! (`social_step_s` each) are wall time by design, the same with or without pages, and
+//! what the classifier read changes where the robot goes after the social period
+//! starts, so the headline compares the trials *before* the social period: the same
+//! seed and no affect yet, so both kinds of round play exactly the same steps there
+//! (checked: the report says whether they did) and only their wall time differs. The
+//! rounds come in pairs, the order alternating within them (without-with, with-without,
+//! ...) so a drift of the machine's load weighs on both kinds alike; the headline is
+//! the median over the pairs of each pair's ratio, with its range. The steps/s of the
+//! trials outside the social period and of all trials are printed too. The pages'
+//! latencies (world step → page drawn, camera frame → preview shown) are the ones the
+//! study prints.
 
 use super::webdriver::Driver;
 use crate::results::trials::{reader, TrialRecord};
@@ -31,7 +38,7 @@ use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone)]
 pub struct StudyBenchOptions {
-    /// Rounds of each kind (played alternately, without first).
+    /// Pairs of rounds (one of each kind, the order alternating from pair to pair).
     pub rounds: u32,
     pub trials: u32,
     pub max_steps: u32,
@@ -45,7 +52,13 @@ pub struct StudyBenchOptions {
 /// One round.
 #[derive(Debug, Clone, Serialize)]
 pub struct Round {
+    /// The pair it belongs to (from 0).
+    pub pair: u32,
     pub pages: bool,
+    /// Steps and steps/s over the trials before the social period (the same steps in
+    /// every round).
+    pub pre_steps: u64,
+    pub pre_steps_per_s: f64,
     pub steps: u64,
     /// Steps/s over all trials (paced ones included).
     pub steps_per_s: f64,
@@ -71,6 +84,13 @@ pub struct StudyBenchReport {
     pub period: (u32, u32),
     pub social_step_s: f64,
     pub rounds: Vec<Round>,
+    /// Each pair's steps/s before the social period with pages over without, in pair
+    /// order.
+    pub pre_ratios: Vec<f64>,
+    /// Their median: the headline.
+    pub pre_ratio_median: f64,
+    /// Whether every round played the same steps before the social period.
+    pub pre_steps_identical: bool,
     /// Unpaced steps/s with pages over without (sums of all rounds of each kind).
     pub unpaced_ratio: f64,
     /// All trials' steps/s with pages over without.
@@ -142,11 +162,18 @@ fn affectrl_command() -> anyhow::Result<Command> {
     Ok(cmd)
 }
 
-/// Played steps over wall time: (all trials, trials outside `period`), each (steps, s).
-fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<((u64, f64), (u64, f64))> {
+/// Played steps over wall time of a round's trials: all, outside `period`, before it.
+struct Steps {
+    all: (u64, f64),
+    unpaced: (u64, f64),
+    pre: (u64, f64),
+}
+
+/// Played steps and their wall time (s) in trials.csv of `out`.
+fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<Steps> {
     let path = out.join("trials.csv");
     let file = std::fs::File::open(&path).with_context(|| format!("reading {}", path.display()))?;
-    let (mut all, mut unpaced) = ((0u64, 0f64), (0u64, 0f64));
+    let (mut all, mut unpaced, mut pre) = ((0u64, 0f64), (0u64, 0f64), (0u64, 0f64));
     for row in reader(file, true).deserialize::<TrialRecord>() {
         let r = row.with_context(|| format!("a row of {}", path.display()))?;
         all.0 += u64::from(r.steps);
@@ -155,11 +182,18 @@ fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<((u64, f64), (u64,
             unpaced.0 += u64::from(r.steps);
             unpaced.1 += r.wall_s;
         }
+        if r.trial < period.0 {
+            pre.0 += u64::from(r.steps);
+            pre.1 += r.wall_s;
+        }
     }
-    if all.0 == 0 {
-        bail!("{} holds no steps", path.display());
+    if all.0 == 0 || pre.0 == 0 {
+        bail!(
+            "{} holds no steps (before the social period)",
+            path.display()
+        );
     }
-    Ok((all, unpaced))
+    Ok(Steps { all, unpaced, pre })
 }
 
 fn rate((steps, s): (u64, f64)) -> f64 {
@@ -189,7 +223,12 @@ fn prepare(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Res
 }
 
 /// Without pages: the trio from the study's experiment config, as `affectrl run`.
-fn round_without(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Result<Round> {
+fn round_without(
+    pair: u32,
+    dir: &Path,
+    options: &StudyBenchOptions,
+    video: &Path,
+) -> anyhow::Result<Round> {
     let file = prepare(dir, options, video)?;
     let config = StudyFile::from_file(&file)?.experiment_config()?;
     let config_file = dir.join("run.toml");
@@ -225,13 +264,16 @@ fn round_without(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyho
     if !status.success() {
         bail!("the run without pages failed ({status}): {stderr}");
     }
-    let (all, unpaced) = steps_of(&out, options.period)?;
+    let steps = steps_of(&out, options.period)?;
     Ok(Round {
+        pair,
         pages: false,
-        steps: all.0,
-        steps_per_s: rate(all),
-        unpaced_steps: unpaced.0,
-        unpaced_steps_per_s: rate(unpaced),
+        pre_steps: steps.pre.0,
+        pre_steps_per_s: rate(steps.pre),
+        steps: steps.all.0,
+        steps_per_s: rate(steps.all),
+        unpaced_steps: steps.unpaced.0,
+        unpaced_steps_per_s: rate(steps.unpaced),
         step_to_drawn_p50_ms: None,
         step_to_drawn_p99_ms: None,
         steps_drawn: None,
@@ -271,7 +313,12 @@ fn pages_line(line: &str) -> PagesLine {
 }
 
 /// With pages: `affectrl study`, both pages in headless Chromium throughout.
-fn round_with(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Result<Round> {
+fn round_with(
+    pair: u32,
+    dir: &Path,
+    options: &StudyBenchOptions,
+    video: &Path,
+) -> anyhow::Result<Round> {
     let file = prepare(dir, options, video)?;
     let mut cmd = affectrl_command()?;
     cmd.arg("study")
@@ -355,15 +402,18 @@ fn round_with(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::
     if !status.success() {
         bail!("the study with pages failed ({status}): {}", said(&stderr));
     }
-    let (all, unpaced) = steps_of(&dir.join("res"), options.period)?;
+    let steps = steps_of(&dir.join("res"), options.period)?;
     let line = last.lock().unwrap_or_else(|p| p.into_inner()).clone();
     let (drawn50, drawn99, drawn_n, shown50, shown_n) = pages_line(&line);
     Ok(Round {
+        pair,
         pages: true,
-        steps: all.0,
-        steps_per_s: rate(all),
-        unpaced_steps: unpaced.0,
-        unpaced_steps_per_s: rate(unpaced),
+        pre_steps: steps.pre.0,
+        pre_steps_per_s: rate(steps.pre),
+        steps: steps.all.0,
+        steps_per_s: rate(steps.all),
+        unpaced_steps: steps.unpaced.0,
+        unpaced_steps_per_s: rate(steps.unpaced),
         step_to_drawn_p50_ms: drawn50,
         step_to_drawn_p99_ms: drawn99,
         steps_drawn: drawn_n,
@@ -381,12 +431,12 @@ pub fn study_bench(
     if options.rounds == 0 {
         bail!("--rounds 0: nothing to measure");
     }
-    if !(options.period.0 >= 1
+    if !(options.period.0 >= 2
         && options.period.0 <= options.period.1
         && options.period.1 < options.trials)
     {
         bail!(
-            "--period {}-{}: must lie within trials 1..{} and leave trials after it",
+            "--period {}-{}: must lie within trials 2..{} and leave trials before and after it",
             options.period.0,
             options.period.1,
             options.trials
@@ -399,20 +449,37 @@ pub fn study_bench(
     make_faces_video(&video, 300)?;
     let mut rounds = Vec::new();
     for i in 0..options.rounds {
-        for pages in [false, true] {
+        let order = if i % 2 == 0 {
+            [false, true]
+        } else {
+            [true, false]
+        };
+        for pages in order {
             let dir = options
                 .dir
                 .join(format!("{}-{i}", if pages { "with" } else { "without" }));
             let _ = std::fs::remove_dir_all(&dir);
             let round = if pages {
-                round_with(&dir, options, &video)?
+                round_with(i, &dir, options, &video)?
             } else {
-                round_without(&dir, options, &video)?
+                round_without(i, &dir, options, &video)?
             };
             progress(&round);
             rounds.push(round);
         }
     }
+    let pre_ratios: Vec<f64> = (0..options.rounds)
+        .map(|i| {
+            let of = |pages: bool| {
+                rounds
+                    .iter()
+                    .find(|r| r.pair == i && r.pages == pages)
+                    .map_or(f64::NAN, |r| r.pre_steps_per_s)
+            };
+            of(true) / of(false)
+        })
+        .collect();
+    let pre_steps_identical = rounds.iter().all(|r| r.pre_steps == rounds[0].pre_steps);
     let sum = |pages: bool, unpaced: bool| -> f64 {
         let (steps, s) = rounds
             .iter()
@@ -437,10 +504,24 @@ pub fn study_bench(
         max_steps: options.max_steps,
         period: options.period,
         social_step_s: options.social_step_s,
+        pre_ratio_median: median(&pre_ratios),
+        pre_ratios,
+        pre_steps_identical,
         unpaced_ratio: sum(true, true) / sum(false, true),
         all_ratio: sum(true, false) / sum(false, false),
         rounds,
     })
+}
+
+/// The median of `v` (NaN if empty).
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 /// The report as a table.
@@ -452,8 +533,11 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         r.trials, r.max_steps, r.period.0, r.period.1, r.social_step_s, r.cpus, r.host
     );
     s += &format!(
-        "{:<8} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+        "{:<4} {:<8} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+        "pair",
         "pages",
+        "pre steps",
+        "pre steps/s",
         "steps",
         "steps/s",
         "unpaced steps",
@@ -466,8 +550,11 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     );
     for x in &r.rounds {
         s += &format!(
-            "{:<8} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+            "{:<4} {:<8} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+            x.pair + 1,
             if x.pages { "both" } else { "none" },
+            x.pre_steps,
+            x.pre_steps_per_s,
             x.steps,
             x.steps_per_s,
             x.unpaced_steps,
@@ -487,13 +574,30 @@ pub fn study_table(r: &StudyBenchReport) -> String {
             .map(|(c, s)| format!("{c} {s:.1}"))
             .collect();
         s += &format!(
-            "cpu s, {} pages: {}\n",
+            "cpu s, pair {}, {} pages: {}\n",
+            x.pair + 1,
             if x.pages { "both" } else { "no" },
             cpu.join(", ")
         );
     }
+    let ratios: Vec<String> = r.pre_ratios.iter().map(|v| format!("{v:.3}")).collect();
+    let (lo, hi) = r
+        .pre_ratios
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
     s += &format!(
-        "with pages / without, steps/s of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
+        "with pages / without, steps/s of the trials before the social period (the same steps in every round: {}): median over {} pairs {:.3} (range {:.3}-{:.3}; pairs: {})\n",
+        if r.pre_steps_identical { "yes" } else { "NO" },
+        r.pre_ratios.len(),
+        r.pre_ratio_median,
+        lo,
+        hi,
+        ratios.join(", ")
+    );
+    s += &format!(
+        "with pages / without, summed over the rounds, steps/s of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
         r.unpaced_ratio, r.all_ratio
     );
     s
@@ -502,6 +606,13 @@ pub fn study_table(r: &StudyBenchReport) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_median_of_odd_and_even_counts() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+    }
 
     #[test]
     fn the_pages_line_is_read() {

@@ -78,27 +78,29 @@ pub enum BenchCommand {
         #[arg(long, default_value = "bench-faces.json")]
         json: PathBuf,
     },
-    /// What the study's gateway and pages cost the session: alternating rounds of one
-    /// short run of setting a, the process trio alone (as `run`) against `affectrl
-    /// study` with both pages open in headless Chromium (chromium and chromium-driver
-    /// installed); steps/s of each (of the trials outside the social period, where no
-    /// step is paced, and of all), their ratio, and the pages' latencies. Needs the
-    /// venv build (the face is a rehearsal video made from the test data).
+    /// What the study's gateway and pages cost the session: pairs of rounds of one
+    /// short run of setting a, the process trio alone (as `run`) and `affectrl study`
+    /// with both pages open in headless Chromium (chromium and chromium-driver
+    /// installed), the order alternating from pair to pair; the median over the pairs
+    /// of the steps/s with pages over without in the trials before the social period
+    /// (the same steps in every round), the steps/s of the trials outside the period
+    /// and of all, and the pages' latencies. Needs the venv build (the face is a
+    /// rehearsal video made from the test data).
     Study {
-        /// Rounds of each kind (without pages, then with, alternately).
-        #[arg(long, default_value_t = 2)]
+        /// Pairs of rounds (one without pages and one with each).
+        #[arg(long, default_value_t = 5)]
         rounds: u32,
         /// Trials of the run.
         #[arg(long, default_value_t = 40)]
         trials: u32,
         /// Step cap of a trial.
-        #[arg(long, default_value_t = 2000)]
+        #[arg(long, default_value_t = 5000)]
         max_steps: u32,
-        /// First trial of setting a's social period.
-        #[arg(long, default_value_t = 11)]
+        /// First trial of setting a's social period (the trials before it are compared).
+        #[arg(long, default_value_t = 31)]
         period_first: u32,
         /// Last trial of setting a's social period.
-        #[arg(long, default_value_t = 15)]
+        #[arg(long, default_value_t = 35)]
         period_last: u32,
         /// Seconds a paced social step lasts.
         #[arg(long, default_value_t = 0.02)]
@@ -315,8 +317,10 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             };
             let report = study_bench(&opts, |r| {
                 eprintln!(
-                    "measured: {} pages: {:.0} steps/s outside the social period, {:.0} over all trials",
+                    "measured: pair {}, {} pages: {:.0} steps/s before the social period, {:.0} outside it, {:.0} over all trials",
+                    r.pair + 1,
                     if r.pages { "both" } else { "no" },
+                    r.pre_steps_per_s,
                     r.unpaced_steps_per_s,
                     r.steps_per_s
                 )
