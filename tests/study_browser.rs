@@ -7,7 +7,10 @@
 //! pass; the robot is drawn where the world published it (a pixel test, twice, while
 //! paused); the experimenter page shows the preview and the expression read; pause
 //! stops the steps and resume goes on; a reload reconnects to the current state; the
-//! folder's trials equal a replay of its recording.
+//! folder's trials equal a replay of its recording. A second study of two runs, in
+//! three sittings, holds for a missing face (the video then shows an empty frame for
+//! a while) and for a closed participant tab, rests in a break, is aborted from the
+//! experimenter page, loses its gateway, and is resumed to its end.
 //!
 //! With `AFFECTRL_STUDY_SCREENSHOTS=DIR` the test also saves both pages as PNG there
 //! (the screenshots of docs/study.md).
@@ -783,14 +786,12 @@ fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_
     for e in ["hold", "release", "break_start", "break_end", "abort"] {
         assert!(has(e), "no {e} event in {events:?}");
     }
-    for why in ["no face"] {
-        assert!(
-            events
-                .iter()
-                .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!(why)),
-            "no hold for {why}: {events:?}"
-        );
-    }
+    assert!(
+        events
+            .iter()
+            .any(|(e, v)| e == "hold" && v["detail"]["why"] == json!("no face")),
+        "no hold for no face: {events:?}"
+    );
     assert!(
         events.iter().any(|(e, v)| e == "stopped"
             && v["detail"]["why"] == json!("aborted from the experimenter page")),
