@@ -66,6 +66,14 @@ pub trait Learner: Send {
     fn fork(&self, config: &Config, setting: Setting) -> Box<dyn Learner>;
     /// (V(s), Q_a(s), N_a(s), R(s)) for inspection.
     fn values(&self, s: &Percept) -> NetValues;
+    /// This learner's state between two trials, as bytes for a checkpoint: the
+    /// networks, the random generator and the trial number. The caches are left out:
+    /// they only spare passes whose results are bit-identical
+    /// (`stacked_nets`), and the next trial begins at another state.
+    fn save(&self, out: &mut Vec<u8>);
+    /// Put back a state [`Learner::save`] wrote, into a learner made for the same
+    /// config, setting and run; what does not fit is an error naming what.
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String>;
 
     /// Whether some network's output at s is no longer a finite number (the learning
     /// rate was too high for the targets): checked once per trial, not per step.
@@ -278,6 +286,60 @@ impl<const H: usize> Agent<H> {
 }
 
 impl<const H: usize> Learner for Agent<H> {
+    fn save(&self, out: &mut Vec<u8>) {
+        let rng = serde_json::to_vec(&self.rng).expect("the random generator serialises");
+        for n in [
+            H as u32,
+            self.nets.used() as u32,
+            self.trial,
+            rng.len() as u32,
+        ] {
+            out.extend_from_slice(&n.to_le_bytes());
+        }
+        out.extend_from_slice(&rng);
+        for w in self.nets.params() {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+    }
+
+    fn restore(&mut self, bytes: &[u8]) -> Result<(), String> {
+        let word = |i: usize| {
+            bytes
+                .get(4 * i..4 * i + 4)
+                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")))
+                .ok_or("the learner's state is cut short")
+        };
+        let (hidden, used, trial, rng_len) = (word(0)?, word(1)?, word(2)?, word(3)? as usize);
+        if hidden as usize != H || used as usize != self.nets.used() {
+            return Err(format!(
+                "the learner's state has {used} networks of {hidden} hidden units, this config {} of {H}",
+                self.nets.used()
+            ));
+        }
+        let rest = &bytes[16..];
+        let (rng, weights) = rest
+            .split_at_checked(rng_len)
+            .ok_or("the learner's state is cut short")?;
+        let rng: Pcg64Mcg = serde_json::from_slice(rng)
+            .map_err(|e| format!("the learner's random generator does not read back: {e}"))?;
+        let count = self.nets.params().count();
+        if weights.len() != 4 * count {
+            return Err(format!(
+                "the learner's state has {} bytes of weights, this config {}",
+                weights.len(),
+                4 * count
+            ));
+        }
+        for (w, b) in self.nets.params_mut().zip(weights.chunks_exact(4)) {
+            *w = f32::from_le_bytes(b.try_into().expect("4 bytes"));
+        }
+        self.rng = rng;
+        self.trial = trial;
+        *self.cur = Cache::default();
+        *self.next = Cache::default();
+        Ok(())
+    }
+
     fn begin_trial(&mut self, trial: u32) {
         self.trial = trial;
         self.beta = self.schedule.beta(trial);

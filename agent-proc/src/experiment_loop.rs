@@ -34,6 +34,7 @@
 //! The per-step path allocates nothing (the slot buffers are made once).
 
 use crate::agent::{new_learner, Experience, Judgement, Learner};
+use crate::checkpoint::RunCheckpoint;
 use crate::schedule::Schedule;
 use affectrl_shared::config::{Config, Setting};
 use affectrl_shared::messages::{Percept, PoseMsg, View, ViewMsg};
@@ -102,6 +103,13 @@ pub trait Environment {
     /// The judgement of a step that crossed a social border (`view.crossing == 1`)
     /// in a social setting, in step order per slot.
     fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, Self::Error>;
+    /// The state of `slot`'s run after one of its trials (every
+    /// [`ExperimentLoop::with_checkpoints`] trials), handed over after that trial's
+    /// record went to the sink, to be kept where a rerun finds it. The default drops it.
+    fn checkpoint(&mut self, slot: usize, state: RunCheckpoint) -> Result<(), Self::Error> {
+        let _ = (slot, state);
+        Ok(())
+    }
 }
 
 /// One trial's row of trials.csv (without the setting and the wall time).
@@ -158,6 +166,8 @@ pub struct PausedRun {
     /// Trials played; the run goes on with trial `trials_done + 1`.
     pub trials_done: u32,
     learner: Box<dyn Learner>,
+    /// The views the run's source judged so far (kept when the loop records them).
+    judged: Vec<View>,
 }
 
 impl PausedRun {
@@ -169,7 +179,32 @@ impl PausedRun {
             run: self.run,
             trials_done: self.trials_done,
             learner: self.learner.fork(config, setting),
+            // Setting none shows its source nothing.
+            judged: match setting {
+                Setting::None => Vec::new(),
+                _ => self.judged.clone(),
+            },
         }
+    }
+
+    /// The run a checkpoint of `config` saved, to go on with its next trial in a loop
+    /// of the checkpoint's setting ([`ExperimentLoop::resuming`]); its source must be
+    /// shown `state.judged` first. An error says why the state does not fit.
+    pub fn from_checkpoint(config: &Config, state: &RunCheckpoint) -> Result<PausedRun, String> {
+        if state.trials_done >= config.experiment.trials {
+            return Err(format!(
+                "it is after trial {} of a run of {} trials",
+                state.trials_done, config.experiment.trials
+            ));
+        }
+        let mut learner = new_learner(config, state.setting, config.experiment.seed, state.run);
+        learner.restore(&state.learner)?;
+        Ok(PausedRun {
+            run: state.run,
+            trials_done: state.trials_done,
+            learner,
+            judged: state.judged.clone(),
+        })
     }
 }
 
@@ -192,6 +227,8 @@ struct Slot {
     social_steps: u32,
     missing_affect: u32,
     started: Instant,
+    /// The views its source judged in this run, when the loop records them.
+    judged: Vec<View>,
 }
 
 /// The experiment loop over K slots (see the module doc).
@@ -212,6 +249,11 @@ pub struct ExperimentLoop {
     acts: Vec<SlotAct>,
     outcomes: Vec<StepOutcome>,
     steps: u64,
+    /// Keep each run's judged views (for its checkpoints).
+    record_judged: bool,
+    /// Hand each run's state to [`Environment::checkpoint`] after every this many of
+    /// its trials (0: never).
+    checkpoint_every: u32,
 }
 
 impl ExperimentLoop {
@@ -233,7 +275,26 @@ impl ExperimentLoop {
             acts: vec![SlotAct::Idle; slots],
             outcomes: vec![StepOutcome::default(); slots],
             steps: 0,
+            record_judged: false,
+            checkpoint_every: 0,
         }
+    }
+
+    /// Hand every run's state ([`RunCheckpoint`]) to [`Environment::checkpoint`] after
+    /// every `every` of its trials but its last (0: never). Off the per-step path: the
+    /// loop keeps each judged view of a run (one push per judged step) and saves the
+    /// learner only at those trials' ends.
+    pub fn with_checkpoints(mut self, every: u32) -> ExperimentLoop {
+        self.checkpoint_every = every;
+        self.record_judged = every > 0;
+        self
+    }
+
+    /// Keep each run's judged views without checkpoints of this loop's own, so that a
+    /// run paused here carries them into a loop with checkpoints.
+    pub fn recording_judged(mut self) -> ExperimentLoop {
+        self.record_judged = true;
+        self
     }
 
     /// Play `runs`, each from where it was paused, in `setting` (see [`PausedRun::fork`]
@@ -313,18 +374,20 @@ impl ExperimentLoop {
                     run: slot.run,
                     trials_done: slot.trial,
                     learner: slot.learner,
+                    judged: slot.judged,
                 });
             }
         }
         if self.slots[k].is_none() {
-            let (run, learner, trial) = match self.queue.pop_front() {
+            let (run, learner, trial, judged) = match self.queue.pop_front() {
                 None => return,
                 Some(Queued::Fresh(run)) => (
                     run,
                     new_learner(&self.config, self.setting, self.config.experiment.seed, run),
                     0,
+                    Vec::new(),
                 ),
-                Some(Queued::Paused(p)) => (p.run, p.learner, p.trials_done),
+                Some(Queued::Paused(p)) => (p.run, p.learner, p.trials_done, p.judged),
             };
             self.slots[k] = Some(Slot {
                 run,
@@ -337,6 +400,7 @@ impl ExperimentLoop {
                 social_steps: 0,
                 missing_affect: 0,
                 started: Instant::now(),
+                judged,
             });
         }
         let Some(slot) = self.slots[k].as_mut() else {
@@ -438,6 +502,9 @@ impl ExperimentLoop {
                     lineage: 0,
                     _pad: [0; 2],
                 };
+                if self.record_judged {
+                    slot.judged.push(view.view);
+                }
                 env.judge(k, &view).map_err(LoopError::Env)?
             } else {
                 Judgement::NotJudged
@@ -472,6 +539,19 @@ impl ExperimentLoop {
                     wall_s: slot.started.elapsed().as_secs_f64(),
                 };
                 sink(&done).map_err(LoopError::Env)?;
+                let every = self.checkpoint_every;
+                if every > 0 && trial.is_multiple_of(every) && trial < self.trials {
+                    let mut learner = Vec::new();
+                    slot.learner.save(&mut learner);
+                    let state = RunCheckpoint {
+                        setting: self.setting,
+                        run,
+                        trials_done: trial,
+                        learner,
+                        judged: slot.judged.clone(),
+                    };
+                    env.checkpoint(k, state).map_err(LoopError::Env)?;
+                }
                 self.begin_next_trial(k);
             }
         }
@@ -534,6 +614,7 @@ mod tests {
         submitted: Option<Vec<SlotAct>>,
         /// (this environment's name, a log shared by several) of submits and steps.
         log: Option<(usize, CallLog)>,
+        checkpoints: Vec<RunCheckpoint>,
     }
 
     impl Fake {
@@ -549,6 +630,7 @@ mod tests {
                 steps: 0,
                 submitted: None,
                 log: None,
+                checkpoints: Vec::new(),
             }
         }
     }
@@ -628,6 +710,13 @@ mod tests {
                 view.view.seq,
             ));
             Ok(self.judgement)
+        }
+
+        fn checkpoint(&mut self, slot: usize, state: RunCheckpoint) -> Result<(), String> {
+            self.calls
+                .push(format!("checkpoint {slot} after {}", state.trials_done));
+            self.checkpoints.push(state);
+            Ok(())
         }
     }
 
@@ -865,6 +954,66 @@ mod tests {
         // Forked after trial 3, b's first social trial, a's run is not b's.
         let a_then_b = learner_after(&c, Setting::A, 3, Setting::B, 4);
         assert_ne!(values(&a_then_b), values(&b));
+    }
+
+    #[test]
+    fn a_run_restored_from_its_checkpoint_plays_on_as_if_it_never_stopped() {
+        let c = config(9);
+        let s = [0.3; 24];
+        let values = |p: &PausedRun| (p.learner.values(&s), p.learner.probabilities(&s));
+        let mut lp = ExperimentLoop::new(&c, Setting::B, &[2], 1)
+            .with_checkpoints(3)
+            .pausing_after(8);
+        let mut env = Fake::new(1, |_, _| 8);
+        let whole = collect(&mut lp, &mut env).unwrap();
+        let uninterrupted = lp.take_paused().pop().unwrap();
+        let after: Vec<u32> = env.checkpoints.iter().map(|c| c.trials_done).collect();
+        assert_eq!(after, vec![3, 6]);
+        // Handed over after the trial's record and before the next trial's reset.
+        let at = env
+            .calls
+            .iter()
+            .position(|c| c == "checkpoint 0 after 3")
+            .unwrap();
+        assert_eq!(env.calls[at + 1], "reset 0 run 2 trial 4 social false");
+        // Steps 3 and 6 of each 8-step trial are judged: 12 views in 6 trials.
+        let state = &env.checkpoints[1];
+        assert_eq!(state.judged.len(), 12);
+        assert_eq!((state.judged[11].trial, state.judged[11].step), (6, 6));
+        let state = RunCheckpoint::decode(&state.encode(1, "v"), 1, "v").unwrap();
+        let paused = PausedRun::from_checkpoint(&c, &state).unwrap();
+        let mut lp = ExperimentLoop::resuming(&c, Setting::B, vec![paused], 1)
+            .with_checkpoints(3)
+            .pausing_after(8);
+        let mut again = Fake::new(1, |_, _| 8);
+        let rest = collect(&mut lp, &mut again).unwrap();
+        let key = |d: &TrialDone| (d.run, d.trial, d.outcome);
+        assert_eq!(
+            rest.iter().map(key).collect::<Vec<_>>(),
+            whole[6..].iter().map(key).collect::<Vec<_>>()
+        );
+        let restored = lp.take_paused().pop().unwrap();
+        // The same networks and random numbers: its actions, hence its learning, were
+        // those of the uninterrupted run.
+        assert_eq!(values(&restored), values(&uninterrupted));
+        // The same views (the environment numbers them afresh).
+        let seen = |p: &PausedRun| {
+            p.judged
+                .iter()
+                .map(|v| (v.trial, v.step, v.action))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(seen(&restored), seen(&uninterrupted));
+        let mut bad = state.clone();
+        bad.learner.truncate(10);
+        assert!(PausedRun::from_checkpoint(&c, &bad)
+            .err()
+            .unwrap()
+            .contains("cut short"));
+        let mut other = c.clone();
+        other.agent.hidden = 8;
+        let e = PausedRun::from_checkpoint(&other, &state).err().unwrap();
+        assert!(e.contains("hidden units"), "{e}");
     }
 
     #[test]

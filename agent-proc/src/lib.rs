@@ -8,6 +8,7 @@
 //! rewards and judgements only.
 
 pub mod agent;
+pub mod checkpoint;
 pub mod drive;
 pub mod experiment_loop;
 pub mod hold;
@@ -17,6 +18,7 @@ mod simd;
 mod stacked_nets;
 
 pub use agent::{new_learner, Agent, Experience, Judgement, Learner, NetValues, StepReport};
+pub use checkpoint::RunCheckpoint;
 pub use experiment_loop::{
     run_interleaved, Environment, ExperimentLoop, LoopError, PausedRun, SlotAct, StepOutcome,
     TrialDone, TrialOutcome, TrialStart,

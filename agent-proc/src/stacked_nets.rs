@@ -138,6 +138,27 @@ impl<const H: usize> StackedNets<H> {
         )
     }
 
+    /// Every weight and bias, in one fixed order (checkpoints save and restore them).
+    pub fn params_mut(&mut self) -> impl Iterator<Item = &mut f32> {
+        let w1 = self.w1.iter_mut().flatten().flatten();
+        let b1 = self.b1.iter_mut().flatten();
+        let w2 = self.w2.iter_mut().flatten();
+        w1.chain(b1).chain(w2).chain(self.b2.iter_mut())
+    }
+
+    /// Every weight and bias, in the order of [`StackedNets::params_mut`].
+    pub fn params(&self) -> impl Iterator<Item = f32> + '_ {
+        let w1 = self.w1.iter().flatten().flatten();
+        let b1 = self.b1.iter().flatten();
+        let w2 = self.w2.iter().flatten();
+        w1.chain(b1).chain(w2).chain(self.b2.iter()).copied()
+    }
+
+    /// Slots in use (11, or 12 with R).
+    pub fn used(&self) -> usize {
+        self.used
+    }
+
     /// Whether slot R holds a network.
     pub fn has_r(&self) -> bool {
         self.used == SLOTS

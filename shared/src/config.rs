@@ -49,6 +49,9 @@ pub struct Config {
     /// How the launcher restarts a dead affect process (`--no-restart`: never).
     #[serde(default)]
     pub supervise: SuperviseConfig,
+    /// How often a run's state is saved beside trials.csv, to resume within a run.
+    #[serde(default)]
+    pub checkpoint: CheckpointConfig,
 }
 
 fn default_preset_name() -> String {
@@ -401,6 +404,23 @@ impl Default for SuperviseConfig {
     }
 }
 
+/// Checkpoints within a run: a run's whole state (networks, random generators, trial
+/// counter, what its affect source saw) written beside trials.csv every few trials, so
+/// a rerun goes on from there instead of from the run's first trial. Not part of the
+/// experiment: it changes no number and is left out of a results folder's config.toml.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CheckpointConfig {
+    /// Save each run's state after every this many trials (0: never; a rerun then redoes an unfinished run from its first trial).
+    pub every_trials: u32,
+}
+
+impl Default for CheckpointConfig {
+    fn default() -> CheckpointConfig {
+        CheckpointConfig { every_trials: 10 }
+    }
+}
+
 /// What the launcher does when the affect process ends before the agents.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -524,6 +544,7 @@ impl Config {
                 overlap: true,
             },
             supervise: SuperviseConfig::default(),
+            checkpoint: CheckpointConfig::default(),
         }
     }
 
@@ -591,7 +612,8 @@ impl Config {
     /// number, so a folder resumes and shards merge whatever the processes waited with
     /// (and folders written before `[ipc]` existed compare byte for byte).
     pub fn to_results_toml(&self) -> String {
-        /// The config's sections but `[ipc]` and `[supervise]`, in the same order.
+        /// The config's sections but `[ipc]`, `[supervise]` and `[checkpoint]`, in the
+        /// same order.
         #[derive(Serialize)]
         struct Recorded<'a> {
             preset: &'a str,
@@ -610,6 +632,7 @@ impl Config {
             experiment,
             ipc: _,
             supervise: _,
+            checkpoint: _,
         } = self;
         let recorded = Recorded {
             preset,

@@ -16,6 +16,7 @@ fn struct_of(section: &str) -> Option<&'static str> {
         "experiment" => "ExperimentConfig",
         "ipc" => "IpcConfig",
         "supervise" => "SuperviseConfig",
+        "checkpoint" => "CheckpointConfig",
         _ => return None,
     })
 }

@@ -1,7 +1,8 @@
 //! The results folder: `trials.csv` appended and flushed trial by trial, `config.toml`
 //! (the full config), `meta.json` (seed, version, git revision, host, command, times).
-//! A rerun with the same config resumes it: finished runs are kept, partial ones redone
-//! from their start (runs are deterministic, so the numbers are the same).
+//! A rerun with the same config resumes it: finished runs are kept, partial ones go on
+//! from their last checkpoint ([`checkpoints`]) or, without one, are redone from their
+//! start (runs are deterministic, so the numbers are the same).
 //! A row is appended whole or not at all; a full or read-only disk, or a folder that
 //! disappears, ends the run with one line naming the file ([`disk`]).
 //!
@@ -9,6 +10,7 @@
 //! - [`merge`]: join the results folders of the shards of one sweep.
 //! - [`shard`]: which runs of a sweep a shard (`--shard I/N`) runs.
 
+pub mod checkpoints;
 pub mod disk;
 pub mod merge;
 pub mod shard;
@@ -289,11 +291,35 @@ pub struct ResultsDir {
     keeps_finished_meta: bool,
     /// Runs already complete on disk when the folder was opened.
     pub done: BTreeSet<(Setting, u32)>,
+    /// Unfinished runs that go on from a checkpoint (their rows up to it are kept).
+    pub resume: BTreeMap<(Setting, u32), agent_proc::RunCheckpoint>,
+    config: Config,
 }
 
 impl ResultsDir {
-    /// Create `dir`, or resume it if it holds results of the same config.
+    /// Create `dir`, or resume it if it holds results of the same config: unfinished
+    /// runs go on from their checkpoints ([`ResultsDir::resume`]).
     pub fn open(dir: &Path, config: &Config, settings: &[Setting]) -> anyhow::Result<ResultsDir> {
+        ResultsDir::open_with(dir, config, settings, true)
+    }
+
+    /// [`ResultsDir::open`] for a path that plays every unfinished run from its first
+    /// trial (the process trio): checkpoints are not read, and the rows of unfinished
+    /// runs are dropped.
+    pub fn open_without_checkpoints(
+        dir: &Path,
+        config: &Config,
+        settings: &[Setting],
+    ) -> anyhow::Result<ResultsDir> {
+        ResultsDir::open_with(dir, config, settings, false)
+    }
+
+    fn open_with(
+        dir: &Path,
+        config: &Config,
+        settings: &[Setting],
+        use_checkpoints: bool,
+    ) -> anyhow::Result<ResultsDir> {
         fs::create_dir_all(dir)
             .map_err(|e| anyhow::anyhow!(disk::describe("creating results folder", dir, &e)))?;
         let config_path = dir.join(CONFIG_FILE);
@@ -314,6 +340,7 @@ impl ResultsDir {
         }
         let trials_path = dir.join(TRIALS_FILE);
         let mut done = BTreeSet::new();
+        let mut resume = BTreeMap::new();
         if trials_path.exists() {
             let text = fs::read_to_string(&trials_path)
                 .with_context(|| format!("reading {}", trials_path.display()))?;
@@ -329,7 +356,21 @@ impl ResultsDir {
             // A crash may have left a partial run that was begun again: repeats allowed.
             let mut records = read_trials_checked(&trials_path, config, true)?;
             done = complete_runs(&records, config.experiment.trials);
-            records.retain(|r| done.contains(&(r.setting, r.run)));
+            if use_checkpoints && config.checkpoint.every_trials > 0 {
+                resume = checkpoints::read_all(dir, config, &records, &done);
+            }
+            // A run's rows up to its checkpoint are kept, once each (a run redone from
+            // its start after a crash may have written some twice, the same but for
+            // their wall time).
+            let mut seen = BTreeSet::new();
+            records.retain(|r| {
+                let run = (r.setting, r.run);
+                let kept = done.contains(&run)
+                    || resume
+                        .get(&run)
+                        .is_some_and(|c: &agent_proc::RunCheckpoint| r.trial <= c.trials_done);
+                kept && seen.insert((r.setting, r.run, r.trial))
+            });
             write_trials_sorted(&trials_path, &mut records)?;
         } else {
             write_trials_sorted(&trials_path, &mut [])?;
@@ -353,6 +394,8 @@ impl ResultsDir {
             meta: Meta::for_this_process(config, settings),
             keeps_finished_meta,
             done,
+            resume,
+            config: config.clone(),
         };
         if !keeps_finished_meta {
             results.write_meta()?;
@@ -411,6 +454,25 @@ impl ResultsDir {
         Ok(())
     }
 
+    /// Keep `state` as its run's checkpoint: trials.csv is synced first (its rows up to
+    /// that trial are on disk before the checkpoint claims them), then the checkpoint is
+    /// written whole ([`checkpoints::write`]).
+    pub fn checkpoint(&mut self, state: &agent_proc::RunCheckpoint) -> anyhow::Result<()> {
+        self.sync()?;
+        if let Err(e) = checkpoints::write(&self.dir, &self.config, state) {
+            let why = format!("{e:#}");
+            self.broken = Some(why.clone());
+            bail!("{why}");
+        }
+        Ok(())
+    }
+
+    /// A run is complete: sync its rows and remove its checkpoint.
+    pub fn run_done(&mut self, setting: Setting, run: u32) -> anyhow::Result<()> {
+        self.sync()?;
+        checkpoints::remove(&self.dir, setting, run)
+    }
+
     /// Make everything written so far durable (called when a run finishes).
     pub fn sync(&mut self) -> anyhow::Result<()> {
         if let Some(why) = &self.broken {
@@ -447,6 +509,7 @@ impl ResultsDir {
         wall_s: f64,
     ) -> anyhow::Result<()> {
         self.sync()?;
+        checkpoints::remove_folder_if_empty(&self.dir);
         if self.keeps_finished_meta {
             return Ok(());
         }

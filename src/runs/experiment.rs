@@ -4,11 +4,20 @@
 
 use affect_proc::{AffectSource, FacesTally};
 use affectrl_shared::config::{Config, Setting};
-use affectrl_shared::messages::{PoseMsg, ViewMsg};
+use affectrl_shared::messages::{PoseMsg, View, ViewMsg};
 use agent_proc::{
-    Environment, ExperimentLoop, Judgement, LoopError, PausedRun, SlotAct, StepOutcome, TrialStart,
+    Environment, ExperimentLoop, Judgement, LoopError, PausedRun, RunCheckpoint, SlotAct,
+    StepOutcome, TrialStart,
 };
+use std::collections::BTreeMap;
 use world_proc::World;
+
+/// Where a run's checkpoints go: every `every` trials its state is handed to `keep`
+/// (the sweep's writer, which puts it beside trials.csv).
+pub struct Checkpoints {
+    pub every: u32,
+    pub keep: Box<dyn FnMut(RunCheckpoint) -> anyhow::Result<()> + Send>,
+}
 
 pub use crate::results::TrialRecord;
 
@@ -25,6 +34,11 @@ pub struct LocalEnvironment {
     view_seq: Vec<u64>,
     /// What the `faces:DIR` sources of finished runs showed and read.
     faces_done: Option<FacesTally>,
+    /// Views to show the source of a run resumed from a checkpoint before it judges
+    /// (what the source of the interrupted run had been shown).
+    replay: BTreeMap<u32, Vec<View>>,
+    /// Where checkpoints go (none: dropped).
+    keep_checkpoint: Option<Box<dyn FnMut(RunCheckpoint) -> anyhow::Result<()> + Send>>,
 }
 
 impl LocalEnvironment {
@@ -47,6 +61,8 @@ impl LocalEnvironment {
             sources: (0..slots).map(|_| None).collect(),
             view_seq: vec![0; slots],
             faces_done: None,
+            replay: BTreeMap::new(),
+            keep_checkpoint: None,
         })
     }
 
@@ -80,11 +96,16 @@ impl LocalEnvironment {
             .is_none_or(|(run, _)| *run != start.run)
         {
             // One source per run (a recording is read once and shared by its runs).
-            let source = self.opener.open(
+            let mut source = self.opener.open(
                 &self.config,
                 start.run,
                 &affect_proc::LiveOptions::for_config(&self.config),
             )?;
+            // A run resumed from a checkpoint: its source sees again what the
+            // interrupted run's saw, and is then in the state that one was in.
+            for view in self.replay.remove(&start.run).unwrap_or_default() {
+                source.observe(&view);
+            }
             if let Some(t) = self.sources[slot]
                 .replace((start.run, source))
                 .and_then(|(_, old)| old.faces_tally())
@@ -135,6 +156,13 @@ impl Environment for LocalEnvironment {
             };
         }
         Ok(())
+    }
+
+    fn checkpoint(&mut self, _slot: usize, state: RunCheckpoint) -> anyhow::Result<()> {
+        match &mut self.keep_checkpoint {
+            Some(keep) => keep(state),
+            None => Ok(()),
+        }
     }
 
     fn judge(&mut self, slot: usize, view: &ViewMsg) -> anyhow::Result<Judgement> {
@@ -257,6 +285,10 @@ pub fn run_shared(
 ) -> anyhow::Result<SharedStart> {
     let mut env = LocalEnvironment::new(config, 1)?;
     let mut experiment = ExperimentLoop::new(config, lead, &[run], 1).pausing_after(trials);
+    if config.checkpoint.every_trials > 0 {
+        // The rests' checkpoints hold what the source saw in the shared trials too.
+        experiment = experiment.recording_judged();
+    }
     run_to_end(&mut experiment, &mut env, &mut sink)?;
     let Some(paused) = experiment.take_paused().pop() else {
         anyhow::bail!("run {run} has no trial after the {trials} trials its settings share");
@@ -271,11 +303,13 @@ pub fn run_shared(
     })
 }
 
-/// Play the rest of a shared run (a [`SharedStart::fork`] for `setting`).
+/// Play the rest of a shared run (a [`SharedStart::fork`] for `setting`), with its
+/// checkpoints to `checkpoints`.
 pub fn run_after_shared(
     config: &Config,
     setting: Setting,
     start: SharedStart,
+    checkpoints: Option<Checkpoints>,
     mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
 ) -> anyhow::Result<RunSummary> {
     let mut env = LocalEnvironment::new(config, 1)?;
@@ -284,6 +318,40 @@ pub fn run_after_shared(
         env.install_source(0, run, source);
     }
     let mut experiment = ExperimentLoop::resuming(config, setting, vec![start.paused], 1);
+    if let Some(c) = checkpoints {
+        experiment = experiment.with_checkpoints(c.every);
+        env.keep_checkpoint = Some(c.keep);
+    }
+    run_to_end(&mut experiment, &mut env, &mut sink)?;
+    Ok(RunSummary {
+        steps: experiment.steps(),
+        faces: env.faces_tally(),
+    })
+}
+
+/// Play `setting`'s run `run` (from the trial after `from`'s, if given) with its
+/// checkpoints to `checkpoints` (see [`run_many`]).
+pub fn run_checkpointed(
+    config: &Config,
+    setting: Setting,
+    run: u32,
+    from: Option<&RunCheckpoint>,
+    checkpoints: Checkpoints,
+    mut sink: impl FnMut(&TrialRecord) -> anyhow::Result<()>,
+) -> anyhow::Result<RunSummary> {
+    let mut env = LocalEnvironment::new(config, 1)?;
+    let mut experiment = match from {
+        Some(state) => {
+            let paused = PausedRun::from_checkpoint(config, state).map_err(|e| {
+                anyhow::anyhow!("the checkpoint of setting {setting} run {run}: {e}")
+            })?;
+            env.replay.insert(run, state.judged.clone());
+            ExperimentLoop::resuming(config, setting, vec![paused], 1)
+        }
+        None => ExperimentLoop::new(config, setting, &[run], 1),
+    }
+    .with_checkpoints(checkpoints.every);
+    env.keep_checkpoint = Some(checkpoints.keep);
     run_to_end(&mut experiment, &mut env, &mut sink)?;
     Ok(RunSummary {
         steps: experiment.steps(),

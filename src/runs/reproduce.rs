@@ -125,7 +125,10 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
             );
         }
     }
-    let mut results = ResultsDir::open(&opts.out, config, &Setting::ALL)?;
+    let mut results = match opts.ipc {
+        None => ResultsDir::open(&opts.out, config, &Setting::ALL)?,
+        Some(_) => ResultsDir::open_without_checkpoints(&opts.out, config, &Setting::ALL)?,
+    };
     results.set_shard(opts.shard)?;
     let mut jobs = reproduction_jobs(config.experiment.runs);
     if let Some(shard) = opts.shard {

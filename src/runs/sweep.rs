@@ -11,10 +11,12 @@
 
 use crate::results::ResultsDir;
 use crate::runs::experiment::{
-    run_after_shared, run_one, run_shared, RunSummary, SharedStart, TrialRecord,
+    run_after_shared, run_checkpointed, run_one, run_shared, Checkpoints, RunSummary, SharedStart,
+    TrialRecord,
 };
 use affect_proc::FacesTally;
 use affectrl_shared::config::{Config, Setting};
+use agent_proc::RunCheckpoint;
 use agent_proc::Schedule;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,8 +27,8 @@ pub use crate::results::{all_jobs, Job};
 
 /// What a worker thread does next.
 enum Work {
-    /// A run of one setting, from its first trial.
-    Whole(Job),
+    /// A run of one setting, from its first trial or from its checkpoint.
+    Whole(Job, Option<Box<RunCheckpoint>>),
     /// The first `trials` trials of `run`, played once for all of `settings` (they are
     /// the same trials there, `Schedule::shared_trials`); the rest of each setting's
     /// run goes back to the front of the queue.
@@ -68,7 +70,7 @@ fn plan(config: &Config, jobs: &[Job]) -> VecDeque<Work> {
         // Each setting plays at least its last trial itself (it is what forks).
         let shared = Schedule::shared_trials(config, &group).min(config.experiment.trials - 1);
         if group.len() == 1 || shared == 0 {
-            work.push_back(Work::Whole(*job));
+            work.push_back(Work::Whole(*job, None));
         } else {
             planned.extend(group.iter().map(|&setting| Job {
                 setting,
@@ -86,8 +88,11 @@ fn plan(config: &Config, jobs: &[Job]) -> VecDeque<Work> {
 
 enum Event {
     Trial(TrialRecord),
+    /// A run's state after one of its trials, sent after that trial's record.
+    Checkpoint(Box<RunCheckpoint>),
     RunDone {
         setting: Setting,
+        run: u32,
         /// Steps of the run's trials, shared ones included.
         steps: u64,
         faces: Option<Box<FacesTally>>,
@@ -198,8 +203,17 @@ pub fn run_sweep(
         .filter(|j| !results.done.contains(&(j.setting, j.run)))
         .collect();
     let started = Instant::now();
+    // Runs with a checkpoint go on from it, first; the others are planned.
+    let (from_checkpoint, fresh): (Vec<Job>, Vec<Job>) = todo
+        .iter()
+        .partition(|j| results.resume.contains_key(&(j.setting, j.run)));
+    let mut work = plan(config, &fresh);
+    for job in from_checkpoint.iter().rev() {
+        let state = results.resume.remove(&(job.setting, job.run)).map(Box::new);
+        work.push_front(Work::Whole(*job, state));
+    }
     let queue = Queue {
-        state: Mutex::new((plan(config, &todo), 0)),
+        state: Mutex::new((work, 0)),
         changed: Condvar::new(),
     };
     let (tx, rx) = mpsc::channel::<Event>();
@@ -233,8 +247,16 @@ pub fn run_sweep(
                     }
                     progress.trial_done(&r);
                 }
+                Event::Checkpoint(state) => {
+                    if let Err(e) = results.checkpoint(&state) {
+                        first_error.get_or_insert(format!("{e:#}"));
+                        stop.store(true, Ordering::Relaxed);
+                        queue.wake();
+                    }
+                }
                 Event::RunDone {
                     setting,
+                    run,
                     steps: s,
                     faces: tally,
                 } => {
@@ -243,7 +265,7 @@ pub fn run_sweep(
                         faces.entry(setting).or_default().add(&t);
                     }
                     runs_done += 1;
-                    if let Err(e) = results.sync() {
+                    if let Err(e) = results.run_done(setting, run) {
                         first_error.get_or_insert(format!("{e:#}"));
                         stop.store(true, Ordering::Relaxed);
                         queue.wake();
@@ -295,6 +317,7 @@ fn do_work(
                 }
                 Event::RunDone {
                     setting,
+                    run,
                     steps: shared + summary.steps,
                     faces: summary.faces.map(Box::new),
                 }
@@ -305,9 +328,31 @@ fn do_work(
         let failed = matches!(event, Event::Failed(_));
         tx.send(event).is_ok() && !failed
     };
+    // Each run's checkpoints go to the writer after its rows (one channel keeps the
+    // order), which syncs trials.csv before it writes one.
+    let every = config.checkpoint.every_trials;
+    let checkpoints = || {
+        (every > 0).then(|| {
+            let tx = tx.clone();
+            Checkpoints {
+                every,
+                keep: Box::new(move |state| {
+                    tx.send(Event::Checkpoint(Box::new(state)))
+                        .map_err(|_| anyhow::anyhow!("writer gone"))
+                }),
+            }
+        })
+    };
     match work {
-        Work::Whole(job) => {
-            let result = run_one(config, job.setting, job.run, |r| send(*r));
+        Work::Whole(job, from) => {
+            let result = match checkpoints() {
+                Some(c) => {
+                    run_checkpointed(config, job.setting, job.run, from.as_deref(), c, |r| {
+                        send(*r)
+                    })
+                }
+                None => run_one(config, job.setting, job.run, |r| send(*r)),
+            };
             finished(job.setting, job.run, result, 0)
         }
         Work::Rest { setting, start } => {
@@ -315,7 +360,7 @@ fn do_work(
             let (run, shared) = (start.run(), start.steps);
             let result = start.fork(config, setting).and_then(|mine| {
                 drop(start);
-                run_after_shared(config, setting, mine, |r| send(*r))
+                run_after_shared(config, setting, mine, checkpoints(), |r| send(*r))
             });
             finished(setting, run, result, shared)
         }
@@ -424,7 +469,7 @@ mod tests {
     fn describe(work: &VecDeque<Work>) -> Vec<String> {
         work.iter()
             .map(|w| match w {
-                Work::Whole(j) => format!("{} {}", j.setting, j.run),
+                Work::Whole(j, _) => format!("{} {}", j.setting, j.run),
                 Work::Shared {
                     run,
                     settings,

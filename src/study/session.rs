@@ -282,7 +282,7 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
             bins.display()
         );
     }
-    let mut results = ResultsDir::open(&out, &config, &study.settings)?;
+    let mut results = ResultsDir::open_without_checkpoints(&out, &config, &study.settings)?;
     std::fs::create_dir_all(out.join(AFFECT_DIR))?;
 
     eprintln!(

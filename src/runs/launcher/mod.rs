@@ -129,7 +129,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let config = &options.config;
     config.validate()?;
     let setting = config.experiment.setting;
-    let mut results = ResultsDir::open(&options.out, config, &[setting])?;
+    let mut results = ResultsDir::open_without_checkpoints(&options.out, config, &[setting])?;
     let todo: Vec<u32> = (0..config.experiment.runs)
         .filter(|r| !results.done.contains(&(setting, *r)))
         .collect();

@@ -1,0 +1,237 @@
+//! A run's state between two of its trials, as the experiment loop hands it out every
+//! `checkpoint.every_trials` trials ([`crate::ExperimentLoop::with_checkpoints`]) and
+//! takes it back ([`crate::PausedRun::from_checkpoint`]): the learner's networks,
+//! random generator and trial number, and the views its affect source was shown (the
+//! judged steps of the run so far, in order). A deterministic source (oracle, noisy
+//! tutor, faces, replay) is in the state they leave it in once a fresh one has been
+//! shown them again, as a restarted affect process does with its journal; the world
+//! keeps nothing between trials (every trial starts at the start pose).
+//!
+//! The file: a text header (format, version, the config's fingerprint, setting, run,
+//! trials done), the learner's bytes, the views, and a checksum of everything before
+//! it. A file of another format, version or config, or one that is cut short or
+//! changed, is refused with one line saying which.
+
+use affectrl_shared::config::Setting;
+use affectrl_shared::messages::{PoseMsg, View};
+
+/// The first line of every checkpoint file.
+const MAGIC: &str = "affectrl-checkpoint 1";
+/// Bytes of one view in the file.
+const VIEW_BYTES: usize = 48;
+
+/// A run's state after `trials_done` trials (see the module doc).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunCheckpoint {
+    pub setting: Setting,
+    pub run: u32,
+    pub trials_done: u32,
+    /// [`crate::Learner::save`]'s bytes.
+    pub learner: Vec<u8>,
+    /// The views the run's affect source judged so far, in order.
+    pub judged: Vec<View>,
+}
+
+/// 64-bit FNV-1a: the checksum of a file and the fingerprint of a config's text.
+pub fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn put_pose(out: &mut Vec<u8>, p: &PoseMsg) {
+    out.extend_from_slice(&p.x.to_le_bytes());
+    out.extend_from_slice(&p.y.to_le_bytes());
+    out.extend_from_slice(&[p.heading, 0, 0, 0]);
+}
+
+fn get_pose(b: &[u8]) -> PoseMsg {
+    PoseMsg {
+        x: f32::from_le_bytes(b[0..4].try_into().expect("4 bytes")),
+        y: f32::from_le_bytes(b[4..8].try_into().expect("4 bytes")),
+        heading: b[8],
+        _pad: [0; 3],
+    }
+}
+
+fn put_view(out: &mut Vec<u8>, v: &View) {
+    out.extend_from_slice(&v.seq.to_le_bytes());
+    for n in [v.agent, v.trial, v.step] {
+        out.extend_from_slice(&n.to_le_bytes());
+    }
+    out.extend_from_slice(&[v.action, v.food, v.social_on, 0]);
+    put_pose(out, &v.before);
+    put_pose(out, &v.after);
+}
+
+fn get_view(b: &[u8]) -> View {
+    let word = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
+    View {
+        seq: u64::from_le_bytes(b[0..8].try_into().expect("8 bytes")),
+        agent: word(8),
+        trial: word(12),
+        step: word(16),
+        action: b[20],
+        food: b[21],
+        social_on: b[22],
+        _pad: 0,
+        before: get_pose(&b[24..36]),
+        after: get_pose(&b[36..48]),
+    }
+}
+
+impl RunCheckpoint {
+    /// The file's bytes; `config` names the experiment (the fingerprint of the results
+    /// folder's config.toml) and `version` the program that wrote it.
+    pub fn encode(&self, config: u64, version: &str) -> Vec<u8> {
+        let header = format!(
+            "{MAGIC}\nversion {version}\nconfig {config:016x}\nsetting {} run {} trials {}\nlearner {} views {}\n",
+            self.setting.name(),
+            self.run,
+            self.trials_done,
+            self.learner.len(),
+            self.judged.len()
+        );
+        let mut out = Vec::with_capacity(
+            header.len() + self.learner.len() + VIEW_BYTES * self.judged.len() + 8,
+        );
+        out.extend_from_slice(header.as_bytes());
+        out.extend_from_slice(&self.learner);
+        for v in &self.judged {
+            put_view(&mut out, v);
+        }
+        let sum = fnv1a(&out);
+        out.extend_from_slice(&sum.to_le_bytes());
+        out
+    }
+
+    /// Read a file [`RunCheckpoint::encode`] wrote for this `config` and `version`; the
+    /// error says in a few words why it is refused.
+    pub fn decode(bytes: &[u8], config: u64, version: &str) -> Result<RunCheckpoint, String> {
+        let (body, sum) = bytes.split_last_chunk::<8>().ok_or("it is cut short")?;
+        if fnv1a(body) != u64::from_le_bytes(*sum) {
+            return Err("its checksum does not match (cut short or changed)".into());
+        }
+        let mut lines = Vec::new();
+        let mut at = 0;
+        for _ in 0..5 {
+            let end = body[at..]
+                .iter()
+                .position(|&b| b == b'\n')
+                .ok_or("its header is cut short")?;
+            lines.push(
+                std::str::from_utf8(&body[at..at + end]).map_err(|_| "its header is not text")?,
+            );
+            at += end + 1;
+        }
+        if lines[0] != MAGIC {
+            return Err(format!(
+                "it is not a checkpoint of this format ({:?})",
+                lines[0]
+            ));
+        }
+        let theirs = lines[1].strip_prefix("version ").unwrap_or(lines[1]);
+        if theirs != version {
+            return Err(format!(
+                "it was written by version {theirs}, this is {version}"
+            ));
+        }
+        if lines[2] != format!("config {config:016x}") {
+            return Err("it was written for another config".into());
+        }
+        let bad = || format!("its header does not read ({:?})", lines[3]);
+        let words: Vec<&str> = lines[3].split(' ').collect();
+        let [_, setting, _, run, _, trials] = words[..] else {
+            return Err(bad());
+        };
+        let setting = Setting::parse(setting).ok_or_else(bad)?;
+        let run: u32 = run.parse().map_err(|_| bad())?;
+        let trials_done: u32 = trials.parse().map_err(|_| bad())?;
+        let words: Vec<usize> = lines[4]
+            .split(' ')
+            .skip(1)
+            .step_by(2)
+            .map(|w| {
+                w.parse()
+                    .map_err(|_| format!("its header does not read ({:?})", lines[4]))
+            })
+            .collect::<Result<_, _>>()?;
+        let [learner_len, views] = words[..] else {
+            return Err(format!("its header does not read ({:?})", lines[4]));
+        };
+        let rest = &body[at..];
+        if rest.len() != learner_len + VIEW_BYTES * views {
+            return Err("its length does not match its header".into());
+        }
+        let (learner, judged) = rest.split_at(learner_len);
+        Ok(RunCheckpoint {
+            setting,
+            run,
+            trials_done,
+            learner: learner.to_vec(),
+            judged: judged.chunks_exact(VIEW_BYTES).map(get_view).collect(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> RunCheckpoint {
+        let view = |i: u32| View {
+            seq: 7 + u64::from(i),
+            agent: 2,
+            trial: 3 + i,
+            step: 40,
+            action: 4,
+            food: 1,
+            social_on: 1,
+            _pad: 0,
+            before: PoseMsg {
+                x: 1.5,
+                y: -2.25,
+                heading: 3,
+                _pad: [0; 3],
+            },
+            after: PoseMsg {
+                x: 1.75,
+                y: f32::MIN_POSITIVE,
+                heading: 7,
+                _pad: [0; 3],
+            },
+        };
+        RunCheckpoint {
+            setting: Setting::B,
+            run: 5,
+            trials_done: 20,
+            learner: (0..=255).collect(),
+            judged: vec![view(0), view(1)],
+        }
+    }
+
+    #[test]
+    fn a_checkpoint_reads_back_as_written() {
+        let c = sample();
+        let bytes = c.encode(0xabc, "0.1.0");
+        assert_eq!(RunCheckpoint::decode(&bytes, 0xabc, "0.1.0").unwrap(), c);
+    }
+
+    #[test]
+    fn another_config_version_or_a_changed_or_cut_file_is_refused_in_words() {
+        let bytes = sample().encode(0xabc, "0.1.0");
+        let e = RunCheckpoint::decode(&bytes, 0xabd, "0.1.0").unwrap_err();
+        assert!(e.contains("another config"), "{e}");
+        let e = RunCheckpoint::decode(&bytes, 0xabc, "0.2.0").unwrap_err();
+        assert!(e.contains("version 0.1.0, this is 0.2.0"), "{e}");
+        let e = RunCheckpoint::decode(&bytes[..bytes.len() - 30], 0xabc, "0.1.0").unwrap_err();
+        assert!(e.contains("checksum"), "{e}");
+        let mut changed = bytes.clone();
+        changed[150] ^= 1;
+        let e = RunCheckpoint::decode(&changed, 0xabc, "0.1.0").unwrap_err();
+        assert!(e.contains("checksum"), "{e}");
+        let e = RunCheckpoint::decode(b"", 0xabc, "0.1.0").unwrap_err();
+        assert!(e.contains("cut short"), "{e}");
+        assert!(!e.contains('\n'));
+    }
+}

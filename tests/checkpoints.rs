@@ -1,0 +1,180 @@
+//! Checkpoints within a run, in-process (`affectrl run --in-process`, real files): an
+//! experiment SIGKILLed in the middle of its runs and rerun goes on from each run's
+//! last checkpoint, redoes at most `checkpoint.every_trials` trials of a run, and ends
+//! with the rows of an uninterrupted run (the noisy tutor, whose generator and delay
+//! queue the checkpoint must bring back through the views it saw); a checkpoint that
+//! was changed on disk is refused in one line and its run starts again from its first
+//! trial; a finished experiment leaves no checkpoint.
+
+mod common;
+use common::{affectrl, kill, rows, run_in_process, trials_without_wall, Running, Scratch};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+const EVERY: u32 = 7;
+
+/// Long runs (the first trials take thousands of steps) judged by the noisy tutor.
+const CFG: &str = r#"
+[world]
+max_steps = 3000
+[experiment]
+setting = "b"
+trials = 300
+runs = 2
+seed = 41
+[social.b]
+first = 3
+last = 250
+magnitude = 0.5
+[affect]
+source = "noisy-oracle"
+delay_steps = 3
+miss_probability = 0.2
+error_probability = 0.2
+[checkpoint]
+every_trials = 7
+"#;
+
+/// (setting, run) → trials done, from the checkpoint files' headers.
+fn checkpoints(out: &Path) -> Vec<(String, u32)> {
+    let Ok(entries) = std::fs::read_dir(out.join("checkpoints")) else {
+        return Vec::new();
+    };
+    let mut found = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_suffix(".ckpt") else {
+            continue;
+        };
+        let bytes = std::fs::read(e.path()).unwrap();
+        let text = String::from_utf8_lossy(&bytes[..200.min(bytes.len())]).into_owned();
+        let line = text.lines().nth(3).unwrap().to_string();
+        let trials: u32 = line.rsplit(' ').next().unwrap().parse().unwrap();
+        found.push((stem.to_string(), trials));
+    }
+    found.sort();
+    found
+}
+
+/// Rows of each run in trials.csv: ("b-0", 17), …
+fn rows_per_run(out: &Path) -> Vec<(String, u32)> {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    let mut per: std::collections::BTreeMap<String, u32> = Default::default();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() > 2 {
+            *per.entry(format!("{}-{}", f[0], f[1])).or_default() += 1;
+        }
+    }
+    per.into_iter().collect()
+}
+
+/// Start the experiment in-process and SIGKILL it once `at_least` rows are on disk.
+fn start_and_kill(config: &Path, out: &Path, at_least: usize) {
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let run = Running::start(
+        &[
+            "run",
+            "--in-process",
+            "--threads",
+            "1",
+            "--config",
+            &c,
+            "--out",
+            &o,
+        ],
+        false,
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while rows(out) < at_least {
+        assert!(Instant::now() < deadline, "no rows:\n{}", run.stderr());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    kill(run.child.id() as i32, libc::SIGKILL);
+    let _ = run.finish(Duration::from_secs(10));
+}
+
+fn rerun(config: &Path, out: &Path) -> String {
+    let o = std::process::Command::new(affectrl())
+        .args(["run", "--in-process", "--threads", "1", "--config"])
+        .arg(config)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "the rerun failed:\n{stderr}");
+    stderr
+}
+
+#[test]
+fn a_killed_run_goes_on_from_its_checkpoint_to_the_rows_of_an_uninterrupted_run() {
+    let t = Scratch::new("checkpoint-resume");
+    let config = t.config("c.toml", CFG);
+    let reference = t.path("reference");
+    run_in_process(&config, &reference);
+    assert!(
+        !reference.join("checkpoints").exists(),
+        "a finished experiment keeps its checkpoints"
+    );
+
+    let out = t.path("killed");
+    start_and_kill(&config, &out, 40);
+    let written = rows_per_run(&out);
+    let saved = checkpoints(&out);
+    assert!(
+        written.iter().map(|r| r.1).sum::<u32>() < 600,
+        "the experiment ended before the kill"
+    );
+    assert!(!saved.is_empty(), "no checkpoint after {written:?}");
+    // Each unfinished run goes on from its checkpoint: the trials redone are those
+    // after it, at most EVERY.
+    let mut redone = 0;
+    for (run, trials) in &written {
+        if *trials == 300 {
+            continue;
+        }
+        let from = saved.iter().find(|c| &c.0 == run).map_or(0, |c| c.1);
+        assert!(
+            trials - from <= EVERY,
+            "run {run}: {trials} rows, checkpoint after {from}: more than {EVERY} to redo"
+        );
+        redone += trials - from;
+    }
+    let stderr = rerun(&config, &out);
+    assert!(!stderr.contains("refused"), "{stderr}");
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "the rows differ from the uninterrupted run's"
+    );
+    assert!(!out.join("checkpoints").exists());
+    eprintln!(
+        "checkpoints: killed at {written:?} with checkpoints {saved:?}; {redone} trials redone (at most {EVERY} a run); rows equal"
+    );
+}
+
+#[test]
+fn a_changed_checkpoint_is_refused_in_one_line_and_its_run_starts_again() {
+    let t = Scratch::new("checkpoint-refused");
+    let config = t.config("c.toml", CFG);
+    let reference = t.path("reference");
+    run_in_process(&config, &reference);
+    let out = t.path("killed");
+    start_and_kill(&config, &out, 40);
+    let saved = checkpoints(&out);
+    assert!(!saved.is_empty(), "no checkpoint");
+    let file = out.join("checkpoints").join(format!("{}.ckpt", saved[0].0));
+    let mut bytes = std::fs::read(&file).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x40;
+    std::fs::write(&file, bytes).unwrap();
+    let stderr = rerun(&config, &out);
+    let refused: Vec<&str> = stderr.lines().filter(|l| l.contains("refused")).collect();
+    assert_eq!(refused.len(), 1, "{stderr}");
+    assert!(
+        refused[0].contains("checksum") && refused[0].contains("starts again from its first trial"),
+        "{stderr}"
+    );
+    assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
+}
