@@ -36,8 +36,12 @@ learned = false
 "#;
 
 /// Many short trials: 4 runs × 60 rows fill more than the one 4 KiB page of trials.csv
-/// that is left when the disk is filled up after its first rows.
+/// that is left when the disk is filled up after its first rows. No checkpoints: the
+/// write that meets the full disk is a row of trials.csv (a checkpoint's would be the
+/// same line naming its file).
 const CFG_MANY: &str = r#"
+[checkpoint]
+every_trials = 0
 [world]
 max_steps = 400
 [experiment]
