@@ -55,11 +55,9 @@ cargo fmt --all -- --check
 stage "cargo clippy"
 cargo clippy --workspace --all-targets --all-features -- -D warnings
 stage "cargo test"
-# This one build makes every binary the integration tests start (world-proc, agent-proc,
-# affect-proc and affectrl-gateway have integration tests of their own, so `cargo test`
-# builds them with the features of the whole build); the tests then run no cargo
-# build of their own (tests/common: ensure_children).
-AFFECTRL_TEST_CHILDREN_BUILT=1 cargo test --workspace --all-features
+# The integration tests start the binaries of the workspace (tests/common:
+# ensure_children builds them with these same flags, so it finds them up to date).
+cargo test --workspace --all-features
 # `cargo test` built the command in the test profile (opt-level 2): no second build.
 target="${CARGO_TARGET_DIR:-target}"
 [[ "$target" == /* ]] || target="$root/$target"

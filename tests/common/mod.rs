@@ -23,54 +23,30 @@ pub fn venv_python_if_any() -> Option<PathBuf> {
     py.exists().then_some(py)
 }
 
-/// The environment variable scripts/test.sh sets for its `cargo test --workspace
-/// --all-features`: that one build made every binary the tests start (world-proc,
-/// agent-proc, affect-proc and affectrl-gateway each have an integration test of their
-/// own, so `cargo test` builds them, with the features of the whole test build), and
-/// [`ensure_children`] need not run cargo again.
-pub const CHILDREN_BUILT_ENV: &str = "AFFECTRL_TEST_CHILDREN_BUILT";
-
-/// The binaries the launcher and the study start, next to `affectrl`.
-pub const CHILDREN: [&str; 4] = [
-    "world-proc",
-    "agent-proc",
-    "affect-proc",
-    "affectrl-gateway",
-];
-
-/// Make sure the child binaries (world-proc, agent-proc, affect-proc, affectrl-gateway)
-/// are built, once per test binary, with the profile of `affectrl`; affect-proc embeds
-/// Python (PYO3_PYTHON's, else the venv's when it exists), as `scripts/test.sh` builds
-/// it. Under scripts/test.sh ([`CHILDREN_BUILT_ENV`]) its own test build made them.
+/// Make sure the binaries the launcher and the study start (world-proc, agent-proc,
+/// affect-proc, affectrl-gateway, next to `affectrl`) are built and current, once per
+/// test binary, with the profile of `affectrl`. It builds the whole workspace's binaries
+/// with the features of scripts/test.sh's `cargo test --workspace --all-features` when a
+/// Python to embed is known (PYO3_PYTHON's, else the venv's), else with the default
+/// features: the same build as the test build that started this test, so under
+/// scripts/test.sh it finds everything up to date and compiles nothing (building only
+/// some packages would unify other features and rebuild half the tree, once for each
+/// test binary).
 pub fn ensure_children() {
     static BUILT: OnceLock<()> = OnceLock::new();
     BUILT.get_or_init(|| {
-        let dir = affectrl().parent().unwrap().to_path_buf();
-        if std::env::var_os(CHILDREN_BUILT_ENV).is_some() {
-            for bin in CHILDREN {
-                assert!(
-                    dir.join(bin).is_file(),
-                    "{CHILDREN_BUILT_ENV} is set but {} was not built",
-                    dir.join(bin).display()
-                );
-            }
-            return;
-        }
         let release = affectrl().components().any(|c| c.as_os_str() == "release");
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
-        cmd.current_dir(ROOT).arg("build");
-        for package in CHILDREN {
-            cmd.args(["-p", package]);
-        }
-        cmd.arg("--bins");
+        cmd.current_dir(ROOT)
+            .args(["build", "--workspace", "--bins"]);
         // The live sources are opt-in (affect-proc's `python` feature): on when a Python
         // to build against is known, as `scripts/test.sh` builds with the venv's.
         if std::env::var_os("PYO3_PYTHON").is_some() {
-            cmd.args(["--features", "affect-proc/python"]);
+            cmd.arg("--all-features");
         } else if let Some(py) = venv_python_if_any() {
             cmd.env("PYO3_PYTHON", py);
-            cmd.args(["--features", "affect-proc/python"]);
+            cmd.arg("--all-features");
         }
         if release {
             cmd.arg("--release");
