@@ -108,7 +108,7 @@ pub fn read_all(
             Some((Setting::parse(setting)?, run.parse::<u32>().ok()?))
         });
         let refuse = |why: &str| {
-            eprintln!(
+            affectrl_ipc::say!(
                 "affectrl: {}: refused ({why}); its run starts again from its first trial",
                 p.display()
             );
