@@ -25,13 +25,13 @@ pub fn venv_python_if_any() -> Option<PathBuf> {
 
 /// Make sure the binaries the launcher and the study start (world-proc, agent-proc,
 /// affect-proc, affectrl-gateway, next to `affectrl`) are built and current, once per
-/// test binary, with the profile of `affectrl`. It builds the whole workspace's binaries
-/// with the features of scripts/test.sh's `cargo test --workspace --all-features` when a
-/// Python to embed is known (PYO3_PYTHON's, else the venv's), else with the default
-/// features: the same build as the test build that started this test, so under
-/// scripts/test.sh it finds everything up to date and compiles nothing (building only
-/// some packages would unify other features and rebuild half the tree, once for each
-/// test binary).
+/// test binary, with the profile of `affectrl`. It runs the test build of scripts/test.sh
+/// (`cargo test --workspace --all-features --no-run`; the default features when no
+/// Python to embed is known), which builds those binaries (each package has an
+/// integration test of its binary): under scripts/test.sh that build has just been
+/// made, so this compiles nothing, and a test run alone builds what the suite would.
+/// (A `cargo build` of the binaries alone resolves features without the
+/// dev-dependencies, and so compiles another copy of part of the tree.)
 pub fn ensure_children() {
     static BUILT: OnceLock<()> = OnceLock::new();
     BUILT.get_or_init(|| {
@@ -39,7 +39,7 @@ pub fn ensure_children() {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let mut cmd = Command::new(cargo);
         cmd.current_dir(ROOT)
-            .args(["build", "--workspace", "--bins"]);
+            .args(["test", "--workspace", "--no-run"]);
         // The live sources are opt-in (affect-proc's `python` feature): on when a Python
         // to build against is known, as `scripts/test.sh` builds with the venv's.
         if std::env::var_os("PYO3_PYTHON").is_some() {
@@ -50,12 +50,10 @@ pub fn ensure_children() {
         }
         if release {
             cmd.arg("--release");
-        } else {
-            cmd.args(["--profile", "test"]);
         }
         let status = cmd
             .status()
-            .expect("running cargo build for the child binaries");
+            .expect("running cargo test --no-run for the child binaries");
         assert!(status.success(), "building the child binaries failed");
     });
 }
