@@ -196,6 +196,35 @@ fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<Steps> {
     Ok(Steps { all, unpaced, pre })
 }
 
+impl Round {
+    /// A round's figures from its trials' steps and, with pages, the study's `pages:` line.
+    fn measured(
+        pair: u32,
+        steps: &Steps,
+        pages: Option<PagesLine>,
+        cpu_s: Vec<(String, f64)>,
+    ) -> Round {
+        let (drawn50, drawn99, drawn_n, shown50, shown_n) =
+            pages.unwrap_or((None, None, None, None, None));
+        Round {
+            pair,
+            pages: pages.is_some(),
+            pre_steps: steps.pre.0,
+            pre_steps_per_s: rate(steps.pre),
+            steps: steps.all.0,
+            steps_per_s: rate(steps.all),
+            unpaced_steps: steps.unpaced.0,
+            unpaced_steps_per_s: rate(steps.unpaced),
+            step_to_drawn_p50_ms: drawn50,
+            step_to_drawn_p99_ms: drawn99,
+            steps_drawn: drawn_n,
+            frame_to_shown_p50_ms: shown50,
+            frames_shown: shown_n,
+            cpu_s,
+        }
+    }
+}
+
 fn rate((steps, s): (u64, f64)) -> f64 {
     steps as f64 / s.max(1e-9)
 }
@@ -265,22 +294,7 @@ fn round_without(
         bail!("the run without pages failed ({status}): {stderr}");
     }
     let steps = steps_of(&out, options.period)?;
-    Ok(Round {
-        pair,
-        pages: false,
-        pre_steps: steps.pre.0,
-        pre_steps_per_s: rate(steps.pre),
-        steps: steps.all.0,
-        steps_per_s: rate(steps.all),
-        unpaced_steps: steps.unpaced.0,
-        unpaced_steps_per_s: rate(steps.unpaced),
-        step_to_drawn_p50_ms: None,
-        step_to_drawn_p99_ms: None,
-        steps_drawn: None,
-        frame_to_shown_p50_ms: None,
-        frames_shown: None,
-        cpu_s: cpu.by_command(),
-    })
+    Ok(Round::measured(pair, &steps, None, cpu.by_command()))
 }
 
 /// The numbers of the study's `pages:` line: step → drawn p50, p99 (ms), steps drawn,
@@ -404,23 +418,12 @@ fn round_with(
     }
     let steps = steps_of(&dir.join("res"), options.period)?;
     let line = last.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let (drawn50, drawn99, drawn_n, shown50, shown_n) = pages_line(&line);
-    Ok(Round {
+    Ok(Round::measured(
         pair,
-        pages: true,
-        pre_steps: steps.pre.0,
-        pre_steps_per_s: rate(steps.pre),
-        steps: steps.all.0,
-        steps_per_s: rate(steps.all),
-        unpaced_steps: steps.unpaced.0,
-        unpaced_steps_per_s: rate(steps.unpaced),
-        step_to_drawn_p50_ms: drawn50,
-        step_to_drawn_p99_ms: drawn99,
-        steps_drawn: drawn_n,
-        frame_to_shown_p50_ms: shown50,
-        frames_shown: shown_n,
-        cpu_s: cpu.by_command(),
-    })
+        &steps,
+        Some(pages_line(&line)),
+        cpu.by_command(),
+    ))
 }
 
 /// Play the rounds; `progress` hears of each as it ends.
