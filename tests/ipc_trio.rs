@@ -1373,3 +1373,63 @@ fn a_sweep_of_200000_runs_over_two_pairs_starts_and_plays() {
     );
     assert_clean(&id);
 }
+
+/// A pair that is done before the launcher looked: the affect process comes up slowly
+/// (4 s: a cold machine, a classifier loading), the agents of setting `none` do not need
+/// it. The agent process must not play (and end, and take its records with it) before
+/// the launcher is connected to its records, and the world's exit with status 0 once its
+/// agent quit is no fault: the run completes with the numbers of an in-process run.
+#[test]
+fn a_pair_that_ends_before_the_launcher_looked_is_not_a_fault() {
+    let t = Scratch::new("slow-affect");
+    let config = t.config(
+        "short.toml",
+        r#"
+[world]
+max_steps = 500
+[experiment]
+setting = "none"
+trials = 2
+runs = 1
+seed = 5
+"#,
+    );
+    let reference = t.path("in-process");
+    run_in_process(&config, &reference);
+    ensure_children();
+    let real = affectrl().parent().unwrap().to_path_buf();
+    let bins = t.path("bin");
+    std::fs::create_dir(&bins).unwrap();
+    for bin in ["world-proc", "agent-proc"] {
+        std::os::unix::fs::symlink(real.join(bin), bins.join(bin)).unwrap();
+    }
+    let slow = bins.join("affect-proc");
+    std::fs::write(
+        &slow,
+        format!(
+            "#!/bin/sh\nsleep 4\nexec '{}' \"$@\"\n",
+            real.join("affect-proc").display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&slow, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = t.path("out");
+    let id = session_id("sa");
+    let (config, out_s) = (config.display().to_string(), out.display().to_string());
+    let args = [
+        "run",
+        "--config",
+        &config,
+        "--out",
+        &out_s,
+        "--session",
+        &id,
+    ];
+    let (ok, stderr) = Running::start_with_env(&args, false, &[("AFFECTRL_BIN_DIR", &bins)])
+        .finish(Duration::from_secs(60));
+    assert!(ok, "{stderr}");
+    assert!(stderr.contains("done: 1 runs, 2 trials"), "{stderr}");
+    assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
+    assert_clean(&id);
+}

@@ -23,6 +23,7 @@
 //! | `discovery.rs` | the sessions under the base directory, their nodes and services ([`list_sessions`], [`list_services`]), read-only |
 //! | `cleanup.rs` | peer liveness ([`list_nodes`], [`node_alive`]) and removal ([`remove_session`], [`lock_session`], [`launcher_holds_lock`], [`sweep_stale_sessions`]) |
 //! | `alloc.rs` | [`CountingAlloc`], the counting global allocator |
+//! | `records_ack.rs` | the launcher's word that its results subscriber is connected to an agent process's record publisher ([`acknowledge_records`], [`records_connected_at`]) |
 //! | `rejections.rs` | [`Rejections`], counted and rate-limited rejections of malformed messages |
 //!
 //! Everything is re-exported here, so users write `use affectrl_ipc as ipc;` and call
@@ -34,6 +35,7 @@ mod cleanup;
 pub mod cli;
 mod discovery;
 mod error;
+mod records_ack;
 mod rejections;
 mod services;
 mod session;
@@ -50,6 +52,7 @@ pub use cleanup::{
 };
 pub use discovery::{list_services, list_sessions, ServiceInfo, SessionListing};
 pub use error::{err, IpcError, Result};
+pub use records_ack::{acknowledge_records, records_connected_at};
 pub use rejections::Rejections;
 pub use services::{
     affect_event, affect_service, control_service, results_event, results_service,

@@ -57,7 +57,7 @@ pub(super) fn drive_group(
     // Every thread's node has the pair's agent name: the world watches that name.
     let node = session.node(&format!("agent{}", options.agent))?;
     let mut ports = Ports::open(&node, session, &plan)?;
-    ports.wait_for_peers(&plan)?;
+    ports.wait_for_peers(session, &plan)?;
 
     let started = Instant::now();
     let mut tally = Tally::new(plan.count);
@@ -310,6 +310,9 @@ struct RecordPublisher {
     event: EventService,
     records: Publisher<TrialRecordMsg>,
     notifier: Notifier,
+    /// When the publisher existed ([`ipc::monotonic_ns`]): the launcher's
+    /// acknowledgement must not be older ([`ipc::records_connected_at`]).
+    created_ns: u64,
 }
 
 impl RecordPublisher {
@@ -329,6 +332,7 @@ impl RecordPublisher {
             event,
             records,
             notifier,
+            created_ns: ipc::monotonic_ns(),
         })
     }
 
@@ -336,6 +340,12 @@ impl RecordPublisher {
     fn launcher_subscribed(&self) -> bool {
         self.service.dynamic_config().number_of_subscribers() > 0
             && self.event.dynamic_config().number_of_listeners() > 0
+    }
+
+    /// Has the launcher connected its subscriber to this publisher? Until then a
+    /// record could be lost (`affectrl_ipc::records_ack`).
+    fn launcher_connected(&self, session: &Session) -> bool {
+        ipc::records_connected_at(session).is_some_and(|at| at >= self.created_ns)
     }
 
     fn subscribers(&self) -> usize {
@@ -392,9 +402,10 @@ impl<'n> Ports<'n> {
         })
     }
 
-    /// Wait for the peers: the world, the launcher, the clients to hold for, and (social
-    /// settings) the affect process, which may also come later.
-    fn wait_for_peers(&self, plan: &Plan<'_>) -> Result<(), DriveError> {
+    /// Wait for the peers: the world, the launcher (subscribed, and connected to this
+    /// thread's record publisher), the clients to hold for, and (social settings) the
+    /// affect process, which may also come later.
+    fn wait_for_peers(&self, session: &Session, plan: &Plan<'_>) -> Result<(), DriveError> {
         let (options, pair) = (plan.options, plan.pair);
         wait_for_peer(
             options.connect_timeout,
@@ -407,6 +418,13 @@ impl<'n> Ports<'n> {
                 options.connect_timeout,
                 "the launcher to subscribe to the results",
                 || self.results.launcher_subscribed(),
+            )?;
+            // The launcher acknowledges once every port of the session is connected
+            // (and, after a restart of this pair, once it sees its new publisher).
+            wait_for_peer(
+                options.connect_timeout,
+                "the launcher to connect to the results publisher",
+                || self.results.launcher_connected(session),
             )?;
         }
         if options.hold_for_clients > 0 {

@@ -148,9 +148,52 @@ pub(super) fn stop_children(procs: &mut [Proc], grace: Duration) {
     }
 }
 
+/// How long a pair's process that exited with status 0 may wait for the rest of its
+/// pair: its agents' last records read, and the other process of the pair ended.
+pub(super) const PAIR_END_GRACE: Duration = Duration::from_secs(10);
+
+/// The judgement of a world or agent process that exited with status 0.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(super) enum CleanExit {
+    /// Not yet judged: the pair's records or its other process may still come.
+    Wait,
+    /// The pair ended as it should.
+    Expected,
+    /// Still not complete [`PAIR_END_GRACE`] after the exit: a fault, for this reason.
+    Fault(String),
+}
+
+/// Judge a world or agent process that exited with status 0 `since` ago: expected once
+/// every agent of its pair sent its last record and read (`drained`) and its `partner`
+/// (the other process of the pair: its name, and whether it ended) ended too; until
+/// then it waits, at most [`PAIR_END_GRACE`]. The world ends normally once its agent
+/// process quits, which can be before the launcher read the agent's last records or saw
+/// the agent end; a partner that ended badly is judged on its own.
+pub(super) fn judge_clean_exit(
+    drained: bool,
+    (partner, partner_ended): (&str, bool),
+    since: Duration,
+) -> CleanExit {
+    if drained && partner_ended {
+        return CleanExit::Expected;
+    }
+    if since < PAIR_END_GRACE {
+        return CleanExit::Wait;
+    }
+    let grace = PAIR_END_GRACE.as_secs();
+    CleanExit::Fault(if drained {
+        format!("{partner} had not ended {grace} s later")
+    } else {
+        format!(
+            "its pair's last trial records had not arrived {grace} s later (see the rejections above)"
+        )
+    })
+}
+
 /// Reap children that ended; decide whether that ends the session. A dead affect
 /// process goes to `supervisor` (if given), which schedules its restart or ends the
-/// session.
+/// session; a pair's process that exited with status 0 is judged by
+/// [`judge_clean_exit`].
 pub(super) fn check_children(
     procs: &mut [Proc],
     done: &[u32],
@@ -171,33 +214,56 @@ pub(super) fn check_children(
             .all(|d| d);
     for p in procs.iter_mut() {
         if p.status.is_none() {
-            let Ok(Some(status)) = p.child.try_wait() else {
-                continue;
-            };
-            p.status = Some(status);
-            p.exited_at = Some(Instant::now());
+            if let Ok(Some(status)) = p.child.try_wait() {
+                p.status = Some(status);
+                p.exited_at = Some(Instant::now());
+            }
         }
+    }
+    // The other process of each pair process's pair: its name and whether it ended.
+    let partners: Vec<Option<(String, bool)>> = procs
+        .iter()
+        .map(|p| {
+            let other = match p.role {
+                Role::World(g) => Role::Agent(g),
+                Role::Agent(g) => Role::World(g),
+                Role::Affect => return None,
+            };
+            procs
+                .iter()
+                .rev()
+                .find(|q| q.role == other)
+                .map(|q| (q.name(), q.status.is_some()))
+        })
+        .collect();
+    for (p, partner) in procs.iter_mut().zip(&partners) {
         if p.settled {
             continue;
         }
         let Some(status) = p.status else {
             continue;
         };
-        let expected = match p.role {
-            Role::Agent(g) | Role::World(g) => status.success() && pair_done(g),
-            Role::Affect => all_done,
-        };
-        if expected {
-            p.settled = true;
-            continue;
-        }
-        // A pair that ended well just before its agent's last records were read: give
-        // the records a moment to arrive.
-        let recent = p
-            .exited_at
-            .is_some_and(|t| t.elapsed() < Duration::from_secs(3));
-        if status.success() && p.role != Role::Affect && recent {
-            continue;
+        let mut reason = String::new();
+        match p.role {
+            Role::Agent(g) | Role::World(g) if status.success() => {
+                let (name, ended) = partner
+                    .as_ref()
+                    .map_or(("its partner", true), |(n, e)| (n.as_str(), *e));
+                let since = p.exited_at.map_or(Duration::ZERO, |t| t.elapsed());
+                match judge_clean_exit(pair_done(g), (name, ended), since) {
+                    CleanExit::Wait => continue,
+                    CleanExit::Expected => {
+                        p.settled = true;
+                        continue;
+                    }
+                    CleanExit::Fault(why) => reason = format!(", but {why}"),
+                }
+            }
+            Role::Affect if all_done => {
+                p.settled = true;
+                continue;
+            }
+            _ => {}
         }
         p.settled = true;
         if p.role == Role::Affect {
@@ -231,19 +297,60 @@ pub(super) fn check_children(
                 continue;
             }
         }
-        let why = match p.role {
-            // It ended well but its last record never arrived (lost or rejected).
-            Role::Agent(_) if status.success() => {
-                " before all its trial records arrived (see the rejections above)"
-            }
-            _ => "",
-        };
         return Some(Ending::Failed(format!(
-            "{} (pid {}) {}{why}; stopping the session",
+            "{} (pid {}) {}{reason}; stopping the session",
             p.name(),
             p.child.id(),
             describe_status(status)
         )));
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The race of a cold machine: the world ends (its agent process sent `Quit`)
+    /// before the launcher read the agent's records or saw the agent end. The events
+    /// come in that order, seconds apart; none of them is a fault.
+    #[test]
+    fn a_world_that_ends_before_its_agents_records_are_read_is_not_a_fault() {
+        let agent = "agent-proc 0";
+        // The world exited 0; nothing read yet, the agent process still runs.
+        for since in [0, 1, 3, 5, 9] {
+            assert_eq!(
+                judge_clean_exit(false, (agent, false), Duration::from_secs(since)),
+                CleanExit::Wait,
+                "{since} s after the world's exit"
+            );
+        }
+        // The agent's records were read, the agent process still runs.
+        assert_eq!(
+            judge_clean_exit(true, (agent, false), Duration::from_secs(6)),
+            CleanExit::Wait
+        );
+        // The agent process ended too (or ended first: records still on their way).
+        assert_eq!(
+            judge_clean_exit(false, (agent, true), Duration::from_secs(6)),
+            CleanExit::Wait
+        );
+        assert_eq!(
+            judge_clean_exit(true, (agent, true), Duration::from_secs(7)),
+            CleanExit::Expected
+        );
+    }
+
+    #[test]
+    fn a_pair_that_does_not_complete_within_the_grace_is_a_fault() {
+        let late = PAIR_END_GRACE + Duration::from_millis(1);
+        let CleanExit::Fault(why) = judge_clean_exit(false, ("agent-proc 3", true), late) else {
+            panic!("records that never arrive must end the session")
+        };
+        assert!(why.contains("last trial records had not arrived"), "{why}");
+        let CleanExit::Fault(why) = judge_clean_exit(true, ("world-proc 3", false), late) else {
+            panic!("a partner that never ends must end the session")
+        };
+        assert!(why.contains("world-proc 3 had not ended"), "{why}");
+    }
 }

@@ -14,6 +14,7 @@ use affectrl_ipc::{
 };
 use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg};
 use anyhow::{bail, Context};
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::PortFactory;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -425,7 +426,11 @@ fn wait_connected(
         }
         restart_if_due(spawner, supervisor, procs, node)?;
         match missing() {
-            None => return Ok(None),
+            None => {
+                // The agents start once the launcher is connected to their records.
+                RecordsAck::now(ports, session)?;
+                return Ok(None);
+            }
             Some(who) if spawned.elapsed() >= connect_timeout => {
                 return Ok(Some(Ending::Failed(format!(
                     "{who} did not connect within {connect_timeout:?}"
@@ -433,6 +438,43 @@ fn wait_connected(
             }
             Some(_) => std::thread::sleep(Duration::from_millis(5)),
         }
+    }
+}
+
+/// When the launcher last told the agent processes that its results subscriber is
+/// connected to their record publishers (`ipc::acknowledge_records`).
+struct RecordsAck {
+    publishers: usize,
+    at: Instant,
+}
+
+impl RecordsAck {
+    /// How often the acknowledgement is renewed while the number of publishers stays
+    /// the same (one that left and one that came between two looks).
+    const RENEW: Duration = Duration::from_millis(200);
+
+    fn now(ports: &Ports, session: &Session) -> anyhow::Result<RecordsAck> {
+        let publishers = ports
+            .results_service
+            .dynamic_config()
+            .number_of_publishers();
+        ipc::acknowledge_records(session, || ports.records.update_connections())?;
+        Ok(RecordsAck {
+            publishers,
+            at: Instant::now(),
+        })
+    }
+
+    /// Renew it if a publisher came or went, or it is older than [`Self::RENEW`].
+    fn renew(&mut self, ports: &Ports, session: &Session) -> anyhow::Result<()> {
+        let publishers = ports
+            .results_service
+            .dynamic_config()
+            .number_of_publishers();
+        if publishers != self.publishers || self.at.elapsed() >= Self::RENEW {
+            *self = RecordsAck::now(ports, session)?;
+        }
+        Ok(())
     }
 }
 
@@ -496,7 +538,9 @@ fn collect_records(
             .collect(),
     };
     let mut rejections = ipc::Rejections::new("affectrl");
+    let mut ack = RecordsAck::now(ports, session)?;
     let ending = loop {
+        ack.renew(ports, session)?;
         // Records first: a child that ended may have left its last ones.
         while let Some(sample) = ports
             .records
