@@ -130,19 +130,32 @@ enum Sources {
 /// judges those trials once ([`LINEAGE_SHARED`]); the rest of such a run in a setting
 /// (`Setting::rest_lineage`) is judged by a copy of that source as
 /// it was after the shared trials, as in-process sweeps do.
+///
+/// A run's views ([`LINEAGE_WHOLE`]) are kept in order (`history`, begun with the
+/// session's affect prelude: what the sources of runs that go on from a checkpoint saw
+/// before it). A run that comes back to an earlier trial — its pair restarted from a
+/// checkpoint, maybe on another agent — gets a fresh source shown the run's views
+/// before that trial, so it answers as the source of an uninterrupted run.
 struct RunSources {
-    /// Per agent: the run and lineage of its source, and the source.
+    /// Per agent: the run and lineage of its source, the source, and the (trial, step)
+    /// of the last view it was shown.
     per_agent: Vec<Option<AgentSource>>,
     shared: BTreeMap<u32, Box<dyn AffectSource + Send>>,
+    history: BTreeMap<u32, Vec<ViewMsg>>,
 }
 
-type AgentSource = (u32, u8, Box<dyn AffectSource + Send>);
+type AgentSource = (u32, u8, Box<dyn AffectSource + Send>, (u32, u32));
 
 impl RunSources {
-    fn new(agents: usize) -> RunSources {
+    fn new(agents: usize, prelude: &[ViewMsg]) -> RunSources {
+        let mut history: BTreeMap<u32, Vec<ViewMsg>> = BTreeMap::new();
+        for m in prelude {
+            history.entry(m.run).or_default().push(*m);
+        }
         RunSources {
             per_agent: (0..agents).map(|_| None).collect(),
             shared: BTreeMap::new(),
+            history,
         }
     }
 
@@ -160,22 +173,35 @@ impl RunSources {
             };
             return Ok(source.as_mut());
         }
+        let at = (m.view.trial, m.view.step);
         let slot = &mut self.per_agent[k];
-        if slot
-            .as_ref()
-            .is_none_or(|(run, lineage, _)| (*run, *lineage) != (m.run, m.lineage))
-        {
+        if slot.as_ref().is_none_or(|(run, lineage, _, last)| {
+            (*run, *lineage) != (m.run, m.lineage) || at <= *last
+        }) {
             let fork = match m.lineage {
                 LINEAGE_WHOLE => None,
                 _ => self.shared.get(&m.run).and_then(|s| s.fork()),
             };
-            let source = match fork {
+            let mut source = match fork {
                 Some(f) => f,
                 None => open_run(m.run)?,
             };
-            *slot = Some((m.run, m.lineage, source));
+            if m.lineage == LINEAGE_WHOLE {
+                // The run's past before this trial; what came after it comes again.
+                let past = self.history.entry(m.run).or_default();
+                past.retain(|v| v.view.trial < m.view.trial);
+                for v in past.iter() {
+                    let _ = source.observe(&v.view);
+                }
+            }
+            *slot = Some((m.run, m.lineage, source, at));
         }
-        Ok(slot.as_mut().map(|(_, _, s)| s.as_mut()).expect("just set"))
+        if m.lineage == LINEAGE_WHOLE {
+            self.history.entry(m.run).or_default().push(*m);
+        }
+        let (_, _, source, last) = slot.as_mut().expect("just set");
+        *last = at;
+        Ok(source.as_mut())
     }
 }
 
@@ -288,7 +314,8 @@ pub fn publish(
         // Check the spec opens before connecting (a bad config or recording fails here,
         // not later; a replay's file is read here, once).
         open(&mut opener, config, 0, &options.live)?;
-        let mut runs = RunSources::new(n as usize);
+        let prelude = ipc::read_views(&session.affect_prelude_file())?;
+        let mut runs = RunSources::new(n as usize, &prelude);
         if options.journal {
             let (j, past) = ipc::Journal::open(&session.affect_journal_file())?;
             if !past.is_empty() {

@@ -14,6 +14,8 @@
 
 use affectrl_shared::config::Setting;
 use affectrl_shared::messages::{PoseMsg, View};
+use std::io::Write;
+use std::path::PathBuf;
 
 /// The first line of every checkpoint file.
 const MAGIC: &str = "affectrl-checkpoint 1";
@@ -174,6 +176,73 @@ impl RunCheckpoint {
     }
 }
 
+/// Where an agent process keeps its runs' checkpoints, and what they must have been
+/// written for (the results folder's config and the program's version).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CheckpointFiles {
+    /// The results folder's `checkpoints` folder.
+    pub dir: PathBuf,
+    pub every: u32,
+    /// The fingerprint of the results folder's config.
+    pub config: u64,
+    pub version: String,
+}
+
+impl CheckpointFiles {
+    /// `SETTING-RUN.ckpt`: the checkpoint a run goes on from.
+    pub fn path(&self, setting: Setting, run: u32) -> PathBuf {
+        self.dir.join(format!("{}-{run}.ckpt", setting.name()))
+    }
+
+    /// `SETTING-RUN.TRIAL.pending`: a checkpoint written by an agent process after
+    /// trial TRIAL, which becomes the run's checkpoint once trials.csv holds that
+    /// trial's row and is synced (the launcher renames it).
+    pub fn pending_path(&self, setting: Setting, run: u32, trial: u32) -> PathBuf {
+        self.dir
+            .join(format!("{}-{run}.{trial}.pending", setting.name()))
+    }
+
+    /// The checkpoint `setting`'s run `run` goes on from, if it has one that reads;
+    /// `Err` says why one is refused.
+    pub fn read(&self, setting: Setting, run: u32) -> Result<Option<RunCheckpoint>, String> {
+        let p = self.path(setting, run);
+        let bytes = match std::fs::read(&p) {
+            Ok(b) => b,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(format!("{}: {e}", p.display())),
+        };
+        let state = RunCheckpoint::decode(&bytes, self.config, &self.version)
+            .map_err(|why| format!("{}: refused ({why})", p.display()))?;
+        if (state.setting, state.run) != (setting, run) {
+            return Err(format!("{}: refused (it holds another run)", p.display()));
+        }
+        Ok(Some(state))
+    }
+
+    /// Write `state` whole as a pending checkpoint: a temporary file, fsync, rename.
+    pub fn write_pending(&self, state: &RunCheckpoint) -> std::io::Result<PathBuf> {
+        let target = self.pending_path(state.setting, state.run, state.trials_done);
+        let tmp = target.with_extension("pending.tmp");
+        let bytes = state.encode(self.config, &self.version);
+        let written = (|| {
+            let mut f = std::fs::File::create(&tmp)?;
+            f.write_all(&bytes)?;
+            f.sync_all()?;
+            std::fs::rename(&tmp, &target)
+        })();
+        if written.is_err() {
+            let _ = std::fs::remove_file(&tmp);
+        }
+        written.map(|()| target)
+    }
+}
+
+/// Is `name` a file an agent process leaves in a checkpoint folder that is not (yet) a
+/// checkpoint (a pending one, or a write cut short)?
+pub fn is_pending_name(name: &str) -> bool {
+    name.ends_with(".pending") || name.ends_with(".pending.tmp") || name.ends_with(".ckpt.tmp")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -208,6 +277,34 @@ mod tests {
             learner: (0..=255).collect(),
             judged: vec![view(0), view(1)],
         }
+    }
+
+    #[test]
+    fn a_pending_checkpoint_is_written_whole_and_read_once_renamed() {
+        let dir = std::env::temp_dir().join(format!("ckpt-pending-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = CheckpointFiles {
+            dir: dir.clone(),
+            every: 5,
+            config: 0xabc,
+            version: "0.1.0 x".into(),
+        };
+        let c = sample();
+        assert_eq!(files.read(c.setting, c.run), Ok(None));
+        let pending = files.write_pending(&c).unwrap();
+        assert_eq!(pending, dir.join("b-5.20.pending"));
+        assert!(is_pending_name("b-5.20.pending"));
+        assert_eq!(files.read(c.setting, c.run), Ok(None));
+        std::fs::rename(&pending, files.path(c.setting, c.run)).unwrap();
+        assert_eq!(files.read(c.setting, c.run), Ok(Some(c.clone())));
+        let e = files.read(c.setting, c.run + 1);
+        assert_eq!(e, Ok(None));
+        std::fs::copy(files.path(c.setting, c.run), files.path(c.setting, 6)).unwrap();
+        assert!(files
+            .read(c.setting, 6)
+            .unwrap_err()
+            .contains("another run"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

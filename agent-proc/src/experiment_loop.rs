@@ -314,6 +314,25 @@ impl ExperimentLoop {
         lp
     }
 
+    /// Play each of `paused` (runs of this loop, restored from their checkpoints) from
+    /// where it was paused instead of from its first trial.
+    pub fn going_on_from(mut self, paused: Vec<PausedRun>) -> ExperimentLoop {
+        let mut paused: Vec<Option<PausedRun>> = paused.into_iter().map(Some).collect();
+        for q in self.queue.iter_mut() {
+            let Queued::Fresh(run) = *q else { continue };
+            if let Some(p) = paused
+                .iter_mut()
+                .find(|p| p.as_ref().is_some_and(|p| p.run == run))
+                .and_then(Option::take)
+            {
+                if p.trials_done < self.trials {
+                    *q = Queued::Paused(p);
+                }
+            }
+        }
+        self
+    }
+
     /// Stop every run after `trials` trials (before the next one begins) and keep it for
     /// [`ExperimentLoop::take_paused`] instead of playing on; the loop is finished when
     /// every run is paused.

@@ -70,7 +70,7 @@ pub use session::{
 pub use signals::{
     die_with_parent, install_stop_handler, monotonic_ns, request_stop, stop_requested, stop_signal,
 };
-pub use view_log::{read_latest_views, Journal, LatestViews};
+pub use view_log::{read_latest_views, read_views, write_views, Journal, LatestViews};
 pub use wait::{
     notify, wait_for, wait_until, BellSide, WaitEnd, WaitMode, WaitStats, Waiter, Wake,
     AUTO_MAX_SPIN, AUTO_MAX_WAKE_SPIN,

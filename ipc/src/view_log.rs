@@ -31,6 +31,12 @@ impl Session {
         self.dir().join("affect-journal")
     }
 
+    /// What the affect sources of runs that go on from a checkpoint were shown before
+    /// it (written by the launcher at the start of the session, journal records).
+    pub fn affect_prelude_file(&self) -> PathBuf {
+        self.dir().join("affect-prelude")
+    }
+
     /// The newest published view of each agent.
     pub fn latest_views_file(&self) -> PathBuf {
         self.dir().join("latest-views")
@@ -111,6 +117,28 @@ pub fn decode(b: &[u8]) -> Option<ViewMsg> {
         lineage: b[53],
         _pad: [0; 2],
     })
+}
+
+/// Write `views` as a file of journal records (whole: a temporary file and a rename).
+pub fn write_views(path: &Path, views: &[ViewMsg]) -> Result<()> {
+    let mut bytes = Vec::with_capacity(views.len() * RECORD_BYTES);
+    for v in views {
+        bytes.extend_from_slice(&encode(v));
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, &bytes).map_err(|e| IpcError::io("writing", &tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| IpcError::io("renaming", path, e))
+}
+
+/// The views of a file of journal records, in order (none if it does not exist; a torn
+/// last record is dropped).
+pub fn read_views(path: &Path) -> Result<Vec<ViewMsg>> {
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(IpcError::io("reading", path, e)),
+    };
+    Ok(bytes.chunks(RECORD_BYTES).map_while(decode).collect())
 }
 
 /// The affect journal, open for appending.

@@ -10,7 +10,7 @@
 
 use super::{disk, TrialRecord, GIT_REVISION};
 use affectrl_shared::config::{Config, Setting};
-use agent_proc::checkpoint::fnv1a;
+use agent_proc::checkpoint::{fnv1a, is_pending_name, CheckpointFiles};
 use agent_proc::RunCheckpoint;
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::{self, File};
@@ -64,6 +64,55 @@ pub fn write(dir: &Path, config: &Config, state: &RunCheckpoint) -> anyhow::Resu
     Ok(())
 }
 
+/// Where the agent processes of the process trio keep the checkpoints of results
+/// folder `dir` (`agent-proc --checkpoints`).
+pub fn files(dir: &Path, config: &Config) -> CheckpointFiles {
+    CheckpointFiles {
+        dir: dir.join(CHECKPOINT_DIR),
+        every: config.checkpoint.every_trials,
+        config: fingerprint(config),
+        version: version(),
+    }
+}
+
+/// Make the pending checkpoint after trial `trial` of `setting`'s run `run` (written
+/// whole by an agent process) the run's checkpoint: rename, then fsync of the folder.
+/// Call it once trials.csv holds that trial's row and is synced. False if there is no
+/// such pending file.
+pub fn promote(
+    files: &CheckpointFiles,
+    setting: Setting,
+    run: u32,
+    trial: u32,
+) -> anyhow::Result<bool> {
+    let pending = files.pending_path(setting, run, trial);
+    let target = files.path(setting, run);
+    match fs::rename(&pending, &target) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => anyhow::bail!(disk::describe("writing", &target, &e)),
+    }
+    File::open(&files.dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| anyhow::anyhow!(disk::describe("syncing", &files.dir, &e)))?;
+    Ok(true)
+}
+
+/// Remove the pending checkpoints of `setting`'s run `run` (a finished run, or one
+/// whose agent process died before its row arrived).
+pub fn remove_pending(files: &CheckpointFiles, setting: Setting, run: u32) {
+    let prefix = format!("{}-{run}.", setting.name());
+    let Ok(entries) = fs::read_dir(&files.dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with(&prefix) && is_pending_name(&name) {
+            let _ = fs::remove_file(e.path());
+        }
+    }
+}
+
 /// Remove the checkpoint of a finished run (none is fine).
 pub fn remove(dir: &Path, setting: Setting, run: u32) -> anyhow::Result<()> {
     let p = path(dir, setting, run);
@@ -115,8 +164,9 @@ pub fn read_all(
             let _ = fs::remove_file(&p);
         };
         let Some(key) = key else {
-            if name.ends_with(".ckpt.tmp") {
-                // A write cut short by a crash: the checkpoint before it still stands.
+            if is_pending_name(&name) {
+                // A write cut short by a crash, or an agent process's checkpoint whose
+                // trial's row never reached the disk: the checkpoint before it stands.
                 let _ = fs::remove_file(&p);
             }
             continue;

@@ -81,6 +81,14 @@ pub struct Meta {
     /// the gaps of its restarts among them).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub missing_affect: Option<u64>,
+    /// Runs over the process trio: restarts of world/agent process pairs one of whose
+    /// processes died, summed over the sessions of this command.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pair_restarts: Option<u32>,
+    /// Runs over the process trio: trials the restarted pairs played again from their
+    /// runs' last checkpoints (their rows were written once).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub replayed_trials: Option<u64>,
 }
 
 /// One folder of a merge, as `merged_from` in meta.json records it.
@@ -293,6 +301,8 @@ pub struct ResultsDir {
     pub done: BTreeSet<(Setting, u32)>,
     /// Unfinished runs that go on from a checkpoint (their rows up to it are kept).
     pub resume: BTreeMap<(Setting, u32), agent_proc::RunCheckpoint>,
+    /// Runs keep checkpoints (`checkpoint.every_trials` > 0, opened with them).
+    pub checkpointing: bool,
     config: Config,
 }
 
@@ -395,6 +405,7 @@ impl ResultsDir {
             keeps_finished_meta,
             done,
             resume,
+            checkpointing: use_checkpoints && config.checkpoint.every_trials > 0,
             config: config.clone(),
         };
         if !keeps_finished_meta {
@@ -467,9 +478,28 @@ impl ResultsDir {
         Ok(())
     }
 
+    /// Make the pending checkpoint an agent process wrote after `setting`'s run `run`'s
+    /// trial `trial` the run's checkpoint, once trials.csv holds that trial's row:
+    /// trials.csv is synced, then the pending file renamed ([`checkpoints::promote`]).
+    /// False if the agent process has not written it (yet).
+    pub fn take_pending_checkpoint(
+        &mut self,
+        setting: Setting,
+        run: u32,
+        trial: u32,
+    ) -> anyhow::Result<bool> {
+        let files = checkpoints::files(&self.dir, &self.config);
+        if !files.pending_path(setting, run, trial).exists() {
+            return Ok(false);
+        }
+        self.sync()?;
+        checkpoints::promote(&files, setting, run, trial)
+    }
+
     /// A run is complete: sync its rows and remove its checkpoint.
     pub fn run_done(&mut self, setting: Setting, run: u32) -> anyhow::Result<()> {
         self.sync()?;
+        checkpoints::remove_pending(&checkpoints::files(&self.dir, &self.config), setting, run);
         checkpoints::remove(&self.dir, setting, run)
     }
 
@@ -495,6 +525,13 @@ impl ResultsDir {
     pub fn record_affect_restarts(&mut self, restarts: u32, missing_affect: u64) {
         *self.meta.affect_restarts.get_or_insert(0) += restarts;
         *self.meta.missing_affect.get_or_insert(0) += missing_affect;
+    }
+
+    /// Record in meta.json the restarts of world/agent process pairs in this command's
+    /// sessions and the trials they played again.
+    pub fn record_pair_restarts(&mut self, restarts: u32, replayed: u64) {
+        *self.meta.pair_restarts.get_or_insert(0) += restarts;
+        *self.meta.replayed_trials.get_or_insert(0) += replayed;
     }
 
     /// Sort trials.csv and record the end of the experiment in meta.json: the steps of

@@ -5,6 +5,7 @@ use affectrl_ipc as ipc;
 use affectrl_ipc::cli::IpcArgs;
 use affectrl_shared::config::Setting;
 use affectrl_shared::run_list::RunList;
+use agent_proc::checkpoint::CheckpointFiles;
 use agent_proc::drive::{self, DriveError, DriveOptions};
 use clap::Parser;
 use std::path::PathBuf;
@@ -59,6 +60,20 @@ struct Args {
     /// Trials the `--share` settings play once (they must be the same run there).
     #[arg(long, value_name = "N", default_value_t = 0)]
     shared_trials: u32,
+    /// The results folder's checkpoint folder: each run goes on from its checkpoint
+    /// there (`SETTING-RUN.ckpt`), and every `--checkpoint-every` trials its state is
+    /// written there as a pending checkpoint (`SETTING-RUN.TRIAL.pending`) that the
+    /// launcher takes once trials.csv holds that trial. Not with `--share`.
+    #[arg(long, value_name = "DIR", requires_all = ["checkpoint_every", "checkpoint_config", "checkpoint_version"], conflicts_with = "share")]
+    checkpoints: Option<PathBuf>,
+    #[arg(long, value_name = "K")]
+    checkpoint_every: Option<u32>,
+    /// The fingerprint of the results folder's config (hexadecimal).
+    #[arg(long, value_name = "HEX")]
+    checkpoint_config: Option<String>,
+    /// The version the checkpoints are written by and for.
+    #[arg(long, value_name = "VERSION")]
+    checkpoint_version: Option<String>,
 }
 
 fn main() {
@@ -90,6 +105,24 @@ fn main() {
             overlap: config.ipc.overlap,
             share: args.share.clone(),
             shared_trials: args.shared_trials,
+            checkpoints: match &args.checkpoints {
+                None => None,
+                Some(dir) => Some(CheckpointFiles {
+                    dir: dir.clone(),
+                    every: args.checkpoint_every.unwrap_or(0),
+                    config: u64::from_str_radix(
+                        args.checkpoint_config.as_deref().unwrap_or(""),
+                        16,
+                    )
+                    .map_err(|_| {
+                        DriveError::Failed(format!(
+                            "--checkpoint-config {:?} is not a hexadecimal number",
+                            args.checkpoint_config.as_deref().unwrap_or("")
+                        ))
+                    })?,
+                    version: args.checkpoint_version.clone().unwrap_or_default(),
+                }),
+            },
         };
         if !options.share.is_empty() {
             let shared = agent_proc::Schedule::shared_trials(&config, &options.share);

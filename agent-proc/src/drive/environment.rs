@@ -6,6 +6,7 @@ use super::affect_inbox::{AffectInbox, Patience, ViewKey, DETERMINISTIC_STALL};
 use super::step_client::StepClient;
 use super::DriveError;
 use crate::agent::Judgement;
+use crate::checkpoint::{CheckpointFiles, RunCheckpoint};
 use crate::experiment_loop::{Environment, SlotAct, StepOutcome};
 use affectrl_ipc::{self as ipc, IoxNode};
 use affectrl_shared::messages::{Act, ActKind, SourceKind, ViewMsg, LINEAGE_WHOLE};
@@ -51,6 +52,8 @@ pub struct IpcEnvironment<'a, 'n> {
     abort: Option<&'a AtomicBool>,
     /// When the current batch was sent (a paced step lasts `social_step` from it).
     sent_at: Instant,
+    /// Where the runs' checkpoints go (none: dropped).
+    checkpoints: Option<&'a CheckpointFiles>,
 }
 
 impl<'a, 'n> IpcEnvironment<'a, 'n> {
@@ -79,7 +82,18 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             paced_steps: 0,
             abort: None,
             sent_at: Instant::now(),
+            checkpoints: None,
         }
+    }
+
+    /// Write each run's checkpoints into `files` (pending: the launcher takes them once
+    /// their trial's row is on disk).
+    pub fn with_checkpoints(
+        mut self,
+        files: Option<&'a CheckpointFiles>,
+    ) -> IpcEnvironment<'a, 'n> {
+        self.checkpoints = files;
+        self
     }
 
     /// Stop (as by a signal) at the next step once `abort` is set.
@@ -226,5 +240,23 @@ impl Environment for IpcEnvironment<'_, '_> {
             Patience::Deterministic(DETERMINISTIC_STALL.max(self.affect_timeout))
         };
         self.inboxes[slot].judgement(self.node, want, patience)
+    }
+
+    /// Every `checkpoint.every_trials` trials, after the trial's record was published:
+    /// the run's state as a pending checkpoint (written whole; the launcher makes it the
+    /// run's checkpoint once trials.csv holds the trial and is synced).
+    fn checkpoint(&mut self, _slot: usize, state: RunCheckpoint) -> Result<(), DriveError> {
+        let Some(files) = self.checkpoints else {
+            return Ok(());
+        };
+        files.write_pending(&state).map(|_| ()).map_err(|e| {
+            DriveError::Failed(format!(
+                "writing the checkpoint of setting {} run {} after trial {} into {}: {e}",
+                state.setting,
+                state.run,
+                state.trials_done,
+                files.dir.display()
+            ))
+        })
     }
 }

@@ -9,6 +9,7 @@ use super::environment::IpcEnvironment;
 use super::options::{split_groups, DriveOptions, Group};
 use super::step_client::StepClient;
 use super::{DriveError, DriveSummary};
+use crate::checkpoint::CheckpointFiles;
 use crate::experiment_loop::{run_interleaved, ExperimentLoop, LoopError, PausedRun, TrialDone};
 use affectrl_ipc::{
     self as ipc, EventService, IoxNode, Notifier, PubSub, Publisher, Rejections, Session,
@@ -182,7 +183,8 @@ impl<'a> Plan<'a> {
                     live_configured,
                     self.social(),
                 )
-                .with_abort(abort),
+                .with_abort(abort)
+                .with_checkpoints(self.checkpoints()),
             );
         }
         let mut played = Played::default();
@@ -263,7 +265,15 @@ impl<'a> Plan<'a> {
                     let forks = p.iter().map(|r| r.fork(config, phase_setting)).collect();
                     ExperimentLoop::resuming(config, phase_setting, forks, h.count as usize)
                 } else {
-                    ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize)
+                    let lp = ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize);
+                    match self.checkpoints() {
+                        Some(files) if !self.sharing => {
+                            lp.with_checkpoints(files.every).going_on_from(
+                                self.runs_from_checkpoints(files, phase_setting, &h.runs),
+                            )
+                        }
+                        _ => lp,
+                    }
                 };
                 let lp = lp.with_first_agent(h.first);
                 if self.sharing && i == 0 {
@@ -273,6 +283,41 @@ impl<'a> Plan<'a> {
                 }
             })
             .collect()
+    }
+}
+
+impl Plan<'_> {
+    /// Where the runs' checkpoints are (none with `share`).
+    fn checkpoints(&self) -> Option<&CheckpointFiles> {
+        self.options.checkpoints.as_ref().filter(|_| !self.sharing)
+    }
+
+    /// The runs of `runs` that go on from their checkpoints. One that does not read is
+    /// reported in one line and its run plays from its first trial (the launcher takes
+    /// the trials it has already as replayed).
+    fn runs_from_checkpoints(
+        &self,
+        files: &CheckpointFiles,
+        setting: Setting,
+        runs: &[u32],
+    ) -> Vec<PausedRun> {
+        let mut paused = Vec::new();
+        for &run in runs {
+            let state = files.read(setting, run).and_then(|state| {
+                state
+                    .map(|s| PausedRun::from_checkpoint(self.config, &s))
+                    .transpose()
+            });
+            match state {
+                Ok(Some(p)) => paused.push(p),
+                Ok(None) => {}
+                Err(why) => affectrl_ipc::say!(
+                    "agent-proc {}: {why}; setting {setting} run {run} starts again from its first trial",
+                    self.pair
+                ),
+            }
+        }
+        paused
     }
 }
 

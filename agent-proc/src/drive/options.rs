@@ -1,6 +1,7 @@
 //! What the agent process is asked to do, and how its agents are dealt to learner
 //! threads ([`split_groups`]).
 
+use crate::checkpoint::CheckpointFiles;
 use affectrl_ipc::{self as ipc, WaitMode};
 use affectrl_shared::config::Setting;
 use std::time::Duration;
@@ -38,6 +39,10 @@ pub struct DriveOptions {
     /// (`PausedRun::fork`). Empty: the config's setting alone.
     pub share: Vec<Setting>,
     pub shared_trials: u32,
+    /// Checkpoints within the runs (not with `share`): each run goes on from its
+    /// checkpoint if it has one, and every `every` trials its state is written as a
+    /// pending checkpoint for the launcher to take once the trial's row is on disk.
+    pub checkpoints: Option<CheckpointFiles>,
 }
 
 /// The most learner threads an agent process runs (clients of one step service).
