@@ -178,3 +178,86 @@ fn a_changed_checkpoint_is_refused_in_one_line_and_its_run_starts_again() {
     );
     assert_eq!(trials_without_wall(&out), trials_without_wall(&reference));
 }
+
+/// The same over the process trio (2 agents in one pair, the noisy tutor in the affect
+/// process): the agent process writes each run's checkpoints, the launcher takes each
+/// once its trial's row is on disk; the launcher SIGKILLed (its children end with it)
+/// and the command rerun goes on from each run's last checkpoint, redoes at most
+/// EVERY trials a run, and ends with the rows of an uninterrupted in-process run.
+#[test]
+fn a_killed_run_over_the_trio_goes_on_from_its_checkpoints_to_the_rows_of_an_in_process_run() {
+    common::ensure_children();
+    let t = Scratch::new("checkpoint-trio");
+    let config = t.config("c.toml", CFG);
+    let reference = t.path("reference");
+    run_in_process(&config, &reference);
+    let out = t.path("killed");
+    let id = common::session_id("ck");
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let args = [
+        "run",
+        "--config",
+        &c,
+        "--out",
+        &o,
+        "--session",
+        &id,
+        "--agents",
+        "2",
+    ];
+    let run = Running::start(&args, false);
+    let deadline = Instant::now() + Duration::from_secs(180);
+    while rows(&out) < 40 {
+        assert!(Instant::now() < deadline, "no rows:\n{}", run.stderr());
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    kill(run.child.id() as i32, libc::SIGKILL);
+    let _ = run.finish(Duration::from_secs(10));
+    // Its children end with it (SIGTERM on the launcher's death).
+    std::thread::sleep(Duration::from_millis(500));
+    let written = rows_per_run(&out);
+    let saved = checkpoints(&out);
+    assert!(
+        written.iter().map(|r| r.1).sum::<u32>() < 600,
+        "the experiment ended before the kill"
+    );
+    assert!(!saved.is_empty(), "no checkpoint after {written:?}");
+    let mut redone = 0;
+    for (run, trials) in &written {
+        if *trials == 300 {
+            continue;
+        }
+        let from = saved.iter().find(|c| &c.0 == run).map_or(0, |c| c.1);
+        assert!(
+            trials - from <= EVERY,
+            "run {run}: {trials} rows, checkpoint after {from}: more than {EVERY} to redo"
+        );
+        redone += trials - from;
+    }
+    let (ok, stderr) = Running::start(&args, false).finish(Duration::from_secs(300));
+    assert!(ok, "the rerun failed:\n{stderr}");
+    assert!(!stderr.contains("refused"), "{stderr}");
+    // The rerun played what the checkpoints did not hold, no more.
+    let played: u32 = stderr
+        .lines()
+        .filter_map(|l| l.split_once(": done: ")?.1.split(" runs, ").nth(1))
+        .filter_map(|rest| rest.split(' ').next()?.parse::<u32>().ok())
+        .sum();
+    let kept: u32 = saved.iter().map(|c| c.1).sum::<u32>()
+        + written
+            .iter()
+            .filter(|r| r.1 == 300)
+            .map(|r| r.1)
+            .sum::<u32>();
+    assert_eq!(played, 600 - kept, "{stderr}");
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "the rows differ from the uninterrupted in-process run's"
+    );
+    assert!(!out.join("checkpoints").exists());
+    common::assert_clean(&id);
+    eprintln!(
+        "checkpoints over the trio: killed at {written:?} with checkpoints {saved:?}; {redone} trials redone (at most {EVERY} a run); the rerun played {played} trials; rows equal"
+    );
+}

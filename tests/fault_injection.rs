@@ -1,11 +1,14 @@
 //! Injected faults over real processes and real iceoryx2: a seeded driver SIGKILLs the
-//! affect process and SIGSTOPs children (for a while) every few hundred milliseconds
-//! while `affectrl run` plays 4 agents in 2 world/agent process pairs with a noisy
-//! tutor (a generator and a delay queue to rebuild at each restart), and SIGKILLs the
-//! launcher itself once (the same command resumes). Checked: the run completes, its
-//! trial rows equal those of an in-process run of the same config, no row is
-//! duplicated or torn, nothing of the session is left in /dev/shm, and the restarts
-//! the launcher reports (its lines, its summary, meta.json) equal the kills.
+//! affect process, a world process or an agent process, and SIGSTOPs children (for a
+//! while) every few hundred milliseconds while `affectrl run` plays 4 agents in 2
+//! world/agent process pairs with a noisy tutor (a generator and a delay queue to
+//! rebuild at each restart), and SIGKILLs the launcher itself once (the same command
+//! resumes from the runs' checkpoints). A dead affect process is restarted; a dead
+//! world or agent process restarts its pair, which goes on from its runs' last
+//! checkpoints. Checked: the run completes, its trial rows equal those of an
+//! in-process run of the same config, no row is duplicated or torn, nothing of the
+//! session is left in /dev/shm, and the restarts the launcher reports (its lines, its
+//! summary, meta.json) equal the kills.
 
 mod common;
 use common::{
@@ -60,25 +63,66 @@ impl Rng {
 #[derive(Default, Debug)]
 struct Faults {
     affect_kills: u32,
+    world_kills: u32,
+    agent_kills: u32,
     stops: u32,
     launcher_kills: u32,
 }
 
 impl Faults {
     fn total(&self) -> u32 {
-        self.affect_kills + self.stops + self.launcher_kills
+        self.affect_kills + self.world_kills + self.agent_kills + self.stops + self.launcher_kills
     }
 }
 
+/// Lines of restarts of the affect process.
+fn affect_restart_lines(stderr: &str) -> u32 {
+    count_lines(stderr, "; restarting it in")
+}
+
+/// Lines of restarts of a world/agent process pair.
+fn pair_restart_lines(stderr: &str) -> u32 {
+    count_lines(stderr, "; restarting its pair")
+}
+
 fn restart_lines(stderr: &str) -> u32 {
-    stderr
-        .lines()
-        .filter(|l| l.contains("restarting it in"))
-        .count() as u32
+    affect_restart_lines(stderr) + pair_restart_lines(stderr)
+}
+
+fn count_lines(stderr: &str, needle: &str) -> u32 {
+    stderr.lines().filter(|l| l.contains(needle)).count() as u32
+}
+
+/// Has `pid` run (not a zombie waiting to be reaped) for at least `ms` milliseconds? A
+/// kill comes only after the restarted process has lived longer than
+/// `supervise.min_uptime_ms`: one that dies sooner is a fault loop, which ends the
+/// session by design.
+fn running_for(pid: i32, ms: u64) -> bool {
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+        return false;
+    };
+    let Some(rest) = stat.rfind(')').map(|i| &stat[i + 2..]) else {
+        return false;
+    };
+    let fields: Vec<&str> = rest.split(' ').collect();
+    if fields.first().is_none_or(|s| *s == "Z" || *s == "X") {
+        return false;
+    }
+    // Field 22 of the stat line (the 20th after the name): start time in clock ticks.
+    let started_ticks: u64 = fields.get(19).and_then(|f| f.parse().ok()).unwrap_or(0);
+    // SAFETY: sysconf has no preconditions.
+    let ticks = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as u64;
+    let uptime_s: f64 = std::fs::read_to_string("/proc/uptime")
+        .ok()
+        .and_then(|u| u.split(' ').next()?.parse().ok())
+        .unwrap_or(0.0);
+    let age_ms = ((uptime_s * 1e3) as u64).saturating_sub(started_ticks * 1000 / ticks);
+    age_ms >= ms
 }
 
 /// Inject faults into `run` until it ends, or (with `launcher_after`) until that many
-/// faults, then SIGKILL the launcher. Returns the affect kills of this run.
+/// faults, then SIGKILL the launcher. Returns the kills of this run that the launcher
+/// restarted something for.
 fn inject(
     run: &mut Running,
     rng: &mut Rng,
@@ -86,7 +130,12 @@ fn inject(
     launcher_after: Option<u32>,
 ) -> u32 {
     let mut kills = 0;
-    let mut last_affect = 0;
+    let mut killed: Vec<i32> = Vec::new();
+    // Faults from the moment the session is connected (a pair that dies before is a
+    // session that never started: one line, as before).
+    common::wait_for("the session", Duration::from_secs(120), || {
+        run.stderr().contains("connected in") || run.child.try_wait().ok().flatten().is_some()
+    });
     loop {
         std::thread::sleep(Duration::from_millis(rng.range(150, 450)));
         if run.child.try_wait().ok().flatten().is_some() {
@@ -97,41 +146,48 @@ fn inject(
             faults.launcher_kills += 1;
             return kills;
         }
-        let children = run.children();
-        let affect = children.iter().find(|(_, c)| c == "affect-proc");
+        let children: Vec<(i32, String)> = run
+            .children()
+            .into_iter()
+            .filter(|(p, _)| running_for(*p, 200) && !killed.contains(p))
+            .collect();
+        if children.is_empty() {
+            continue;
+        }
         if rng.range(0, 10) < 7 {
-            // SIGKILL the affect process (one that the launcher already restarted).
-            let Some(&(pid, _)) = affect else { continue };
-            if pid == last_affect {
-                continue;
-            }
+            // SIGKILL a child: the affect process, a world process or an agent process.
+            let (pid, comm) = children[rng.range(0, children.len() as u64) as usize].clone();
+            let done_before = count_lines(&run.stderr(), "after its pair was done");
             kill(pid, libc::SIGKILL);
-            last_affect = pid;
-            // The launcher saw it and restarted it before the next fault (a kill after
-            // the agents were done is no fault to survive: not counted).
-            let deadline = Instant::now() + Duration::from_secs(20);
+            killed.push(pid);
+            // The launcher saw it and restarted it (or its pair) before the next fault
+            // (a kill after the agents were done is no fault to survive: not counted).
+            let deadline = Instant::now() + Duration::from_secs(30);
             loop {
-                if restart_lines(&run.stderr()) > kills {
+                let stderr = run.stderr();
+                if restart_lines(&stderr) > kills {
                     kills += 1;
-                    faults.affect_kills += 1;
+                    match comm.as_str() {
+                        "affect-proc" => faults.affect_kills += 1,
+                        "world-proc" => faults.world_kills += 1,
+                        _ => faults.agent_kills += 1,
+                    }
                     break;
                 }
-                if run.child.try_wait().ok().flatten().is_some() {
+                if count_lines(&stderr, "after its pair was done") > done_before
+                    || run.child.try_wait().ok().flatten().is_some()
+                {
                     break;
                 }
                 assert!(
                     Instant::now() < deadline,
-                    "no restart after kill {}:\n{}",
-                    kills + 1,
-                    run.stderr()
+                    "no restart after kill {} ({comm}):\n{stderr}",
+                    kills + 1
                 );
                 std::thread::sleep(Duration::from_millis(5));
             }
         } else {
             // SIGSTOP a child for a while.
-            if children.is_empty() {
-                continue;
-            }
             let (pid, _) = children[rng.range(0, children.len() as u64) as usize];
             kill(pid, libc::SIGSTOP);
             std::thread::sleep(Duration::from_millis(rng.range(50, 300)));
@@ -158,10 +214,14 @@ fn assert_whole_and_unique(out: &Path) -> usize {
     keys.len()
 }
 
-fn meta_restarts(out: &Path) -> u64 {
+/// (affect restarts, pair restarts) in meta.json.
+fn meta_restarts(out: &Path) -> (u64, u64) {
     let text = std::fs::read_to_string(out.join("meta.json")).unwrap();
     let meta: serde_json::Value = serde_json::from_str(&text).unwrap();
-    meta["affect_restarts"].as_u64().unwrap_or(0)
+    (
+        meta["affect_restarts"].as_u64().unwrap_or(0),
+        meta["pair_restarts"].as_u64().unwrap_or(0),
+    )
 }
 
 #[test]
@@ -219,8 +279,10 @@ fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run()
     let (ok, second) = run.finish(Duration::from_secs(120));
     assert!(ok, "the resumed run under faults:\n{second}");
     eprintln!(
-        "faults: {} affect-process kills, {} stops, {} launcher kill ({} in all); {rows_then} rows before the launcher's kill",
+        "faults: {} affect-process kills, {} world-process kills, {} agent-process kills, {} stops, {} launcher kill ({} in all); {rows_then} rows before the launcher's kill",
         faults.affect_kills,
+        faults.world_kills,
+        faults.agent_kills,
         faults.stops,
         faults.launcher_kills,
         faults.total()
@@ -230,16 +292,25 @@ fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run()
         "only {} faults: the run ended too soon (make CFG longer)",
         faults.total()
     );
+    assert!(
+        faults.world_kills + faults.agent_kills > 0 && faults.affect_kills > 0,
+        "{faults:?}"
+    );
     assert_eq!(restart_lines(&second), second_kills, "{second}");
-    if second_kills > 0 {
+    let (affect, pair) = (affect_restart_lines(&second), pair_restart_lines(&second));
+    if affect > 0 {
         assert!(
-            second.contains(&format!(
-                "the affect process was restarted {second_kills} time"
-            )),
+            second.contains(&format!("the affect process was restarted {affect} time")),
             "{second}"
         );
     }
-    assert_eq!(meta_restarts(&out), u64::from(second_kills));
+    if pair > 0 {
+        assert!(
+            second.contains(&format!("process pairs were restarted {pair} time")),
+            "{second}"
+        );
+    }
+    assert_eq!(meta_restarts(&out), (u64::from(affect), u64::from(pair)));
     let rows = assert_whole_and_unique(&out);
     assert_eq!(rows, 8 * 150);
     assert_eq!(
@@ -252,7 +323,7 @@ fn faults_injected_every_few_hundred_ms_leave_the_numbers_of_an_in_process_run()
         "faults: restarts reported {} + {} = kills {}; {rows} rows equal to the in-process run's",
         restart_lines(&first),
         restart_lines(&second),
-        faults.affect_kills
+        faults.affect_kills + faults.world_kills + faults.agent_kills
     );
 }
 

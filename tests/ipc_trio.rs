@@ -309,15 +309,12 @@ fn same_numbers_in_process_and_over_ipc_for_every_setting_batched_1_2_4_agents_p
     }
 }
 
-/// SIGKILL one child mid-run: the launcher names it, keeps the finished trials, cleans
-/// up; a rerun resumes and ends with the in-process numbers. (The affect process: with
-/// `--no-restart`, else the launcher restarts it, `tests/faults.rs`.)
+/// SIGKILL one child mid-run with `--no-restart`: the launcher names it, keeps the
+/// finished trials, cleans up; a rerun resumes (from the runs' checkpoints) and ends
+/// with the in-process numbers. (Without `--no-restart` the launcher restarts the
+/// affect process or the pair: `tests/fault_injection.rs`.)
 fn kill_child_and_resume(which: &str) {
-    let no_restart: &[&str] = if which == "affect-proc" {
-        &["--no-restart"]
-    } else {
-        &[]
-    };
+    let no_restart: &[&str] = &["--no-restart"];
     let t = Scratch::new(&format!("kill-{which}"));
     let config = t.config("long.toml", CFG_LONG);
     let reference = t.path("in-process");

@@ -205,7 +205,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
     let records = read_trials(&args.out.join(TRIALS_FILE))?;
     println!("{}", summary_line(&records, trials));
     println!(
-        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms, {} affect-process restarts) → {}",
+        "{} runs, {} steps in {:.2} s: {:.0} steps/s ({} agents in {} world/agent process pairs over iceoryx2, session {}, startup {:.0} ms, {} affect-process restarts, {} pair restarts) → {}",
         summary.runs,
         summary.steps,
         summary.wall_s,
@@ -215,6 +215,7 @@ fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
         summary.session,
         summary.startup_s * 1e3,
         summary.affect_restarts,
+        summary.pair_restarts,
         args.out.display()
     );
     Ok(0)

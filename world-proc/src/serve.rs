@@ -238,6 +238,10 @@ pub struct ServeOptions {
     pub wait: WaitMode,
     /// After this long without an act, check that the agent is still alive.
     pub idle_check: Duration,
+    /// The views this process publishes are numbered from `view_seq_base + 1` (a
+    /// restarted pair's world numbers after its predecessor's, so the affect process
+    /// takes its views as new ones).
+    pub view_seq_base: u64,
 }
 
 /// How serving ended.
@@ -275,7 +279,12 @@ pub fn serve(
     let first = options.agent;
     let count = options.agents.max(1);
     let mut handlers = (first..first + count)
-        .map(|k| StepHandler::new(config, k))
+        .map(|k| {
+            StepHandler::new(config, k).map(|mut h| {
+                h.view_seq = options.view_seq_base;
+                h
+            })
+        })
         .collect::<Result<Vec<_>, _>>()?;
     let mut batch_rejections = Rejections::new(format!("world-proc {first}"));
     let node = session.node(&format!("world{first}"))?;

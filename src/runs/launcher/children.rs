@@ -3,7 +3,7 @@
 //! session).
 
 use super::pairs::Pair;
-use super::supervise::{Supervisor, Verdict};
+use super::supervise::{Supervisors, Verdict};
 use super::{Ending, LaunchOptions, OnAffectExit};
 use affectrl_ipc::{self as ipc, IoxNode, Session};
 use anyhow::{bail, Context};
@@ -148,6 +148,9 @@ pub(super) fn stop_children(procs: &mut [Proc], grace: Duration) {
     }
 }
 
+/// The exit status of a world or agent process whose partner's process died.
+const PEER_DIED: i32 = 3;
+
 /// How long a pair's process that exited with status 0 may wait for the rest of its
 /// pair: its agents' last records read, and the other process of the pair ended.
 pub(super) const PAIR_END_GRACE: Duration = Duration::from_secs(10);
@@ -191,9 +194,10 @@ pub(super) fn judge_clean_exit(
 }
 
 /// Reap children that ended; decide whether that ends the session. A dead affect
-/// process goes to `supervisor` (if given), which schedules its restart or ends the
-/// session; a pair's process that exited with status 0 is judged by
-/// [`judge_clean_exit`].
+/// process goes to its supervisor (if `supervisors` are given), which schedules its
+/// restart or ends the session; so does a dead world or agent process (with
+/// `restart_pairs`): its partner is killed (the pair restarts whole) unless the pair was
+/// done. A pair's process that exited with status 0 is judged by [`judge_clean_exit`].
 pub(super) fn check_children(
     procs: &mut [Proc],
     done: &[u32],
@@ -201,7 +205,7 @@ pub(super) fn check_children(
     options: &LaunchOptions,
     node: &IoxNode,
     session: &Session,
-    mut supervisor: Option<&mut Supervisor>,
+    mut supervisors: Option<&mut Supervisors>,
 ) -> Option<Ending> {
     let pair_done = |g: usize| pairs[g].agents().all(|k| done.contains(&k));
     let all_done = !procs.is_empty()
@@ -220,8 +224,8 @@ pub(super) fn check_children(
             }
         }
     }
-    // The other process of each pair process's pair: its name and whether it ended.
-    let partners: Vec<Option<(String, bool)>> = procs
+    // The other process of each pair process's pair: its name and how it ended.
+    let partners: Vec<Option<(String, Option<ExitStatus>)>> = procs
         .iter()
         .map(|p| {
             let other = match p.role {
@@ -233,12 +237,57 @@ pub(super) fn check_children(
                 .iter()
                 .rev()
                 .find(|q| q.role == other)
-                .map(|q| (q.name(), q.status.is_some()))
+                .map(|q| (q.name(), q.status))
         })
         .collect();
-    for (p, partner) in procs.iter_mut().zip(&partners) {
+    // Partners of processes whose pair restarts: killed, their end not judged.
+    let mut retired: Vec<usize> = Vec::new();
+    let ending = judge_children(
+        procs,
+        &partners,
+        &mut retired,
+        (&pair_done, all_done),
+        options,
+        node,
+        session,
+        supervisors.as_deref_mut(),
+    );
+    if !retired.is_empty() {
+        for p in procs.iter_mut() {
+            if let Role::World(g) | Role::Agent(g) = p.role {
+                if retired.contains(&g) && !p.settled {
+                    p.settled = true;
+                    if p.status.is_none() {
+                        signal(&p.child, libc::SIGKILL);
+                    }
+                }
+            }
+        }
+    }
+    ending
+}
+
+/// [`check_children`]'s judgement of each child that ended; the pairs to restart go to
+/// `retired`.
+#[allow(clippy::too_many_arguments)]
+fn judge_children(
+    procs: &mut [Proc],
+    partners: &[Option<(String, Option<ExitStatus>)>],
+    retired: &mut Vec<usize>,
+    (pair_done, all_done): (&dyn Fn(usize) -> bool, bool),
+    options: &LaunchOptions,
+    node: &IoxNode,
+    session: &Session,
+    mut supervisors: Option<&mut Supervisors>,
+) -> Option<Ending> {
+    for (p, partner) in procs.iter_mut().zip(partners) {
         if p.settled {
             continue;
+        }
+        if let Role::World(g) | Role::Agent(g) = p.role {
+            if retired.contains(&g) {
+                continue;
+            }
         }
         let Some(status) = p.status else {
             continue;
@@ -248,7 +297,7 @@ pub(super) fn check_children(
             Role::Agent(g) | Role::World(g) if status.success() => {
                 let (name, ended) = partner
                     .as_ref()
-                    .map_or(("its partner", true), |(n, e)| (n.as_str(), *e));
+                    .map_or(("its partner", true), |(n, e)| (n.as_str(), e.is_some()));
                 let since = p.exited_at.map_or(Duration::ZERO, |t| t.elapsed());
                 match judge_clean_exit(pair_done(g), (name, ended), since) {
                     CleanExit::Wait => continue,
@@ -262,6 +311,43 @@ pub(super) fn check_children(
             Role::Affect if all_done => {
                 p.settled = true;
                 continue;
+            }
+            Role::Agent(g) | Role::World(g) => {
+                if pair_done(g) {
+                    // Its agents' last records are in: nothing is lost, nothing to redo.
+                    p.settled = true;
+                    affectrl_ipc::say!(
+                        "affectrl: {} (pid {}) {} after its pair was done",
+                        p.name(),
+                        p.child.id(),
+                        describe_status(status)
+                    );
+                    continue;
+                }
+                // A crash restarts the pair: killed by a signal, or ended because its
+                // partner was (status 3). One that was asked to end (SIGTERM: the
+                // world exits 0, the agent 1) ends the session, as does an error.
+                let partner_stopped = partner
+                    .as_ref()
+                    .and_then(|(_, e)| *e)
+                    .is_some_and(|e| e.success());
+                let crashed = status.signal().is_some()
+                    || (status.code() == Some(PEER_DIED) && !partner_stopped);
+                let pairs = supervisors
+                    .as_deref_mut()
+                    .filter(|s| s.restart_pairs && crashed);
+                match pairs.map(|s| s.pairs[g].died(&p.name(), p.child.id(), status)) {
+                    Some(Verdict::Restart) => {
+                        p.settled = true;
+                        retired.push(g);
+                        continue;
+                    }
+                    Some(Verdict::Stop(line)) => {
+                        p.settled = true;
+                        return Some(Ending::Failed(line));
+                    }
+                    Some(Verdict::Unsupervised) | None => {}
+                }
             }
             _ => {}
         }
@@ -281,8 +367,8 @@ pub(super) fn check_children(
             }
             // A crash is restarted; an affect process that ended well (SIGTERM from
             // someone, or it stopped) was asked to end, which ends the session.
-            let crashed = supervisor.as_deref_mut().filter(|_| !status.success());
-            match crashed.map(|s| s.died(p.child.id(), status)) {
+            let crashed = supervisors.as_deref_mut().filter(|_| !status.success());
+            match crashed.map(|s| s.affect.died("affect-proc", p.child.id(), status)) {
                 Some(Verdict::Restart) => continue,
                 Some(Verdict::Stop(line)) => return Some(Ending::Failed(line)),
                 Some(Verdict::Unsupervised) | None => {}

@@ -4,15 +4,16 @@
 
 use super::children::{check_children, spawn, stop_children, Proc, Role};
 use super::pairs::{split_pairs, Pair};
-use super::records::{accept, session_settings, AgentTrack, RunBook};
-use super::supervise::Supervisor;
+use super::records::{accept, session_settings, Accepted, AgentTrack, RunBook};
+use super::supervise::{Supervisor, Supervisors};
 use super::{Ending, LaunchOptions, LaunchSummary};
 use crate::results::ResultsDir;
 use crate::runs::sweep::Progress;
 use affectrl_ipc::{
     self as ipc, IoxNode, Listener, Notifier, PubSub, Publisher, Session, SessionInfo, Subscriber,
 };
-use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg};
+use affectrl_shared::messages::{Control, ControlKind, TrialRecordMsg, ViewMsg, LINEAGE_WHOLE};
+use agent_proc::checkpoint::CheckpointFiles;
 use anyhow::{bail, Context};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::PortFactory;
@@ -104,10 +105,29 @@ pub fn launch_into(
     )
     .with_context(|| format!("writing {}", session.info_file().display()))?;
 
+    // Checkpoints within the runs: the agent processes write them (not when settings
+    // share trials), the launcher takes each once its trial's row is on disk.
+    let checkpoints = (results.checkpointing && options.share.len() <= 1)
+        .then(|| crate::results::checkpoints::files(results.path(), config));
+    if let Some(c) = &checkpoints {
+        std::fs::create_dir_all(&c.dir)
+            .map_err(|e| anyhow::anyhow!(crate::results::disk::describe("creating", &c.dir, &e)))?;
+        if !live {
+            write_affect_prelude(&session, &results.resume)?;
+        }
+    }
+
     let started = Instant::now();
     let mut procs: Vec<Proc> = Vec::new();
     let outcome = run_session(
-        options, &session, &bins, &pairs, &mut procs, results, progress,
+        options,
+        &session,
+        &bins,
+        &pairs,
+        &mut procs,
+        results,
+        checkpoints.as_ref(),
+        progress,
     );
     // Whatever happened: every child ends, then the session is removed.
     stop_children(&mut procs, Duration::from_secs(3));
@@ -144,6 +164,32 @@ pub fn launch_into(
     summary.startup_s = summary.startup_s.min(started.elapsed().as_secs_f64());
     summary.waits = waits;
     Ok((ending, summary))
+}
+
+/// What the affect sources of the runs that go on from a checkpoint were shown before
+/// it, for the session's affect process (`affect-prelude`): a deterministic source of
+/// such a run is shown them first, as in-process, and so answers as it would have.
+fn write_affect_prelude(
+    session: &Session,
+    resume: &BTreeMap<(affectrl_shared::config::Setting, u32), agent_proc::RunCheckpoint>,
+) -> anyhow::Result<()> {
+    let views: Vec<ViewMsg> = resume
+        .values()
+        .flat_map(|c| {
+            c.judged.iter().map(|v| ViewMsg {
+                view: *v,
+                run: c.run,
+                crossing: 1,
+                lineage: LINEAGE_WHOLE,
+                _pad: [0; 2],
+            })
+        })
+        .collect();
+    if views.is_empty() {
+        return Ok(());
+    }
+    ipc::write_views(&session.affect_prelude_file(), &views)?;
+    Ok(())
 }
 
 /// The launcher's own ports of a session.
@@ -196,6 +242,8 @@ struct Spawner<'a> {
     id: String,
     /// Agents of the session.
     agents: u32,
+    /// Where the agent processes keep their runs' checkpoints.
+    checkpoints: Option<&'a CheckpointFiles>,
 }
 
 impl Spawner<'_> {
@@ -246,14 +294,23 @@ impl Spawner<'_> {
 
     /// The world process and the agent process of pair `g`.
     fn pair(&self, procs: &mut Vec<Proc>, g: usize, pair: &Pair) -> anyhow::Result<()> {
+        self.pair_from(procs, g, pair, 0)
+    }
+
+    /// [`Spawner::pair`], the world numbering its views from `view_seq_base + 1`.
+    fn pair_from(
+        &self,
+        procs: &mut Vec<Proc>,
+        g: usize,
+        pair: &Pair,
+        view_seq_base: u64,
+    ) -> anyhow::Result<()> {
         let options = self.options;
-        self.start(
-            procs,
-            Role::World(g),
-            pair.first,
-            "world-proc",
-            self.common(pair),
-        )?;
+        let mut w = self.common(pair);
+        if view_seq_base > 0 {
+            w.extend(["--view-seq-base".to_string(), view_seq_base.to_string()]);
+        }
+        self.start(procs, Role::World(g), pair.first, "world-proc", w)?;
         let mut a = self.common(pair);
         // Ranges, not every run: a sweep's share is one short argument at any size.
         let runs = affectrl_shared::run_list::format_run_list(&pair.runs);
@@ -276,10 +333,23 @@ impl Spawner<'_> {
                 options.hold_for_clients.to_string(),
             ]);
         }
+        if let Some(c) = self.checkpoints {
+            a.extend([
+                "--checkpoints".to_string(),
+                c.dir.display().to_string(),
+                "--checkpoint-every".to_string(),
+                c.every.to_string(),
+                "--checkpoint-config".to_string(),
+                format!("{:016x}", c.config),
+                "--checkpoint-version".to_string(),
+                c.version.clone(),
+            ]);
+        }
         self.start(procs, Role::Agent(g), pair.first, "agent-proc", a)
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_session(
     options: &LaunchOptions,
     session: &Session,
@@ -287,6 +357,7 @@ fn run_session(
     pairs: &[Pair],
     procs: &mut Vec<Proc>,
     results: &mut ResultsDir,
+    checkpoints: Option<&CheckpointFiles>,
     progress: &mut dyn Progress,
 ) -> anyhow::Result<(Ending, LaunchSummary)> {
     let n: u32 = pairs.iter().map(|p| p.count).sum();
@@ -297,9 +368,16 @@ fn run_session(
         bins,
         id: id.clone(),
         agents: n,
+        checkpoints,
     };
     let spawned = Instant::now();
-    let mut supervisor = Supervisor::new(&options.config.supervise);
+    // A dead pair restarts (not when settings share trials: their runs are played in
+    // phases the launcher does not follow).
+    let mut supervisor = Supervisors::new(
+        &options.config.supervise,
+        pairs.len(),
+        options.share.len() <= 1,
+    );
     spawner.affect(procs)?;
     for (g, pair) in pairs.iter().enumerate() {
         spawner.pair(procs, g, pair)?;
@@ -340,7 +418,17 @@ fn run_session(
         progress,
         &mut summary,
     )?;
-    summary.affect_restarts = supervisor.restarts;
+    summary.affect_restarts = supervisor.affect.restarts;
+    summary.pair_restarts = supervisor.pair_restarts();
+    if summary.pair_restarts > 0 {
+        affectrl_ipc::say!(
+            "affectrl: world/agent process pairs were restarted {} time{}; {} trials were played again from their runs' last checkpoints (their rows were there already)",
+            summary.pair_restarts,
+            if summary.pair_restarts == 1 { "" } else { "s" },
+            summary.replayed
+        );
+    }
+    let supervisor = &supervisor.affect;
     if supervisor.restarts > 0 {
         let live = options.config.affect.source.is_live();
         affectrl_ipc::say!(
@@ -371,7 +459,7 @@ fn wait_connected(
     pairs: &[Pair],
     procs: &mut Vec<Proc>,
     ports: &Ports,
-    (spawner, supervisor): (&Spawner, &mut Supervisor),
+    (spawner, supervisor): (&Spawner, &mut Supervisors),
     spawned: Instant,
 ) -> anyhow::Result<Option<Ending>> {
     let connect_timeout = Duration::from_millis(options.config.ipc.connect_timeout_ms);
@@ -419,12 +507,14 @@ fn wait_connected(
         if ipc::stop_requested() {
             return Ok(Some(Ending::Interrupted(ipc::stop_signal())));
         }
-        if let Some(end) =
-            check_children(procs, &[], pairs, options, node, session, Some(supervisor))
-        {
+        // A pair that dies before the session is connected ends it (no trial played).
+        let restart_pairs = std::mem::replace(&mut supervisor.restart_pairs, false);
+        let end = check_children(procs, &[], pairs, options, node, session, Some(supervisor));
+        supervisor.restart_pairs = restart_pairs;
+        if let Some(end) = end {
             return Ok(Some(end));
         }
-        restart_if_due(spawner, supervisor, procs, node)?;
+        restart_if_due(spawner, &mut supervisor.affect, procs, node)?;
         match missing() {
             None => {
                 // The agents start once the launcher is connected to their records.
@@ -494,6 +584,88 @@ fn restart_if_due(
     Ok(())
 }
 
+/// Checkpoints that agent processes may have written and the launcher has not taken:
+/// (setting, run, trial).
+type PendingCheckpoints = Vec<(affectrl_shared::config::Setting, u32, u32)>;
+
+/// Restart pair `g` once its restart is due and both its processes ended: the runs it
+/// had not finished go on from their last checkpoints (or their first trials) in a new
+/// world process and a new agent process; the trials they play again are taken as
+/// replayed, and the new world numbers its views after the old one's.
+fn restart_pair_if_due(
+    g: usize,
+    (spawner, supervisor): (&Spawner, &mut Supervisor),
+    procs: &mut Vec<Proc>,
+    node: &IoxNode,
+    pairs: &[Pair],
+    (tracks, book): (&mut [AgentTrack], &mut RunBook),
+    (pending, results): (&mut PendingCheckpoints, &mut ResultsDir),
+) -> anyhow::Result<()> {
+    if !supervisor.scheduled() {
+        return Ok(());
+    }
+    let mine = |p: &Proc| matches!(p.role, Role::World(h) | Role::Agent(h) if h == g);
+    let mut alive = false;
+    for p in procs.iter_mut().filter(|p| mine(p) && p.status.is_none()) {
+        match p.child.try_wait() {
+            Ok(Some(s)) => p.status = Some(s),
+            _ => alive = true,
+        }
+    }
+    if alive || !supervisor.take_due() {
+        return Ok(());
+    }
+    // The dead nodes' ports removed: the new processes count only live peers.
+    node.try_cleanup_dead_nodes();
+    let pair = &pairs[g];
+    // Its pending checkpoints: taken if their rows are in, else dropped.
+    let mut kept = Vec::with_capacity(pending.len());
+    for (s, r, t) in pending.drain(..) {
+        if pair.runs.contains(&r) {
+            if book
+                .next_trial
+                .get(&(s, r))
+                .is_some_and(|(_, next)| *next > t)
+            {
+                results.take_pending_checkpoint(s, r, t)?;
+            }
+        } else {
+            kept.push((s, r, t));
+        }
+    }
+    *pending = kept;
+    let runs: Vec<u32> = pair
+        .runs
+        .iter()
+        .copied()
+        .filter(|&r| {
+            book.unstarted[g].iter().any(|(_, x)| *x == r)
+                || book
+                    .next_trial
+                    .iter()
+                    .any(|((_, x), (h, _))| *x == r && *h == g)
+        })
+        .collect();
+    for k in pair.agents() {
+        let t = &mut tracks[k as usize];
+        t.next_seq = 1;
+        t.done = runs.is_empty();
+    }
+    book.replaying[g] = true;
+    if runs.is_empty() {
+        return Ok(());
+    }
+    let restarted = Pair {
+        first: pair.first,
+        count: pair.count,
+        runs,
+    };
+    let base = u64::from(supervisor.restarts) << 40;
+    spawner.pair_from(procs, g, &restarted, base)?;
+    supervisor.started();
+    Ok(())
+}
+
 /// Receive the trial records, check each and append it to the results, until every
 /// agent is done, a signal, or a child's end stops the session.
 #[allow(clippy::too_many_arguments)]
@@ -503,12 +675,13 @@ fn collect_records(
     pairs: &[Pair],
     procs: &mut Vec<Proc>,
     ports: &Ports,
-    (spawner, supervisor): (&Spawner, &mut Supervisor),
+    (spawner, supervisor): (&Spawner, &mut Supervisors),
     results: &mut ResultsDir,
     progress: &mut dyn Progress,
     summary: &mut LaunchSummary,
 ) -> anyhow::Result<Ending> {
     let config = &options.config;
+    let checkpoints = spawner.checkpoints;
     let n: u32 = pairs.iter().map(|p| p.count).sum();
     let settings = session_settings(options);
     let runs_total: usize = pairs.iter().map(|p| p.runs.len()).sum::<usize>() * settings.len();
@@ -525,6 +698,7 @@ fn collect_records(
             })
         })
         .collect();
+    // Runs that go on from a checkpoint continue after its trial; the others start.
     let mut book = RunBook {
         next_trial: BTreeMap::new(),
         unstarted: pairs
@@ -536,7 +710,21 @@ fn collect_records(
                     .collect()
             })
             .collect(),
+        replaying: vec![false; pairs.len()],
     };
+    if checkpoints.is_some() {
+        for (g, unstarted) in book.unstarted.iter_mut().enumerate() {
+            for (key, c) in &results.resume {
+                if unstarted.remove(key) {
+                    book.next_trial.insert(*key, (g, c.trials_done + 1));
+                }
+            }
+        }
+    }
+    // Trials after which an agent process writes a pending checkpoint, taken once the
+    // trial's row is on disk.
+    let every = checkpoints.map_or(0, |c| c.every);
+    let mut pending: Vec<(affectrl_shared::config::Setting, u32, u32)> = Vec::new();
     let mut rejections = ipc::Rejections::new("affectrl");
     let mut ack = RecordsAck::now(ports, session)?;
     let ending = loop {
@@ -551,23 +739,55 @@ fn collect_records(
             drop(sample);
             match accept(&m, &mut tracks, &mut book, trials, max_steps, &settings) {
                 Err(why) => rejections.reject("record", || why),
-                Ok(None) => summary.played_steps += m.total_steps,
-                Ok(Some(record)) => {
+                Ok(Accepted::Done) => summary.played_steps += m.total_steps,
+                Ok(Accepted::Replayed) => summary.replayed += 1,
+                Ok(Accepted::Trial(record)) => {
                     results.append(&record)?;
                     progress.trial_done(&record);
                     summary.trials += 1;
                     summary.steps += u64::from(record.steps);
                     summary.missing_affect += u64::from(record.missing_affect);
-                    if record.trial == trials {
-                        results.sync()?;
+                    let (s, r, t) = (record.setting, record.run, record.trial);
+                    if t == trials {
+                        if checkpoints.is_some() {
+                            pending.retain(|p| (p.0, p.1) != (s, r));
+                            results.run_done(s, r)?;
+                        } else {
+                            results.sync()?;
+                        }
                         summary.runs += 1;
                         progress.run_done(summary.runs, runs_total, summary.steps);
+                    } else if every > 0 && t % every == 0 {
+                        pending.push((s, r, t));
                     }
                 }
             }
         }
+        // A pending checkpoint is written after its trial's record was sent: it may
+        // come a moment after the row.
+        if !pending.is_empty() {
+            let mut kept = Vec::with_capacity(pending.len());
+            for (s, r, t) in pending.drain(..) {
+                if !results.take_pending_checkpoint(s, r, t)? {
+                    kept.push((s, r, t));
+                }
+            }
+            pending = kept;
+        }
         if ipc::stop_requested() {
             break Ending::Interrupted(ipc::stop_signal());
+        }
+        // After the drain: the dead pair's records are all in.
+        for g in 0..pairs.len() {
+            restart_pair_if_due(
+                g,
+                (spawner, &mut supervisor.pairs[g]),
+                procs,
+                &ports.node,
+                pairs,
+                (&mut tracks, &mut book),
+                (&mut pending, &mut *results),
+            )?;
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
         if let Some(end) = check_children(
@@ -581,7 +801,7 @@ fn collect_records(
         ) {
             break end;
         }
-        restart_if_due(spawner, supervisor, procs, &ports.node)?;
+        restart_if_due(spawner, &mut supervisor.affect, procs, &ports.node)?;
         if done.len() == n as usize {
             let pairs_ended = procs
                 .iter()

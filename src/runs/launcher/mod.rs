@@ -85,9 +85,13 @@ pub struct LaunchSummary {
     pub waits: Vec<ipc::WaitReport>,
     /// Restarts of a dead affect process (`[supervise]`).
     pub affect_restarts: u32,
+    /// Restarts of a world/agent process pair one of whose processes died.
+    pub pair_restarts: u32,
     /// Judged steps without affect in the trials of this session (`missing_affect`:
     /// with a live source, the gaps of its restarts among them).
     pub missing_affect: u64,
+    /// Trials played again after a restart of a pair (their rows were there already).
+    pub replayed: u64,
 }
 
 impl LaunchSummary {
@@ -106,7 +110,9 @@ impl LaunchSummary {
             played_steps: 0,
             waits: Vec::new(),
             affect_restarts: 0,
+            pair_restarts: 0,
             missing_affect: 0,
+            replayed: 0,
         }
     }
 
@@ -129,7 +135,8 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
     let config = &options.config;
     config.validate()?;
     let setting = config.experiment.setting;
-    let mut results = ResultsDir::open_without_checkpoints(&options.out, config, &[setting])?;
+    // Unfinished runs go on from their checkpoints (written by the agent processes).
+    let mut results = ResultsDir::open(&options.out, config, &[setting])?;
     let todo: Vec<u32> = (0..config.experiment.runs)
         .filter(|r| !results.done.contains(&(setting, *r)))
         .collect();
@@ -146,6 +153,7 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
         Ending::Finished => {
             results.record_waits(&summary.waits);
             results.record_affect_restarts(summary.affect_restarts, summary.missing_affect);
+            results.record_pair_restarts(summary.pair_restarts, summary.replayed);
             results.finish(summary.steps, summary.played_steps, summary.wall_s)?;
             Ok(summary)
         }

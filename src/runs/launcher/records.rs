@@ -22,6 +22,8 @@ pub(super) struct AgentTrack {
 pub(super) struct RunBook {
     pub(super) next_trial: BTreeMap<(Setting, u32), (usize, u32)>,
     pub(super) unstarted: Vec<BTreeSet<(Setting, u32)>>,
+    /// Per pair: it was restarted, so trials its runs have rows of come again.
+    pub(super) replaying: Vec<bool>,
 }
 
 /// The settings a session plays: those it shares, else the config's one.
@@ -33,9 +35,21 @@ pub(super) fn session_settings(options: &LaunchOptions) -> Vec<Setting> {
     }
 }
 
+/// What an accepted record is.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum Accepted {
+    /// The next trial of its run: a row for the results folder.
+    Trial(TrialRecord),
+    /// A trial its run has a row of already, played again by a pair that went on from
+    /// an earlier checkpoint (or from the run's first trial) after a restart.
+    Replayed,
+    /// An agent's last record.
+    Done,
+}
+
 /// Check a record against what the session expects next: a trial of a (setting, run)
-/// its pair plays, in order, from trial 1 of one not begun; a trial record is returned
-/// for the results folder, `Ok(None)` for an agent's "done".
+/// its pair plays, in order, from trial 1 of one not begun (or one it plays again after
+/// a restart: [`Accepted::Replayed`]).
 pub(super) fn accept(
     m: &TrialRecordMsg,
     tracks: &mut [AgentTrack],
@@ -43,7 +57,7 @@ pub(super) fn accept(
     trials: u32,
     max_steps: u32,
     settings: &[Setting],
-) -> Result<Option<TrialRecord>, String> {
+) -> Result<Accepted, String> {
     m.validate(trials, max_steps)
         .map_err(|why| format!("agent {} seq {}: {why}", m.agent, m.seq))?;
     let Some(track) = tracks.get_mut(m.agent as usize) else {
@@ -83,7 +97,7 @@ pub(super) fn accept(
                 ));
             }
         }
-        return Ok(None);
+        return Ok(Accepted::Done);
     }
     let setting = Setting::ALL[usize::from(m.setting)];
     if !settings.contains(&setting) {
@@ -97,6 +111,10 @@ pub(super) fn accept(
     let key = (setting, m.run);
     match book.next_trial.get(&key) {
         Some(&(p, next)) if p == pair && next == m.trial => {}
+        Some(&(p, next)) if p == pair && m.trial < next && book.replaying[pair] => {
+            track.next_seq += 1;
+            return Ok(Accepted::Replayed);
+        }
         Some(&(_, next)) => {
             return Err(format!(
                 "agent {}: setting {setting} run {} trial {}, expected trial {next}",
@@ -123,7 +141,7 @@ pub(super) fn accept(
         book.next_trial.remove(&key);
     }
     track.next_seq += 1;
-    Ok(Some(TrialRecord {
+    Ok(Accepted::Trial(TrialRecord {
         setting,
         run: m.run,
         trial: m.trial,

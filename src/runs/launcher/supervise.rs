@@ -1,8 +1,10 @@
-//! Supervision of the affect process: a dead one is restarted after a delay that backs
-//! off, up to `supervise.max_restarts` times a session; one that dies again within
-//! `supervise.min_uptime_ms` of its restart is a fault loop and ends the session. The
-//! restarted process rebuilds a deterministic source from the session's affect journal
-//! and answers the view its predecessor left unanswered (`affect_proc::publish`).
+//! Supervision of the affect process and of each world/agent process pair: a dead one is
+//! restarted after a delay that backs off, up to `supervise.max_restarts` times a
+//! session (each pair and the affect process counting their own); one that dies again
+//! within `supervise.min_uptime_ms` of its restart is a fault loop and ends the session.
+//! The restarted affect process rebuilds a deterministic source from the session's
+//! affect journal and answers the view its predecessor left unanswered
+//! (`affect_proc::publish`); a restarted pair goes on from its runs' last checkpoints.
 
 use super::children::describe_status;
 use affectrl_shared::config::SuperviseConfig;
@@ -31,6 +33,8 @@ pub(super) struct Supervisor {
     /// When the current affect process started, and whether it is a restarted one.
     started: Instant,
     restarted: bool,
+    /// What a restart does ("restarting it", "restarting its pair …").
+    restart: &'static str,
 }
 
 impl Supervisor {
@@ -42,7 +46,14 @@ impl Supervisor {
             due: None,
             started: Instant::now(),
             restarted: false,
+            restart: "restarting it",
         }
+    }
+
+    /// A supervisor whose restart line says `restart` ("restarting its pair").
+    pub(super) fn saying(mut self, restart: &'static str) -> Supervisor {
+        self.restart = restart;
+        self
     }
 
     pub(super) fn enabled(&self) -> bool {
@@ -54,8 +65,9 @@ impl Supervisor {
         self.started = Instant::now();
     }
 
-    /// Our affect process `pid` ended with `status` while the agents still need it.
-    pub(super) fn died(&mut self, pid: u32, status: ExitStatus) -> Verdict {
+    /// Our process `who` ("affect-proc", "agent-proc 2") `pid` ended with `status` while
+    /// the agents still need it.
+    pub(super) fn died(&mut self, who: &str, pid: u32, status: ExitStatus) -> Verdict {
         if !self.enabled() {
             return Verdict::Unsupervised;
         }
@@ -64,14 +76,14 @@ impl Supervisor {
         let how = describe_status(status);
         if self.restarted && lived < Duration::from_millis(c.min_uptime_ms) {
             return Verdict::Stop(format!(
-                "affect-proc (pid {pid}) {how} {:.0} ms after its restart (a fault loop: within supervise.min_uptime_ms = {}); stopping the session",
+                "{who} (pid {pid}) {how} {:.0} ms after its restart (a fault loop: within supervise.min_uptime_ms = {}); stopping the session",
                 lived.as_secs_f64() * 1e3,
                 c.min_uptime_ms
             ));
         }
         if self.restarts >= c.max_restarts {
             return Verdict::Stop(format!(
-                "affect-proc (pid {pid}) {how} after {} restarts (supervise.max_restarts = {}); stopping the session",
+                "{who} (pid {pid}) {how} after {} restarts (supervise.max_restarts = {}); stopping the session",
                 self.restarts, c.max_restarts
             ));
         }
@@ -81,13 +93,19 @@ impl Supervisor {
         self.restarts += 1;
         self.due = Some(Instant::now() + self.delay);
         affectrl_ipc::say!(
-            "affectrl: affect-proc (pid {pid}) {how}; restarting it in {} ms (restart {} of at most {})",
+            "affectrl: {who} (pid {pid}) {how}; {} in {} ms (restart {} of at most {})",
+            self.restart,
             self.delay.as_millis(),
             self.restarts,
             c.max_restarts
         );
         self.delay = (self.delay * 2).min(Duration::from_millis(c.max_restart_delay_ms));
         Verdict::Restart
+    }
+
+    /// Is a restart scheduled (due or not)?
+    pub(super) fn scheduled(&self) -> bool {
+        self.due.is_some()
     }
 
     /// Is a scheduled restart due now? (Then it is no longer scheduled.)
@@ -100,6 +118,34 @@ impl Supervisor {
             }
             _ => false,
         }
+    }
+}
+
+/// The supervisors of a session: the affect process's, and one per world/agent pair.
+pub(super) struct Supervisors {
+    pub(super) affect: Supervisor,
+    pub(super) pairs: Vec<Supervisor>,
+    /// A dead pair is restarted (else its death ends the session).
+    pub(super) restart_pairs: bool,
+}
+
+impl Supervisors {
+    pub(super) fn new(config: &SuperviseConfig, pairs: usize, restart_pairs: bool) -> Supervisors {
+        Supervisors {
+            affect: Supervisor::new(config),
+            pairs: (0..pairs)
+                .map(|_| {
+                    Supervisor::new(config)
+                        .saying("restarting its pair from its runs' last checkpoints")
+                })
+                .collect(),
+            restart_pairs,
+        }
+    }
+
+    /// Restarts of the pairs, over all of them.
+    pub(super) fn pair_restarts(&self) -> u32 {
+        self.pairs.iter().map(|s| s.restarts).sum()
     }
 }
 
@@ -127,14 +173,14 @@ mod tests {
         let mut s = Supervisor::new(&config(3, 0));
         for delay in [10, 20, 40] {
             assert_eq!(s.delay, Duration::from_millis(delay));
-            assert_eq!(s.died(7, killed()), Verdict::Restart);
+            assert_eq!(s.died("affect-proc", 7, killed()), Verdict::Restart);
             std::thread::sleep(Duration::from_millis(delay + 5));
             assert!(s.take_due());
             assert!(!s.take_due());
             s.started();
         }
         assert_eq!(s.delay, Duration::from_millis(40));
-        let Verdict::Stop(line) = s.died(7, killed()) else {
+        let Verdict::Stop(line) = s.died("affect-proc", 7, killed()) else {
             panic!("a fourth death must stop the session")
         };
         assert!(line.contains("after 3 restarts"), "{line}");
@@ -145,11 +191,11 @@ mod tests {
     fn a_restarted_process_that_dies_at_once_is_a_fault_loop() {
         let mut s = Supervisor::new(&config(5, 60_000));
         // The first process may die at any time: it is restarted.
-        assert_eq!(s.died(7, killed()), Verdict::Restart);
+        assert_eq!(s.died("affect-proc", 7, killed()), Verdict::Restart);
         std::thread::sleep(Duration::from_millis(15));
         assert!(s.take_due());
         s.started();
-        let Verdict::Stop(line) = s.died(8, killed()) else {
+        let Verdict::Stop(line) = s.died("affect-proc", 8, killed()) else {
             panic!("a restarted process dying at once is a fault loop")
         };
         assert!(
@@ -161,6 +207,6 @@ mod tests {
     #[test]
     fn without_restarts_the_session_decides_as_before() {
         let mut s = Supervisor::new(&config(0, 0));
-        assert_eq!(s.died(7, killed()), Verdict::Unsupervised);
+        assert_eq!(s.died("affect-proc", 7, killed()), Verdict::Unsupervised);
     }
 }

@@ -40,6 +40,10 @@ struct Args {
     /// latency baseline of `affectrl bench latency`).
     #[arg(long)]
     uds: Option<PathBuf>,
+    /// Number the published views from N + 1 (the launcher gives a restarted pair's
+    /// world a base above its predecessor's views).
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    view_seq_base: u64,
 }
 
 fn main() {
@@ -64,6 +68,7 @@ fn main() {
             agents: args.ipc.agents.unwrap_or(1),
             wait: config.ipc.wait,
             idle_check: Duration::from_millis(args.idle_check_ms.max(10)),
+            view_seq_base: args.view_seq_base,
         };
         let served = serve::serve(&session, &config, &options)?;
         let end = served.end;
