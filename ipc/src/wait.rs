@@ -248,6 +248,12 @@ impl Waiter {
         }
     }
 
+    /// What blocking costs a waiter on this machine: a wake-up, as learnt from the
+    /// peer's (both sides run on the same cores), at most [`AUTO_MAX_WAKE_SPIN`].
+    fn block_cost(&self) -> Duration {
+        Duration::from_nanos(u64::from(self.wake_ns)).min(AUTO_MAX_WAKE_SPIN)
+    }
+
     /// The spin of the next wait of [`WaitMode::Auto`] (before the crowd check).
     fn plan(&self) -> Duration {
         let probe = self.waits.is_multiple_of(PROBE_EVERY);
@@ -260,8 +266,14 @@ impl Waiter {
                 Duration::ZERO
             };
         }
-        if !self.reported || !self.peer_asleep {
+        if !self.reported {
             return self.budget;
+        }
+        if !self.peer_asleep {
+            // Spin at least as long as a block would cost: a message that comes just
+            // after a short spin pays this side's whole wake-up, while spinning on a
+            // core no one else wants costs nothing.
+            return self.budget.max(self.block_cost());
         }
         let through_wake = self.budget + Duration::from_nanos(u64::from(self.wake_ns));
         if through_wake <= AUTO_MAX_WAKE_SPIN {
@@ -611,7 +623,8 @@ mod tests {
         }
         let awake = Duration::from_nanos(2_000 + 500) + TRANSIT;
         w.note_ring(false);
-        assert_eq!(w.plan(), awake);
+        // An awake peer: its service, but at least what a block would cost (a wake-up).
+        assert_eq!(w.plan(), WAKE_START);
         w.note_ring(true);
         assert_eq!(w.plan(), awake + WAKE_START);
         // A spin that caught the answer 40 µs in, of a 2 µs service: the wake-up is
@@ -651,6 +664,10 @@ mod tests {
         budget: u64,
         /// Per message received: whether it came while spinning.
         spun: Vec<bool>,
+        /// Every this many messages sent, the service takes `slow_ns` instead.
+        slow_every: usize,
+        slow_ns: u64,
+        sent: usize,
     }
 
     impl Side {
@@ -662,6 +679,18 @@ mod tests {
                 // Asleep from the start: both sides begin blocked.
                 budget: 0,
                 spun: Vec::new(),
+                slow_every: 0,
+                slow_ns: 0,
+                sent: 0,
+            }
+        }
+
+        /// The service of the message this side sends next.
+        fn service(&self) -> u64 {
+            if self.slow_every > 0 && self.sent % self.slow_every == self.slow_every - 1 {
+                self.slow_ns
+            } else {
+                self.service_ns
             }
         }
 
@@ -692,7 +721,8 @@ mod tests {
             spun,
             Duration::from_nanos(to.budget),
         );
-        to.w.note_peer_service(from.service_ns as u32);
+        to.w.note_peer_service(from.service() as u32);
+        from.sent += 1;
         to.spun.push(spun);
         got
     }
@@ -703,8 +733,8 @@ mod tests {
         let mut t = 0;
         for _ in 0..steps {
             let got = deliver(t, agent, world, wake_ns, transit);
-            let back = deliver(got + world.service_ns, world, agent, wake_ns, transit);
-            t = back + agent.service_ns;
+            let back = deliver(got + world.service(), world, agent, wake_ns, transit);
+            t = back + agent.service();
         }
     }
 
@@ -728,6 +758,34 @@ mod tests {
                 &agent.spun[..20]
             );
         }
+    }
+
+    #[test]
+    fn a_service_longer_than_the_recent_ones_but_shorter_than_a_wake_up_is_spun_through() {
+        // An agent that learns in 1.7 µs, and every 40th step (a trial's start, a judged
+        // step) in 30 µs: rare enough to leave the history of recent services, shorter
+        // than a blocked wait's 40 µs wake-up.
+        let mut agent = Side::new(1_700);
+        agent.slow_every = 40;
+        agent.slow_ns = 30_000;
+        let mut world = Side::new(1_000);
+        simulate(&mut agent, &mut world, 2_000, 40_000);
+        let slow_waits: Vec<bool> = world
+            .spun
+            .iter()
+            .enumerate()
+            .skip(200)
+            .filter(|(i, _)| i % 40 == 39)
+            .map(|(_, s)| *s)
+            .collect();
+        let spun = slow_waits.iter().filter(|s| **s).count();
+        assert_eq!(
+            spun,
+            slow_waits.len(),
+            "the world blocked on {} of {} waits for a 30 µs service",
+            slow_waits.len() - spun,
+            slow_waits.len()
+        );
     }
 
     #[test]
