@@ -205,7 +205,7 @@ pub(super) fn check_children(
     options: &LaunchOptions,
     node: &IoxNode,
     session: &Session,
-    mut supervisors: Option<&mut Supervisors>,
+    supervisors: Option<&mut Supervisors>,
 ) -> Option<Ending> {
     let pair_done = |g: usize| pairs[g].agents().all(|k| done.contains(&k));
     let all_done = !procs.is_empty()
@@ -250,7 +250,7 @@ pub(super) fn check_children(
         options,
         node,
         session,
-        supervisors.as_deref_mut(),
+        supervisors,
     );
     if !retired.is_empty() {
         for p in procs.iter_mut() {
