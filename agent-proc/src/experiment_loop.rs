@@ -103,6 +103,24 @@ pub trait Environment {
     /// The judgement of a step that crossed a social border (`view.crossing == 1`)
     /// in a social setting, in step order per slot.
     fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, Self::Error>;
+    /// The judgement of `view` if it is there now, else `None`: the loop leaves the
+    /// slot idle (its other slots go on) and asks again after the next batch
+    /// (`again`), or waits with [`Environment::wait_judge`] once no other slot can
+    /// step. An environment whose judge answers at once needs nothing more than the
+    /// default, which is [`Environment::judge`].
+    fn poll_judge(
+        &mut self,
+        slot: usize,
+        view: &ViewMsg,
+        again: bool,
+    ) -> Result<Option<Judgement>, Self::Error> {
+        let _ = again;
+        self.judge(slot, view).map(Some)
+    }
+    /// Wait for the judgement of a `view` that [`Environment::poll_judge`] did not have.
+    fn wait_judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, Self::Error> {
+        self.judge(slot, view)
+    }
     /// The state of `slot`'s run after one of its trials (every
     /// [`ExperimentLoop::with_checkpoints`] trials), handed over after that trial's
     /// record went to the sink, to be kept where a rerun finds it. The default drops it.
@@ -229,6 +247,16 @@ struct Slot {
     started: Instant,
     /// The views its source judged in this run, when the loop records them.
     judged: Vec<View>,
+    /// A stepped step whose judgement has not come yet: the slot idles until it does.
+    awaiting: Option<Awaiting>,
+}
+
+/// A step the world did whose judgement the loop still waits for.
+#[derive(Clone, Copy)]
+struct Awaiting {
+    view: ViewMsg,
+    action: Action,
+    out: StepOutcome,
 }
 
 /// The experiment loop over K slots (see the module doc).
@@ -401,6 +429,7 @@ impl ExperimentLoop {
                 missing_affect: 0,
                 started: Instant::now(),
                 judged,
+                awaiting: None,
             });
         }
         let Some(slot) = self.slots[k].as_mut() else {
@@ -438,6 +467,7 @@ impl ExperimentLoop {
             }
             self.acts[k] = match self.slots[k].as_mut() {
                 None => SlotAct::Idle,
+                Some(s) if s.awaiting.is_some() => SlotAct::Idle,
                 Some(s) if s.reset_due => SlotAct::Reset(TrialStart {
                     run: s.run,
                     trial: s.trial,
@@ -483,77 +513,143 @@ impl ExperimentLoop {
                 SlotAct::Step(action) => action,
             };
             self.steps += 1;
-            let judgement = if self.social && out.crossing {
-                let view = ViewMsg {
-                    view: View {
-                        seq: out.view_seq,
-                        agent: self.first_agent + k as u32,
-                        trial: slot.trial,
-                        step: out.step,
-                        action: action as u8,
-                        food: u8::from(out.food),
-                        social_on: u8::from(slot.social_on),
-                        _pad: 0,
-                        before: slot.pose,
-                        after: out.pose,
-                    },
-                    run: slot.run,
-                    crossing: 1,
-                    lineage: 0,
-                    _pad: [0; 2],
-                };
-                if self.record_judged {
-                    slot.judged.push(view.view);
-                }
-                env.judge(k, &view).map_err(LoopError::Env)?
-            } else {
-                Judgement::NotJudged
-            };
-            let report = slot.learner.learn(&Experience {
-                s: &slot.s,
-                action,
-                env_reward: out.reward,
-                s_next: &out.percept,
-                food: out.food,
-                judgement,
-            });
-            slot.social_steps += u32::from(report.social_given);
-            slot.missing_affect += u32::from(report.missing);
-            slot.s = out.percept;
-            slot.pose = out.pose;
-            if out.food || out.capped {
-                let (run, trial) = (slot.run, slot.trial);
-                if slot.learner.diverged(&out.percept) {
-                    return Err(LoopError::Diverged { run, trial });
-                }
-                let done = TrialDone {
-                    slot: k,
-                    run,
-                    trial,
-                    outcome: TrialOutcome {
-                        steps: out.step,
-                        censored: out.capped,
-                        social_steps: slot.social_steps,
-                        missing_affect: slot.missing_affect,
-                    },
-                    wall_s: slot.started.elapsed().as_secs_f64(),
-                };
-                sink(&done).map_err(LoopError::Env)?;
-                let every = self.checkpoint_every;
-                if every > 0 && trial.is_multiple_of(every) && trial < self.trials {
-                    let mut learner = Vec::new();
-                    slot.learner.save(&mut learner);
-                    let state = RunCheckpoint {
-                        setting: self.setting,
-                        run,
-                        trials_done: trial,
-                        learner,
-                        judged: slot.judged.clone(),
-                    };
-                    env.checkpoint(k, state).map_err(LoopError::Env)?;
-                }
-                self.begin_next_trial(k);
+            if !(self.social && out.crossing) {
+                self.finish_step(k, action, out, Judgement::NotJudged, env, sink)?;
+                continue;
             }
+            let view = ViewMsg {
+                view: View {
+                    seq: out.view_seq,
+                    agent: self.first_agent + k as u32,
+                    trial: slot.trial,
+                    step: out.step,
+                    action: action as u8,
+                    food: u8::from(out.food),
+                    social_on: u8::from(slot.social_on),
+                    _pad: 0,
+                    before: slot.pose,
+                    after: out.pose,
+                },
+                run: slot.run,
+                crossing: 1,
+                lineage: 0,
+                _pad: [0; 2],
+            };
+            if self.record_judged {
+                slot.judged.push(view.view);
+            }
+            match env.poll_judge(k, &view, false).map_err(LoopError::Env)? {
+                Some(judgement) => self.finish_step(k, action, out, judgement, env, sink)?,
+                None => slot.awaiting = Some(Awaiting { view, action, out }),
+            }
+        }
+        self.settle_awaiting(env, sink)
+    }
+
+    /// Finish the steps whose judgements have come since; when every slot with a run
+    /// waits for one, wait for the first (else the next batch would be empty).
+    fn settle_awaiting<E: Environment>(
+        &mut self,
+        env: &mut E,
+        sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<(), LoopError<E::Error>> {
+        loop {
+            let mut waiting = None;
+            for k in 0..self.slots.len() {
+                let Some(aw) = self.slots[k].as_ref().and_then(|s| s.awaiting) else {
+                    continue;
+                };
+                match env.poll_judge(k, &aw.view, true).map_err(LoopError::Env)? {
+                    Some(judgement) => self.resume_awaiting(k, judgement, env, sink)?,
+                    None => {
+                        waiting.get_or_insert((k, aw.view));
+                    }
+                }
+            }
+            let Some((k, view)) = waiting else {
+                return Ok(());
+            };
+            let can_step = self.slots.iter().flatten().any(|s| s.awaiting.is_none());
+            if can_step {
+                return Ok(());
+            }
+            let judgement = env.wait_judge(k, &view).map_err(LoopError::Env)?;
+            self.resume_awaiting(k, judgement, env, sink)?;
+        }
+    }
+
+    /// Finish slot `k`'s awaited step with its judgement.
+    fn resume_awaiting<E: Environment>(
+        &mut self,
+        k: usize,
+        judgement: Judgement,
+        env: &mut E,
+        sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<(), LoopError<E::Error>> {
+        let Some(aw) = self.slots[k].as_mut().and_then(|s| s.awaiting.take()) else {
+            return Ok(());
+        };
+        self.finish_step(k, aw.action, aw.out, judgement, env, sink)
+    }
+
+    /// The rest of slot `k`'s step once its judgement is known: learning, and at a
+    /// trial's end its record, checkpoint and the next trial.
+    fn finish_step<E: Environment>(
+        &mut self,
+        k: usize,
+        action: Action,
+        out: StepOutcome,
+        judgement: Judgement,
+        env: &mut E,
+        sink: &mut impl FnMut(&TrialDone) -> Result<(), E::Error>,
+    ) -> Result<(), LoopError<E::Error>> {
+        let Some(slot) = self.slots[k].as_mut() else {
+            return Ok(());
+        };
+        let report = slot.learner.learn(&Experience {
+            s: &slot.s,
+            action,
+            env_reward: out.reward,
+            s_next: &out.percept,
+            food: out.food,
+            judgement,
+        });
+        slot.social_steps += u32::from(report.social_given);
+        slot.missing_affect += u32::from(report.missing);
+        slot.s = out.percept;
+        slot.pose = out.pose;
+        if out.food || out.capped {
+            let (run, trial) = (slot.run, slot.trial);
+            if slot.learner.diverged(&out.percept) {
+                return Err(LoopError::Diverged { run, trial });
+            }
+            let done = TrialDone {
+                slot: k,
+                run,
+                trial,
+                outcome: TrialOutcome {
+                    steps: out.step,
+                    censored: out.capped,
+                    social_steps: slot.social_steps,
+                    missing_affect: slot.missing_affect,
+                },
+                wall_s: slot.started.elapsed().as_secs_f64(),
+            };
+            sink(&done).map_err(LoopError::Env)?;
+            let every = self.checkpoint_every;
+            if every > 0 && trial.is_multiple_of(every) && trial < self.trials {
+                let mut learner = Vec::new();
+                slot.learner.save(&mut learner);
+                let state = RunCheckpoint {
+                    setting: self.setting,
+                    run,
+                    trials_done: trial,
+                    learner,
+                    judged: slot.judged.clone(),
+                };
+                env.checkpoint(k, state).map_err(LoopError::Env)?;
+            }
+            self.begin_next_trial(k);
         }
         Ok(())
     }
@@ -615,6 +711,12 @@ mod tests {
         /// (this environment's name, a log shared by several) of submits and steps.
         log: Option<(usize, CallLog)>,
         checkpoints: Vec<RunCheckpoint>,
+        /// Polls of each view that find no judgement yet before it comes.
+        defer_polls: u32,
+        /// Per slot: polls left before its current view's judgement comes.
+        pending: Vec<u32>,
+        /// Calls of `wait_judge`.
+        waited: u32,
     }
 
     impl Fake {
@@ -631,6 +733,9 @@ mod tests {
                 submitted: None,
                 log: None,
                 checkpoints: Vec::new(),
+                defer_polls: 0,
+                pending: vec![0; slots],
+                waited: 0,
             }
         }
     }
@@ -712,6 +817,29 @@ mod tests {
             Ok(self.judgement)
         }
 
+        fn poll_judge(
+            &mut self,
+            slot: usize,
+            view: &ViewMsg,
+            again: bool,
+        ) -> Result<Option<Judgement>, String> {
+            if !again {
+                self.judge(slot, view)?;
+                self.pending[slot] = self.defer_polls;
+            }
+            if self.pending[slot] > 0 {
+                self.pending[slot] -= 1;
+                return Ok(None);
+            }
+            Ok(Some(self.judgement))
+        }
+
+        fn wait_judge(&mut self, slot: usize, _view: &ViewMsg) -> Result<Judgement, String> {
+            self.waited += 1;
+            self.pending[slot] = 0;
+            Ok(self.judgement)
+        }
+
         fn checkpoint(&mut self, slot: usize, state: RunCheckpoint) -> Result<(), String> {
             self.calls
                 .push(format!("checkpoint {slot} after {}", state.trials_done));
@@ -736,6 +864,64 @@ mod tests {
             Ok(())
         })?;
         Ok(done)
+    }
+
+    #[test]
+    fn a_judgement_that_comes_later_idles_its_slot_only_and_changes_no_number() {
+        let lens: fn(usize, u32) -> u32 = |k, _| [4, 7, 10][k];
+        // Trials 2 and 3 in the critical period: the judgements count.
+        let mut c = config(3);
+        c.social.b.first = 2;
+        c.social.b.last = 3;
+        let play = |defer_polls: u32, slots: usize| {
+            let mut lp = ExperimentLoop::new(&c, Setting::B, &[1, 2, 3, 4, 5], slots);
+            let mut env = Fake::new(slots, lens);
+            env.defer_polls = defer_polls;
+            let done = collect(&mut lp, &mut env).unwrap();
+            let mut rows: Vec<(u32, u32, TrialOutcome)> =
+                done.iter().map(|d| (d.run, d.trial, d.outcome)).collect();
+            rows.sort_by_key(|r| (r.0, r.1));
+            let mut judged: Vec<(u32, u32, u32, u64)> = env
+                .judged
+                .iter()
+                .map(|&(_, run, trial, step, seq)| (run, trial, step, seq))
+                .collect();
+            judged.sort();
+            let batches = env.calls.iter().filter(|c| c.starts_with("batch")).count();
+            let idle_batches = env
+                .calls
+                .iter()
+                .filter(|c| *c == "batch resets [] steps []")
+                .count();
+            (rows, judged, batches, env.waited, idle_batches)
+        };
+        let at_once = play(0, 1);
+        let social: u32 = at_once.0.iter().map(|r| r.2.social_steps).sum();
+        assert!(social > 0, "the judgements gave social rewards");
+        // One slot: nothing else can step, so the loop waits for each late judgement.
+        let one = play(2, 1);
+        assert_eq!(one.0, at_once.0);
+        assert_eq!(one.1, at_once.1);
+        assert_eq!(one.3 as usize, one.1.len(), "waited once per judged step");
+        assert_eq!(one.2, at_once.2, "and submitted no extra batch");
+        // Three slots: the others step while one waits; same trials, same judged views.
+        let three_at_once = play(0, 3);
+        let three = play(2, 3);
+        assert_eq!(three.0, three_at_once.0);
+        assert_eq!(three.1, three_at_once.1);
+        assert!(
+            three.2 > three_at_once.2,
+            "slots idled while their judgement was due: {} batches against {}",
+            three.2,
+            three_at_once.2
+        );
+        assert!(
+            three.3 < one.3,
+            "the loop waited less: {} against {}",
+            three.3,
+            one.3
+        );
+        assert_eq!(three.4, 0, "no batch without a step");
     }
 
     #[test]

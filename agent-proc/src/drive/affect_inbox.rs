@@ -258,6 +258,17 @@ impl AffectInbox {
         }
     }
 
+    /// The judgement of `want` if its answer is in the inbox now (every message that
+    /// came is checked as [`AffectInbox::judgement`] does); `None` when it is not, or
+    /// when no affect process is connected (then [`AffectInbox::judgement`] decides).
+    pub fn try_judgement(&mut self, want: ViewKey) -> Result<Option<Judgement>, DriveError> {
+        self.last_want = Some(want);
+        if self.publishers() == 0 {
+            return Ok(None);
+        }
+        Ok(self.state.drain(want)?.map(|m| self.accept(&m)))
+    }
+
     fn accept(&mut self, m: &AffectMsg) -> Judgement {
         match AffectKind::from_u8(m.kind) {
             Some(AffectKind::Judgement) => {

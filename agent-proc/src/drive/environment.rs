@@ -214,17 +214,43 @@ impl Environment for IpcEnvironment<'_, '_> {
 
     fn judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, DriveError> {
         self.crossings += 1;
-        let want = ViewKey {
-            view_seq: view.view.seq,
-            run: view.run,
-            trial: view.view.trial,
-            step: view.view.step,
-        };
+        self.wait_judge(slot, view)
+    }
+
+    /// A deterministic source's answer is taken when it is there, so the loop's other
+    /// agents step while the affect process judges; a live source's is waited for at
+    /// once (its patience runs from the step).
+    fn poll_judge(
+        &mut self,
+        slot: usize,
+        view: &ViewMsg,
+        again: bool,
+    ) -> Result<Option<Judgement>, DriveError> {
+        if !again {
+            self.crossings += 1;
+        }
+        if self.live(slot) {
+            return self.wait_judge(slot, view).map(Some);
+        }
+        self.inboxes[slot].try_judgement(view_key(view))
+    }
+
+    fn wait_judge(&mut self, slot: usize, view: &ViewMsg) -> Result<Judgement, DriveError> {
+        let want = view_key(view);
         let patience = if self.live(slot) {
             Patience::Live(self.affect_timeout)
         } else {
             Patience::Deterministic(DETERMINISTIC_STALL.max(self.affect_timeout))
         };
         self.inboxes[slot].judgement(self.node, want, patience)
+    }
+}
+
+fn view_key(view: &ViewMsg) -> ViewKey {
+    ViewKey {
+        view_seq: view.view.seq,
+        run: view.run,
+        trial: view.view.trial,
+        step: view.view.step,
     }
 }
