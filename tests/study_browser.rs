@@ -249,11 +249,15 @@ fn robot_red(rgb: &[u64]) -> bool {
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// A study folder: the video (`empty_s` seconds without a face after each fearful
-/// face), a short experiment (12 trials of at most 600 steps, feedback counting in
-/// trials 2-11) and a study file of `runs` runs of setting a, paced social steps of
-/// `social_step_s`, the `[breaks]` table `breaks` and the `[faults]` table `faults`.
+/// face), a short experiment (`trials` trials of at most 600 steps, feedback counting
+/// in the trials of `period`) and a study file of `runs` runs of setting a, paced
+/// social steps of `social_step_s`, the `[breaks]` table `breaks` and the `[faults]`
+/// table `faults`.
+#[allow(clippy::too_many_arguments)]
 fn study_folder(
     name: &str,
+    trials: u32,
+    period: (u32, u32),
     runs: u32,
     social_step_s: f64,
     breaks: &str,
@@ -267,7 +271,7 @@ fn study_folder(
     affectrl::study::rehearsal::make_faces_video_with_empty(&dir.join("faces.mp4"), 240, empty_s)
         .unwrap();
     let config = Command::new(affectrl())
-        .args(["config", "--trials", "12"])
+        .args(["config", "--trials", &trials.to_string()])
         .output()
         .unwrap();
     let mut text = String::from_utf8(config.stdout).unwrap();
@@ -275,8 +279,8 @@ fn study_folder(
     let a = text.find("[social.a]").unwrap();
     let (head, tail) = text.split_at(a);
     let tail = tail
-        .replacen("first = 20", "first = 2", 1)
-        .replacen("last = 30", "last = 11", 1);
+        .replacen("first = 20", &format!("first = {}", period.0), 1)
+        .replacen("last = 30", &format!("last = {}", period.1), 1);
     std::fs::write(dir.join("exp.toml"), format!("{head}{tail}")).unwrap();
     std::fs::write(
         dir.join("study.toml"),
@@ -321,6 +325,14 @@ fn walk_to_the_task(d: &Driver, url: &str, consent: bool, shots: Option<&Path>) 
         &shown("calibration"),
     );
     if let Some(s) = shots {
+        d.wait(
+            "the camera's view on the calibration page",
+            Duration::from_secs(20),
+            &format!(
+                "return window.selfViewsShown > 0 || {}",
+                shown("task").trim_start_matches("return ")
+            ),
+        );
         d.screenshot(&s.join("participant-calibration.png"));
     }
     d.wait(
@@ -328,6 +340,31 @@ fn walk_to_the_task(d: &Driver, url: &str, consent: bool, shots: Option<&Path>) 
         Duration::from_secs(40),
         &shown("task"),
     );
+    // The participant saw the camera's annotated frames while calibrating.
+    assert_eq!(
+        d.js("const i = document.getElementById('self-view'); return window.selfViewsShown > 0 && i.complete && i.naturalWidth === 320"),
+        json!(true),
+        "the calibration showed no camera self-view (frames shown: {})",
+        d.js("return window.selfViewsShown")
+    );
+}
+
+/// Steps of the trials before trial `first` in run `run` of a folder's trials.csv.
+fn steps_before(res: &Path, run: u32, first: u32) -> Vec<u64> {
+    let text = std::fs::read_to_string(res.join("trials.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (c_run, c_trial, c_steps) = (col("run"), col("trial"), col("steps"));
+    let mut steps: Vec<(u32, u64)> = lines
+        .map(|l| l.split(',').collect::<Vec<_>>())
+        .filter(|f| f[c_run] == run.to_string())
+        .map(|f| (f[c_trial].parse().unwrap(), f[c_steps].parse().unwrap()))
+        .filter(|(t, _)| *t < first)
+        .collect();
+    steps.sort();
+    assert_eq!(steps.len() as u32, first - 1, "{text}");
+    steps.into_iter().map(|(_, s)| s).collect()
 }
 
 /// Wait for the study to end; its exit status and its stderr.
@@ -355,6 +392,8 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
     let dir = study_folder(
         "study-browser",
+        20,
+        (10, 19),
         1,
         0.02,
         "every_minutes = 0",
@@ -404,13 +443,26 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     };
     let mut watch = Watch::join(&id);
 
+    // Paused before the task: the run starts held, before its first step.
+    d.js("document.getElementById('pause').click()");
+
     // Consent, instructions, calibration.
     d.switch(&participant_window);
     walk_to_the_task(&d, &study.participant, true, shots.as_deref());
 
-    // Pause at once (the run started with the task): the steps stop; resume: they go on.
-    d.switch(&experimenter_window);
-    d.js("document.getElementById('pause').click()");
+    // Before the first step the page tells from the plan how far the feedback is (the
+    // steps of the trials before it; their time once the robot stepped).
+    d.wait(
+        "the time to the feedback before the first step",
+        Duration::from_secs(10),
+        "const s = window.studyState; return !!(s && s.joined && !s.step && s.next_feedback) && / · your feedback counts from trial 10$/.test(document.getElementById('task-status').textContent)",
+    );
+    let first_steps = d.js("return window.studyState.next_feedback.steps");
+    // What the page said at a held step before the feedback: (trial, step, steps left
+    // as the gateway counted them).
+    let mut ahead: Option<(u32, u32, u64)> = None;
+
+    // Paused (the run started with the task): the steps stop; resume: they go on.
     for moment in 0..2 {
         d.switch(&experimenter_window);
         d.js("document.getElementById('pause').click()");
@@ -425,7 +477,10 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
             d.js("document.getElementById('resume').click()");
             let t = Instant::now();
             while watch.drain().is_none() {
-                assert!(t.elapsed() < Duration::from_secs(20), "no step at all");
+                assert!(
+                    t.elapsed() < Duration::from_secs(20),
+                    "no step within 20 s of resume (the run started paused)"
+                );
                 std::thread::sleep(Duration::from_millis(5));
             }
             d.js("document.getElementById('pause').click()");
@@ -451,6 +506,31 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
             &format!("return window.studyState && window.studyState.step && window.studyState.step.seq === {}", still.view.seq),
         );
         std::thread::sleep(Duration::from_millis(300));
+        if still.view.trial < 10 {
+            // Still exploring before the feedback: the steps left and their time at the
+            // pace measured, on the page.
+            let f = d.js("return window.studyState.next_feedback");
+            let text = d.js("return document.getElementById('task-status').textContent");
+            let secs = f["s"]
+                .as_f64()
+                .unwrap_or_else(|| panic!("no time to the feedback at a step: {f}"));
+            let said = if secs < 1.0 {
+                "in less than a second".to_string()
+            } else {
+                "in about".to_string()
+            };
+            assert!(
+                text.as_str()
+                    .unwrap()
+                    .contains(&format!("your feedback counts from trial 10, {said}")),
+                "the page says {text} (the gateway: {f})"
+            );
+            ahead = Some((
+                still.view.trial,
+                still.view.step,
+                f["steps"].as_u64().unwrap(),
+            ));
+        }
         let (x, y, heading) = (
             still.view.after.x,
             still.view.after.y,
@@ -512,6 +592,35 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
         Duration::from_secs(5),
         "return document.getElementById('participants').textContent === '2'",
     );
+    // The participant's time passed the plan (the pauses count, the plan's paced steps
+    // are short): the experimenter page says by how much.
+    d.wait(
+        "the time over the plan",
+        Duration::from_secs(60),
+        "return window.studyState.used_s > window.studyState.planned_s + 1",
+    );
+    let over = d.js(
+        "const s = window.studyState; return [document.getElementById('left').textContent, document.getElementById('left-what').textContent, s.used_s - s.planned_s]",
+    );
+    let text = over[0].as_str().unwrap();
+    let (m, sec) = text
+        .strip_prefix("over plan by ")
+        .and_then(|t| t.split_once(':'))
+        .unwrap_or_else(|| panic!("the experimenter page says {over}, not \"over plan by M:SS\""));
+    let shown_s = m.parse::<f64>().unwrap() * 60.0 + sec.parse::<f64>().unwrap();
+    assert!(
+        sec.len() == 2
+            && over[1] == json!("")
+            && (shown_s - over[2].as_f64().unwrap()).abs() <= 1.5,
+        "the experimenter page says {over}"
+    );
+    d.switch(&participant_window);
+    assert_eq!(
+        d.js("return document.getElementById('left').textContent"),
+        json!("a little more than planned"),
+        "the participant page's time left past the plan"
+    );
+    d.switch(&experimenter_window);
     d.switch(&second);
     d.close();
     d.switch(&experimenter_window);
@@ -535,6 +644,24 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
     assert!(status.success(), "the study failed: {stderr}");
     let res = dir.join("res");
+    // The steps to the feedback the pages were told are the steps the run played.
+    let pre = steps_before(&res, 0, 10);
+    assert_eq!(
+        first_steps,
+        json!(pre.iter().sum::<u64>()),
+        "before the first step (trials 1-9 played {pre:?})"
+    );
+    match ahead {
+        Some((trial, step, left)) => {
+            let played: u64 = pre[..trial as usize - 1].iter().sum::<u64>() + u64::from(step);
+            assert_eq!(
+                left,
+                pre.iter().sum::<u64>() - played,
+                "at trial {trial} step {step} (trials 1-9 played {pre:?})"
+            );
+        }
+        None => println!("(no held step before the feedback: its time on the page not seen)"),
+    }
     let meta: Value =
         serde_json::from_str(&std::fs::read_to_string(res.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["study"]["participant"], json!("T1"));
@@ -664,6 +791,8 @@ fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_
     // without one.
     let dir = study_folder(
         "study-faults",
+        12,
+        (2, 11),
         2,
         0.02,
         "every_minutes = 0\nafter_each_run = true\nminutes = 0.05",
@@ -734,6 +863,19 @@ fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_
     let text = text.as_str().unwrap();
     assert!(
         text.contains("Time for a break") && text.contains("You can continue in"),
+        "the break page says {text:?}"
+    );
+    // And how far the feedback is after it: run 2's steps before its period, at run
+    // 1's pace.
+    let next = d.js("return window.studyState.next_feedback");
+    assert!(
+        next["trial"] == json!(2) && next["s"].as_f64().is_some_and(|s| s > 0.0),
+        "during the break the gateway tells {next}"
+    );
+    assert!(
+        text.contains(
+            "After the break the robot explores first: your feedback counts from trial 2, in "
+        ),
         "the break page says {text:?}"
     );
     assert_eq!(
@@ -894,6 +1036,11 @@ fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_
     );
     assert!(stderr.contains("run 2 of 2 done"), "{stderr}");
     assert_eq!((run_rows(0), run_rows(1)), (12, 12));
+    assert_eq!(
+        next["steps"],
+        json!(steps_before(&res, 1, 2)[0]),
+        "the steps before run 2's feedback told during the break"
+    );
     let events = event_names(&res);
     let count = |name: &str| events.iter().filter(|(e, _)| e == name).count();
     assert_eq!(count("consent"), 1, "{events:?}");

@@ -43,6 +43,9 @@ pub struct AppState {
     pub text: broadcast::Sender<Arc<str>>,
     /// Preview JPEGs to the experimenter pages.
     pub preview: broadcast::Sender<Arc<[u8]>>,
+    /// The same, of the frames read during the calibration, to the participant pages
+    /// (their self-view: the face being read).
+    pub self_view: broadcast::Sender<Arc<[u8]>>,
     pub participants: AtomicUsize,
     pub experimenters: AtomicUsize,
     pub paused: AtomicBool,
@@ -67,6 +70,7 @@ impl AppState {
     pub fn new(token: String, plan: Plan) -> Arc<AppState> {
         let (text, _) = broadcast::channel(64);
         let (preview, _) = broadcast::channel(4);
+        let (self_view, _) = broadcast::channel(4);
         let flow = Flow::new(&plan);
         Arc::new(AppState {
             token,
@@ -77,6 +81,7 @@ impl AppState {
             world: Mutex::new(None),
             text,
             preview,
+            self_view,
             participants: AtomicUsize::new(0),
             experimenters: AtomicUsize::new(0),
             paused: AtomicBool::new(false),

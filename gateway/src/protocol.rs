@@ -38,6 +38,10 @@ pub struct SessionCmd {
     pub index: u32,
     /// A break comes before this run.
     pub break_before: bool,
+    /// Steps of each trial before the critical period, as the study's plan played them
+    /// (the run plays the same steps there: no affect counts yet).
+    #[serde(default)]
+    pub pre_trial_steps: Vec<u32>,
 }
 
 /// Study → gateway.

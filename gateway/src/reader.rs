@@ -100,6 +100,81 @@ struct Live {
     ended: bool,
     /// Arrival times of steps by seq, for the draw-time reports.
     arrivals: VecDeque<(u64, u64)>,
+    /// Steps of each trial before the critical period (the study's plan).
+    pre_trial_steps: Vec<u32>,
+    /// When the run started (the gateway subscribed to the results), the time since
+    /// then the agents were held, and the last poll (to add to it).
+    started: Option<Instant>,
+    held: Duration,
+    last_poll: Option<Instant>,
+    /// The first step seen before the critical period: when, the time held by then,
+    /// and the steps played by then (the start-up before it is not the pace).
+    pace_from: Option<(Instant, Duration, u64)>,
+    /// Seconds a step took before the critical period: measured in this run, or carried
+    /// over from the sitting's previous run until this one stepped.
+    pace_s: Option<f64>,
+}
+
+/// How far the feedback is while the robot explores before the critical period: the
+/// trial it counts from, the steps still to play before it, and their expected time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeedbackAhead {
+    pub trial: u32,
+    pub steps: u64,
+    /// `steps` times the measured seconds a step (none before any pace is known).
+    pub seconds: Option<f64>,
+}
+
+/// Steps played and still to play before the critical period at step `step` of trial
+/// `trial` (both from 1; step 0: the trial has not stepped yet), from the steps of each
+/// trial before it; none once the period started.
+pub fn steps_before_period(pre: &[u32], trial: u32, step: u32) -> Option<(u64, u64)> {
+    let t = trial.max(1) as usize;
+    if t > pre.len() {
+        return None;
+    }
+    let played: u64 = pre[..t - 1].iter().map(|&s| u64::from(s)).sum::<u64>() + u64::from(step);
+    let total: u64 = pre.iter().map(|&s| u64::from(s)).sum();
+    Some((played, total.saturating_sub(played)))
+}
+
+impl Live {
+    /// The newest step's (trial, step), or trial 1 step 0 before the first.
+    fn position(&self) -> (u32, u32) {
+        self.step.map_or((1, 0), |s| (s.1, s.2))
+    }
+
+    /// Measure the pace from the steps played before the period since the first one
+    /// seen, over the time since then (holds excluded).
+    fn measure_pace(&mut self, now: Instant) {
+        let (trial, step) = self.position();
+        let Some((played, _)) = steps_before_period(&self.pre_trial_steps, trial, step) else {
+            return;
+        };
+        if self.started.is_none() || played == 0 {
+            return;
+        }
+        let Some((t0, held0, played0)) = self.pace_from else {
+            self.pace_from = Some((now, self.held, played));
+            return;
+        };
+        let stepping = now
+            .duration_since(t0)
+            .saturating_sub(self.held.saturating_sub(held0));
+        if played > played0 && !stepping.is_zero() {
+            self.pace_s = Some(stepping.as_secs_f64() / (played - played0) as f64);
+        }
+    }
+
+    fn feedback_ahead(&self) -> Option<FeedbackAhead> {
+        let (trial, step) = self.position();
+        let (_, steps) = steps_before_period(&self.pre_trial_steps, trial, step)?;
+        Some(FeedbackAhead {
+            trial: self.period?.0,
+            steps,
+            seconds: self.pace_s.map(|p| p * steps as f64),
+        })
+    }
 }
 
 /// Why joining or following a session failed: the text of the gateway's line.
@@ -234,6 +309,11 @@ fn world_json(config: &Config, cmd: &SessionCmd) -> Result<(String, Live), Reade
         period,
         social,
         cell_size: config.world.cell_size,
+        pre_trial_steps: if period.is_some() {
+            cmd.pre_trial_steps.clone()
+        } else {
+            Vec::new()
+        },
         ..Default::default()
     };
     Ok((world.to_string(), live))
@@ -258,7 +338,10 @@ pub fn run(state: Arc<AppState>) {
         // A new session named by the study: leave the old one, join the new when ready.
         if joined.as_ref().map(|j| &j.cmd) != wanted.as_ref() {
             if joined.take().is_some() {
-                live = Live::default();
+                live = Live {
+                    pace_s: live.pace_s,
+                    ..Live::default()
+                };
             }
             if let Some(cmd) = wanted
                 .as_ref()
@@ -276,7 +359,10 @@ pub fn run(state: Arc<AppState>) {
                             *state.world.lock().unwrap_or_else(|p| p.into_inner()) =
                                 Some(world.clone());
                             state.broadcast(world);
-                            live = l;
+                            live = Live {
+                                pace_s: live.pace_s,
+                                ..l
+                            };
                             if cmd.break_before {
                                 let length = Duration::from_secs_f64(state.plan.break_s);
                                 state
@@ -391,6 +477,7 @@ fn poll(
         live.judged.truncate(JUDGED_SHOWN);
     }
     let mut newest_preview = None;
+    let mut newest_self_view = None;
     while let Some(s) = j.ports.preview.receive().map_err(e("a preview"))? {
         let m: &PreviewMsg = &s;
         let Ok(jpeg) = m.validate() else { continue };
@@ -401,26 +488,41 @@ fn poll(
             live.last_face = Some(now);
         }
         live.reading = Some((m.affect.face, m.affect.intensities, m.face_box, m.frame));
-        state
-            .flow
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .reading(&m.affect, now);
+        let calibrating = {
+            let mut flow = state.flow.lock().unwrap_or_else(|p| p.into_inner());
+            let calibrating = matches!(flow.phase, Phase::CalibrateSmile | Phase::CalibrateFear);
+            // A reading counts only while the participant's page asks for it.
+            if state.participants.load(Ordering::Relaxed) > 0 {
+                flow.reading(&m.affect, now);
+            }
+            calibrating
+        };
         // Binary frame: 8 bytes frame number, 8 bytes frame_ns, then the JPEG.
         let mut bytes = Vec::with_capacity(16 + jpeg.len());
         bytes.extend_from_slice(&m.frame.to_le_bytes());
         bytes.extend_from_slice(&m.frame_ns.to_le_bytes());
         bytes.extend_from_slice(jpeg);
+        let bytes: Arc<[u8]> = Arc::from(bytes);
+        if calibrating {
+            newest_self_view = Some(bytes.clone());
+        }
         newest_preview = Some(bytes);
     }
     if let Some(bytes) = newest_preview {
         if state.experimenters.load(Ordering::Relaxed) > 0 {
-            let _ = state.preview.send(Arc::from(bytes));
+            let _ = state.preview.send(bytes);
+        }
+    }
+    // The participant sees the camera only while calibrating (a frame read then).
+    if let Some(bytes) = newest_self_view {
+        if state.participants.load(Ordering::Relaxed) > 0 {
+            let _ = state.self_view.send(bytes);
         }
     }
     // Start the run (subscribe to the results) once the participant is ready.
     let ready = state.flow.lock().unwrap_or_else(|p| p.into_inner()).ready();
     if ready && j.ports.results.is_none() {
+        live.started = Some(now);
         j.ports.results = Some(
             j.results_service
                 .subscriber_builder()
@@ -455,6 +557,13 @@ fn poll(
             .then_some(state.plan.no_face_warning_s),
         no_face_s,
     );
+    if live.started.is_some() && live.hold != HoldKind::Release {
+        if let Some(t) = live.last_poll {
+            live.held += now.duration_since(t);
+        }
+    }
+    live.last_poll = Some(now);
+    live.measure_pace(now);
     if kind != live.hold || live.hold_seq == 0 {
         live.hold_seq += 1;
         j.ports
@@ -528,6 +637,7 @@ fn snapshot(live: &Live, state: &AppState, now: Instant, joined: bool) -> String
     let break_left = flow
         .break_until
         .map(|t| t.saturating_duration_since(now).as_secs_f64());
+    let feedback = if joined { live.feedback_ahead() } else { None };
     json!({
         "type": "state",
         "phase": flow.phase,
@@ -553,6 +663,8 @@ fn snapshot(live: &Live, state: &AppState, now: Instant, joined: bool) -> String
         "experimenters": state.experimenters.load(Ordering::Relaxed),
         "used_s": used,
         "left_s": (state.plan.total_s - used).max(0.0),
+        "planned_s": state.plan.total_s,
+        "next_feedback": feedback.map(|f| json!({"trial": f.trial, "steps": f.steps, "s": f.seconds})),
         "break_left_s": break_left,
         "calibration": calib,
         "rejected": state.rejected.load(Ordering::Relaxed),
@@ -566,6 +678,48 @@ fn snapshot(live: &Live, state: &AppState, now: Instant, joined: bool) -> String
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_steps_before_the_critical_period_are_counted_from_the_plan() {
+        // Trials 1-3 before the period, of 10, 20 and 30 steps.
+        let pre = [10, 20, 30];
+        assert_eq!(
+            steps_before_period(&pre, 1, 0),
+            Some((0, 60)),
+            "not stepped yet"
+        );
+        assert_eq!(steps_before_period(&pre, 1, 4), Some((4, 56)));
+        assert_eq!(steps_before_period(&pre, 2, 1), Some((11, 49)));
+        assert_eq!(steps_before_period(&pre, 3, 30), Some((60, 0)));
+        assert_eq!(steps_before_period(&pre, 4, 1), None, "the period started");
+        assert_eq!(steps_before_period(&[], 1, 0), None, "no period");
+        let mut live = Live {
+            pre_trial_steps: pre.to_vec(),
+            period: Some((4, 6)),
+            ..Default::default()
+        };
+        let f = live.feedback_ahead().unwrap();
+        assert_eq!((f.trial, f.steps, f.seconds), (4, 60, None), "no pace yet");
+        // The first step seen (trial 1 step 4) starts the clock; 130 ms later, 20 of
+        // them held, trial 2's first step: 7 steps in 110 ms.
+        let t0 = Instant::now();
+        live.started = Some(t0 - Duration::from_secs(1));
+        live.held = Duration::from_millis(500);
+        live.step = Some((4, 1, 4, 0.0, 0.0, 0, 0, t0));
+        live.measure_pace(t0);
+        assert_eq!(
+            live.feedback_ahead().unwrap().seconds,
+            None,
+            "one step, no pace"
+        );
+        live.held += Duration::from_millis(20);
+        live.step = Some((11, 2, 1, 0.0, 0.0, 0, 0, t0));
+        live.measure_pace(t0 + Duration::from_millis(130));
+        let f = live.feedback_ahead().unwrap();
+        assert_eq!(f.steps, 49);
+        let s = f.seconds.unwrap();
+        assert!((s - 49.0 * 0.110 / 7.0).abs() < 1e-9, "{s}");
+    }
 
     #[test]
     fn a_paced_step_waits_for_a_participant_and_a_face_and_nothing_else_does() {

@@ -1,8 +1,9 @@
 //! The HTTP side: one `Router`; every request carries the token (`?t=TOKEN`), else 403;
 //! the pages and their script and style are compiled into the binary (`include_str!`),
 //! so no part of a URL ever reaches the file system. Each WebSocket is a task of its
-//! own: one `tokio::select!` loop over the page's messages, the snapshots and (for the
-//! experimenter) the previews; either side ending ends it. A WebSocket upgrade must
+//! own: one `tokio::select!` loop over the page's messages, the snapshots and the
+//! camera previews (the experimenter's all of them, the participant's those of the
+//! calibration); either side ending ends it. A WebSocket upgrade must
 //! come from a page of this gateway (its `Origin` names the host the request was sent
 //! to). A message from a page larger than [`crate::MAX_CLIENT_MESSAGE`], not JSON, or
 //! of an unknown type is rejected and counted, and the connection goes on.
@@ -192,12 +193,17 @@ async fn serve_socket(socket: WebSocket, s: Arc<AppState>, role: Role) {
         Role::Participant => &s.participants,
         Role::Experimenter => &s.experimenters,
     };
+    // Subscribed before counted: what is sent once the page counts reaches it.
+    let mut texts = s.text.subscribe();
+    // The experimenter sees every preview; the participant only the calibration's.
+    let mut previews = match role {
+        Role::Experimenter => s.preview.subscribe(),
+        Role::Participant => s.self_view.subscribe(),
+    };
     if counter.fetch_add(1, Ordering::SeqCst) == 0 && role == Role::Participant {
         emit(&Event::ParticipantConnected);
     }
     let mut socket = socket;
-    let mut texts = s.text.subscribe();
-    let mut previews = s.preview.subscribe();
     // The current state at once: a reloaded page shows where the study is.
     let world = s.world.lock().unwrap_or_else(|p| p.into_inner()).clone();
     let snap = s.snapshot.lock().unwrap_or_else(|p| p.into_inner()).clone();
@@ -226,7 +232,7 @@ async fn serve_socket(socket: WebSocket, s: Arc<AppState>, role: Role) {
             },
             // Wakes the loop now and then so it sees the gateway's end.
             _ = tokio::time::sleep(std::time::Duration::from_millis(250)) => {}
-            p = previews.recv(), if role == Role::Experimenter => match p {
+            p = previews.recv() => match p {
                 Ok(p) => ok = socket.send(Message::Binary(p.to_vec().into())).await.is_ok(),
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
                 Err(_) => break,

@@ -30,6 +30,12 @@ function clock(s) {
   return `${sec} s`;
 }
 
+// "M:SS" (minutes may exceed 59).
+function minSec(s) {
+  s = Math.max(0, Math.round(s));
+  return `${Math.floor(s / 60)}:${String(s % 60).padStart(2, "0")}`;
+}
+
 function $(id) { return document.getElementById(id); }
 
 // The maze and the robot on a canvas: cells of `px` pixels, the robot's disc and a

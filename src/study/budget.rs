@@ -19,6 +19,10 @@ pub struct PlannedRun {
     pub paced_steps: u64,
     /// Their time at `social_step_s` each.
     pub seconds: f64,
+    /// Steps of each trial before the critical period (trial 1 first; empty without a
+    /// period). No affect counts before it, so the participant's run plays exactly
+    /// these steps there: the gateway tells from them how far the feedback is.
+    pub pre_trial_steps: Vec<u32>,
     /// A break is planned after this run.
     pub break_after: bool,
 }
@@ -99,7 +103,8 @@ pub fn plan(study: &StudyFile, config: &Config) -> anyhow::Result<Budget> {
         .map(|n| n.get())
         .unwrap_or(1)
         .min(jobs.len().max(1));
-    let counted: Vec<anyhow::Result<u64>> = std::thread::scope(|scope| {
+    type Counted = (u64, Vec<u32>);
+    let counted: Vec<anyhow::Result<Counted>> = std::thread::scope(|scope| {
         let chunks: Vec<Vec<(usize, (Setting, u32))>> = (0..threads)
             .map(|t| {
                 jobs.iter()
@@ -122,19 +127,24 @@ pub fn plan(study: &StudyFile, config: &Config) -> anyhow::Result<Budget> {
                             // after it needs no person.
                             let period = oracle.period(setting).map(|p| p.first..=p.last);
                             let mut paced = 0u64;
+                            let mut pre = Vec::new();
                             run_one(oracle, setting, run, |r| {
                                 if period.as_ref().is_some_and(|p| p.contains(&r.trial)) {
                                     paced += u64::from(r.social_steps);
                                 }
+                                if period.as_ref().is_some_and(|p| r.trial < *p.start()) {
+                                    pre.push(r.steps);
+                                }
                                 Ok(())
                             })
-                            .map(|_| (i, paced))
+                            .map(|_| (i, (paced, pre)))
                         })
                         .collect::<Vec<_>>()
                 })
             })
             .collect();
-        let mut out: Vec<anyhow::Result<u64>> = (0..jobs.len()).map(|_| Ok(0)).collect();
+        let mut out: Vec<anyhow::Result<Counted>> =
+            (0..jobs.len()).map(|_| Ok((0, Vec::new()))).collect();
         for h in handles {
             for r in h.join().unwrap_or_default() {
                 match r {
@@ -147,12 +157,13 @@ pub fn plan(study: &StudyFile, config: &Config) -> anyhow::Result<Budget> {
     });
     let mut runs = Vec::with_capacity(jobs.len());
     for ((setting, run), paced) in jobs.iter().zip(counted) {
-        let paced_steps = paced?;
+        let (paced_steps, pre_trial_steps) = paced?;
         runs.push(PlannedRun {
             setting: *setting,
             run: *run,
             paced_steps,
             seconds: paced_steps as f64 * study.social_step_s,
+            pre_trial_steps,
             break_after: false,
         });
     }
@@ -197,6 +208,7 @@ mod tests {
                 run: i as u32,
                 paced_steps: *s as u64,
                 seconds: *s,
+                pre_trial_steps: Vec::new(),
                 break_after: false,
             })
             .collect()
@@ -233,6 +245,9 @@ mod tests {
         );
         assert!(b.runs[1].paced_steps > 0);
         assert_eq!(b.runs[1].seconds, b.runs[1].paced_steps as f64 * 0.5);
+        assert!(b.runs[0].pre_trial_steps.is_empty());
+        assert_eq!(b.runs[1].pre_trial_steps.len(), 2, "trials 1 and 2");
+        assert!(b.runs[1].pre_trial_steps.iter().all(|s| *s > 0));
     }
 
     #[test]

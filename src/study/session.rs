@@ -364,7 +364,8 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
         let id = affectrl_ipc::new_session_id();
         gateway.send(
             json!({"cmd": "session", "id": id, "setting": setting.to_string(), "run": run,
-            "index": index, "break_before": previous_break && !first_of_sitting}),
+            "index": index, "break_before": previous_break && !first_of_sitting,
+            "pre_trial_steps": planned.pre_trial_steps}),
         );
         first_of_sitting = false;
         previous_break = planned.break_after;
