@@ -141,7 +141,8 @@ fn start_study(dir: &Path, resume: bool) -> Study {
     let (err, sink) = (child.stderr.take().unwrap(), stderr.clone());
     std::thread::spawn(move || {
         for line in BufReader::new(err).lines().map_while(Result::ok) {
-            let mut s = sink.lock().unwrap();
+            // A test that failed while printing this poisoned it: read on.
+            let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
             s.push_str(&line);
             s.push('\n');
         }
