@@ -38,6 +38,19 @@ function minSec(s) {
 
 function $(id) { return document.getElementById(id); }
 
+// Write an element's text (or HTML) only when it changed: an unchanged page is neither
+// laid out nor painted again, which on the study's own machine leaves the CPU to the
+// session (ten snapshots a second reach each page).
+function put(id, text) {
+  const e = $(id);
+  text = String(text);
+  if (e.textContent !== text) e.textContent = text;
+}
+const written = new Map();
+function putHtml(id, html) {
+  if (written.get(id) !== html) { written.set(id, html); $(id).innerHTML = html; }
+}
+
 // The maze and the robot on a canvas: cells of `px` pixels, the robot's disc and a
 // heading line; the social cells shaded while feedback counts.
 function drawWorld(canvas, world, pose, feedbackOn) {

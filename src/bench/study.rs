@@ -6,7 +6,8 @@
 //!   page, no hold watcher, no preview frames), from the study's own experiment config;
 //! - **with**: `affectrl study` (the trio, the gateway, the preview frames), both pages
 //!   open in a real headless Chromium (participant and experimenter, over WebDriver)
-//!   from the consent to the end.
+//!   from the consent to the end (or the participant's only, `experimenter_page`
+//!   false).
 //!
 //! Steps/s come from each round's trials.csv (played steps over the trials' own wall
 //! times, so the wait for consent and calibration is not counted). Paced social steps
@@ -47,6 +48,9 @@ pub struct StudyBenchOptions {
     pub social_step_s: f64,
     /// Where the rounds' folders go (kept).
     pub dir: PathBuf,
+    /// The rounds with pages open the experimenter's page too (else the participant's
+    /// only: what the experimenter's page costs is the difference).
+    pub experimenter_page: bool,
 }
 
 /// One round.
@@ -83,6 +87,7 @@ pub struct StudyBenchReport {
     pub max_steps: u32,
     pub period: (u32, u32),
     pub social_step_s: f64,
+    pub experimenter_page: bool,
     pub rounds: Vec<Round>,
     /// Each pair's steps/s before the social period with pages over without, in pair
     /// order.
@@ -376,11 +381,13 @@ fn round_with(
         }
     });
     let d = Driver::start()?;
-    let participant_window = d.window()?;
-    let experimenter_window = d.new_window()?;
-    d.switch(&experimenter_window)?;
-    d.goto(&experimenter)?;
-    d.switch(&participant_window)?;
+    if options.experimenter_page {
+        let participant_window = d.window()?;
+        let experimenter_window = d.new_window()?;
+        d.switch(&experimenter_window)?;
+        d.goto(&experimenter)?;
+        d.switch(&participant_window)?;
+    }
     d.goto(&participant)?;
     let shown =
         |id: &str| format!("return !document.getElementById('{id}').classList.contains('hidden')");
@@ -507,6 +514,7 @@ pub fn study_bench(
         max_steps: options.max_steps,
         period: options.period,
         social_step_s: options.social_step_s,
+        experimenter_page: options.experimenter_page,
         pre_ratio_median: median(&pre_ratios),
         pre_ratios,
         pre_steps_identical,
@@ -555,7 +563,11 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         s += &format!(
             "{:<4} {:<8} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
             x.pair + 1,
-            if x.pages { "both" } else { "none" },
+            match (x.pages, r.experimenter_page) {
+                (false, _) => "none",
+                (true, true) => "both",
+                (true, false) => "partic.",
+            },
             x.pre_steps,
             x.pre_steps_per_s,
             x.steps,
@@ -579,7 +591,11 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         s += &format!(
             "cpu s, pair {}, {} pages: {}\n",
             x.pair + 1,
-            if x.pages { "both" } else { "no" },
+            match (x.pages, r.experimenter_page) {
+                (false, _) => "no",
+                (true, true) => "both",
+                (true, false) => "the participant's",
+            },
             cpu.join(", ")
         );
     }

@@ -108,6 +108,10 @@ pub enum BenchCommand {
         /// Where the rounds' folders go (kept).
         #[arg(long, default_value = "bench-study")]
         dir: PathBuf,
+        /// Open only the participant's page in the rounds with pages (what the
+        /// experimenter's page costs is the difference to a run without this).
+        #[arg(long)]
+        participant_page_only: bool,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-study.json")]
         json: PathBuf,
@@ -310,6 +314,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             period_last,
             social_step_s,
             dir,
+            participant_page_only,
             json,
         } => {
             let opts = StudyBenchOptions {
@@ -319,12 +324,13 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 period: (period_first, period_last),
                 social_step_s,
                 dir,
+                experimenter_page: !participant_page_only,
             };
             let report = study_bench(&opts, |r| {
                 affectrl_ipc::say!(
                     "measured: pair {}, {} pages: {:.0} steps/s before the social period, {:.0} outside it, {:.0} over all trials",
                     r.pair + 1,
-                    if r.pages { "both" } else { "no" },
+                    if r.pages { "with" } else { "no" },
                     r.pre_steps_per_s,
                     r.unpaced_steps_per_s,
                     r.steps_per_s
