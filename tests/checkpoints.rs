@@ -69,29 +69,50 @@ fn rows_per_run(out: &Path) -> Vec<(String, u32)> {
     per.into_iter().collect()
 }
 
-/// Start the experiment in-process and SIGKILL it once `at_least` rows are on disk.
-fn start_and_kill(config: &Path, out: &Path, at_least: usize) {
-    let (c, o) = (config.display().to_string(), out.display().to_string());
-    let run = Running::start(
-        &[
-            "run",
-            "--in-process",
-            "--threads",
-            "1",
-            "--config",
-            &c,
-            "--out",
-            &o,
-        ],
-        false,
-    );
-    let deadline = Instant::now() + Duration::from_secs(120);
+/// Start `affectrl ARGS` and SIGKILL it once `at_least` rows are on disk.
+fn start_and_kill(args: &[&str], out: &Path, at_least: usize) {
+    let run = Running::start(args, false);
+    let deadline = Instant::now() + Duration::from_secs(180);
     while rows(out) < at_least {
         assert!(Instant::now() < deadline, "no rows:\n{}", run.stderr());
         std::thread::sleep(Duration::from_millis(2));
     }
     kill(run.child.id() as i32, libc::SIGKILL);
     let _ = run.finish(Duration::from_secs(10));
+}
+
+/// Start the experiment in-process and SIGKILL it once `at_least` rows are on disk.
+fn kill_in_process(config: &Path, out: &Path, at_least: usize) {
+    let (c, o) = (config.display().to_string(), out.display().to_string());
+    let args = [
+        "run",
+        "--in-process",
+        "--threads",
+        "1",
+        "--config",
+        &c,
+        "--out",
+        &o,
+    ];
+    start_and_kill(&args, out, at_least);
+}
+
+/// The trials each unfinished run redoes from its checkpoint (all of them when it has
+/// none), checked to be at most `EVERY` a run; their sum.
+fn trials_to_redo(written: &[(String, u32)], saved: &[(String, u32)]) -> u32 {
+    let mut redone = 0;
+    for (run, trials) in written {
+        if *trials == 300 {
+            continue;
+        }
+        let from = saved.iter().find(|c| &c.0 == run).map_or(0, |c| c.1);
+        assert!(
+            trials - from <= EVERY,
+            "run {run}: {trials} rows, checkpoint after {from}: more than {EVERY} to redo"
+        );
+        redone += trials - from;
+    }
+    redone
 }
 
 fn rerun(config: &Path, out: &Path) -> String {
@@ -119,7 +140,7 @@ fn a_killed_run_goes_on_from_its_checkpoint_to_the_rows_of_an_uninterrupted_run(
     );
 
     let out = t.path("killed");
-    start_and_kill(&config, &out, 40);
+    kill_in_process(&config, &out, 40);
     let written = rows_per_run(&out);
     let saved = checkpoints(&out);
     assert!(
@@ -129,18 +150,7 @@ fn a_killed_run_goes_on_from_its_checkpoint_to_the_rows_of_an_uninterrupted_run(
     assert!(!saved.is_empty(), "no checkpoint after {written:?}");
     // Each unfinished run goes on from its checkpoint: the trials redone are those
     // after it, at most EVERY.
-    let mut redone = 0;
-    for (run, trials) in &written {
-        if *trials == 300 {
-            continue;
-        }
-        let from = saved.iter().find(|c| &c.0 == run).map_or(0, |c| c.1);
-        assert!(
-            trials - from <= EVERY,
-            "run {run}: {trials} rows, checkpoint after {from}: more than {EVERY} to redo"
-        );
-        redone += trials - from;
-    }
+    let redone = trials_to_redo(&written, &saved);
     let stderr = rerun(&config, &out);
     assert!(!stderr.contains("refused"), "{stderr}");
     assert_eq!(
@@ -161,7 +171,7 @@ fn a_changed_checkpoint_is_refused_in_one_line_and_its_run_starts_again() {
     let reference = t.path("reference");
     run_in_process(&config, &reference);
     let out = t.path("killed");
-    start_and_kill(&config, &out, 40);
+    kill_in_process(&config, &out, 40);
     let saved = checkpoints(&out);
     assert!(!saved.is_empty(), "no checkpoint");
     let file = out.join("checkpoints").join(format!("{}.ckpt", saved[0].0));
@@ -205,14 +215,7 @@ fn a_killed_run_over_the_trio_goes_on_from_its_checkpoints_to_the_rows_of_an_in_
         "--agents",
         "2",
     ];
-    let run = Running::start(&args, false);
-    let deadline = Instant::now() + Duration::from_secs(180);
-    while rows(&out) < 40 {
-        assert!(Instant::now() < deadline, "no rows:\n{}", run.stderr());
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    kill(run.child.id() as i32, libc::SIGKILL);
-    let _ = run.finish(Duration::from_secs(10));
+    start_and_kill(&args, &out, 40);
     // Its children end with it (SIGTERM on the launcher's death).
     std::thread::sleep(Duration::from_millis(500));
     let written = rows_per_run(&out);
@@ -222,18 +225,7 @@ fn a_killed_run_over_the_trio_goes_on_from_its_checkpoints_to_the_rows_of_an_in_
         "the experiment ended before the kill"
     );
     assert!(!saved.is_empty(), "no checkpoint after {written:?}");
-    let mut redone = 0;
-    for (run, trials) in &written {
-        if *trials == 300 {
-            continue;
-        }
-        let from = saved.iter().find(|c| &c.0 == run).map_or(0, |c| c.1);
-        assert!(
-            trials - from <= EVERY,
-            "run {run}: {trials} rows, checkpoint after {from}: more than {EVERY} to redo"
-        );
-        redone += trials - from;
-    }
+    let redone = trials_to_redo(&written, &saved);
     let (ok, stderr) = Running::start(&args, false).finish(Duration::from_secs(300));
     assert!(ok, "the rerun failed:\n{stderr}");
     assert!(!stderr.contains("refused"), "{stderr}");

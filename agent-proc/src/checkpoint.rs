@@ -13,14 +13,14 @@
 //! changed, is refused with one line saying which.
 
 use affectrl_shared::config::Setting;
-use affectrl_shared::messages::{PoseMsg, View};
+use affectrl_shared::messages::{View, VIEW_FILE_BYTES};
 use std::io::Write;
 use std::path::PathBuf;
 
 /// The first line of every checkpoint file.
 const MAGIC: &str = "affectrl-checkpoint 1";
 /// Bytes of one view in the file.
-const VIEW_BYTES: usize = 48;
+const VIEW_BYTES: usize = VIEW_FILE_BYTES;
 
 /// A run's state after `trials_done` trials (see the module doc).
 #[derive(Debug, Clone, PartialEq)]
@@ -41,47 +41,6 @@ pub fn fnv1a(bytes: &[u8]) -> u64 {
     })
 }
 
-fn put_pose(out: &mut Vec<u8>, p: &PoseMsg) {
-    out.extend_from_slice(&p.x.to_le_bytes());
-    out.extend_from_slice(&p.y.to_le_bytes());
-    out.extend_from_slice(&[p.heading, 0, 0, 0]);
-}
-
-fn get_pose(b: &[u8]) -> PoseMsg {
-    PoseMsg {
-        x: f32::from_le_bytes(b[0..4].try_into().expect("4 bytes")),
-        y: f32::from_le_bytes(b[4..8].try_into().expect("4 bytes")),
-        heading: b[8],
-        _pad: [0; 3],
-    }
-}
-
-fn put_view(out: &mut Vec<u8>, v: &View) {
-    out.extend_from_slice(&v.seq.to_le_bytes());
-    for n in [v.agent, v.trial, v.step] {
-        out.extend_from_slice(&n.to_le_bytes());
-    }
-    out.extend_from_slice(&[v.action, v.food, v.social_on, 0]);
-    put_pose(out, &v.before);
-    put_pose(out, &v.after);
-}
-
-fn get_view(b: &[u8]) -> View {
-    let word = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
-    View {
-        seq: u64::from_le_bytes(b[0..8].try_into().expect("8 bytes")),
-        agent: word(8),
-        trial: word(12),
-        step: word(16),
-        action: b[20],
-        food: b[21],
-        social_on: b[22],
-        _pad: 0,
-        before: get_pose(&b[24..36]),
-        after: get_pose(&b[36..48]),
-    }
-}
-
 impl RunCheckpoint {
     /// The file's bytes; `config` names the experiment (the fingerprint of the results
     /// folder's config.toml) and `version` the program that wrote it.
@@ -100,7 +59,7 @@ impl RunCheckpoint {
         out.extend_from_slice(header.as_bytes());
         out.extend_from_slice(&self.learner);
         for v in &self.judged {
-            put_view(&mut out, v);
+            out.extend_from_slice(&v.to_le_bytes());
         }
         let sum = fnv1a(&out);
         out.extend_from_slice(&sum.to_le_bytes());
@@ -171,7 +130,10 @@ impl RunCheckpoint {
             run,
             trials_done,
             learner: learner.to_vec(),
-            judged: judged.chunks_exact(VIEW_BYTES).map(get_view).collect(),
+            judged: judged
+                .chunks_exact(VIEW_BYTES)
+                .map(|b| View::from_le_bytes(b.try_into().expect("48 bytes")))
+                .collect(),
         })
     }
 }
@@ -246,6 +208,7 @@ pub fn is_pending_name(name: &str) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use affectrl_shared::messages::PoseMsg;
 
     fn sample() -> RunCheckpoint {
         let view = |i: u32| View {

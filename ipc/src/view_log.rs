@@ -14,14 +14,14 @@
 
 use crate::error::{IpcError, Result};
 use crate::session::Session;
-use affectrl_shared::messages::{PoseMsg, View, ViewMsg};
+use affectrl_shared::messages::{View, ViewMsg, VIEW_FILE_BYTES};
 use std::fs::{File, OpenOptions};
 use std::io::Write;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
-/// Bytes of a view's fields.
-const VIEW_BYTES: usize = 56;
+/// Bytes of a record's fields: the view's, then run, crossing and lineage.
+const VIEW_BYTES: usize = VIEW_FILE_BYTES + 8;
 /// Bytes of a record: the view and its checksum.
 pub const RECORD_BYTES: usize = VIEW_BYTES + 8;
 
@@ -53,34 +53,10 @@ fn checksum(bytes: &[u8]) -> u64 {
     h | 1
 }
 
-fn pose_bytes(out: &mut [u8], p: &PoseMsg) {
-    out[0..4].copy_from_slice(&p.x.to_le_bytes());
-    out[4..8].copy_from_slice(&p.y.to_le_bytes());
-    out[8] = p.heading;
-}
-
-fn pose_of(b: &[u8]) -> PoseMsg {
-    PoseMsg {
-        x: f32::from_le_bytes(b[0..4].try_into().expect("4 bytes")),
-        y: f32::from_le_bytes(b[4..8].try_into().expect("4 bytes")),
-        heading: b[8],
-        _pad: [0; 3],
-    }
-}
-
 /// The record of view `m`.
 pub fn encode(m: &ViewMsg) -> [u8; RECORD_BYTES] {
     let mut b = [0u8; RECORD_BYTES];
-    let v = &m.view;
-    b[0..8].copy_from_slice(&v.seq.to_le_bytes());
-    b[8..12].copy_from_slice(&v.agent.to_le_bytes());
-    b[12..16].copy_from_slice(&v.trial.to_le_bytes());
-    b[16..20].copy_from_slice(&v.step.to_le_bytes());
-    b[20] = v.action;
-    b[21] = v.food;
-    b[22] = v.social_on;
-    pose_bytes(&mut b[24..36], &v.before);
-    pose_bytes(&mut b[36..48], &v.after);
+    b[..VIEW_FILE_BYTES].copy_from_slice(&m.view.to_le_bytes());
     b[48..52].copy_from_slice(&m.run.to_le_bytes());
     b[52] = m.crossing;
     b[53] = m.lineage;
@@ -99,19 +75,9 @@ pub fn decode(b: &[u8]) -> Option<ViewMsg> {
         return None;
     }
     let u32_at = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().expect("4 bytes"));
+    let view: &[u8; VIEW_FILE_BYTES] = b[..VIEW_FILE_BYTES].try_into().expect("48 bytes");
     Some(ViewMsg {
-        view: View {
-            seq: u64::from_le_bytes(b[0..8].try_into().expect("8 bytes")),
-            agent: u32_at(8),
-            trial: u32_at(12),
-            step: u32_at(16),
-            action: b[20],
-            food: b[21],
-            social_on: b[22],
-            _pad: 0,
-            before: pose_of(&b[24..36]),
-            after: pose_of(&b[36..48]),
-        },
+        view: View::from_le_bytes(view),
         run: u32_at(48),
         crossing: b[52],
         lineage: b[53],
@@ -241,6 +207,7 @@ pub fn read_latest_views(session: &Session, agents: u32) -> Result<Vec<Option<Vi
 #[cfg(test)]
 mod tests {
     use super::*;
+    use affectrl_shared::messages::PoseMsg;
 
     fn view(seq: u64, agent: u32) -> ViewMsg {
         ViewMsg {

@@ -256,6 +256,69 @@ pub struct View {
     pub after: PoseMsg,
 }
 
+impl PoseMsg {
+    /// x, y and heading, little-endian, in 12 bytes (the files that keep views).
+    fn to_le_bytes(self) -> [u8; 12] {
+        let mut b = [0u8; 12];
+        b[0..4].copy_from_slice(&self.x.to_le_bytes());
+        b[4..8].copy_from_slice(&self.y.to_le_bytes());
+        b[8] = self.heading;
+        b
+    }
+
+    fn from_le_bytes(b: &[u8; 12]) -> PoseMsg {
+        PoseMsg {
+            x: f32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+            y: f32::from_le_bytes([b[4], b[5], b[6], b[7]]),
+            heading: b[8],
+            _pad: [0; 3],
+        }
+    }
+}
+
+/// Bytes of a [`View`] in the files that keep views (checkpoints, the affect journal).
+pub const VIEW_FILE_BYTES: usize = 48;
+
+impl View {
+    /// The view's fields, little-endian: seq, agent, trial, step, action, food,
+    /// social_on, a zero, then the poses before and after.
+    pub fn to_le_bytes(&self) -> [u8; VIEW_FILE_BYTES] {
+        let mut b = [0u8; VIEW_FILE_BYTES];
+        b[0..8].copy_from_slice(&self.seq.to_le_bytes());
+        b[8..12].copy_from_slice(&self.agent.to_le_bytes());
+        b[12..16].copy_from_slice(&self.trial.to_le_bytes());
+        b[16..20].copy_from_slice(&self.step.to_le_bytes());
+        b[20] = self.action;
+        b[21] = self.food;
+        b[22] = self.social_on;
+        b[24..36].copy_from_slice(&self.before.to_le_bytes());
+        b[36..48].copy_from_slice(&self.after.to_le_bytes());
+        b
+    }
+
+    /// The view [`View::to_le_bytes`] wrote.
+    pub fn from_le_bytes(b: &[u8; VIEW_FILE_BYTES]) -> View {
+        let u32_at = |i: usize| u32::from_le_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+        let pose_at = |i: usize| {
+            let mut p = [0u8; 12];
+            p.copy_from_slice(&b[i..i + 12]);
+            PoseMsg::from_le_bytes(&p)
+        };
+        View {
+            seq: u64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]),
+            agent: u32_at(8),
+            trial: u32_at(12),
+            step: u32_at(16),
+            action: b[20],
+            food: b[21],
+            social_on: b[22],
+            _pad: 0,
+            before: pose_at(24),
+            after: pose_at(36),
+        }
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // Messages of the process trio (docs/ipc.md "Messages and the judged-step protocol"). Service names and
 // limits are in `ipc`. Every flag is a `u8` (0 or 1), never a `bool` or an enum: any bit

@@ -267,11 +267,9 @@ impl<'a> Plan<'a> {
                 } else {
                     let lp = ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize);
                     match self.checkpoints() {
-                        Some(files) if !self.sharing => {
-                            lp.with_checkpoints(files.every).going_on_from(
-                                self.runs_from_checkpoints(files, phase_setting, &h.runs),
-                            )
-                        }
+                        Some(files) => lp.with_checkpoints(files.every).going_on_from(
+                            self.runs_from_checkpoints(files, phase_setting, &h.runs),
+                        ),
                         _ => lp,
                     }
                 };
