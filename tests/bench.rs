@@ -88,6 +88,62 @@ fn bench_throughput_measures_in_process_and_every_trio_case_with_the_same_steps(
 }
 
 #[test]
+fn bench_throughput_rounds_play_every_case_in_turn_and_report_the_median() {
+    ensure_children();
+    let scratch = Scratch::new("bench-throughput-rounds");
+    let json = scratch.path("t.json");
+    let out = Command::new(affectrl())
+        .args([
+            "bench",
+            "throughput",
+            "--runs",
+            "1",
+            "--trials",
+            "2",
+            "--threads",
+            "1",
+            "--agents",
+            "1",
+            "--modes",
+            "auto,block",
+            "--rounds",
+            "3",
+            "--json",
+        ])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("the median of 3 rounds"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["rounds"].as_u64(), Some(3));
+    let cases = report["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 3);
+    for c in cases {
+        let mut rounds: Vec<f64> = c["rounds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert_eq!(rounds.len(), 3, "{c}");
+        rounds.sort_by(f64::total_cmp);
+        assert_eq!(c["steps_per_s"].as_f64(), Some(rounds[1]), "{c}");
+    }
+    // The ratios are of the medians.
+    let ratio = cases[1]["vs_in_process_1"].as_f64().unwrap();
+    let expected =
+        cases[1]["steps_per_s"].as_f64().unwrap() / cases[0]["steps_per_s"].as_f64().unwrap();
+    assert!((ratio - expected).abs() < 1e-9 * expected.max(1.0));
+}
+
+#[test]
 fn bench_throughput_refuses_more_agents_than_runs() {
     let out = Command::new(affectrl())
         .args(["bench", "throughput", "--runs", "2", "--agents", "4"])

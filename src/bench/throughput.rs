@@ -11,6 +11,11 @@
 //! the layouts are the same and only the batched row is run). Steps/s of the trio count from "every port
 //! connected" to the last record (the launcher's `wall_s`, as in `meta.json`), so the
 //! process start-up is not in it; in-process counts the whole sweep.
+//!
+//! With `--rounds R` every case is played R times, the cases taking turns (round r
+//! starts at the r-th case, so no case is always the first), and a row is the case's
+//! median round (its waits, steps/s and ratios), with every round's steps/s beneath:
+//! on a machine shared with other work one play of a case can differ 2-3× from the next.
 
 use crate::runs::launcher::{launch, LaunchOptions};
 use crate::runs::sweep::NoProgress;
@@ -34,6 +39,9 @@ pub struct ThroughputOptions {
     pub modes: Vec<WaitMode>,
     /// Trio layouts.
     pub layouts: Vec<Layout>,
+    /// Times every case is played, in turns (each round in another order); a row
+    /// reports the median round.
+    pub rounds: u32,
     pub bin_dir: Option<PathBuf>,
 }
 
@@ -83,6 +91,7 @@ impl Default for ThroughputOptions {
                 Layout::Threads,
                 Layout::Pairs,
             ],
+            rounds: 1,
             bin_dir: None,
         }
     }
@@ -106,6 +115,9 @@ pub struct Case {
     pub steps: u64,
     pub wall_s: f64,
     pub steps_per_s: f64,
+    /// Steps/s of each round, in the order they were played (`steps_per_s`, `steps`
+    /// and `wall_s` are the median round's).
+    pub rounds: Vec<f64>,
     /// Steps/s over in-process on one thread, and on two threads (if measured).
     pub vs_in_process_1: Option<f64>,
     pub vs_in_process_2: Option<f64>,
@@ -116,7 +128,7 @@ pub struct Case {
 }
 
 impl Case {
-    /// A measured case; the ratios and the load are filled in by `finish`.
+    /// A measured case; the ratios and the load are filled in by `measure`.
     fn measured(
         kind: &str,
         (threads, agents, pairs): (usize, u32, u32),
@@ -133,6 +145,7 @@ impl Case {
             steps,
             wall_s,
             steps_per_s,
+            rounds: vec![steps_per_s],
             vs_in_process_1: None,
             vs_in_process_2: None,
             loadavg: String::new(),
@@ -149,6 +162,8 @@ pub struct ThroughputReport {
     pub setting: String,
     pub runs: u32,
     pub trials: u32,
+    /// Rounds each case was played (its row: the median round).
+    pub rounds: u32,
     pub loadavg_start: String,
     pub cases: Vec<Case>,
 }
@@ -175,77 +190,30 @@ fn measure(
     let config = super::bench_config(opts.setting, opts.runs, opts.trials);
     config.validate()?;
     let loadavg_start = loadavg();
-    let mut cases: Vec<Case> = Vec::new();
-    let mut base: [Option<f64>; 2] = [None, None];
-    let mut finish = |mut c: Case, cases: &mut Vec<Case>, base: &[Option<f64>; 2]| {
+    let plan = plan(opts);
+    let rounds = opts.rounds.max(1) as usize;
+    let mut played: Vec<Vec<Case>> = vec![Vec::new(); plan.len()];
+    for round in 0..rounds {
+        // Each round starts at another case, so that no case is always the first
+        // after a pause (or always follows the same one).
+        for i in (0..plan.len()).map(|i| (i + round) % plan.len()) {
+            let out = scratch.join(format!("round-{round}-case-{i}"));
+            let case = play(&plan[i], &config, &out, opts)?;
+            progress(&case);
+            played[i].push(case);
+        }
+    }
+    let mut cases: Vec<Case> = played.into_iter().map(median_case).collect();
+    let base = |threads: usize| {
+        cases
+            .iter()
+            .find(|c| c.kind == "in-process" && c.threads == threads)
+            .map(|c| c.steps_per_s)
+    };
+    let base = [base(1), base(2)];
+    for c in &mut cases {
         c.vs_in_process_1 = base[0].map(|b| c.steps_per_s / b);
         c.vs_in_process_2 = base[1].map(|b| c.steps_per_s / b);
-        c.loadavg = loadavg();
-        progress(&c);
-        cases.push(c);
-    };
-    for &threads in &opts.threads {
-        let out = scratch.join(format!("in-process-{threads}"));
-        let s = super::in_process_sweep(&config, &out, threads, &mut NoProgress)?;
-        let c = Case::measured(
-            "in-process",
-            (threads, 0, 0),
-            String::new(),
-            (s.steps, s.wall_s, s.steps_per_s()),
-        );
-        match threads {
-            1 => base[0] = Some(c.steps_per_s),
-            2 => base[1] = Some(c.steps_per_s),
-            _ => {}
-        }
-        finish(c, &mut cases, &base);
-    }
-    for &agents in &opts.agents {
-        for &layout in &opts.layouts {
-            let (pairs, threads) = match layout {
-                Layout::Serial | Layout::Threads | Layout::Pairs
-                    if agents == 1 && opts.layouts.contains(&Layout::Batched) =>
-                {
-                    continue
-                }
-                Layout::Batched | Layout::Serial => (1, 1),
-                Layout::Threads => (1, 2.min(agents)),
-                Layout::Pairs => (agents, 1),
-            };
-            let overlap = layout != Layout::Serial;
-            for &mode in &opts.modes {
-                let mut c = config.clone();
-                c.ipc.wait = mode;
-                c.ipc.overlap = overlap;
-                let out = scratch.join(
-                    format!("trio-{agents}-{}-{threads}-{mode}", layout.name()).replace(':', "-"),
-                );
-                let s = launch(&LaunchOptions {
-                    config: c,
-                    out,
-                    agents,
-                    pairs,
-                    session: None,
-                    bin_dir: opts.bin_dir.clone(),
-                    hold_for_clients: 0,
-                    threads,
-                    share: Vec::new(),
-                    shared_trials: 0,
-                })
-                .with_context(|| {
-                    format!("the trio with {agents} agents in {pairs} pairs on {threads} learner threads, wait {mode}")
-                })?;
-                let mut case = Case::measured(
-                    "trio",
-                    (threads as usize, agents, pairs),
-                    mode.to_string(),
-                    (s.steps, s.wall_s, s.steps_per_s()),
-                );
-                case.overlap = overlap;
-                case.waits = s.waits;
-                finish(case, &mut cases, &base);
-            }
-        }
     }
     // Every case plays the same runs: the same steps, or something differs.
     if let Some(odd) = cases.iter().find(|c| c.steps != cases[0].steps) {
@@ -260,16 +228,142 @@ fn measure(
         setting: opts.setting.to_string(),
         runs: opts.runs,
         trials: opts.trials,
+        rounds: rounds as u32,
         loadavg_start,
         cases,
     })
 }
 
+/// One case of the bench: in-process on `threads`, or the trio.
+enum CaseSpec {
+    InProcess {
+        threads: usize,
+    },
+    Trio {
+        agents: u32,
+        pairs: u32,
+        threads: u32,
+        overlap: bool,
+        mode: WaitMode,
+    },
+}
+
+/// The cases of `opts`, in the order of the table.
+fn plan(opts: &ThroughputOptions) -> Vec<CaseSpec> {
+    let mut plan: Vec<CaseSpec> = opts
+        .threads
+        .iter()
+        .map(|&threads| CaseSpec::InProcess { threads })
+        .collect();
+    for &agents in &opts.agents {
+        for &layout in &opts.layouts {
+            let (pairs, threads) = match layout {
+                Layout::Serial | Layout::Threads | Layout::Pairs
+                    if agents == 1 && opts.layouts.contains(&Layout::Batched) =>
+                {
+                    continue
+                }
+                Layout::Batched | Layout::Serial => (1, 1),
+                Layout::Threads => (1, 2.min(agents)),
+                Layout::Pairs => (agents, 1),
+            };
+            for &mode in &opts.modes {
+                plan.push(CaseSpec::Trio {
+                    agents,
+                    pairs,
+                    threads,
+                    overlap: layout != Layout::Serial,
+                    mode,
+                });
+            }
+        }
+    }
+    plan
+}
+
+/// Play one case into the fresh folder `out`.
+fn play(
+    spec: &CaseSpec,
+    config: &affectrl_shared::config::Config,
+    out: &std::path::Path,
+    opts: &ThroughputOptions,
+) -> anyhow::Result<Case> {
+    let mut case = match *spec {
+        CaseSpec::InProcess { threads } => {
+            let s = super::in_process_sweep(config, out, threads, &mut NoProgress)?;
+            Case::measured(
+                "in-process",
+                (threads, 0, 0),
+                String::new(),
+                (s.steps, s.wall_s, s.steps_per_s()),
+            )
+        }
+        CaseSpec::Trio {
+            agents,
+            pairs,
+            threads,
+            overlap,
+            mode,
+        } => {
+            let mut c = config.clone();
+            c.ipc.wait = mode;
+            c.ipc.overlap = overlap;
+            let s = launch(&LaunchOptions {
+                config: c,
+                out: out.to_path_buf(),
+                agents,
+                pairs,
+                session: None,
+                bin_dir: opts.bin_dir.clone(),
+                hold_for_clients: 0,
+                threads,
+                share: Vec::new(),
+                shared_trials: 0,
+            })
+            .with_context(|| {
+                format!("the trio with {agents} agents in {pairs} pairs on {threads} learner threads, wait {mode}")
+            })?;
+            let mut case = Case::measured(
+                "trio",
+                (threads as usize, agents, pairs),
+                mode.to_string(),
+                (s.steps, s.wall_s, s.steps_per_s()),
+            );
+            case.overlap = overlap;
+            case.waits = s.waits;
+            case
+        }
+    };
+    case.loadavg = loadavg();
+    Ok(case)
+}
+
+/// The round of median steps/s stands for the case (the lower middle one of an even
+/// count), carrying every round's steps/s.
+fn median_case(mut played: Vec<Case>) -> Case {
+    let rounds: Vec<f64> = played.iter().map(|c| c.steps_per_s).collect();
+    let mut order: Vec<usize> = (0..played.len()).collect();
+    order.sort_by(|&a, &b| rounds[a].total_cmp(&rounds[b]));
+    let mut median = played.swap_remove(order[(order.len() - 1) / 2]);
+    median.rounds = rounds;
+    median
+}
+
 /// The table as text.
 pub fn throughput_table(r: &ThroughputReport) -> String {
     let mut s = format!(
-        "throughput on {} ({} CPUs, load at start {}), setting {}, {} runs × {} trials\n",
-        r.host, r.cpus, r.loadavg_start, r.setting, r.runs, r.trials
+        "throughput on {} ({} CPUs, load at start {}), setting {}, {} runs × {} trials{}\n",
+        r.host,
+        r.cpus,
+        r.loadavg_start,
+        r.setting,
+        r.runs,
+        r.trials,
+        if r.rounds > 1 {
+            format!(", each case the median of {} rounds taking turns", r.rounds)
+        } else {
+            String::new()
+        }
     );
     s += &format!(
         "{:<52} {:>10} {:>8} {:>11} {:>9} {:>9}  {}\n",
@@ -304,6 +398,13 @@ pub fn throughput_table(r: &ThroughputReport) -> String {
             ratio(c.vs_in_process_2),
             c.loadavg
         );
+        if c.rounds.len() > 1 {
+            let each: Vec<String> = c.rounds.iter().map(|v| format!("{v:.0}")).collect();
+            s += &format!(
+                "    rounds (steps/s, in the order played): {}\n",
+                each.join(", ")
+            );
+        }
         for w in c.waits.iter().filter(|w| w.spun + w.blocked > 0) {
             s += &format!("    {w}\n");
         }
@@ -346,4 +447,23 @@ pub fn default_vs_best(r: &ThroughputReport) -> Vec<(String, f64)> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn played(steps_per_s: f64) -> Case {
+        Case::measured("trio", (1, 1, 1), "auto".into(), (100, 1.0, steps_per_s))
+    }
+
+    #[test]
+    fn a_case_of_several_rounds_is_its_median_round_carrying_every_round() {
+        let c = median_case(vec![played(300.0), played(100.0), played(200.0)]);
+        assert_eq!(c.steps_per_s, 200.0);
+        assert_eq!(c.rounds, [300.0, 100.0, 200.0]);
+        // An even count: the lower middle round.
+        let c = median_case(vec![played(4.0), played(1.0), played(3.0), played(2.0)]);
+        assert_eq!(c.steps_per_s, 2.0);
+    }
 }

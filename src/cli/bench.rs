@@ -179,6 +179,10 @@ pub enum BenchCommand {
             default_value = "batched,serial,threads,pairs"
         )]
         layouts: Vec<Layout>,
+        /// Times every case is played, the cases taking turns; each row is the
+        /// case's median round.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=99))]
+        rounds: u32,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-throughput.json")]
         json: PathBuf,
@@ -250,6 +254,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             agents,
             modes,
             layouts,
+            rounds,
             json,
         } => {
             if let Some(&n) = agents.iter().max() {
@@ -265,6 +270,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 agents,
                 modes,
                 layouts,
+                rounds,
                 bin_dir: None,
             };
             let report = throughput(&opts, |c| {

@@ -274,10 +274,7 @@ pub fn reproduce(args: ReproduceArgs) -> anyhow::Result<ExitStatus> {
         1
     };
     let ipc = args.ipc.then(|| reproduce::IpcSweep {
-        agents: args
-            .ipc_args
-            .agents
-            .unwrap_or(reproduce::DEFAULT_IPC_AGENTS),
+        agents: args.ipc_args.agents,
         pairs: args.pairs.unwrap_or(1),
         session: args.ipc_args.session.clone(),
         bin_dir: None,
