@@ -131,26 +131,44 @@ enum Sources {
 /// (`Setting::rest_lineage`) is judged by a copy of that source as
 /// it was after the shared trials, as in-process sweeps do.
 ///
-/// A run's views ([`LINEAGE_WHOLE`]) are kept in order (`history`, begun with the
-/// session's affect prelude: what the sources of runs that go on from a checkpoint saw
-/// before it). A run that comes back to an earlier trial — its pair restarted from a
-/// checkpoint, maybe on another agent — gets a fresh source shown the run's views
-/// before that trial, so it answers as the source of an uninterrupted run.
+/// Every stream of views — a run's ([`LINEAGE_WHOLE`], begun with the session's affect
+/// prelude: what the sources of runs that go on from a checkpoint saw before it), a
+/// run's shared trials, the rest of a run in a setting (begun with the shared trials'
+/// views before its first trial) — is kept in order. A stream that comes back to an
+/// earlier trial (its pair restarted from a checkpoint, maybe on another agent), or
+/// whose source is not the one that saw its last view, gets a fresh source shown the
+/// stream's views before that trial, so it answers as the source of an uninterrupted
+/// run.
 struct RunSources {
-    /// Per agent: the run and lineage of its source, the source, and the (trial, step)
-    /// of the last view it was shown.
+    /// Per agent: the stream of its source, the source, and the (trial, step) of the
+    /// last view it was shown.
     per_agent: Vec<Option<AgentSource>>,
-    shared: BTreeMap<u32, Box<dyn AffectSource + Send>>,
-    history: BTreeMap<u32, Vec<ViewMsg>>,
+    /// Per run: the source of its shared trials and the (trial, step) of its last view.
+    shared: BTreeMap<u32, (Box<dyn AffectSource + Send>, (u32, u32))>,
+    /// Per (run, lineage): the stream's views in order, and a count of its changes (a
+    /// source is in step with the stream while it made the last change).
+    history: BTreeMap<(u32, u8), Stream>,
 }
 
-type AgentSource = (u32, u8, Box<dyn AffectSource + Send>, (u32, u32));
+#[derive(Default)]
+struct Stream {
+    views: Vec<ViewMsg>,
+    changes: u64,
+}
+
+/// An agent's source: its stream's run and lineage, the source, the (trial, step) of
+/// its last view, and the stream's change count after it.
+type AgentSource = (u32, u8, Box<dyn AffectSource + Send>, (u32, u32), u64);
 
 impl RunSources {
     fn new(agents: usize, prelude: &[ViewMsg]) -> RunSources {
-        let mut history: BTreeMap<u32, Vec<ViewMsg>> = BTreeMap::new();
+        let mut history: BTreeMap<(u32, u8), Stream> = BTreeMap::new();
         for m in prelude {
-            history.entry(m.run).or_default().push(*m);
+            history
+                .entry((m.run, LINEAGE_WHOLE))
+                .or_default()
+                .views
+                .push(*m);
         }
         RunSources {
             per_agent: (0..agents).map(|_| None).collect(),
@@ -166,41 +184,86 @@ impl RunSources {
         m: &ViewMsg,
         mut open_run: impl FnMut(u32) -> Result<Box<dyn AffectSource + Send>, PublishError>,
     ) -> Result<&mut (dyn AffectSource + Send), PublishError> {
-        if m.lineage == LINEAGE_SHARED {
-            let source = match self.shared.entry(m.run) {
-                std::collections::btree_map::Entry::Occupied(e) => e.into_mut(),
-                std::collections::btree_map::Entry::Vacant(e) => e.insert(open_run(m.run)?),
-            };
-            return Ok(source.as_mut());
-        }
         let at = (m.view.trial, m.view.step);
-        let slot = &mut self.per_agent[k];
-        if slot.as_ref().is_none_or(|(run, lineage, _, last)| {
-            (*run, *lineage) != (m.run, m.lineage) || at <= *last
-        }) {
-            let fork = match m.lineage {
-                LINEAGE_WHOLE => None,
-                _ => self.shared.get(&m.run).and_then(|s| s.fork()),
-            };
-            let mut source = match fork {
-                Some(f) => f,
-                None => open_run(m.run)?,
-            };
-            if m.lineage == LINEAGE_WHOLE {
-                // The run's past before this trial; what came after it comes again.
-                let past = self.history.entry(m.run).or_default();
-                past.retain(|v| v.view.trial < m.view.trial);
-                for v in past.iter() {
+        let key = (m.run, m.lineage);
+        if m.lineage == LINEAGE_SHARED {
+            let stream = self.history.entry(key).or_default();
+            let fresh = self.shared.get(&m.run).is_none_or(|(_, last)| at <= *last);
+            if fresh {
+                // The shared trials played again (a restarted pair): their past again.
+                stream.views.retain(|v| v.view.trial < m.view.trial);
+                let mut source = open_run(m.run)?;
+                for v in &stream.views {
                     let _ = source.observe(&v.view);
                 }
+                self.shared.insert(m.run, (source, at));
             }
-            *slot = Some((m.run, m.lineage, source, at));
+            stream.views.push(*m);
+            let (source, last) = self.shared.get_mut(&m.run).expect("just set");
+            *last = at;
+            return Ok(source.as_mut());
         }
-        if m.lineage == LINEAGE_WHOLE {
-            self.history.entry(m.run).or_default().push(*m);
+        if m.lineage != LINEAGE_WHOLE && !self.history.contains_key(&key) {
+            // The rest of a shared run begins: the shared trials before it are its past.
+            let past: Vec<ViewMsg> = self
+                .history
+                .get(&(m.run, LINEAGE_SHARED))
+                .map(|s| {
+                    s.views
+                        .iter()
+                        .filter(|v| v.view.trial < m.view.trial)
+                        .copied()
+                        .collect()
+                })
+                .unwrap_or_default();
+            self.history.insert(
+                key,
+                Stream {
+                    views: past,
+                    changes: 0,
+                },
+            );
         }
-        let (_, _, source, last) = slot.as_mut().expect("just set");
+        let stream = self.history.entry(key).or_default();
+        let slot = &mut self.per_agent[k];
+        let in_step = slot
+            .as_ref()
+            .is_some_and(|(run, lineage, _, last, changes)| {
+                (*run, *lineage) == key && at > *last && *changes == stream.changes
+            });
+        if !in_step {
+            // A copy of the shared source when it is where the stream's past leaves it
+            // (the rest of a shared run begins after its shared trials), else a fresh
+            // source shown the stream's past before this trial.
+            stream.views.retain(|v| v.view.trial < m.view.trial);
+            let shared_fits = m.lineage != LINEAGE_WHOLE
+                && self.shared.get(&m.run).is_some_and(|(_, last)| {
+                    last.0 < m.view.trial
+                        && stream.views.last().map(|v| (v.view.trial, v.view.step)) == Some(*last)
+                });
+            let fork = if shared_fits {
+                self.shared.get(&m.run).and_then(|(s, _)| s.fork())
+            } else {
+                None
+            };
+            let source = match fork {
+                Some(f) => f,
+                None => {
+                    let mut source = open_run(m.run)?;
+                    for v in &stream.views {
+                        let _ = source.observe(&v.view);
+                    }
+                    source
+                }
+            };
+            stream.changes += 1;
+            *slot = Some((m.run, m.lineage, source, at, stream.changes));
+        }
+        stream.views.push(*m);
+        stream.changes += 1;
+        let (_, _, source, last, changes) = slot.as_mut().expect("just set");
         *last = at;
+        *changes = stream.changes;
         Ok(source.as_mut())
     }
 }
