@@ -66,6 +66,23 @@ impl RunCheckpoint {
         out
     }
 
+    /// The same run's state in `setting`, which shares the trials played so far with
+    /// this one's (`Schedule::shared_trials`): the learner's bytes are the same (a fork
+    /// changes only its schedule, which is not saved); setting none's source is shown
+    /// no views.
+    pub fn as_setting(&self, setting: Setting) -> RunCheckpoint {
+        RunCheckpoint {
+            setting,
+            run: self.run,
+            trials_done: self.trials_done,
+            learner: self.learner.clone(),
+            judged: match setting {
+                Setting::None => Vec::new(),
+                _ => self.judged.clone(),
+            },
+        }
+    }
+
     /// Read a file [`RunCheckpoint::encode`] wrote for this `config` and `version`; the
     /// error says in a few words why it is refused.
     pub fn decode(bytes: &[u8], config: u64, version: &str) -> Result<RunCheckpoint, String> {

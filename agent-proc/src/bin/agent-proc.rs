@@ -60,11 +60,17 @@ struct Args {
     /// Trials the `--share` settings play once (they must be the same run there).
     #[arg(long, value_name = "N", default_value_t = 0)]
     shared_trials: u32,
+    /// With `--share`, for a restarted pair: play these runs of SETTING whole, each from
+    /// its checkpoint (else its first trial), sharing no trials; repeated, the settings
+    /// play one after the other in the order given (e.g. `--alone none:3,5 --alone a:5`).
+    #[arg(long, value_name = "SETTING:RUNS", requires = "share", value_parser = parse_alone)]
+    alone: Vec<(Setting, Vec<u32>)>,
     /// The results folder's checkpoint folder: each run goes on from its checkpoint
     /// there (`SETTING-RUN.ckpt`), and every `--checkpoint-every` trials its state is
     /// written there as a pending checkpoint (`SETTING-RUN.TRIAL.pending`) that the
-    /// launcher takes once trials.csv holds that trial. Not with `--share`.
-    #[arg(long, value_name = "DIR", requires_all = ["checkpoint_every", "checkpoint_config", "checkpoint_version"], conflicts_with = "share")]
+    /// launcher takes once trials.csv holds that trial (in the trials `--share`
+    /// settings share, one for each of them).
+    #[arg(long, value_name = "DIR", requires_all = ["checkpoint_every", "checkpoint_config", "checkpoint_version"])]
     checkpoints: Option<PathBuf>,
     #[arg(long, value_name = "K")]
     checkpoint_every: Option<u32>,
@@ -74,6 +80,17 @@ struct Args {
     /// The version the checkpoints are written by and for.
     #[arg(long, value_name = "VERSION")]
     checkpoint_version: Option<String>,
+}
+
+/// `SETTING:RUNS` of `--alone`.
+fn parse_alone(text: &str) -> Result<(Setting, Vec<u32>), String> {
+    let (setting, runs) = text
+        .split_once(':')
+        .ok_or_else(|| format!("{text:?} is not SETTING:RUNS (e.g. a:0-9)"))?;
+    let setting = Setting::parse(setting)
+        .ok_or_else(|| format!("{setting:?} is not a setting (none, a, b or c)"))?;
+    let runs: RunList = runs.parse().map_err(|e| format!("{e}"))?;
+    Ok((setting, runs.0))
 }
 
 fn main() {
@@ -105,6 +122,7 @@ fn main() {
             overlap: config.ipc.overlap,
             share: args.share.clone(),
             shared_trials: args.shared_trials,
+            alone: args.alone.clone(),
             checkpoints: match &args.checkpoints {
                 None => None,
                 Some(dir) => Some(CheckpointFiles {

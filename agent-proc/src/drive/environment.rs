@@ -54,6 +54,10 @@ pub struct IpcEnvironment<'a, 'n> {
     sent_at: Instant,
     /// Where the runs' checkpoints go (none: dropped).
     checkpoints: Option<&'a CheckpointFiles>,
+    /// The trials settings share: each checkpoint is written once for each of these
+    /// settings (the run is the same run in each; setting none's holds no views, as
+    /// its source is shown none). Empty: for the checkpoint's own setting.
+    pub checkpoint_as: &'a [affectrl_shared::config::Setting],
 }
 
 impl<'a, 'n> IpcEnvironment<'a, 'n> {
@@ -83,6 +87,7 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
             abort: None,
             sent_at: Instant::now(),
             checkpoints: None,
+            checkpoint_as: &[],
         }
     }
 
@@ -266,15 +271,24 @@ impl Environment for IpcEnvironment<'_, '_> {
         let Some(files) = self.checkpoints else {
             return Ok(());
         };
-        files.write_pending(&state).map(|_| ()).map_err(|e| {
-            DriveError::Failed(format!(
-                "writing the checkpoint of setting {} run {} after trial {} into {}: {e}",
-                state.setting,
-                state.run,
-                state.trials_done,
-                files.dir.display()
-            ))
-        })
+        let write = |state: &RunCheckpoint| {
+            files.write_pending(state).map(|_| ()).map_err(|e| {
+                DriveError::Failed(format!(
+                    "writing the checkpoint of setting {} run {} after trial {} into {}: {e}",
+                    state.setting,
+                    state.run,
+                    state.trials_done,
+                    files.dir.display()
+                ))
+            })
+        };
+        if self.checkpoint_as.is_empty() {
+            return write(&state);
+        }
+        for &setting in self.checkpoint_as {
+            write(&state.as_setting(setting))?;
+        }
+        Ok(())
     }
 }
 

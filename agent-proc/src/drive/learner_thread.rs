@@ -127,7 +127,9 @@ impl<'a> Plan<'a> {
             count,
             halves,
             setting: config.experiment.setting,
-            sharing: options.share.len() > 1 && options.shared_trials > 0,
+            sharing: options.share.len() > 1
+                && options.shared_trials > 0
+                && options.alone.is_empty(),
         }
     }
 
@@ -138,10 +140,20 @@ impl<'a> Plan<'a> {
 
     /// The phases, each a setting and the lineage of its views. Sharing: the lead plays
     /// the shared trials of every run, recorded under each shared setting, and the runs
-    /// pause after them; then each setting plays the rest. Else one phase.
+    /// pause after them; then each setting plays the rest. A restarted pair of such a
+    /// session (`alone`): each setting plays its runs whole. Else one phase.
     fn phases(&self) -> Vec<(Setting, u8)> {
         let mut phases = Vec::new();
-        if self.sharing {
+        if !self.options.alone.is_empty() {
+            // A restarted pair: each setting's runs whole, judged by the copy of each
+            // run's source that the rest of the run in that setting has.
+            phases.extend(
+                self.options
+                    .alone
+                    .iter()
+                    .map(|(s, _)| (*s, s.rest_lineage())),
+            );
+        } else if self.sharing {
             phases.push((self.setting, LINEAGE_SHARED));
             phases.extend(self.options.share.iter().map(|&s| (s, s.rest_lineage())));
         } else {
@@ -197,6 +209,12 @@ impl<'a> Plan<'a> {
             for env in envs.iter_mut() {
                 env.wants_views = phase_setting != Setting::None;
                 env.lineage = lineage;
+                // The shared trials' checkpoints are each shared setting's.
+                env.checkpoint_as = if first_of_shared {
+                    &self.options.share
+                } else {
+                    &[]
+                };
             }
             let record_settings: &[Setting] = if first_of_shared {
                 &self.options.share
@@ -248,8 +266,9 @@ impl<'a> Plan<'a> {
         }
     }
 
-    /// The experiment loops of phase `i`, one per half: fresh runs, or (after the shared
-    /// trials) copies of the paused runs going on in `phase_setting`.
+    /// The experiment loops of phase `i`, one per half: fresh runs (or runs going on
+    /// from their checkpoints), or (after the shared trials) copies of the paused runs
+    /// going on in `phase_setting`.
     fn loops(
         &self,
         i: usize,
@@ -257,6 +276,7 @@ impl<'a> Plan<'a> {
         paused: &[Vec<PausedRun>],
     ) -> Vec<ExperimentLoop> {
         let config = self.config;
+        let every = self.checkpoints().map_or(0, |f| f.every);
         self.halves
             .iter()
             .zip(paused)
@@ -264,12 +284,27 @@ impl<'a> Plan<'a> {
                 let lp = if self.sharing && i > 0 {
                     let forks = p.iter().map(|r| r.fork(config, phase_setting)).collect();
                     ExperimentLoop::resuming(config, phase_setting, forks, h.count as usize)
+                        .with_checkpoints(every)
+                } else if self.sharing {
+                    // The shared trials start afresh (a run with a checkpoint is not
+                    // shared); their checkpoints are written for every shared setting.
+                    ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize)
+                        .with_checkpoints(every)
                 } else {
-                    let lp = ExperimentLoop::new(config, phase_setting, &h.runs, h.count as usize);
+                    let runs: Vec<u32> = match self.options.alone.get(i) {
+                        Some((_, mine)) => h
+                            .runs
+                            .iter()
+                            .copied()
+                            .filter(|r| mine.contains(r))
+                            .collect(),
+                        None => h.runs.clone(),
+                    };
+                    let lp = ExperimentLoop::new(config, phase_setting, &runs, h.count as usize);
                     match self.checkpoints() {
-                        Some(files) => lp.with_checkpoints(files.every).going_on_from(
-                            self.runs_from_checkpoints(files, phase_setting, &h.runs),
-                        ),
+                        Some(files) => lp
+                            .with_checkpoints(files.every)
+                            .going_on_from(self.runs_from_checkpoints(files, phase_setting, &runs)),
                         _ => lp,
                     }
                 };
@@ -285,9 +320,9 @@ impl<'a> Plan<'a> {
 }
 
 impl Plan<'_> {
-    /// Where the runs' checkpoints are (none with `share`).
+    /// Where the runs' checkpoints are.
     fn checkpoints(&self) -> Option<&CheckpointFiles> {
-        self.options.checkpoints.as_ref().filter(|_| !self.sharing)
+        self.options.checkpoints.as_ref()
     }
 
     /// The runs of `runs` that go on from their checkpoints. One that does not read is

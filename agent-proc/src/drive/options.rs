@@ -39,9 +39,14 @@ pub struct DriveOptions {
     /// (`PausedRun::fork`). Empty: the config's setting alone.
     pub share: Vec<Setting>,
     pub shared_trials: u32,
-    /// Checkpoints within the runs (not with `share`): each run goes on from its
-    /// checkpoint if it has one, and every `every` trials its state is written as a
-    /// pending checkpoint for the launcher to take once the trial's row is on disk.
+    /// A restarted pair of a session whose settings share trials: instead of sharing,
+    /// play each of these settings' runs whole (each from its checkpoint, else its
+    /// first trial), one setting after the other. The runs are among `runs`.
+    pub alone: Vec<(Setting, Vec<u32>)>,
+    /// Checkpoints within the runs: each run goes on from its checkpoint if it has one
+    /// (not the shared trials of `share`, which start afresh), and every `every` trials
+    /// its state is written as a pending checkpoint for the launcher to take once the
+    /// trial's row is on disk (in the shared trials, one per shared setting).
     pub checkpoints: Option<CheckpointFiles>,
 }
 
