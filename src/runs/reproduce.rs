@@ -125,10 +125,7 @@ pub fn reproduce(opts: &Options, stop: &AtomicBool) -> anyhow::Result<Outcome> {
             );
         }
     }
-    let mut results = match opts.ipc {
-        None => ResultsDir::open(&opts.out, config, &Setting::ALL)?,
-        Some(_) => ResultsDir::open_without_checkpoints(&opts.out, config, &Setting::ALL)?,
-    };
+    let mut results = ResultsDir::open(&opts.out, config, &Setting::ALL)?;
     results.set_shard(opts.shard)?;
     let mut jobs = reproduction_jobs(config.experiment.runs);
     if let Some(shard) = opts.shard {
@@ -232,7 +229,12 @@ pub fn ipc_sweep(
         runs_total: todo.len(),
     };
     let mut played = 0u64;
-    for (share, shared_trials, runs) in trio_sessions(config, &todo)? {
+    let from_checkpoints: std::collections::BTreeSet<Job> = results
+        .resume
+        .keys()
+        .map(|&(setting, run)| Job { setting, run })
+        .collect();
+    for (share, shared_trials, runs) in trio_sessions(config, &todo, &from_checkpoints)? {
         if affectrl_ipc::stop_requested() {
             break;
         }
@@ -263,6 +265,8 @@ pub fn ipc_sweep(
         };
         let (ending, summary) = launch_into(&options, results, &runs, &mut progress)?;
         results.record_waits(&summary.waits);
+        results.record_affect_restarts(summary.affect_restarts, summary.missing_affect);
+        results.record_pair_restarts(summary.pair_restarts, summary.replayed);
         progress.runs_before += summary.runs;
         progress.steps_before += summary.steps;
         played += summary.played_steps;
@@ -295,10 +299,15 @@ type TrioSession = (Vec<Setting>, u32, Vec<u32>);
 /// to play share their first trials (`Schedule::shared_trials`: none, a and b before
 /// the first critical period) in one session per group of settings, which plays those
 /// trials once and forks the rest (as in-process sweeps do; not for a live source,
-/// which cannot be copied, nor while the affect process records); then each setting's
-/// other runs in a session of its own, in the order of `Setting::ALL`. Each item:
-/// the settings, the shared trials (0 alone), the runs.
-fn trio_sessions(config: &Config, todo: &[Job]) -> anyhow::Result<Vec<TrioSession>> {
+/// which cannot be copied, nor while the affect process records, nor for a run that
+/// goes on from a checkpoint: it is past them); then each setting's other runs in a
+/// session of its own, in the order of `Setting::ALL`. Each item: the settings, the
+/// shared trials (0 alone), the runs.
+fn trio_sessions(
+    config: &Config,
+    todo: &[Job],
+    from_checkpoints: &std::collections::BTreeSet<Job>,
+) -> anyhow::Result<Vec<TrioSession>> {
     let mut left: std::collections::BTreeSet<Job> = todo.iter().copied().collect();
     let mut out: Vec<TrioSession> = Vec::new();
     let live = config.affect.source.is_live();
@@ -310,7 +319,8 @@ fn trio_sessions(config: &Config, todo: &[Job]) -> anyhow::Result<Vec<TrioSessio
         for run in runs {
             let mut group: Vec<Setting> = Vec::new();
             for setting in Setting::ALL {
-                if !left.contains(&Job { setting, run }) {
+                let job = Job { setting, run };
+                if !left.contains(&job) || from_checkpoints.contains(&job) {
                     continue;
                 }
                 group.push(setting);

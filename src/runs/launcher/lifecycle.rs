@@ -105,15 +105,23 @@ pub fn launch_into(
     )
     .with_context(|| format!("writing {}", session.info_file().display()))?;
 
-    // Checkpoints within the runs: the agent processes write them (not when settings
-    // share trials), the launcher takes each once its trial's row is on disk.
-    let checkpoints = (results.checkpointing && options.share.len() <= 1)
+    // Checkpoints within the runs: the agent processes write them, the launcher takes
+    // each once its trial's row is on disk.
+    let checkpoints = results
+        .checkpointing
         .then(|| crate::results::checkpoints::files(results.path(), config));
     if let Some(c) = &checkpoints {
         std::fs::create_dir_all(&c.dir)
             .map_err(|e| anyhow::anyhow!(crate::results::disk::describe("creating", &c.dir, &e)))?;
         if !live {
-            write_affect_prelude(&session, &results.resume)?;
+            let settings = session_settings(options);
+            let resumed: Vec<&agent_proc::RunCheckpoint> = results
+                .resume
+                .iter()
+                .filter(|((s, r), _)| settings.contains(s) && todo.contains(r))
+                .map(|(_, c)| c)
+                .collect();
+            write_affect_prelude(&session, &resumed)?;
         }
     }
 
@@ -166,15 +174,17 @@ pub fn launch_into(
     Ok((ending, summary))
 }
 
-/// What the affect sources of the runs that go on from a checkpoint were shown before
-/// it, for the session's affect process (`affect-prelude`): a deterministic source of
-/// such a run is shown them first, as in-process, and so answers as it would have.
+/// What the affect sources of the session's runs that go on from a checkpoint were
+/// shown before it, for the session's affect process (`affect-prelude`): a
+/// deterministic source of such a run is shown them first, as in-process, and so
+/// answers as it would have. (A session plays one setting's runs with checkpoints:
+/// the runs of settings that share trials start afresh.)
 fn write_affect_prelude(
     session: &Session,
-    resume: &BTreeMap<(affectrl_shared::config::Setting, u32), agent_proc::RunCheckpoint>,
+    resume: &[&agent_proc::RunCheckpoint],
 ) -> anyhow::Result<()> {
     let views: Vec<ViewMsg> = resume
-        .values()
+        .iter()
         .flat_map(|c| {
             c.judged.iter().map(|v| ViewMsg {
                 view: *v,
@@ -294,16 +304,19 @@ impl Spawner<'_> {
 
     /// The world process and the agent process of pair `g`.
     fn pair(&self, procs: &mut Vec<Proc>, g: usize, pair: &Pair) -> anyhow::Result<()> {
-        self.pair_from(procs, g, pair, 0)
+        self.pair_from(procs, g, pair, 0, &[])
     }
 
-    /// [`Spawner::pair`], the world numbering its views from `view_seq_base + 1`.
+    /// [`Spawner::pair`], the world numbering its views from `view_seq_base + 1`; a
+    /// restarted pair of settings that share trials plays each setting's runs in
+    /// `alone` whole (`agent-proc --alone`).
     fn pair_from(
         &self,
         procs: &mut Vec<Proc>,
         g: usize,
         pair: &Pair,
         view_seq_base: u64,
+        alone: &[(affectrl_shared::config::Setting, Vec<u32>)],
     ) -> anyhow::Result<()> {
         let options = self.options;
         let mut w = self.common(pair);
@@ -326,6 +339,16 @@ impl Spawner<'_> {
                 "--shared-trials".to_string(),
                 options.shared_trials.to_string(),
             ]);
+            for (setting, runs) in alone {
+                a.extend([
+                    "--alone".to_string(),
+                    format!(
+                        "{}:{}",
+                        setting.name(),
+                        affectrl_shared::run_list::format_run_list(runs)
+                    ),
+                ]);
+            }
         }
         if options.hold_for_clients > 0 {
             a.extend([
@@ -371,13 +394,8 @@ fn run_session(
         checkpoints,
     };
     let spawned = Instant::now();
-    // A dead pair restarts (not when settings share trials: their runs are played in
-    // phases the launcher does not follow).
-    let mut supervisor = Supervisors::new(
-        &options.config.supervise,
-        pairs.len(),
-        options.share.len() <= 1,
-    );
+    // A dead pair restarts.
+    let mut supervisor = Supervisors::new(&options.config.supervise, pairs.len(), true);
     spawner.affect(procs)?;
     for (g, pair) in pairs.iter().enumerate() {
         spawner.pair(procs, g, pair)?;
@@ -507,14 +525,21 @@ fn wait_connected(
         if ipc::stop_requested() {
             return Ok(Some(Ending::Interrupted(ipc::stop_signal())));
         }
-        // A pair that dies before the session is connected ends it (no trial played).
-        let restart_pairs = std::mem::replace(&mut supervisor.restart_pairs, false);
+        // A pair that dies before the session is connected restarts as it was (no
+        // trial was played: the agents start once the launcher is connected).
         let end = check_children(procs, &[], pairs, options, node, session, Some(supervisor));
-        supervisor.restart_pairs = restart_pairs;
         if let Some(end) = end {
             return Ok(Some(end));
         }
         restart_if_due(spawner, &mut supervisor.affect, procs, node)?;
+        for (g, pair) in pairs.iter().enumerate() {
+            let s = &mut supervisor.pairs[g];
+            if s.scheduled() && pair_ended(procs, g) && s.take_due() {
+                node.try_cleanup_dead_nodes();
+                spawner.pair_from(procs, g, pair, u64::from(s.restarts) << 40, &[])?;
+                s.started();
+            }
+        }
         match missing() {
             None => {
                 // The agents start once the launcher is connected to their records.
@@ -588,6 +613,19 @@ fn restart_if_due(
 /// (setting, run, trial).
 type PendingCheckpoints = Vec<(affectrl_shared::config::Setting, u32, u32)>;
 
+/// Have both processes of pair `g` ended (reaped)?
+fn pair_ended(procs: &mut [Proc], g: usize) -> bool {
+    let mine = |p: &Proc| matches!(p.role, Role::World(h) | Role::Agent(h) if h == g);
+    let mut alive = false;
+    for p in procs.iter_mut().filter(|p| mine(p) && p.status.is_none()) {
+        match p.child.try_wait() {
+            Ok(Some(s)) => p.status = Some(s),
+            _ => alive = true,
+        }
+    }
+    !alive
+}
+
 /// Restart pair `g` once its restart is due and both its processes ended: the runs it
 /// had not finished go on from their last checkpoints (or their first trials) in a new
 /// world process and a new agent process; the trials they play again are taken as
@@ -600,19 +638,9 @@ fn restart_pair_if_due(
     pairs: &[Pair],
     (tracks, book): (&mut [AgentTrack], &mut RunBook),
     (pending, results): (&mut PendingCheckpoints, &mut ResultsDir),
+    settings: &[affectrl_shared::config::Setting],
 ) -> anyhow::Result<()> {
-    if !supervisor.scheduled() {
-        return Ok(());
-    }
-    let mine = |p: &Proc| matches!(p.role, Role::World(h) | Role::Agent(h) if h == g);
-    let mut alive = false;
-    for p in procs.iter_mut().filter(|p| mine(p) && p.status.is_none()) {
-        match p.child.try_wait() {
-            Ok(Some(s)) => p.status = Some(s),
-            _ => alive = true,
-        }
-    }
-    if alive || !supervisor.take_due() {
+    if !supervisor.scheduled() || !pair_ended(procs, g) || !supervisor.take_due() {
         return Ok(());
     }
     // The dead nodes' ports removed: the new processes count only live peers.
@@ -634,17 +662,31 @@ fn restart_pair_if_due(
         }
     }
     *pending = kept;
+    // Per setting, the runs not finished.
+    let alone: Vec<(affectrl_shared::config::Setting, Vec<u32>)> = settings
+        .iter()
+        .map(|&s| {
+            let runs = pair
+                .runs
+                .iter()
+                .copied()
+                .filter(|&r| {
+                    book.unstarted[g].contains(&(s, r))
+                        || book.next_trial.get(&(s, r)).is_some_and(|(h, _)| *h == g)
+                })
+                .collect::<Vec<u32>>();
+            (s, runs)
+        })
+        .filter(|(_, runs)| !runs.is_empty())
+        .collect();
+    let mut runs: Vec<u32> = alone.iter().flat_map(|(_, r)| r.iter().copied()).collect();
+    runs.sort_unstable();
+    runs.dedup();
     let runs: Vec<u32> = pair
         .runs
         .iter()
         .copied()
-        .filter(|&r| {
-            book.unstarted[g].iter().any(|(_, x)| *x == r)
-                || book
-                    .next_trial
-                    .iter()
-                    .any(|((_, x), (h, _))| *x == r && *h == g)
-        })
+        .filter(|r| runs.contains(r))
         .collect();
     for k in pair.agents() {
         let t = &mut tracks[k as usize];
@@ -661,7 +703,14 @@ fn restart_pair_if_due(
         runs,
     };
     let base = u64::from(supervisor.restarts) << 40;
-    spawner.pair_from(procs, g, &restarted, base)?;
+    // Settings that shared trials: each plays its runs whole from their checkpoints
+    // (the shared trials of a run are not played once again for all of them).
+    let alone = if settings.len() > 1 {
+        alone
+    } else {
+        Vec::new()
+    };
+    spawner.pair_from(procs, g, &restarted, base, &alone)?;
     supervisor.started();
     Ok(())
 }
@@ -787,6 +836,7 @@ fn collect_records(
                 pairs,
                 (&mut tracks, &mut book),
                 (&mut pending, &mut *results),
+                &settings,
             )?;
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
