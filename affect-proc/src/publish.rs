@@ -144,11 +144,14 @@ struct RunSources {
     /// last view it was shown.
     per_agent: Vec<Option<AgentSource>>,
     /// Per run: the source of its shared trials and the (trial, step) of its last view.
-    shared: BTreeMap<u32, (Box<dyn AffectSource + Send>, (u32, u32))>,
+    shared: BTreeMap<u32, SharedSource>,
     /// Per (run, lineage): the stream's views in order, and a count of its changes (a
     /// source is in step with the stream while it made the last change).
     history: BTreeMap<(u32, u8), Stream>,
 }
+
+/// The source of a run's shared trials and the (trial, step) of its last view.
+type SharedSource = (Box<dyn AffectSource + Send>, (u32, u32));
 
 #[derive(Default)]
 struct Stream {

@@ -635,10 +635,9 @@ fn restart_pair_if_due(
     (spawner, supervisor): (&Spawner, &mut Supervisor),
     procs: &mut Vec<Proc>,
     node: &IoxNode,
-    pairs: &[Pair],
+    (pairs, settings): (&[Pair], &[affectrl_shared::config::Setting]),
     (tracks, book): (&mut [AgentTrack], &mut RunBook),
     (pending, results): (&mut PendingCheckpoints, &mut ResultsDir),
-    settings: &[affectrl_shared::config::Setting],
 ) -> anyhow::Result<()> {
     if !supervisor.scheduled() || !pair_ended(procs, g) || !supervisor.take_due() {
         return Ok(());
@@ -833,10 +832,9 @@ fn collect_records(
                 (spawner, &mut supervisor.pairs[g]),
                 procs,
                 &ports.node,
-                pairs,
+                (pairs, &settings),
                 (&mut tracks, &mut book),
                 (&mut pending, &mut *results),
-                &settings,
             )?;
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
