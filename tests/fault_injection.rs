@@ -158,11 +158,20 @@ fn inject(
             // SIGKILL a child: the affect process, a world process or an agent process.
             let (pid, comm) = children[rng.range(0, children.len() as u64) as usize].clone();
             let done_before = count_lines(&run.stderr(), "after its pair was done");
+            let others: Vec<i32> = run
+                .children()
+                .into_iter()
+                .map(|(p, _)| p)
+                .filter(|p| *p != pid)
+                .collect();
             kill(pid, libc::SIGKILL);
             killed.push(pid);
             // The launcher saw it and restarted it (or its pair) before the next fault
-            // (a kill after the agents were done is no fault to survive: not counted).
+            // (a kill after the agents were done is no fault to survive: not counted;
+            // nor one while the session ends, which `reproduce --ipc` follows with the
+            // next: every other child of the session then ends too).
             let deadline = Instant::now() + Duration::from_secs(30);
+            let mut ended_at: Option<Instant> = None;
             loop {
                 let stderr = run.stderr();
                 if restart_lines(&stderr) > kills {
@@ -177,6 +186,14 @@ fn inject(
                 if count_lines(&stderr, "after its pair was done") > done_before
                     || run.child.try_wait().ok().flatten().is_some()
                 {
+                    break;
+                }
+                let now: Vec<i32> = run.children().into_iter().map(|(p, _)| p).collect();
+                if ended_at.is_none() && !others.iter().any(|p| now.contains(p)) {
+                    ended_at = Some(Instant::now());
+                }
+                // A restart line still on its way through the pipe has come by then.
+                if ended_at.is_some_and(|t| t.elapsed() > Duration::from_millis(500)) {
                     break;
                 }
                 assert!(
@@ -408,4 +425,173 @@ fn a_fault_loop_and_no_restart_each_end_the_session_with_one_line() {
         "{stderr}"
     );
     assert_clean(&id);
+}
+
+/// `reproduce --ipc` of 4 runs a setting: a session of none, a and b sharing their
+/// first 8 trials, then one of c; the noisy tutor; a checkpoint every 7 trials.
+const REPRODUCE_CFG: &str = r#"
+[world]
+max_steps = 2500
+[experiment]
+trials = 60
+seed = 43
+[affect]
+source = "noisy-oracle"
+[social.a]
+first = 9
+last = 55
+[social.b]
+first = 9
+last = 45
+[social.c]
+first = 6
+last = 40
+[checkpoint]
+every_trials = 7
+[supervise]
+max_restarts = 1000
+restart_delay_ms = 0
+max_restart_delay_ms = 20
+min_uptime_ms = 50
+"#;
+
+/// Runs of each setting in the reproduce test, and its checkpoint interval.
+const REPRODUCE_RUNS: &str = "4";
+const REPRODUCE_EVERY: u32 = 7;
+
+/// Per (setting, run), the trials of its rows in `out`'s trials.csv.
+fn rows_by_run(out: &Path) -> std::collections::BTreeMap<(String, u32), u32> {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap_or_default();
+    let mut rows = std::collections::BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        *rows
+            .entry((f[0].to_string(), f[1].parse::<u32>().unwrap()))
+            .or_insert(0) += 1;
+    }
+    rows
+}
+
+/// Per (setting, run), the trials its checkpoint in `out` holds.
+fn checkpoints_by_run(out: &Path) -> std::collections::BTreeMap<(String, u32), u32> {
+    let mut found = std::collections::BTreeMap::new();
+    let Ok(entries) = std::fs::read_dir(out.join("checkpoints")) else {
+        return found;
+    };
+    for e in entries.flatten() {
+        if !e.file_name().to_string_lossy().ends_with(".ckpt") {
+            continue;
+        }
+        let bytes = std::fs::read(e.path()).unwrap();
+        let text = String::from_utf8_lossy(&bytes);
+        // The header's fourth line: "setting a run 3 trials 14".
+        let words: Vec<&str> = text.lines().nth(3).unwrap().split(' ').collect();
+        found.insert(
+            (words[1].to_string(), words[3].parse().unwrap()),
+            words[5].parse().unwrap(),
+        );
+    }
+    found
+}
+
+#[test]
+fn faults_during_reproduce_over_the_trio_leave_the_in_process_rows() {
+    ensure_children();
+    let t = Scratch::new("fault-injection-reproduce");
+    let config = t.config("faults.toml", REPRODUCE_CFG);
+    let c = config.display().to_string();
+    let reference = t.path("in-process");
+    let r = reference.display().to_string();
+    let o = std::process::Command::new(common::affectrl())
+        .args(["reproduce", "--config", &c, "--runs", REPRODUCE_RUNS])
+        .args(["--threads", "2", "--out", &r])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = t.path("ipc");
+    let o = out.display().to_string();
+    let id = session_id("fr");
+    let args = [
+        "reproduce",
+        "--ipc",
+        "--config",
+        &c,
+        "--runs",
+        REPRODUCE_RUNS,
+        "--out",
+        &o,
+        "--session",
+        &id,
+        "--agents",
+        "4",
+        "--pairs",
+        "2",
+    ];
+    let mut rng = Rng(0x0bad_5eed_0f1e);
+    let mut faults = Faults::default();
+
+    // The first command: faults, then SIGKILL of the launcher.
+    let mut run = Running::start(&args, false);
+    let first_kills = inject(&mut run, &mut rng, &mut faults, Some(12));
+    let (ok, first) = run.finish(Duration::from_secs(30));
+    assert!(
+        !ok && faults.launcher_kills == 1,
+        "the sweep ended before the launcher was killed:\n{first}"
+    );
+    assert_eq!(restart_lines(&first), first_kills, "{first}");
+    let rows_then = assert_whole_and_unique(&out);
+    // What the rerun redoes of each run it goes on with: its rows after its checkpoint.
+    let (rows, kept) = (rows_by_run(&out), checkpoints_by_run(&out));
+    let trials = 60;
+    let redone: Vec<((String, u32), u32)> = rows
+        .iter()
+        .filter(|(_, n)| **n < trials)
+        .map(|(k, n)| (k.clone(), n - kept.get(k).copied().unwrap_or(0)))
+        .collect();
+    let most = redone.iter().map(|(_, n)| *n).max().unwrap_or(0);
+    assert!(
+        most <= REPRODUCE_EVERY,
+        "trials redone {redone:?} (rows {rows:?}, checkpoints {kept:?})"
+    );
+
+    // The same command resumes; faults until it ends.
+    let mut run = Running::start(&args, false);
+    let second_kills = inject(&mut run, &mut rng, &mut faults, None);
+    let (ok, second) = run.finish(Duration::from_secs(120));
+    assert!(ok, "the resumed sweep under faults:\n{second}");
+    eprintln!(
+        "reproduce faults: {} affect-process kills, {} world-process kills, {} agent-process kills, {} stops, {} launcher kill ({} in all); {rows_then} rows before the launcher's kill, at most {most} trials a run redone after it (a checkpoint every {REPRODUCE_EVERY}): {redone:?}",
+        faults.affect_kills,
+        faults.world_kills,
+        faults.agent_kills,
+        faults.stops,
+        faults.launcher_kills,
+        faults.total()
+    );
+    assert!(
+        faults.total() >= 20,
+        "only {} faults: the sweep ended too soon (make REPRODUCE_CFG longer)",
+        faults.total()
+    );
+    assert!(
+        faults.world_kills + faults.agent_kills > 0 && faults.affect_kills > 0,
+        "{faults:?}"
+    );
+    assert_eq!(restart_lines(&second), second_kills, "{second}");
+    let (affect, pair) = (affect_restart_lines(&second), pair_restart_lines(&second));
+    assert_eq!(meta_restarts(&out), (u64::from(affect), u64::from(pair)));
+    let rows = assert_whole_and_unique(&out);
+    assert_eq!(rows, 4 * 4 * 60);
+    assert_eq!(
+        trials_without_wall(&out),
+        trials_without_wall(&reference),
+        "the rows differ from the in-process reproduce's:\n{second}"
+    );
+    assert_clean(&id);
+    eprintln!(
+        "reproduce faults: restarts reported {} + {} = kills {}; {rows} rows equal to the in-process reproduce's",
+        restart_lines(&first),
+        restart_lines(&second),
+        faults.affect_kills + faults.world_kills + faults.agent_kills
+    );
 }
