@@ -5,8 +5,7 @@
 //! Nothing is lost: every finished run is synced to disk before it counts, Ctrl-C stops
 //! after the trials in flight, and the same command run again resumes (finished runs
 //! are kept, partial ones go on from their last checkpoints; runs are deterministic,
-//! and
-//! trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
+//! and trials.csv is sorted at the end, so the numbers equal an uninterrupted sweep's).
 //! `--shard I/N` runs one slice of the runs for `affectrl merge` to join.
 //!
 //! In-process, settings none, a and b play their shared first trials once per run
