@@ -3,10 +3,11 @@
 //! answer of the slot's affect inbox.
 
 use super::affect_inbox::{AffectInbox, Patience, ViewKey, DETERMINISTIC_STALL};
+use super::pending_writer::PendingWriter;
 use super::step_client::StepClient;
 use super::DriveError;
 use crate::agent::Judgement;
-use crate::checkpoint::{CheckpointFiles, RunCheckpoint};
+use crate::checkpoint::RunCheckpoint;
 use crate::experiment_loop::{Environment, SlotAct, StepOutcome};
 use affectrl_ipc::{self as ipc, IoxNode};
 use affectrl_shared::messages::{Act, ActKind, SourceKind, ViewMsg, LINEAGE_WHOLE};
@@ -52,8 +53,9 @@ pub struct IpcEnvironment<'a, 'n> {
     abort: Option<&'a AtomicBool>,
     /// When the current batch was sent (a paced step lasts `social_step` from it).
     sent_at: Instant,
-    /// Where the runs' checkpoints go (none: dropped).
-    checkpoints: Option<&'a CheckpointFiles>,
+    /// Where the runs' checkpoints go (none: dropped): the writer thread of the
+    /// learner thread, which writes them whole.
+    checkpoints: Option<&'a PendingWriter>,
     /// The trials settings share: each checkpoint is written once for each of these
     /// settings (the run is the same run in each; setting none's holds no views, as
     /// its source is shown none). Empty: for the checkpoint's own setting.
@@ -91,13 +93,10 @@ impl<'a, 'n> IpcEnvironment<'a, 'n> {
         }
     }
 
-    /// Write each run's checkpoints into `files` (pending: the launcher takes them once
-    /// their trial's row is on disk).
-    pub fn with_checkpoints(
-        mut self,
-        files: Option<&'a CheckpointFiles>,
-    ) -> IpcEnvironment<'a, 'n> {
-        self.checkpoints = files;
+    /// Hand each run's checkpoints to `writer`, which writes them as pending
+    /// checkpoints (the launcher takes them once their trial's row is on disk).
+    pub fn with_checkpoints(mut self, writer: Option<&'a PendingWriter>) -> IpcEnvironment<'a, 'n> {
+        self.checkpoints = writer;
         self
     }
 
@@ -268,25 +267,14 @@ impl Environment for IpcEnvironment<'_, '_> {
     /// the run's state as a pending checkpoint (written whole; the launcher makes it the
     /// run's checkpoint once trials.csv holds the trial and is synced).
     fn checkpoint(&mut self, _slot: usize, state: RunCheckpoint) -> Result<(), DriveError> {
-        let Some(files) = self.checkpoints else {
+        let Some(writer) = self.checkpoints else {
             return Ok(());
         };
-        let write = |state: &RunCheckpoint| {
-            files.write_pending(state).map(|_| ()).map_err(|e| {
-                DriveError::Failed(format!(
-                    "writing the checkpoint of setting {} run {} after trial {} into {}: {e}",
-                    state.setting,
-                    state.run,
-                    state.trials_done,
-                    files.dir.display()
-                ))
-            })
-        };
         if self.checkpoint_as.is_empty() {
-            return write(&state);
+            return writer.write(state);
         }
         for &setting in self.checkpoint_as {
-            write(&state.as_setting(setting))?;
+            writer.write(state.as_setting(setting))?;
         }
         Ok(())
     }

@@ -7,6 +7,7 @@
 use super::affect_inbox::AffectInbox;
 use super::environment::IpcEnvironment;
 use super::options::{split_groups, DriveOptions, Group};
+use super::pending_writer::PendingWriter;
 use super::step_client::StepClient;
 use super::{DriveError, DriveSummary};
 use crate::checkpoint::CheckpointFiles;
@@ -180,6 +181,12 @@ impl<'a> Plan<'a> {
             results,
             ..
         } = ports;
+        // The checkpoints are written by a thread of their own: the disk's fsyncs do not
+        // hold the learner.
+        let writer = self
+            .checkpoints()
+            .map(|f| PendingWriter::start(f.clone()))
+            .transpose()?;
         let mut envs = Vec::with_capacity(self.halves.len());
         let mut rest: &mut [AffectInbox] = inboxes;
         for (client, h) in clients.iter_mut().zip(&self.halves) {
@@ -196,7 +203,7 @@ impl<'a> Plan<'a> {
                     self.social(),
                 )
                 .with_abort(abort)
-                .with_checkpoints(self.checkpoints()),
+                .with_checkpoints(writer.as_ref()),
             );
         }
         let mut played = Played::default();
@@ -224,6 +231,13 @@ impl<'a> Plan<'a> {
             result = run_interleaved(&mut loops, &mut envs, |half, done: &TrialDone| {
                 let k = (self.halves[half].first - self.first) as usize + done.slot;
                 tally.total_steps[k] += u64::from(done.outcome.steps);
+                if done.trial == config.experiment.trials {
+                    // The launcher removes a finished run's pending checkpoints at its
+                    // last row: they are all on disk before it.
+                    if let Some(w) = &writer {
+                        w.flush()?;
+                    }
+                }
                 for &record_setting in record_settings {
                     tally.record_seq[k] += 1;
                     results.publish(TrialRecordMsg {
@@ -257,6 +271,9 @@ impl<'a> Plan<'a> {
         }
         played.crossings = envs.iter().map(|e| e.crossings).sum();
         played.paced_steps = envs.iter().map(|e| e.paced_steps).sum();
+        if let (Ok(()), Some(w)) = (&result, &writer) {
+            w.flush()?;
+        }
         match result {
             Ok(()) => Ok(played),
             Err(LoopError::Env(e)) => Err(e),

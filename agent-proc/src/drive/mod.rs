@@ -57,6 +57,7 @@ mod affect_inbox;
 mod environment;
 mod learner_thread;
 mod options;
+mod pending_writer;
 mod step_client;
 
 pub use affect_inbox::{AffectInbox, Patience, ViewKey, DETERMINISTIC_STALL};
