@@ -19,6 +19,7 @@ pub mod soak;
 pub mod study;
 pub mod throughput;
 pub mod webdriver;
+pub mod ws_page;
 
 use crate::results::ResultsDir;
 use crate::runs::sweep::{all_jobs, run_sweep, Progress, SweepSummary};

@@ -24,6 +24,7 @@
 //! study prints.
 
 use super::webdriver::Driver;
+use super::ws_page::{Role as WsRole, WsPage};
 use crate::results::trials::{reader, TrialRecord};
 use crate::study::rehearsal::make_faces_video;
 use crate::study::StudyFile;
@@ -51,6 +52,19 @@ pub struct StudyBenchOptions {
     /// The rounds with pages open the experimenter's page too (else the participant's
     /// only: what the experimenter's page costs is the difference).
     pub experimenter_page: bool,
+    /// What opens the pages in the rounds with pages.
+    pub client: PageClient,
+}
+
+/// What opens the pages in the rounds with pages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum PageClient {
+    /// Headless Chromium over WebDriver: the real pages, rendered.
+    Chromium,
+    /// A plain WebSocket client per page ([`super::ws_page`]) that acknowledges what it
+    /// is sent and renders nothing: the gateway's own cost.
+    Ws,
 }
 
 /// One round.
@@ -88,6 +102,7 @@ pub struct StudyBenchReport {
     pub period: (u32, u32),
     pub social_step_s: f64,
     pub experimenter_page: bool,
+    pub client: PageClient,
     pub rounds: Vec<Round>,
     /// Each pair's steps/s before the social period with pages over without, in pair
     /// order.
@@ -331,7 +346,46 @@ fn pages_line(line: &str) -> PagesLine {
     )
 }
 
-/// With pages: `affectrl study`, both pages in headless Chromium throughout.
+/// The pages a round with pages keeps open.
+enum Pages {
+    Chromium(Driver),
+    Ws(Vec<WsPage>),
+}
+
+/// Both pages (or the participant's only) in headless Chromium, the participant's past
+/// the consent and the instructions.
+fn chromium_pages(
+    participant: &str,
+    experimenter: &str,
+    experimenter_page: bool,
+) -> anyhow::Result<Driver> {
+    let d = Driver::start()?;
+    if experimenter_page {
+        let participant_window = d.window()?;
+        let experimenter_window = d.new_window()?;
+        d.switch(&experimenter_window)?;
+        d.goto(experimenter)?;
+        d.switch(&participant_window)?;
+    }
+    d.goto(participant)?;
+    let shown =
+        |id: &str| format!("return !document.getElementById('{id}').classList.contains('hidden')");
+    d.wait(
+        "the consent page",
+        Duration::from_secs(30),
+        &shown("consent"),
+    )?;
+    d.js("document.getElementById('consent-yes').click()")?;
+    d.wait(
+        "the instructions",
+        Duration::from_secs(10),
+        &shown("instructions"),
+    )?;
+    d.js("document.getElementById('instructions-done').click()")?;
+    Ok(d)
+}
+
+/// With pages: `affectrl study`, both pages open throughout.
 fn round_with(
     pair: u32,
     dir: &Path,
@@ -380,34 +434,28 @@ fn round_with(
             }
         }
     });
-    let d = Driver::start()?;
-    if options.experimenter_page {
-        let participant_window = d.window()?;
-        let experimenter_window = d.new_window()?;
-        d.switch(&experimenter_window)?;
-        d.goto(&experimenter)?;
-        d.switch(&participant_window)?;
-    }
-    d.goto(&participant)?;
-    let shown =
-        |id: &str| format!("return !document.getElementById('{id}').classList.contains('hidden')");
-    d.wait(
-        "the consent page",
-        Duration::from_secs(30),
-        &shown("consent"),
-    )?;
-    d.js("document.getElementById('consent-yes').click()")?;
-    d.wait(
-        "the instructions",
-        Duration::from_secs(10),
-        &shown("instructions"),
-    )?;
-    d.js("document.getElementById('instructions-done').click()")?;
-    // The calibration passes by itself with the rehearsal video; then the run plays
-    // with both pages open until the study ends.
-    let t = Instant::now();
+    // The pages, from the consent to the end of the study: in Chromium, or as plain
+    // WebSocket clients (which agree to the consent and read the instructions at once).
     let mut cpu = CpuSampler::default();
-    let groups = [child.0.id(), d.pid()];
+    let mut groups = vec![child.0.id()];
+    let pages = match options.client {
+        PageClient::Chromium => {
+            let d = chromium_pages(&participant, &experimenter, options.experimenter_page)?;
+            groups.push(d.pid());
+            Pages::Chromium(d)
+        }
+        PageClient::Ws => {
+            let mut v = Vec::new();
+            if options.experimenter_page {
+                v.push(WsPage::open(&experimenter, WsRole::Experimenter)?);
+            }
+            v.push(WsPage::open(&participant, WsRole::Participant)?);
+            Pages::Ws(v)
+        }
+    };
+    // The calibration passes by itself with the rehearsal video; then the run plays
+    // with the pages open until the study ends.
+    let t = Instant::now();
     let status = loop {
         cpu.sample(&groups);
         if let Some(s) = child.0.try_wait()? {
@@ -418,7 +466,14 @@ fn round_with(
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    drop(d);
+    match pages {
+        Pages::Chromium(d) => drop(d),
+        Pages::Ws(v) => {
+            for p in v {
+                p.close()?;
+            }
+        }
+    }
     let _ = stdout.join();
     if !status.success() {
         bail!("the study with pages failed ({status}): {}", said(&stderr));
@@ -515,6 +570,7 @@ pub fn study_bench(
         period: options.period,
         social_step_s: options.social_step_s,
         experimenter_page: options.experimenter_page,
+        client: options.client,
         pre_ratio_median: median(&pre_ratios),
         pre_ratios,
         pre_steps_identical,
@@ -540,8 +596,18 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     let ms = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.1}"));
     let n = |v: Option<u64>| v.map_or("–".to_string(), |v| v.to_string());
     let mut s = format!(
-        "study of 1 run of setting a: {} trials of at most {} steps, social period trials {}-{} (paced at {} s a social step); {} cpus on {}\n",
-        r.trials, r.max_steps, r.period.0, r.period.1, r.social_step_s, r.cpus, r.host
+        "study of 1 run of setting a: {} trials of at most {} steps, social period trials {}-{} (paced at {} s a social step); pages {}; {} cpus on {}\n",
+        r.trials,
+        r.max_steps,
+        r.period.0,
+        r.period.1,
+        r.social_step_s,
+        match r.client {
+            PageClient::Chromium => "in headless Chromium",
+            PageClient::Ws => "as plain WebSocket clients (nothing rendered)",
+        },
+        r.cpus,
+        r.host
     );
     s += &format!(
         "{:<4} {:<8} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
@@ -563,10 +629,12 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         s += &format!(
             "{:<4} {:<8} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
             x.pair + 1,
-            match (x.pages, r.experimenter_page) {
-                (false, _) => "none",
-                (true, true) => "both",
-                (true, false) => "partic.",
+            match (x.pages, r.experimenter_page, r.client) {
+                (false, _, _) => "none",
+                (true, true, PageClient::Chromium) => "both",
+                (true, false, PageClient::Chromium) => "partic.",
+                (true, true, PageClient::Ws) => "ws both",
+                (true, false, PageClient::Ws) => "ws part.",
             },
             x.pre_steps,
             x.pre_steps_per_s,

@@ -5,7 +5,7 @@ use super::ExitStatus;
 use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
 use crate::bench::numba::{numba_bench, numba_table, NumbaOptions};
 use crate::bench::soak::{soak, soak_table, SoakOptions};
-use crate::bench::study::{study_bench, study_table, StudyBenchOptions};
+use crate::bench::study::{study_bench, study_table, PageClient, StudyBenchOptions};
 use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
@@ -112,6 +112,11 @@ pub enum BenchCommand {
         /// experimenter's page costs is the difference to a run without this).
         #[arg(long)]
         participant_page_only: bool,
+        /// What opens the pages: headless Chromium (the pages rendered), or a plain
+        /// WebSocket client per page that acknowledges what it is sent and renders
+        /// nothing (the gateway's own cost).
+        #[arg(long, value_enum, default_value_t = PageClient::Chromium)]
+        client: PageClient,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-study.json")]
         json: PathBuf,
@@ -315,6 +320,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             social_step_s,
             dir,
             participant_page_only,
+            client,
             json,
         } => {
             let opts = StudyBenchOptions {
@@ -325,6 +331,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 social_step_s,
                 dir,
                 experimenter_page: !participant_page_only,
+                client,
             };
             let report = study_bench(&opts, |r| {
                 affectrl_ipc::say!(
