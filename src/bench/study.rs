@@ -7,7 +7,9 @@
 //! - **with**: `affectrl study` (the trio, the gateway, the preview frames), both pages
 //!   open in a real headless Chromium (participant and experimenter, over WebDriver)
 //!   from the consent to the end (or the participant's only, `experimenter_page`
-//!   false).
+//!   false); or, with [`PageClient::Ws`], the same pages as plain WebSocket clients
+//!   ([`super::ws_page`]) that acknowledge what they are sent and render nothing: what
+//!   the gateway, the preview frames and the holds cost without a browser.
 //!
 //! Steps/s come from each round's trials.csv (played steps over the trials' own wall
 //! times, so the wait for consent and calibration is not counted). Paced social steps
