@@ -2,9 +2,11 @@
 //! the thread that made them): join the session the study named once its `ready` file
 //! exists, follow agent 0's every step (`watch`), its judged steps and their answers
 //! (`view`, `affect`), the camera preview (`preview`) and the trial records
-//! (`results`), and publish the `hold`. Everything is polled without blocking; what the
-//! pages need goes out as a JSON snapshot at most every [`SNAPSHOT_EVERY`] (and at
-//! once for a new pose during paced steps), previews as binary frames.
+//! (`results`), and publish the `hold`. Everything is polled every 2 ms without
+//! blocking; what the pages need goes out as a JSON snapshot at most every
+//! [`SNAPSHOT_EVERY`] (and at once for a new pose during paced steps), previews as
+//! binary frames; while the robot explores, snapshots and the experimenter's previews
+//! go at most every [`EXPLORING_EVERY`].
 //!
 //! The session's agents wait (the study starts them with `--hold-for-clients 1`) until
 //! a client subscribes to the results: the gateway does that only when the
@@ -37,6 +39,13 @@ use std::time::{Duration, Instant};
 /// which on the study's own machine competes with the session for the CPU: ten a
 /// second keep the pages live while the robot explores at thousands of steps a second.
 pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
+/// Least time between two snapshots, and between two camera previews to the
+/// experimenter, while the robot explores (steps fast and unpaced): the participant's
+/// page then says "the robot is exploring" and the robot jumps to its newest pose, and
+/// nothing the camera reads counts, so four a second keep both pages live at a fraction
+/// of what a browser on the session's own machine takes from it. Calibration, paced
+/// social steps and holds keep [`SNAPSHOT_EVERY`] and every preview frame.
+pub const EXPLORING_EVERY: Duration = Duration::from_millis(250);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
@@ -113,6 +122,8 @@ struct Live {
     /// Seconds a step took before the critical period: measured in this run, or carried
     /// over from the sitting's previous run until this one stepped.
     pace_s: Option<f64>,
+    /// When the last preview went to the experimenter's page.
+    preview_sent: Option<Instant>,
 }
 
 /// How far the feedback is while the robot explores before the critical period: the
@@ -139,6 +150,15 @@ pub fn steps_before_period(pre: &[u32], trial: u32, step: u32) -> Option<(u64, u
 }
 
 impl Live {
+    /// Whether the robot explores: a step arrived within the last [`SNAPSHOT_EVERY`],
+    /// it is not a paced social step, and nothing holds the agents.
+    fn exploring(&self, now: Instant) -> bool {
+        self.hold == HoldKind::Release
+            && self.step.is_some_and(|s| {
+                now.duration_since(s.7) < SNAPSHOT_EVERY && !(s.6 == 1 && in_social(self, s.3, s.4))
+            })
+    }
+
     /// The newest step's (trial, step), or trial 1 step 0 before the first.
     fn position(&self) -> (u32, u32) {
         self.step.map_or((1, 0), |s| (s.1, s.2))
@@ -407,7 +427,12 @@ pub fn run(state: Arc<AppState>) {
         let paced = live
             .step
             .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
-        if now.duration_since(last_snapshot) >= SNAPSHOT_EVERY || paced {
+        let every = if live.exploring(now) {
+            EXPLORING_EVERY
+        } else {
+            SNAPSHOT_EVERY
+        };
+        if now.duration_since(last_snapshot) >= every || paced {
             last_snapshot = now;
             if let Some(s) = live.step {
                 sent_seq = s.0;
@@ -509,7 +534,12 @@ fn poll(
         newest_preview = Some(bytes);
     }
     if let Some(bytes) = newest_preview {
-        if state.experimenters.load(Ordering::Relaxed) > 0 {
+        let due = !live.exploring(now)
+            || live
+                .preview_sent
+                .is_none_or(|t| now.duration_since(t) >= EXPLORING_EVERY);
+        if due && state.experimenters.load(Ordering::Relaxed) > 0 {
+            live.preview_sent = Some(now);
             let _ = state.preview.send(bytes);
         }
     }
