@@ -46,6 +46,8 @@ fn a_running_session_is_listed_with_its_nodes_services_and_iceoryx2_config() {
             out.to_str().unwrap(),
             "--session",
             &id,
+            "--agents",
+            "1",
         ],
         false,
     );

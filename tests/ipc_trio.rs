@@ -500,7 +500,19 @@ fn held_agents_start_when_a_client_subscribes_and_fail_clearly_without_one() {
         Duration::from_secs(120),
         || {
             drain(&mut records);
-            records.iter().filter(|r| r.kind == RECORD_DONE).count() == 1
+            // Each agent's last record says it is done (the 4 runs play on 4 agents).
+            let agents = |kind| {
+                let mut a: Vec<u32> = records
+                    .iter()
+                    .filter(|r| r.kind == kind)
+                    .map(|r| r.agent)
+                    .collect();
+                a.sort_unstable();
+                a.dedup();
+                a
+            };
+            let trials = records.iter().filter(|r| r.kind == RECORD_TRIAL).count();
+            trials == 4 * 8 && agents(RECORD_DONE) == agents(RECORD_TRIAL)
         },
     );
     // The client leaves before the launcher cleans the session up.

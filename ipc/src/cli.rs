@@ -19,8 +19,9 @@ pub struct IpcArgs {
     /// fresh one; the processes: required.
     #[arg(long, value_name = "ID")]
     pub session: Option<String>,
-    /// IPC: agents (`affectrl run`: default 1, `reproduce --ipc`: default each session's
-    /// runs spread evenly over at most 32 agents; the runs are split over them, stepped in batches by one world and one agent process unless
+    /// IPC: agents (`affectrl run` and each session of `reproduce --ipc`: default the
+    /// runs spread evenly over at most 32 agents, 1 with a live source; the runs are
+    /// split over them, stepped in batches by one world and one agent process unless
     /// `--pairs` says more;
     /// world-proc/agent-proc: the agents of this pair from `--agent` on, default 1;
     /// affect-proc: all agents of the session, default from its session.json).

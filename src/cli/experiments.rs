@@ -5,7 +5,7 @@ use super::ExitStatus;
 use crate::progress::Reporter;
 use crate::results::shard::Shard;
 use crate::results::{read_trials, ResultsDir, TrialRecord, TRIALS_FILE};
-use crate::runs::launcher::{launch, LaunchOptions};
+use crate::runs::launcher::{default_agents, launch, LaunchOptions};
 use crate::runs::reproduce::{self, Outcome, DEFAULT_OUT, DEFAULT_RUNS};
 use crate::runs::sweep::{all_jobs, run_sweep};
 use affectrl_ipc::cli::IpcArgs;
@@ -189,10 +189,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<ExitStatus> {
 /// `affectrl run` without `--in-process`: the process trio over iceoryx2.
 fn run_ipc(args: RunArgs, config: Config) -> anyhow::Result<ExitStatus> {
     let trials = config.experiment.trials;
+    let agents = args
+        .ipc
+        .agents
+        .unwrap_or_else(|| default_agents(&config, config.experiment.runs));
     let options = LaunchOptions {
         config,
         out: args.out.clone(),
-        agents: args.ipc.agents.unwrap_or(1),
+        agents,
         pairs: args.pairs.unwrap_or(1),
         session: args.ipc.session.clone(),
         bin_dir: None,

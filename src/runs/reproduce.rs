@@ -26,7 +26,9 @@ use crate::analysis::stats::Verdict;
 use crate::progress::Reporter;
 use crate::results::shard::Shard;
 use crate::results::{ResultsDir, TrialRecord};
-use crate::runs::launcher::{launch_into, Ending, LaunchOptions};
+use crate::runs::launcher::{
+    default_agents, launch_into, Ending, LaunchOptions, MAX_DEFAULT_AGENTS,
+};
 use crate::runs::sweep::{run_sweep, Job, Progress, SweepSummary};
 use affect_proc::{FaceSet, LiveOptions};
 use affectrl_shared::config::{Config, Setting};
@@ -40,18 +42,6 @@ use std::time::Instant;
 
 /// Runs per setting unless `--runs` says otherwise (the chapter's non-social count).
 pub const DEFAULT_RUNS: u32 = 200;
-/// The most agents a `reproduce --ipc` session gets unless `--agents` says otherwise
-/// (docs/ipc.md "Sweeps over the trio" has the timings).
-pub const MAX_DEFAULT_IPC_AGENTS: u32 = 32;
-
-/// Agents of a `reproduce --ipc` session of `runs` runs unless `--agents` says
-/// otherwise: as few rounds of runs as [`MAX_DEFAULT_IPC_AGENTS`] allows, with the runs
-/// spread evenly over them, so that no round ends with a few agents stepping alone
-/// (20 runs: 20 agents in one round, where 16 would leave 4 for a second).
-pub fn default_ipc_agents(runs: u32) -> u32 {
-    let runs = runs.max(1);
-    runs.div_ceil(runs.div_ceil(MAX_DEFAULT_IPC_AGENTS))
-}
 /// Results folder unless `--out` says otherwise.
 pub const DEFAULT_OUT: &str = "results/reproduce";
 
@@ -70,7 +60,7 @@ pub struct Options {
 /// How `reproduce --ipc` runs its sessions (the config's `[ipc]` says how they wait).
 #[derive(Debug, Clone)]
 pub struct IpcSweep {
-    /// Agents of each session (`--agents`; default [`default_ipc_agents`] of the
+    /// Agents of each session (`--agents`; default [`default_agents`] of the
     /// session's runs).
     pub agents: Option<u32>,
     /// World/agent process pairs of each session (`--pairs`).
@@ -262,7 +252,7 @@ pub fn ipc_sweep(
             out: results.path().to_path_buf(),
             agents: plan
                 .agents
-                .unwrap_or_else(|| default_ipc_agents(runs.len() as u32)),
+                .unwrap_or_else(|| default_agents(config, runs.len() as u32)),
             pairs: plan.pairs,
             session: plan.session.clone(),
             bin_dir: plan.bin_dir.clone(),
@@ -393,7 +383,7 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
                     match p.agents {
                         Some(n) => format!("{n} agents"),
                         None => format!(
-                            "the runs spread evenly over at most {MAX_DEFAULT_IPC_AGENTS} agents"
+                            "the runs spread evenly over at most {MAX_DEFAULT_AGENTS} agents"
                         ),
                     },
                     p.pairs,
@@ -452,32 +442,6 @@ pub fn outcome_text(opts: &Options, outcome: &Outcome) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_default_agents_spread_a_sessions_runs_evenly_over_the_fewest_rounds() {
-        let rounds = |runs: u32| {
-            let agents = default_ipc_agents(runs);
-            assert!(
-                agents <= MAX_DEFAULT_IPC_AGENTS,
-                "{runs} runs: {agents} agents"
-            );
-            (agents, runs.div_ceil(agents))
-        };
-        assert_eq!(rounds(1), (1, 1));
-        assert_eq!(rounds(20), (20, 1));
-        assert_eq!(rounds(32), (32, 1));
-        assert_eq!(rounds(33), (17, 2));
-        assert_eq!(rounds(200), (29, 7));
-        // No round is left with fewer agents than the others by more than one a round.
-        for runs in 1..500 {
-            let (agents, r) = rounds(runs);
-            assert_eq!(r, runs.div_ceil(MAX_DEFAULT_IPC_AGENTS), "{runs} runs");
-            assert!(
-                agents * r - runs < r,
-                "{runs} runs: {agents} agents × {r} rounds"
-            );
-        }
-    }
 
     #[test]
     fn jobs_interleave_the_settings_run_by_run() {

@@ -38,6 +38,24 @@ pub use affectrl_shared::config::OnAffectExit;
 pub use children::{bin_dir, describe_status};
 pub use lifecycle::launch_into;
 
+/// The most agents a session gets unless `--agents` says otherwise (docs/ipc.md "Sweeps
+/// over the trio" has the timings).
+pub const MAX_DEFAULT_AGENTS: u32 = 32;
+
+/// Agents of a session of `runs` runs unless `--agents` says otherwise. With a live
+/// source one: a person watches one robot. Otherwise as few rounds of runs as
+/// [`MAX_DEFAULT_AGENTS`] allows, with the runs spread evenly over them, so that no round
+/// ends with a few agents stepping alone (20 runs: 20 agents in one round, where 16
+/// would leave 4 for a second). Every run is seeded from (seed, run) alone, so the
+/// agents change how fast a session runs, never its numbers.
+pub fn default_agents(config: &Config, runs: u32) -> u32 {
+    if config.affect.source.is_live() {
+        return 1;
+    }
+    let runs = runs.max(1);
+    runs.div_ceil(runs.div_ceil(MAX_DEFAULT_AGENTS))
+}
+
 /// Options of an IPC run. How the processes wait and for how long is the config's
 /// `[ipc]` section; the session's config.toml carries it to the child processes.
 #[derive(Debug, Clone)]
@@ -173,5 +191,41 @@ pub fn launch(options: &LaunchOptions) -> anyhow::Result<LaunchSummary> {
                 options.out.display()
             )
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_agents_spread_a_sessions_runs_evenly_over_the_fewest_rounds() {
+        let rounds = |runs: u32| {
+            let agents = default_agents(&Config::default(), runs);
+            assert!(agents <= MAX_DEFAULT_AGENTS, "{runs} runs: {agents} agents");
+            (agents, runs.div_ceil(agents))
+        };
+        assert_eq!(rounds(1), (1, 1));
+        assert_eq!(rounds(20), (20, 1));
+        assert_eq!(rounds(32), (32, 1));
+        assert_eq!(rounds(33), (17, 2));
+        assert_eq!(rounds(200), (29, 7));
+        // No round is left with fewer agents than the others by more than one a round.
+        for runs in 1..500 {
+            let (agents, r) = rounds(runs);
+            assert_eq!(r, runs.div_ceil(MAX_DEFAULT_AGENTS), "{runs} runs");
+            assert!(
+                agents * r - runs < r,
+                "{runs} runs: {agents} agents × {r} rounds"
+            );
+        }
+    }
+    #[test]
+    fn a_live_source_gets_one_agent_by_default() {
+        let mut config = Config::default();
+        config.affect.source = "camera:0".parse().unwrap();
+        assert_eq!(default_agents(&config, 20), 1);
+        config.affect.source = "oracle".parse().unwrap();
+        assert_eq!(default_agents(&config, 20), 20);
     }
 }
