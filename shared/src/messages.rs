@@ -607,7 +607,31 @@ impl Act {
 
 impl Transition {
     /// Field checks that need no context (the agent also matches seq, trial and step).
+    /// Every step's transition is checked: the common case is one pass without branches
+    /// (a comparison fails for NaN, so a value in [0, 1] is also finite); only a bad
+    /// message takes the slow path that names what is wrong.
     pub fn validate(&self) -> Result<(), String> {
+        let percept_ok = self
+            .percept
+            .iter()
+            .fold(true, |ok, v| ok & (0.0..=1.0).contains(v));
+        let flags = self.food | self.capped | self.crossing | self.in_social | self.moved;
+        if percept_ok
+            & self.reward.is_finite()
+            & self.pose.x.is_finite()
+            & self.pose.y.is_finite()
+            & (Heading::new(self.pose.heading).is_some())
+            & (self.status <= STATUS_REJECTED)
+            & (flags <= 1)
+            & !(self.food == 1 && self.capped == 1)
+        {
+            return Ok(());
+        }
+        self.explain()
+    }
+
+    /// What [`Transition::validate`] refused, in one line.
+    fn explain(&self) -> Result<(), String> {
         if let Some(i) = self
             .percept
             .iter()
@@ -809,6 +833,46 @@ mod tests {
         let mut p = t;
         p.pose.heading = 16;
         assert!(p.validate().unwrap_err().contains("heading"));
+
+        // Every single bad field is refused, and named, whatever its place.
+        let mut cases: Vec<(Transition, &str)> = Vec::new();
+        for i in 0..t.percept.len() {
+            for v in [f32::NAN, -0.01, 1.01, f32::INFINITY, f32::NEG_INFINITY] {
+                let mut b = t;
+                b.percept[i] = v;
+                cases.push((b, "percept value"));
+            }
+        }
+        for v in [f32::NAN, f32::NEG_INFINITY] {
+            cases.push((Transition { reward: v, ..t }, "reward"));
+            let mut b = t;
+            b.pose.x = v;
+            cases.push((b, "position"));
+            b = t;
+            b.pose.y = v;
+            cases.push((b, "position"));
+        }
+        cases.push((Transition { status: 200, ..t }, "status"));
+        cases.push((Transition { capped: 2, ..t }, "capped"));
+        cases.push((Transition { crossing: 3, ..t }, "crossing"));
+        cases.push((
+            Transition {
+                in_social: 255,
+                ..t
+            },
+            "in_social",
+        ));
+        cases.push((Transition { moved: 2, ..t }, "moved"));
+        for (b, what) in cases {
+            let e = b.validate().expect_err(what);
+            assert!(e.contains(what), "{e} should name {what}");
+        }
+        let edge = Transition {
+            percept: [1.0; PERCEPT_LEN],
+            food: 1,
+            ..t
+        };
+        assert!(edge.validate().is_ok());
 
         let v = ViewMsg {
             view: View {
