@@ -58,6 +58,10 @@ class Session:
         with open(cfg, "w") as f:
             f.write(config_text or CONFIG.format(setting=setting, runs=runs, trials=trials))
         self.config = cfg
+        # The tests read agent 0's services and count its runs: one agent unless a test
+        # asks for more (``affectrl run`` would spread the runs over agents).
+        if "--agents" not in extra:
+            extra = (*extra, "--agents", "1")
         self.proc = subprocess.Popen(
             [os.path.join(bin_dir(), "affectrl"), "run", "--config", cfg, "--out", out, "--session", sid, *extra],
             stdout=subprocess.PIPE,
