@@ -71,6 +71,10 @@ pub enum PublishError {
     Record(#[from] RecordError),
 }
 
+/// Set (to anything) in an affect process's environment: it continues its record file
+/// ([`PublishOptions::continue_record`]); `affectrl study` sets it for its sessions.
+pub const RECORD_CONTINUE_ENV: &str = "AFFECTRL_AFFECT_RECORD_CONTINUE";
+
 /// Options of the affect process.
 #[derive(Debug, Clone)]
 pub struct PublishOptions {
@@ -89,6 +93,9 @@ pub struct PublishOptions {
     /// restarts a dead one), show them to fresh sources first and answer the view the
     /// dead one left unanswered (see [`affectrl_ipc::Journal`]).
     pub journal: bool,
+    /// Continue `record` if it exists ([`RecordWriter::continue_or_create`]: a restarted
+    /// affect process, a study's resumed run) instead of refusing it.
+    pub continue_record: bool,
     pub live: LiveOptions,
 }
 
@@ -419,6 +426,11 @@ pub fn publish(
     };
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
     let mut recorder = match &options.record {
+        Some(path) if options.continue_record => Some(RecordWriter::continue_or_create(
+            path,
+            &spec.to_string(),
+            &format!("session {}", session.id()),
+        )?),
         Some(path) => Some(RecordWriter::create(
             path,
             &spec.to_string(),
@@ -527,9 +539,16 @@ pub fn publish(
                     restored[k].filter(|(m, _)| m.view.seq == v.view.seq)
                 {
                     // Shown to the dead process, perhaps never answered: answer again
-                    // (an agent that had the answer drops this one as late).
+                    // (an agent that had the answer drops this one as late). A
+                    // continued recording holds its answer once (the dead one may
+                    // have died before or after recording it).
                     port.recovered_seq = m.view.seq;
-                    answer_view(port, k as u32, &m, answer, &mut None, &mut summary)?;
+                    let recorder = if options.continue_record {
+                        &mut recorder
+                    } else {
+                        &mut None
+                    };
+                    answer_view(port, k as u32, &m, answer, recorder, &mut summary)?;
                 }
             }
         }
@@ -667,8 +686,12 @@ fn answer_view(
             (AffectKind::Abstain, Affect::default())
         }
     };
-    if let (Some(w), Some(a)) = (recorder.as_mut(), answer.as_ref()) {
-        w.write(a, Some(ViewKey::from(m)))?;
+    if let Some(w) = recorder.as_mut() {
+        // A continued recording cuts its run back if the view is not after its last.
+        w.view(ViewKey::from(m))?;
+        if let Some(a) = answer.as_ref() {
+            w.write(a, Some(ViewKey::from(m)))?;
+        }
     }
     port.affect
         .send_copy(AffectMsg {

@@ -32,7 +32,20 @@
 //!
 //! Each sample is flushed to the file as it is written, so a crash loses at most the
 //! line being written; [`crate::replay::Replay`] reports such a torn last line as an
-//! error naming the file and line. An existing file is never overwritten.
+//! error naming the file and line. An existing file is never overwritten by
+//! [`RecordWriter::create`].
+//!
+//! # Continuing a recording
+//! [`RecordWriter::continue_or_create`] (`affect-proc --continue-record`: an affect
+//! process restarted by the launcher, a study's run resumed from its checkpoint) goes
+//! on with an existing version-2 file: a torn last line (no line end) is dropped, and
+//! whenever a view of a run comes that is not after the last one recorded for that run
+//! (a world/agent pair restarted from a checkpoint plays its trials again; a restarted
+//! affect process answers again the view its predecessor may not have answered), the
+//! samples of that run from that view on are dropped first ([`cut`]: the file is
+//! rewritten whole, a temporary file, fsync, rename). So the file holds, per run, the
+//! samples of the views the agents were last answered, in order, each once, and a
+//! replay of it gives what they received.
 //!
 //! # Version 1 (read, no longer written)
 //!
@@ -48,6 +61,7 @@
 use crate::source::AffectSource;
 use affectrl_shared::messages::{Affect, Expression, SourceKind, View, ViewMsg};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -70,6 +84,12 @@ pub enum RecordError {
     Io {
         path: String,
         source: std::io::Error,
+    },
+    #[error("record file {path}, line {line}: {why}; cannot continue it")]
+    Corrupt {
+        path: String,
+        line: usize,
+        why: String,
     },
 }
 
@@ -234,6 +254,120 @@ pub struct RecordWriter {
     path: PathBuf,
     out: BufWriter<File>,
     samples: u64,
+    /// Continuing ([`RecordWriter::continue_or_create`]): per run, the (trial, step) of
+    /// the last view recorded; a view not after it cuts the run back first.
+    last: Option<BTreeMap<u32, (u32, u32)>>,
+}
+
+/// The run and the (trial, step) of a recorded sample's view.
+type RunAt = (u32, (u32, u32));
+
+/// A record file read for continuing: its header line, then per sample line the line
+/// (with its `\n`) and its view's run and (trial, step) (None without `at`).
+struct Lines {
+    header: Vec<u8>,
+    samples: Vec<(Vec<u8>, Option<RunAt>)>,
+}
+
+/// Read `path` for continuing it: None if it does not exist or holds no whole header
+/// line (a crash while it was created); a torn last line is left out.
+fn read_lines(path: &Path) -> Result<Option<Lines>, RecordError> {
+    let shown = path.display().to_string();
+    let bytes = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(source) => {
+            return Err(RecordError::Io {
+                path: shown,
+                source,
+            })
+        }
+    };
+    let corrupt = |line: usize, why: String| RecordError::Corrupt {
+        path: shown.clone(),
+        line,
+        why,
+    };
+    let mut lines = bytes.split_inclusive(|b| *b == b'\n');
+    let Some(first) = lines.next().filter(|l| l.ends_with(b"\n")) else {
+        return Ok(None);
+    };
+    let header: RecordHeader =
+        serde_json::from_slice(first).map_err(|e| corrupt(1, format!("not a header line: {e}")))?;
+    if header.format != FORMAT_NAME || header.version != FORMAT_VERSION {
+        return Err(corrupt(
+            1,
+            format!(
+                "format {:?} version {}, not {FORMAT_NAME:?} version {FORMAT_VERSION}",
+                header.format, header.version
+            ),
+        ));
+    }
+    let mut samples = Vec::new();
+    for (i, line) in lines.enumerate() {
+        if !line.ends_with(b"\n") {
+            // The line being written when the writer died.
+            break;
+        }
+        let sample: SampleLine = serde_json::from_slice(line)
+            .map_err(|e| corrupt(i + 2, format!("not a sample line: {e}")))?;
+        let at = match sample.at {
+            Some(a) => {
+                let k = a.key(FORMAT_VERSION).map_err(|m| corrupt(i + 2, m))?;
+                Some((k.run, (k.trial, k.step)))
+            }
+            None => None,
+        };
+        samples.push((line.to_vec(), at));
+    }
+    Ok(Some(Lines {
+        header: first.to_vec(),
+        samples,
+    }))
+}
+
+/// Write `lines` to `path` whole: a temporary file, fsync, rename, fsync of the folder.
+fn rewrite(path: &Path, lines: &Lines) -> Result<(), RecordError> {
+    let io = |source| RecordError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    let written = (|| -> std::io::Result<()> {
+        let mut f = BufWriter::new(File::create(&tmp)?);
+        f.write_all(&lines.header)?;
+        for (line, _) in &lines.samples {
+            f.write_all(line)?;
+        }
+        f.into_inner().map_err(|e| e.into_error())?.sync_all()
+    })();
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io(e));
+    }
+    std::fs::rename(&tmp, path).map_err(io)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        File::open(dir).and_then(|d| d.sync_all()).map_err(io)?;
+    }
+    Ok(())
+}
+
+/// Cut the record file `path` back: drop its samples of run `run` whose view is at or
+/// after `from` (trial, step), and a torn last line. Returns the samples dropped (a
+/// file that does not exist, or holds no whole header, is left as it is: 0).
+pub fn cut(path: &Path, run: u32, from: (u32, u32)) -> Result<u64, RecordError> {
+    let Some(mut lines) = read_lines(path)? else {
+        return Ok(0);
+    };
+    let before = lines.samples.len();
+    lines
+        .samples
+        .retain(|(_, at)| !at.is_some_and(|(r, key)| r == run && key >= from));
+    let dropped = (before - lines.samples.len()) as u64;
+    rewrite(path, &lines)?;
+    Ok(dropped)
 }
 
 impl RecordWriter {
@@ -257,6 +391,7 @@ impl RecordWriter {
             path: path.to_path_buf(),
             out: BufWriter::new(file),
             samples: 0,
+            last: None,
         };
         let header = RecordHeader {
             format: FORMAT_NAME.to_string(),
@@ -275,6 +410,89 @@ impl RecordWriter {
         Ok(w)
     }
 
+    /// Go on with `path` if it exists (see the module's "Continuing a recording"): a
+    /// torn last line dropped, the rest kept; else [`RecordWriter::create`] it. Either
+    /// way the writer then cuts a run back when a view of it is not after the last one
+    /// recorded ([`RecordWriter::view`]).
+    pub fn continue_or_create(
+        path: &Path,
+        source_spec: &str,
+        note: &str,
+    ) -> Result<RecordWriter, RecordError> {
+        let mut w = match read_lines(path)? {
+            None => {
+                // None there, or a header cut short: begin it again.
+                if path.exists() {
+                    std::fs::remove_file(path).map_err(|source| RecordError::Io {
+                        path: path.display().to_string(),
+                        source,
+                    })?;
+                }
+                RecordWriter::create(path, source_spec, note)?
+            }
+            Some(lines) => {
+                let mut last = BTreeMap::new();
+                for (_, at) in &lines.samples {
+                    if let Some((run, key)) = at {
+                        let l = last.entry(*run).or_insert(*key);
+                        *l = (*l).max(*key);
+                    }
+                }
+                let samples = lines.samples.len() as u64;
+                rewrite(path, &lines)?;
+                let mut w = RecordWriter::append(path)?;
+                w.samples = samples;
+                w.last = Some(last);
+                return Ok(w);
+            }
+        };
+        w.last = Some(BTreeMap::new());
+        Ok(w)
+    }
+
+    fn append(path: &Path) -> Result<RecordWriter, RecordError> {
+        let file = OpenOptions::new()
+            .append(true)
+            .open(path)
+            .map_err(|source| RecordError::Io {
+                path: path.display().to_string(),
+                source,
+            })?;
+        Ok(RecordWriter {
+            path: path.to_path_buf(),
+            out: BufWriter::new(file),
+            samples: 0,
+            last: None,
+        })
+    }
+
+    /// A view `at` is being answered: if the writer continues a recording and `at` is
+    /// not after the last view recorded for its run, that run's samples from `at` on
+    /// are dropped first (the file rewritten whole), so the view's answer, if any, is
+    /// recorded once and in order. Does nothing otherwise (nor for a writer from
+    /// [`RecordWriter::create`]).
+    pub fn view(&mut self, at: ViewKey) -> Result<(), RecordError> {
+        let key = (at.trial, at.step);
+        let Some(last) = self.last.as_ref().and_then(|l| l.get(&at.run)) else {
+            return Ok(());
+        };
+        if key > *last {
+            return Ok(());
+        }
+        let dropped = cut(&self.path, at.run, key)?;
+        let mut w = RecordWriter::append(&self.path)?;
+        w.samples = self.samples.saturating_sub(dropped);
+        let mut last = self.last.take().unwrap_or_default();
+        // What is left of the run: recomputed from the file only when it is cut again.
+        last.insert(at.run, (key.0, key.1.saturating_sub(1)));
+        if key == (0, 0) {
+            last.remove(&at.run);
+        }
+        w.last = Some(last);
+        *self = w;
+        Ok(())
+    }
+
     fn write_line<T: Serialize>(&mut self, value: &T) -> Result<(), RecordError> {
         let io = |source| RecordError::Io {
             path: self.path.display().to_string(),
@@ -289,8 +507,15 @@ impl RecordWriter {
     /// (`ViewKey::new(&view, run)`, or `ViewKey::from(&view_msg)`; None for a sample
     /// published without a step, e.g. a live frame stream). Flushed at once.
     pub fn write(&mut self, sample: &Affect, at: Option<ViewKey>) -> Result<(), RecordError> {
+        if let Some(k) = at {
+            self.view(k)?;
+        }
         self.write_line(&SampleLine::new(sample, at))?;
         self.samples += 1;
+        if let (Some(last), Some(k)) = (self.last.as_mut(), at) {
+            let l = last.entry(k.run).or_insert((k.trial, k.step));
+            *l = (*l).max((k.trial, k.step));
+        }
         Ok(())
     }
 

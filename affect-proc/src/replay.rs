@@ -857,6 +857,139 @@ mod tests {
         assert_eq!(std::fs::read_to_string(&path).unwrap(), "precious\n");
     }
 
+    /// Answer `vs` (of `run`) with `source` into `w` as the affect process does: each
+    /// view told to the writer, its answer (if any) written.
+    fn answer_into(w: &mut RecordWriter, source: &mut dyn AffectSource, vs: &[View], run: u32) {
+        for v in vs {
+            let key = ViewKey::new(v, run);
+            w.view(key).unwrap();
+            if let Some(a) = source.observe(v) {
+                w.write(&a, Some(key)).unwrap();
+            }
+        }
+    }
+
+    /// The sample lines of a record file (its header has the time of its creation).
+    fn sample_lines(path: &Path) -> Vec<String> {
+        std::fs::read_to_string(path)
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(str::to_string)
+            .collect()
+    }
+
+    #[test]
+    fn a_continued_recording_drops_its_torn_line_and_is_cut_back_where_views_go_back() {
+        let vs = views(4, 60);
+        let trial = |t: u32| -> Vec<View> { vs.iter().filter(|v| v.trial == t).copied().collect() };
+        let map = || Oracle::new(Map::default_map(), 20.0);
+        // Uninterrupted: runs 0 and 1, their views interleaved trial by trial.
+        let whole = temp("continued-whole.jsonl");
+        let mut w = RecordWriter::create(&whole, "oracle", "").unwrap();
+        let (mut o0, mut o1) = (map(), map());
+        for t in 1..=4 {
+            answer_into(&mut w, &mut o0, &trial(t), 0);
+            answer_into(&mut w, &mut o1, &trial(t), 1);
+        }
+        drop(w);
+        let expected = sample_lines(&whole);
+        assert!(expected.len() > 8, "{expected:?}");
+
+        // Interrupted: trials 1-3 of both runs, then the writer dies in the middle of a
+        // line.
+        let path = temp("continued.jsonl");
+        let mut w = RecordWriter::continue_or_create(&path, "oracle", "").unwrap();
+        let (mut o0, mut o1) = (map(), map());
+        for t in 1..=3 {
+            answer_into(&mut w, &mut o0, &trial(t), 0);
+            answer_into(&mut w, &mut o1, &trial(t), 1);
+        }
+        drop(w);
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap();
+        f.write_all(b"{\"seq\":9,\"agent\":1,\"tri").unwrap();
+        drop(f);
+        // A plain writer refuses the file; replay refuses its torn line.
+        assert!(RecordWriter::create(&path, "oracle", "").is_err());
+        assert!(Recording::open(&path).is_err());
+        // Continued (a restarted affect process): the torn line is gone, the rest kept.
+        let mut w = RecordWriter::continue_or_create(&path, "oracle", "").unwrap();
+        let kept = sample_lines(&path);
+        assert!(
+            expected.starts_with(&kept) && kept.len() < expected.len(),
+            "{kept:?}"
+        );
+        assert_eq!(w.samples(), kept.len() as u64);
+        // Run 0's pair restarts from its checkpoint after trial 1: trials 2 and 3 come
+        // again (from fresh sources shown trial 1, as the affect process does) and the
+        // file is cut back to trial 1 of run 0 first; run 1 is left as it was.
+        let mut again = map();
+        run_all(&mut again, &trial(1));
+        answer_into(&mut w, &mut again, &trial(2), 0);
+        let run0: Vec<String> = sample_lines(&path)
+            .into_iter()
+            .filter(|l| l.contains("\"at\":{\"run\":0,"))
+            .collect();
+        let left3 = run0
+            .iter()
+            .filter(|l| l.contains("\"trial\":3,\"step\""))
+            .count();
+        assert_eq!(left3, 0, "samples of trial 3 of run 0 left after the cut");
+        answer_into(&mut w, &mut again, &trial(3), 0);
+        // The last view of run 1 is answered again (a restarted affect process answers
+        // the view its predecessor may not have): its sample is in the file once.
+        let last1 = *trial(3).last().unwrap();
+        let mut o1_again = map();
+        run_all(
+            &mut o1_again,
+            &vs.iter()
+                .filter(|v| v.seq < last1.seq && v.trial <= 3)
+                .copied()
+                .collect::<Vec<_>>(),
+        );
+        answer_into(&mut w, &mut o1_again, &[last1], 1);
+        // Trial 4 of both, as uninterrupted.
+        answer_into(&mut w, &mut again, &trial(4), 0);
+        answer_into(&mut w, &mut o1_again, &trial(4), 1);
+        drop(w);
+        // Per run, the samples of the uninterrupted recording, in order, each once.
+        let of_run = |lines: &[String], run: u32| -> Vec<String> {
+            let tag = format!("\"at\":{{\"run\":{run},");
+            lines.iter().filter(|l| l.contains(&tag)).cloned().collect()
+        };
+        let got = sample_lines(&path);
+        for run in [0, 1] {
+            assert_eq!(of_run(&got, run), of_run(&expected, run), "run {run}");
+        }
+        assert_eq!(got.len(), expected.len());
+        // And it replays as the uninterrupted one.
+        let (a, b) = (
+            Recording::open(&path).unwrap(),
+            Recording::open(&whole).unwrap(),
+        );
+        for run in [0, 1] {
+            let (mut x, mut y) = (Replay::new(a.clone(), run), Replay::new(b.clone(), run));
+            assert_eq!(run_all(&mut x, &vs), run_all(&mut y, &vs), "run {run}");
+        }
+
+        // A study's run resumed from its checkpoint after trial 2: cut back to it.
+        let dropped = crate::record::cut(&path, 0, (3, 0)).unwrap();
+        assert!(dropped > 0);
+        let left = sample_lines(&path);
+        assert_eq!(of_run(&left, 1), of_run(&expected, 1));
+        assert!(of_run(&left, 0)
+            .iter()
+            .all(|l| !l.contains("\"trial\":3,\"step\"") && !l.contains("\"trial\":4,\"step\"")));
+        // A file cut short in its header is begun again.
+        let short = temp("continued-short.jsonl");
+        std::fs::write(&short, "{\"format\":\"affectrl-af").unwrap();
+        drop(RecordWriter::continue_or_create(&short, "oracle", "").unwrap());
+        assert!(Recording::open(&short).unwrap().samples().is_empty());
+    }
+
     fn corrupt_case(name: &str, body: &str) -> String {
         let path = temp(name);
         let mut f = std::fs::File::create(&path).unwrap();

@@ -131,6 +131,7 @@ pub fn affect(args: AffectArgs) -> anyhow::Result<ExitStatus> {
         retire_others: true,
         follow_launcher: true,
         journal: false,
+        continue_record: false,
         live: affect_proc::LiveOptions {
             frames,
             realtime: true,

@@ -49,6 +49,12 @@ struct Args {
     /// answer the view the dead process left unanswered.
     #[arg(long)]
     journal: bool,
+    /// Continue the record file if it exists (a torn last line dropped; a run whose
+    /// views go back, a pair restarted from a checkpoint, is cut back first) instead of
+    /// refusing it: the launcher's restart of a dead affect process, a study's run.
+    /// Default: set when `$AFFECTRL_AFFECT_RECORD_CONTINUE` is.
+    #[arg(long)]
+    continue_record: bool,
     /// For python:MODULE:FUNCTION: where the frames come from (camera:0, video:FILE, images:DIR).
     #[arg(long)]
     frames: Option<affect_proc::FrameSpec>,
@@ -89,6 +95,8 @@ fn main() {
             retire_others: args.retire_others,
             follow_launcher: info.is_some(),
             journal: args.journal,
+            continue_record: args.continue_record
+                || std::env::var_os(publish::RECORD_CONTINUE_ENV).is_some(),
             live: LiveOptions {
                 frames,
                 realtime: true,
