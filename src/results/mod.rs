@@ -465,6 +465,40 @@ impl ResultsDir {
         Ok(())
     }
 
+    /// Drop the rows of `setting`'s run `run` after trial `after` (a run a restarted
+    /// pair plays again from its checkpoint with a live source: its rows are then those
+    /// of the second play, which the learner goes on from). trials.csv is rewritten
+    /// whole (a temporary file, fsync, rename) and reopened. Returns the rows dropped.
+    pub fn drop_rows_after(
+        &mut self,
+        setting: Setting,
+        run: u32,
+        after: u32,
+    ) -> anyhow::Result<u64> {
+        if let Some(why) = &self.broken {
+            bail!("{why}");
+        }
+        let mut records = read_trials(&self.trials_path)?;
+        let before = records.len();
+        records.retain(|r| !(r.setting == setting && r.run == run && r.trial > after));
+        let dropped = (before - records.len()) as u64;
+        if dropped == 0 {
+            return Ok(0);
+        }
+        write_trials_sorted(&self.trials_path, &mut records)?;
+        let trials = OpenOptions::new()
+            .append(true)
+            .open(&self.trials_path)
+            .map_err(|e| anyhow::anyhow!(disk::describe("opening", &self.trials_path, &e)))?;
+        let opened = trials
+            .metadata()
+            .with_context(|| format!("reading {}", self.trials_path.display()))?;
+        self.trials = trials;
+        self.trials_len = opened.len();
+        self.trials_identity = disk::identity(&opened);
+        Ok(dropped)
+    }
+
     /// Keep `state` as its run's checkpoint: trials.csv is synced first (its rows up to
     /// that trial are on disk before the checkpoint claims them), then the checkpoint is
     /// written whole ([`checkpoints::write`]).

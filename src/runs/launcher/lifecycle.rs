@@ -278,7 +278,9 @@ impl Spawner<'_> {
         Ok(())
     }
 
-    fn affect(&self, procs: &mut Vec<Proc>) -> anyhow::Result<()> {
+    /// The affect process; a `restarted` one goes on with the dead one's recording (if
+    /// the session records its affect: `AFFECTRL_AFFECT_RECORD`).
+    fn affect(&self, procs: &mut Vec<Proc>, restarted: bool) -> anyhow::Result<()> {
         let mut args = vec![
             "--session".into(),
             self.id.clone(),
@@ -287,6 +289,9 @@ impl Spawner<'_> {
         ];
         if self.options.config.supervise.max_restarts > 0 {
             args.push("--journal".into());
+        }
+        if restarted {
+            args.push("--continue-record".into());
         }
         self.start(procs, Role::Affect, 0, "affect-proc", args)
     }
@@ -396,7 +401,7 @@ fn run_session(
     let spawned = Instant::now();
     // A dead pair restarts.
     let mut supervisor = Supervisors::new(&options.config.supervise, pairs.len(), true);
-    spawner.affect(procs)?;
+    spawner.affect(procs, false)?;
     for (g, pair) in pairs.iter().enumerate() {
         spawner.pair(procs, g, pair)?;
     }
@@ -603,7 +608,7 @@ fn restart_if_due(
     if supervisor.take_due() {
         // The dead one's ports removed, the agents count publishers that live.
         node.try_cleanup_dead_nodes();
-        spawner.affect(procs)?;
+        spawner.affect(procs, true)?;
         supervisor.started();
     }
     Ok(())
@@ -612,6 +617,10 @@ fn restart_if_due(
 /// Checkpoints that agent processes may have written and the launcher has not taken:
 /// (setting, run, trial).
 type PendingCheckpoints = Vec<(affectrl_shared::config::Setting, u32, u32)>;
+
+/// Per (setting, run) of the session, the trial of its last checkpoint (the one a
+/// restarted pair goes on from).
+type LastCheckpoints = BTreeMap<(affectrl_shared::config::Setting, u32), u32>;
 
 /// Have both processes of pair `g` ended (reaped)?
 fn pair_ended(procs: &mut [Proc], g: usize) -> bool {
@@ -629,7 +638,9 @@ fn pair_ended(procs: &mut [Proc], g: usize) -> bool {
 /// Restart pair `g` once its restart is due and both its processes ended: the runs it
 /// had not finished go on from their last checkpoints (or their first trials) in a new
 /// world process and a new agent process; the trials they play again are taken as
-/// replayed, and the new world numbers its views after the old one's.
+/// replayed (with a live source, whose frames are new, their rows are dropped and
+/// written again from the second play, which the learner goes on from), and the new
+/// world numbers its views after the old one's. Returns the rows dropped.
 fn restart_pair_if_due(
     g: usize,
     (spawner, supervisor): (&Spawner, &mut Supervisor),
@@ -637,10 +648,14 @@ fn restart_pair_if_due(
     node: &IoxNode,
     (pairs, settings): (&[Pair], &[affectrl_shared::config::Setting]),
     (tracks, book): (&mut [AgentTrack], &mut RunBook),
-    (pending, results): (&mut PendingCheckpoints, &mut ResultsDir),
-) -> anyhow::Result<()> {
+    (pending, results, last): (
+        &mut PendingCheckpoints,
+        &mut ResultsDir,
+        &mut LastCheckpoints,
+    ),
+) -> anyhow::Result<u64> {
     if !supervisor.scheduled() || !pair_ended(procs, g) || !supervisor.take_due() {
-        return Ok(());
+        return Ok(0);
     }
     // The dead nodes' ports removed: the new processes count only live peers.
     node.try_cleanup_dead_nodes();
@@ -653,14 +668,37 @@ fn restart_pair_if_due(
                 .next_trial
                 .get(&(s, r))
                 .is_some_and(|(_, next)| *next > t)
+                && results.take_pending_checkpoint(s, r, t)?
             {
-                results.take_pending_checkpoint(s, r, t)?;
+                last.insert((s, r), t);
             }
         } else {
             kept.push((s, r, t));
         }
     }
     *pending = kept;
+    // A live source's frames of the trials played again are new: the rows after each
+    // run's checkpoint are dropped and come again from the second play.
+    let mut dropped = 0;
+    if spawner.options.config.affect.source.is_live() {
+        let begun: Vec<((affectrl_shared::config::Setting, u32), u32)> = book
+            .next_trial
+            .iter()
+            .filter(|(_, (h, _))| *h == g)
+            .map(|(k, (_, next))| (*k, *next))
+            .collect();
+        for ((s, r), next) in begun {
+            let from = last.get(&(s, r)).copied().unwrap_or(0);
+            if next > from + 1 {
+                let n = results.drop_rows_after(s, r, from)?;
+                affectrl_ipc::say!(
+                    "affectrl: setting {s} run {r}: {n} rows after trial {from} (its last checkpoint) dropped; the restarted pair plays them again with new frames of the live source"
+                );
+                dropped += n;
+                book.next_trial.insert((s, r), (g, from + 1));
+            }
+        }
+    }
     // Per setting, the runs not finished.
     let alone: Vec<(affectrl_shared::config::Setting, Vec<u32>)> = settings
         .iter()
@@ -694,7 +732,7 @@ fn restart_pair_if_due(
     }
     book.replaying[g] = true;
     if runs.is_empty() {
-        return Ok(());
+        return Ok(dropped);
     }
     let restarted = Pair {
         first: pair.first,
@@ -711,7 +749,7 @@ fn restart_pair_if_due(
     };
     spawner.pair_from(procs, g, &restarted, base, &alone)?;
     supervisor.started();
-    Ok(())
+    Ok(dropped)
 }
 
 /// Receive the trial records, check each and append it to the results, until every
@@ -773,6 +811,11 @@ fn collect_records(
     // trial's row is on disk.
     let every = checkpoints.map_or(0, |c| c.every);
     let mut pending: Vec<(affectrl_shared::config::Setting, u32, u32)> = Vec::new();
+    let mut last: LastCheckpoints = results
+        .resume
+        .iter()
+        .map(|(k, c)| (*k, c.trials_done))
+        .collect();
     let mut rejections = ipc::Rejections::new("affectrl");
     let mut ack = RecordsAck::now(ports, session)?;
     let ending = loop {
@@ -816,7 +859,9 @@ fn collect_records(
         if !pending.is_empty() {
             let mut kept = Vec::with_capacity(pending.len());
             for (s, r, t) in pending.drain(..) {
-                if !results.take_pending_checkpoint(s, r, t)? {
+                if results.take_pending_checkpoint(s, r, t)? {
+                    last.insert((s, r), t);
+                } else {
                     kept.push((s, r, t));
                 }
             }
@@ -827,14 +872,14 @@ fn collect_records(
         }
         // After the drain: the dead pair's records are all in.
         for g in 0..pairs.len() {
-            restart_pair_if_due(
+            summary.replayed += restart_pair_if_due(
                 g,
                 (spawner, &mut supervisor.pairs[g]),
                 procs,
                 &ports.node,
                 (pairs, &settings),
                 (&mut tracks, &mut book),
-                (&mut pending, &mut *results),
+                (&mut pending, &mut *results, &mut last),
             )?;
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
