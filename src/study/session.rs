@@ -6,6 +6,13 @@
 //! The gateway is a child process (`affectrl-gateway`, next to `affectrl`); its stdout
 //! carries what the participant and the experimenter did, its stdin the session to
 //! show. If it dies, the study stops with one line naming it.
+//!
+//! The trio's faults are survived as in `affectrl run` (`[supervise]`): a dead affect
+//! process is restarted and goes on with the run's recording; a dead world or agent
+//! process restarts its pair, which goes on from the run's last checkpoint
+//! (`[checkpoint] every_trials`). A run that did not finish in an earlier sitting goes
+//! on from its checkpoint too, its recording cut back to it (without a checkpoint it
+//! starts again, and so does its recording). Each restart is in the study's record.
 
 use crate::results::ResultsDir;
 use crate::runs::launcher::{bin_dir, describe_status, launch_into, Ending, LaunchOptions};
@@ -282,7 +289,7 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
             bins.display()
         );
     }
-    let mut results = ResultsDir::open_without_checkpoints(&out, &config, &study.settings)?;
+    let mut results = ResultsDir::open(&out, &config, &study.settings)?;
     std::fs::create_dir_all(out.join(AFFECT_DIR))?;
 
     affectrl_ipc::say!(
@@ -344,6 +351,9 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
     // its annotated frames. Set before any child is started.
     std::env::set_var(agent_proc::hold::STUDY_HOLD_ENV, "1");
     std::env::set_var(affect_proc::preview::PREVIEW_ENV, "320");
+    // Every affect process of a run goes on with the run's recording (a restarted one,
+    // one of a run resumed from its checkpoint), which this loop prepares.
+    std::env::set_var(affect_proc::publish::RECORD_CONTINUE_ENV, "1");
 
     let mut runs_done = 0;
     let mut steps = 0u64;
@@ -358,8 +368,25 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
             continue;
         }
         let recording = affect_recording(&out, setting, run);
-        // A run that did not finish is played again from its start: so is its recording.
-        let _ = std::fs::remove_file(&recording);
+        match results.resume.get(&(setting, run)) {
+            // A run that goes on from its checkpoint: its recording up to that trial.
+            Some(c) => {
+                let dropped = affect_proc::record::cut(&recording, run, (c.trials_done + 1, 0))?;
+                affectrl_ipc::say!(
+                    "affectrl study: setting {setting} run {run} goes on after trial {} (its checkpoint); {} samples after it dropped from {}",
+                    c.trials_done,
+                    dropped,
+                    recording.display()
+                );
+            }
+            // A run without one is played again from its start: so is its recording.
+            None => match std::fs::remove_file(&recording) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("removing {}", recording.display()))
+                }
+                _ => {}
+            },
+        }
         std::env::set_var("AFFECTRL_AFFECT_RECORD", &recording);
         let id = affectrl_ipc::new_session_id();
         gateway.send(
@@ -385,7 +412,26 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
         };
         let (ending, summary) = launch_into(&launch, &mut results, &[run], &mut NoProgress)?;
         steps += summary.steps;
+        results.record_waits(&summary.waits);
+        results.record_affect_restarts(summary.affect_restarts, summary.missing_affect);
+        results.record_pair_restarts(summary.pair_restarts, summary.replayed);
         let mut r = record.lock().unwrap_or_else(|p| p.into_inner());
+        if summary.affect_restarts + summary.pair_restarts > 0 {
+            r.push(
+                "restarts",
+                json!({"setting": setting.to_string(), "run": run,
+                "affect": summary.affect_restarts, "pairs": summary.pair_restarts,
+                "missing_affect": summary.missing_affect, "replayed_trials": summary.replayed}),
+            );
+            r.save(&out)?;
+            affectrl_ipc::say!(
+                "affectrl study: setting {setting} run {run}: {} affect-process restarts ({} judged steps without affect), {} pair restarts ({} trials played again)",
+                summary.affect_restarts,
+                summary.missing_affect,
+                summary.pair_restarts,
+                summary.replayed
+            );
+        }
         match ending {
             Ending::Finished => {
                 runs_done += 1;
