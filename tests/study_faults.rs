@@ -1,0 +1,388 @@
+//! `affectrl study` survives the faults of its process trio, over real processes and
+//! real iceoryx2, without a browser: the participant's page is a plain WebSocket
+//! client (`affectrl::bench::ws_page`, it consents and reads the instructions at once),
+//! the face the rehearsal video (`video:FILE`, the real classifier; calibration passes
+//! by itself). A SIGKILLed affect process is restarted and goes on with the run's
+//! recording; a SIGKILLed world process restarts its pair from the run's last
+//! checkpoint; a SIGKILLed study is resumed (`--resume`) from that checkpoint, its
+//! recording cut back to it. Each time the study ends well, reports the restart, and
+//! its trials equal `affectrl run --affect replay:RECORDING` of the run's recording
+//! (but for the judged steps without affect, which the replay does not miss).
+
+mod common;
+use affectrl::bench::ws_page::{Role, WsPage};
+use affectrl_shared::config::Config;
+use common::{affectrl, ensure_children, kill, wait_for};
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Read};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// Checkpoints every this many trials.
+const K: u32 = 3;
+
+/// The tests of this file one at a time (each plays a study with the classifier).
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// A study folder: the rehearsal video, a short experiment of `trials` trials (at
+/// most 600 steps, the critical period over trials 2 to `trials` - 1, checkpoints
+/// every [`K`] trials) and a study file of one run of setting a, paced social steps
+/// of 10 ms, no breaks.
+fn folder(name: &str, trials: u32) -> PathBuf {
+    ensure_children();
+    let dir = std::env::temp_dir().join(format!("affectrl-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    affectrl::study::rehearsal::make_faces_video(&dir.join("faces.mp4"), 300).unwrap();
+    let mut config = Config::default();
+    config.experiment.trials = trials;
+    config.world.max_steps = 600;
+    config.social.a.first = 2;
+    config.social.a.last = trials - 1;
+    config.checkpoint.every_trials = K;
+    config.validate().unwrap();
+    std::fs::write(dir.join("exp.toml"), config.to_toml()).unwrap();
+    std::fs::write(
+        dir.join("study.toml"),
+        "participant = \"F1\"\nsettings = [\"a\"]\nruns_per_setting = 1\naffect = \"video:faces.mp4\"\n\
+         social_step_s = 0.01\nconfig = \"exp.toml\"\nout = \"res\"\n[breaks]\nevery_minutes = 0\n\
+         [faults]\nwait_for_face = false\n",
+    )
+    .unwrap();
+    dir
+}
+
+/// A running `affectrl study` in a process group of its own, its participant page
+/// open. Dropped, the whole group goes (SIGTERM, then SIGKILL).
+struct Study {
+    child: Child,
+    stderr: Arc<Mutex<String>>,
+    page: Option<WsPage>,
+}
+
+impl Drop for Study {
+    fn drop(&mut self) {
+        drop(self.page.take());
+        let pid = self.child.id() as i32;
+        if self.child.try_wait().ok().flatten().is_none() {
+            kill(-pid, libc::SIGTERM);
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_secs(10) {
+                if self.child.try_wait().ok().flatten().is_some() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        kill(-pid, libc::SIGKILL);
+        let _ = self.child.wait();
+    }
+}
+
+impl Study {
+    fn start(dir: &Path, resume: bool) -> Study {
+        let mut child = Command::new(affectrl())
+            .arg("study")
+            .args(resume.then_some("--resume"))
+            .arg(dir.join("study.toml"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .unwrap();
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let (mut err, sink) = (child.stderr.take().unwrap(), stderr.clone());
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = err.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
+                s.push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+        let participant = lines.by_ref().map_while(Result::ok).find_map(|l| {
+            l.strip_prefix("Participant page:")
+                .map(|u| u.trim().to_string())
+        });
+        std::thread::spawn(move || for _ in lines.map_while(Result::ok) {});
+        let mut study = Study {
+            child,
+            stderr,
+            page: None,
+        };
+        let url = participant
+            .unwrap_or_else(|| panic!("no participant page; stderr: {}", study.stderr()));
+        study.page = Some(WsPage::open(&url, Role::Participant).unwrap());
+        study
+    }
+
+    fn stderr(&self) -> String {
+        self.stderr
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone()
+    }
+
+    /// The pid of the study's child `comm` (as /proc names it).
+    fn child_pid(&self, comm: &str) -> i32 {
+        let pid = self.child.id();
+        let list =
+            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
+        list.split_whitespace()
+            .filter_map(|p| p.parse::<i32>().ok())
+            .find(|p| {
+                std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == comm)
+            })
+            .unwrap_or_else(|| panic!("no {comm} among the study's children: {list}"))
+    }
+
+    /// Wait for the end: (success, stderr).
+    fn finish(mut self, within: Duration) -> (bool, String) {
+        let t = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                t.elapsed() < within,
+                "the study did not end within {within:?}; stderr: {}",
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        std::thread::sleep(Duration::from_millis(200));
+        (status.success(), self.stderr())
+    }
+}
+
+/// Rows of trials.csv (0 before it exists).
+fn rows(res: &Path) -> u32 {
+    std::fs::read_to_string(res.join("trials.csv"))
+        .map(|t| t.lines().count().saturating_sub(1) as u32)
+        .unwrap_or(0)
+}
+
+/// trials.csv's rows, sorted, without `missing_affect` and `wall_s`; and the sum of
+/// `missing_affect`.
+fn trials_and_missing(out: &Path) -> (Vec<String>, u64) {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (missing, wall) = (col("missing_affect"), col("wall_s"));
+    let mut sum = 0;
+    let mut rows: Vec<String> = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            sum += f[missing].parse::<u64>().unwrap();
+            f.iter()
+                .enumerate()
+                .filter(|(i, _)| *i != missing && *i != wall)
+                .map(|(_, v)| *v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect();
+    rows.sort();
+    (rows, sum)
+}
+
+/// The folder's trials equal an in-process replay of its recording, every trial of
+/// the run once.
+fn assert_replay_equals(dir: &Path, trials: u32) -> u64 {
+    let res = dir.join("res");
+    let replay = dir.join("replay");
+    let _ = std::fs::remove_dir_all(&replay);
+    let o = Command::new(affectrl())
+        .args([
+            "run",
+            "--in-process",
+            "--threads",
+            "1",
+            "--setting",
+            "a",
+            "--runs",
+            "1",
+            "--config",
+        ])
+        .arg(res.join("config.toml"))
+        .arg("--affect")
+        .arg(format!(
+            "replay:{}",
+            res.join("affect/a-run00.jsonl").display()
+        ))
+        .arg("--out")
+        .arg(&replay)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (study, missing) = trials_and_missing(&res);
+    let (replayed, replay_missing) = trials_and_missing(&replay);
+    assert_eq!(study.len() as u32, trials, "{study:?}");
+    assert_eq!(replay_missing, 0);
+    assert_eq!(
+        study, replayed,
+        "the folder's trials and its recording's replay"
+    );
+    missing
+}
+
+fn meta(res: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(res.join("meta.json")).unwrap()).unwrap()
+}
+
+/// The study's `restarts` events.
+fn restart_events(res: &Path) -> Vec<Value> {
+    meta(res)["study"]["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["event"] == "restarts")
+        .map(|e| e["detail"].clone())
+        .collect()
+}
+
+#[test]
+fn a_killed_affect_process_is_restarted_and_its_recording_goes_on() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let trials = 10;
+    let dir = folder("study-affect-kill", trials);
+    let res = dir.join("res");
+    let study = Study::start(&dir, false);
+    // In the critical period (trial 2 on), with samples recorded.
+    wait_for("two trials", Duration::from_secs(120), || rows(&res) >= 2);
+    let pid = study.child_pid("affect-proc");
+    kill(pid, libc::SIGKILL);
+    let (ok, stderr) = study.finish(Duration::from_secs(240));
+    assert!(ok, "the study failed: {stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "affect-proc (pid {pid}) was killed by signal 9 (SIGKILL); restarting it"
+        )),
+        "{stderr}"
+    );
+    let missing = assert_replay_equals(&dir, trials);
+    // Reported: a line, the study's record, meta.json; the gap counted in trials.csv.
+    let events = restart_events(&res);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(events[0]["affect"], 1, "{events:?}");
+    assert_eq!(events[0]["pairs"], 0, "{events:?}");
+    assert_eq!(events[0]["missing_affect"], missing, "{events:?}");
+    let m = meta(&res);
+    assert_eq!(m["affect_restarts"], 1, "{m}");
+    assert_eq!(m["missing_affect"], missing, "{m}");
+    assert!(
+        stderr.contains(&format!(
+            "affectrl study: setting a run 0: 1 affect-process restarts ({missing} judged steps without affect)"
+        )),
+        "{stderr}"
+    );
+    println!("judged steps without affect through the restart: {missing}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_killed_study_resumes_and_a_killed_world_restarts_its_pair_from_the_last_checkpoint() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let trials = 14;
+    let dir = folder("study-pair-kill", trials);
+    let res = dir.join("res");
+
+    // The study itself is killed after a checkpoint (trial 3): its children end with it.
+    let study = Study::start(&dir, false);
+    wait_for("four trials", Duration::from_secs(120), || rows(&res) >= 4);
+    kill(study.child.id() as i32, libc::SIGKILL);
+    let (_, first) = study.finish(Duration::from_secs(30));
+    // What the first sitting left (its children end with it).
+    std::thread::sleep(Duration::from_secs(1));
+    let left = rows(&res);
+    assert!(left >= 4, "{first}");
+
+    // --resume goes on after the run's last checkpoint: at most K trials played again.
+    let study = Study::start(&dir, true);
+    let from = {
+        let mut from = None;
+        wait_for("the resume line", Duration::from_secs(60), || {
+            from = study.stderr().lines().find_map(|l| {
+                l.strip_prefix("affectrl study: setting a run 0 goes on after trial ")?
+                    .split(' ')
+                    .next()?
+                    .parse::<u32>()
+                    .ok()
+            });
+            from.is_some()
+        });
+        from.unwrap()
+    };
+    assert!(
+        from >= K && from % K == 0 && left - from <= K,
+        "{left} rows left, resumed after trial {from}"
+    );
+    // Its world is killed two trials later, while the trials are still long and many
+    // steps judged: the pair restarts from the last checkpoint, the rows after it are
+    // dropped and come again from the second play (the live source's frames are new).
+    // The world is held (SIGSTOP) while the test reads how far the run is, and killed
+    // where the last checkpoint is behind the last row (trials after it to play again).
+    wait_for("two more trials", Duration::from_secs(120), || {
+        rows(&res) >= from + 2
+    });
+    let (world, behind) = loop {
+        let world = study.child_pid("world-proc");
+        kill(world, libc::SIGSTOP);
+        // The records sent before the stop are in trials.csv by then.
+        std::thread::sleep(Duration::from_millis(500));
+        let r = rows(&res);
+        if r % K != 0 {
+            break (world, r % K);
+        }
+        kill(world, libc::SIGCONT);
+        wait_for("another trial", Duration::from_secs(120), || rows(&res) > r);
+    };
+    kill(world, libc::SIGKILL);
+    let (ok, stderr) = study.finish(Duration::from_secs(240));
+    assert!(ok, "the resumed study failed: {stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "world-proc 0 (pid {world}) was killed by signal 9 (SIGKILL); restarting its pair"
+        )),
+        "{stderr}"
+    );
+    assert_replay_equals(&dir, trials);
+    let events = restart_events(&res);
+    assert_eq!(events.len(), 1, "{events:?}");
+    assert_eq!(
+        (events[0]["affect"].as_u64(), events[0]["pairs"].as_u64()),
+        (Some(0), Some(1)),
+        "{events:?}"
+    );
+    // The rows after the checkpoint were dropped and written again from the second
+    // play: at most K trials redone.
+    let replayed = events[0]["replayed_trials"].as_u64().unwrap();
+    assert_eq!(replayed, u64::from(behind), "{stderr}");
+    assert!(replayed <= u64::from(K));
+    assert!(
+        stderr.contains(&format!(
+            "affectrl: setting a run 0: {behind} rows after trial "
+        )),
+        "{stderr}"
+    );
+    assert!(
+        !res.join("checkpoints").join("a-0.ckpt").exists(),
+        "the finished run's checkpoint is left"
+    );
+    println!(
+        "killed with {left} rows, resumed after trial {from}; the world's kill replayed {replayed} trials"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
