@@ -326,7 +326,7 @@ fn a_killed_study_resumes_and_a_killed_world_restarts_its_pair_from_the_last_che
         from.unwrap()
     };
     assert!(
-        from >= K && from % K == 0 && left - from <= K,
+        from >= K && from.is_multiple_of(K) && left - from <= K,
         "{left} rows left, resumed after trial {from}"
     );
     // Its world is killed two trials later, while the trials are still long and many
@@ -343,7 +343,7 @@ fn a_killed_study_resumes_and_a_killed_world_restarts_its_pair_from_the_last_che
         // The records sent before the stop are in trials.csv by then.
         std::thread::sleep(Duration::from_millis(500));
         let r = rows(&res);
-        if r % K != 0 {
+        if !r.is_multiple_of(K) {
             break (world, r % K);
         }
         kill(world, libc::SIGCONT);

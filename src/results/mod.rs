@@ -474,16 +474,16 @@ impl ResultsDir {
         setting: Setting,
         run: u32,
         after: u32,
-    ) -> anyhow::Result<u64> {
+    ) -> anyhow::Result<Vec<TrialRecord>> {
         if let Some(why) = &self.broken {
             bail!("{why}");
         }
-        let mut records = read_trials(&self.trials_path)?;
-        let before = records.len();
-        records.retain(|r| !(r.setting == setting && r.run == run && r.trial > after));
-        let dropped = (before - records.len()) as u64;
-        if dropped == 0 {
-            return Ok(0);
+        let (mut records, dropped): (Vec<TrialRecord>, Vec<TrialRecord>) =
+            read_trials(&self.trials_path)?
+                .into_iter()
+                .partition(|r| !(r.setting == setting && r.run == run && r.trial > after));
+        if dropped.is_empty() {
+            return Ok(dropped);
         }
         write_trials_sorted(&self.trials_path, &mut records)?;
         let trials = OpenOptions::new()

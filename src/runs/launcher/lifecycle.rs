@@ -641,6 +641,7 @@ fn pair_ended(procs: &mut [Proc], g: usize) -> bool {
 /// replayed (with a live source, whose frames are new, their rows are dropped and
 /// written again from the second play, which the learner goes on from), and the new
 /// world numbers its views after the old one's. Returns the rows dropped.
+/// (They are taken out of `summary`'s counts: their trials come again.)
 fn restart_pair_if_due(
     g: usize,
     (spawner, supervisor): (&Spawner, &mut Supervisor),
@@ -648,14 +649,15 @@ fn restart_pair_if_due(
     node: &IoxNode,
     (pairs, settings): (&[Pair], &[affectrl_shared::config::Setting]),
     (tracks, book): (&mut [AgentTrack], &mut RunBook),
-    (pending, results, last): (
+    (pending, results, last, summary): (
         &mut PendingCheckpoints,
         &mut ResultsDir,
         &mut LastCheckpoints,
+        &mut LaunchSummary,
     ),
-) -> anyhow::Result<u64> {
+) -> anyhow::Result<()> {
     if !supervisor.scheduled() || !pair_ended(procs, g) || !supervisor.take_due() {
-        return Ok(0);
+        return Ok(());
     }
     // The dead nodes' ports removed: the new processes count only live peers.
     node.try_cleanup_dead_nodes();
@@ -679,7 +681,6 @@ fn restart_pair_if_due(
     *pending = kept;
     // A live source's frames of the trials played again are new: the rows after each
     // run's checkpoint are dropped and come again from the second play.
-    let mut dropped = 0;
     if spawner.options.config.affect.source.is_live() {
         let begun: Vec<((affectrl_shared::config::Setting, u32), u32)> = book
             .next_trial
@@ -690,11 +691,19 @@ fn restart_pair_if_due(
         for ((s, r), next) in begun {
             let from = last.get(&(s, r)).copied().unwrap_or(0);
             if next > from + 1 {
-                let n = results.drop_rows_after(s, r, from)?;
+                let rows = results.drop_rows_after(s, r, from)?;
                 affectrl_ipc::say!(
-                    "affectrl: setting {s} run {r}: {n} rows after trial {from} (its last checkpoint) dropped; the restarted pair plays them again with new frames of the live source"
+                    "affectrl: setting {s} run {r}: {} rows after trial {from} (its last checkpoint) dropped; the restarted pair plays them again with new frames of the live source",
+                    rows.len()
                 );
-                dropped += n;
+                summary.replayed += rows.len() as u64;
+                for row in &rows {
+                    summary.trials = summary.trials.saturating_sub(1);
+                    summary.steps = summary.steps.saturating_sub(u64::from(row.steps));
+                    summary.missing_affect = summary
+                        .missing_affect
+                        .saturating_sub(u64::from(row.missing_affect));
+                }
                 book.next_trial.insert((s, r), (g, from + 1));
             }
         }
@@ -732,7 +741,7 @@ fn restart_pair_if_due(
     }
     book.replaying[g] = true;
     if runs.is_empty() {
-        return Ok(dropped);
+        return Ok(());
     }
     let restarted = Pair {
         first: pair.first,
@@ -749,7 +758,7 @@ fn restart_pair_if_due(
     };
     spawner.pair_from(procs, g, &restarted, base, &alone)?;
     supervisor.started();
-    Ok(dropped)
+    Ok(())
 }
 
 /// Receive the trial records, check each and append it to the results, until every
@@ -872,14 +881,14 @@ fn collect_records(
         }
         // After the drain: the dead pair's records are all in.
         for g in 0..pairs.len() {
-            summary.replayed += restart_pair_if_due(
+            restart_pair_if_due(
                 g,
                 (spawner, &mut supervisor.pairs[g]),
                 procs,
                 &ports.node,
                 (pairs, &settings),
                 (&mut tracks, &mut book),
-                (&mut pending, &mut *results, &mut last),
+                (&mut pending, &mut *results, &mut last, &mut *summary),
             )?;
         }
         let done: Vec<u32> = (0..n).filter(|k| tracks[*k as usize].done).collect();
