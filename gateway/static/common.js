@@ -52,23 +52,43 @@ function putHtml(id, html) {
 }
 
 // The maze and the robot on a canvas: cells of `px` pixels, the robot's disc and a
-// heading line; the social cells shaded while feedback counts.
+// heading line; the social cells shaded while feedback counts. The maze is drawn once
+// into a canvas of its own (again only when the world or the shading changes); a new
+// pose then copies back from it just the square the robot covered before and draws the
+// robot anew, so a draw rasterizes a few hundred pixels, not the whole maze.
+const mazes = new WeakMap();
 function drawWorld(canvas, world, pose, feedbackOn) {
   const ctx = canvas.getContext("2d");
   const rows = world.rows, cs = world.cell_size;
   const px = Math.floor(Math.min(canvas.width / rows[0].length, canvas.height / rows.length));
-  ctx.clearRect(0, 0, canvas.width, canvas.height);
-  for (let r = 0; r < rows.length; r++) {
-    for (let c = 0; c < rows[r].length; c++) {
-      const ch = rows[r][c];
-      let color = "#ffffff";
-      if (ch === "#") color = "#444444";
-      else if (ch === "F") color = "#2e9d3a";
-      else if (ch === "E") color = feedbackOn ? "#ffd633" : "#f2ecd0";
-      ctx.fillStyle = color;
-      ctx.fillRect(c * px, r * px, px, px);
+  let m = mazes.get(canvas);
+  if (!m || m.world !== world || m.feedbackOn !== feedbackOn) {
+    const maze = m && m.world === world ? m.maze : document.createElement("canvas");
+    maze.width = canvas.width;
+    maze.height = canvas.height;
+    const mctx = maze.getContext("2d");
+    mctx.clearRect(0, 0, maze.width, maze.height);
+    for (let r = 0; r < rows.length; r++) {
+      for (let c = 0; c < rows[r].length; c++) {
+        const ch = rows[r][c];
+        let color = "#ffffff";
+        if (ch === "#") color = "#444444";
+        else if (ch === "F") color = "#2e9d3a";
+        else if (ch === "E") color = feedbackOn ? "#ffd633" : "#f2ecd0";
+        mctx.fillStyle = color;
+        mctx.fillRect(c * px, r * px, px, px);
+      }
     }
+    m = { world, feedbackOn, maze, dirty: null };
+    mazes.set(canvas, m);
+    ctx.clearRect(0, 0, canvas.width, canvas.height);
+    ctx.drawImage(maze, 0, 0);
+  } else if (m.dirty) {
+    const [x0, y0, w, h] = m.dirty;
+    ctx.clearRect(x0, y0, w, h);
+    ctx.drawImage(m.maze, x0, y0, w, h, x0, y0, w, h);
   }
+  m.dirty = null;
   if (!pose) return px;
   const scale = px / cs;
   const x = pose.x * scale, y = pose.y * scale;
@@ -84,5 +104,11 @@ function drawWorld(canvas, world, pose, feedbackOn) {
   ctx.moveTo(x, y);
   ctx.lineTo(x + Math.cos(a) * radius * 1.6, y - Math.sin(a) * radius * 1.6);
   ctx.stroke();
+  // What the disc and its heading line covered (the line reaches 1.6 radii out, 3 px
+  // wide), in whole pixels within the canvas: the next draw restores it.
+  const reach = Math.ceil(radius * 1.6 + 4);
+  const x0 = Math.max(0, Math.floor(x) - reach), y0 = Math.max(0, Math.floor(y) - reach);
+  const x1 = Math.min(canvas.width, Math.ceil(x) + reach), y1 = Math.min(canvas.height, Math.ceil(y) + reach);
+  if (x1 > x0 && y1 > y0) m.dirty = [x0, y0, x1 - x0, y1 - y0];
   return px;
 }
