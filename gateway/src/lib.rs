@@ -39,8 +39,8 @@ pub struct AppState {
     pub snapshot: Mutex<String>,
     /// The world of the current session (JSON), likewise.
     pub world: Mutex<Option<String>>,
-    /// Text frames to every page.
-    pub text: broadcast::Sender<Arc<str>>,
+    /// Text frames, each to every page or to the participant's only.
+    pub text: broadcast::Sender<(Arc<str>, Audience)>,
     /// Preview JPEGs to the experimenter pages.
     pub preview: broadcast::Sender<Arc<[u8]>>,
     /// The same, of the frames read during the calibration, to the participant pages
@@ -55,6 +55,16 @@ pub struct AppState {
     pub latency: Mutex<Latency>,
     /// Set when the gateway is to end.
     pub quit: AtomicBool,
+}
+
+/// Who a text frame is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Audience {
+    /// Every page.
+    All,
+    /// The participant's pages only (a snapshot the experimenter's page skips while
+    /// the robot explores).
+    Participants,
 }
 
 /// Latencies measured through the pages.
@@ -93,7 +103,12 @@ impl AppState {
 
     /// Send a text frame to every connected page (none connected: dropped).
     pub fn broadcast(&self, json: String) {
-        let _ = self.text.send(Arc::from(json));
+        self.send_text(json, Audience::All);
+    }
+
+    /// Send a text frame to the pages of `to` (none connected: dropped).
+    pub fn send_text(&self, json: String, to: Audience) {
+        let _ = self.text.send((Arc::from(json), to));
     }
 
     pub fn reject(&self) {

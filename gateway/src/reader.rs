@@ -5,8 +5,9 @@
 //! (`results`), and publish the `hold`. Everything is polled every 2 ms without
 //! blocking; what the pages need goes out as a JSON snapshot at most every
 //! [`SNAPSHOT_EVERY`] (and at once for a new pose during paced steps), previews as
-//! binary frames; while the robot explores, snapshots and the experimenter's previews
-//! go at most every [`EXPLORING_EVERY`].
+//! binary frames; while the robot explores, snapshots to the participant's page go at
+//! most every [`EXPLORING_EVERY`], and a snapshot with a preview to the experimenter's
+//! at most every [`EXPERIMENTER_EXPLORING_EVERY`].
 //!
 //! The session's agents wait (the study starts them with `--hold-for-clients 1`) until
 //! a client subscribes to the results: the gateway does that only when the
@@ -14,7 +15,7 @@
 
 use crate::flow::Phase;
 use crate::protocol::{emit, Event, SessionCmd};
-use crate::AppState;
+use crate::{AppState, Audience};
 use affectrl_ipc::{self as ipc, IoxNode, IpcError, PubSub, Publisher, Session, Subscriber};
 use affectrl_shared::config::{Config, ConfigError};
 use affectrl_shared::messages::{
@@ -39,13 +40,21 @@ use std::time::{Duration, Instant};
 /// which on the study's own machine competes with the session for the CPU: ten a
 /// second keep the pages live while the robot explores at thousands of steps a second.
 pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
-/// Least time between two snapshots, and between two camera previews to the
-/// experimenter, while the robot explores (steps fast and unpaced): the participant's
-/// page then says "the robot is exploring" and the robot jumps to its newest pose, and
-/// nothing the camera reads counts, so four a second keep both pages live at a fraction
-/// of what a browser on the session's own machine takes from it. Calibration, paced
-/// social steps and holds keep [`SNAPSHOT_EVERY`] and every preview frame.
+/// Least time between two snapshots to the participant's page while the robot
+/// explores (steps fast and unpaced): the page then says "the robot is exploring" and
+/// the robot jumps to its newest pose, and nothing the camera reads counts, so four a
+/// second keep it live at a fraction of what a browser on the session's own machine
+/// takes from it. Calibration, paced social steps and holds keep [`SNAPSHOT_EVERY`]
+/// and every preview frame, for both pages.
 pub const EXPLORING_EVERY: Duration = Duration::from_millis(250);
+/// Least time between two snapshots, and between two camera previews, to the
+/// experimenter's page while the robot explores. The preview and the snapshot go out
+/// in the same pass, so the page repaints for both at once; without camera frames the
+/// snapshot goes alone after this and [`EXPLORING_EVERY`]. Rendering each costs a
+/// browser on the session's own machine far more than the gateway spends, and while
+/// the robot explores nothing the camera reads counts: once a second keeps the
+/// experimenter's step count, times and preview live.
+pub const EXPERIMENTER_EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
@@ -124,6 +133,9 @@ struct Live {
     pace_s: Option<f64>,
     /// When the last preview went to the experimenter's page.
     preview_sent: Option<Instant>,
+    /// A preview went to the experimenter's page while the robot explores: the next
+    /// snapshot goes to it too, at once.
+    experimenter_due: bool,
 }
 
 /// How far the feedback is while the robot explores before the critical period: the
@@ -344,6 +356,7 @@ pub fn run(state: Arc<AppState>) {
     let mut joined: Option<Joined> = None;
     let mut live = Live::default();
     let mut last_snapshot = Instant::now() - SNAPSHOT_EVERY;
+    let mut last_experimenter_snapshot = last_snapshot;
     let mut last_error: Option<(String, Instant)> = None;
     let mut last_check = Instant::now();
     let mut sent_seq = 0u64;
@@ -427,19 +440,35 @@ pub fn run(state: Arc<AppState>) {
         let paced = live
             .step
             .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
-        let every = if live.exploring(now) {
+        let exploring = live.exploring(now);
+        let every = if exploring {
             EXPLORING_EVERY
         } else {
             SNAPSHOT_EVERY
         };
-        if now.duration_since(last_snapshot) >= every || paced {
+        // While exploring, the experimenter's page gets the snapshot of the pass that
+        // sent it a preview (or, without frames, one after a while); else every one.
+        let experimenter = !exploring
+            || live.experimenter_due
+            || now.duration_since(last_experimenter_snapshot)
+                >= EXPERIMENTER_EXPLORING_EVERY + EXPLORING_EVERY;
+        if now.duration_since(last_snapshot) >= every
+            || paced
+            || (exploring && live.experimenter_due)
+        {
             last_snapshot = now;
             if let Some(s) = live.step {
                 sent_seq = s.0;
             }
             let snap = snapshot(&live, &state, now, joined.is_some());
             *state.snapshot.lock().unwrap_or_else(|p| p.into_inner()) = snap.clone();
-            state.broadcast(snap);
+            if experimenter {
+                last_experimenter_snapshot = now;
+                live.experimenter_due = false;
+                state.broadcast(snap);
+            } else {
+                state.send_text(snap, Audience::Participants);
+            }
         }
         std::thread::sleep(POLL);
     }
@@ -534,12 +563,14 @@ fn poll(
         newest_preview = Some(bytes);
     }
     if let Some(bytes) = newest_preview {
-        let due = !live.exploring(now)
+        let exploring = live.exploring(now);
+        let due = !exploring
             || live
                 .preview_sent
-                .is_none_or(|t| now.duration_since(t) >= EXPLORING_EVERY);
+                .is_none_or(|t| now.duration_since(t) >= EXPERIMENTER_EXPLORING_EVERY);
         if due && state.experimenters.load(Ordering::Relaxed) > 0 {
             live.preview_sent = Some(now);
+            live.experimenter_due = exploring;
             let _ = state.preview.send(bytes);
         }
     }

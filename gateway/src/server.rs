@@ -226,7 +226,11 @@ async fn serve_socket(socket: WebSocket, s: Arc<AppState>, role: Role) {
                 }
             },
             t = texts.recv() => match t {
-                Ok(t) => ok = socket.send(Message::Text(t.as_ref().into())).await.is_ok(),
+                Ok((t, to)) => {
+                    if to == crate::Audience::All || role == Role::Participant {
+                        ok = socket.send(Message::Text(t.as_ref().into())).await.is_ok();
+                    }
+                }
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
                 Err(_) => break,
             },
