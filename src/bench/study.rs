@@ -17,7 +17,11 @@
 //! what the classifier read changes where the robot goes after the social period
 //! starts, so the headline compares the trials *before* the social period: the same
 //! seed and no affect yet, so both kinds of round play exactly the same steps there
-//! (checked: the report says whether they did) and only their wall time differs. The
+//! (checked: the report says whether they did) and only their wall time differs. Its
+//! first `warmup_trials` are left out of the headline in both kinds of round alike
+//! (and reported on their own): with pages, the run starts the moment the calibration
+//! passes, so the participant's page turns from the calibration to the task and draws
+//! the maze for the first time while they play; the headline is the steady state after. The
 //! rounds come in pairs, the order alternating within them (without-with, with-without,
 //! ...) so a drift of the machine's load weighs on both kinds alike; the headline is
 //! the median over the pairs of each pair's ratio, with its range. The steps/s of the
@@ -48,6 +52,8 @@ pub struct StudyBenchOptions {
     pub max_steps: u32,
     /// The social period of setting a (trials, inclusive).
     pub period: (u32, u32),
+    /// The first trials, left out of the headline in every round (reported apart).
+    pub warmup_trials: u32,
     pub social_step_s: f64,
     /// Where the rounds' folders go (kept).
     pub dir: PathBuf,
@@ -75,8 +81,11 @@ pub struct Round {
     /// The pair it belongs to (from 0).
     pub pair: u32,
     pub pages: bool,
-    /// Steps and steps/s over the trials before the social period (the same steps in
-    /// every round).
+    /// Steps and steps/s over the first `warmup_trials` trials.
+    pub warmup_steps: u64,
+    pub warmup_steps_per_s: f64,
+    /// Steps and steps/s over the trials after those and before the social period (the
+    /// same steps in every round): the headline's.
     pub pre_steps: u64,
     pub pre_steps_per_s: f64,
     pub steps: u64,
@@ -93,6 +102,12 @@ pub struct Round {
     pub frames_shown: Option<u64>,
     /// CPU seconds of the round's processes by command name (sampled every 0.2 s).
     pub cpu_s: Vec<(String, f64)>,
+    /// The share of the world's waits for an act that blocked (from its done line; the
+    /// whole run): the rest found the act while spinning.
+    pub world_blocked_pct: Option<f64>,
+    /// Of all its waits, the share that blocked at once because the machine was
+    /// crowded (more processes wanted to run than there are cores).
+    pub world_crowded_pct: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -102,6 +117,7 @@ pub struct StudyBenchReport {
     pub trials: u32,
     pub max_steps: u32,
     pub period: (u32, u32),
+    pub warmup_trials: u32,
     pub social_step_s: f64,
     pub experimenter_page: bool,
     pub client: PageClient,
@@ -113,6 +129,9 @@ pub struct StudyBenchReport {
     pub pre_ratio_median: f64,
     /// Whether every round played the same steps before the social period.
     pub pre_steps_identical: bool,
+    /// The warm-up trials' steps/s with pages over without (sums of all rounds of each
+    /// kind).
+    pub warmup_ratio: f64,
     /// Unpaced steps/s with pages over without (sums of all rounds of each kind).
     pub unpaced_ratio: f64,
     /// All trials' steps/s with pages over without.
@@ -184,18 +203,21 @@ fn affectrl_command() -> anyhow::Result<Command> {
     Ok(cmd)
 }
 
-/// Played steps over wall time of a round's trials: all, outside `period`, before it.
+/// Played steps over wall time of a round's trials: all, outside `period`, the
+/// warm-up, and after it before `period`.
 struct Steps {
     all: (u64, f64),
     unpaced: (u64, f64),
+    warmup: (u64, f64),
     pre: (u64, f64),
 }
 
 /// Played steps and their wall time (s) in trials.csv of `out`.
-fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<Steps> {
+fn steps_of(out: &Path, period: (u32, u32), warmup: u32) -> anyhow::Result<Steps> {
     let path = out.join("trials.csv");
     let file = std::fs::File::open(&path).with_context(|| format!("reading {}", path.display()))?;
     let (mut all, mut unpaced, mut pre) = ((0u64, 0f64), (0u64, 0f64), (0u64, 0f64));
+    let mut warm = (0u64, 0f64);
     for row in reader(file, true).deserialize::<TrialRecord>() {
         let r = row.with_context(|| format!("a row of {}", path.display()))?;
         all.0 += u64::from(r.steps);
@@ -204,18 +226,26 @@ fn steps_of(out: &Path, period: (u32, u32)) -> anyhow::Result<Steps> {
             unpaced.0 += u64::from(r.steps);
             unpaced.1 += r.wall_s;
         }
-        if r.trial < period.0 {
+        if r.trial <= warmup {
+            warm.0 += u64::from(r.steps);
+            warm.1 += r.wall_s;
+        } else if r.trial < period.0 {
             pre.0 += u64::from(r.steps);
             pre.1 += r.wall_s;
         }
     }
     if all.0 == 0 || pre.0 == 0 {
         bail!(
-            "{} holds no steps (before the social period)",
+            "{} holds no steps (between the warm-up and the social period)",
             path.display()
         );
     }
-    Ok(Steps { all, unpaced, pre })
+    Ok(Steps {
+        all,
+        unpaced,
+        warmup: warm,
+        pre,
+    })
 }
 
 impl Round {
@@ -225,12 +255,16 @@ impl Round {
         steps: &Steps,
         pages: Option<PagesLine>,
         cpu_s: Vec<(String, f64)>,
+        stderr: &str,
     ) -> Round {
+        let (world_blocked_pct, world_crowded_pct) = world_waits(stderr).unzip();
         let (drawn50, drawn99, drawn_n, shown50, shown_n) =
             pages.unwrap_or((None, None, None, None, None));
         Round {
             pair,
             pages: pages.is_some(),
+            warmup_steps: steps.warmup.0,
+            warmup_steps_per_s: rate(steps.warmup),
             pre_steps: steps.pre.0,
             pre_steps_per_s: rate(steps.pre),
             steps: steps.all.0,
@@ -243,8 +277,29 @@ impl Round {
             frame_to_shown_p50_ms: shown50,
             frames_shown: shown_n,
             cpu_s,
+            world_blocked_pct,
+            world_crowded_pct,
         }
     }
+}
+
+/// From the world's done line ("world-proc 0: ... wait for acts (auto): 65832 spun,
+/// 1095666 blocked (94.3 %), 1095666 crowded, ..."): the blocked share (%) and the
+/// crowded share (%) of its waits.
+fn world_waits(stderr: &str) -> Option<(f64, f64)> {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("world-proc") && l.contains("wait for acts"))?;
+    let tail = line.split_once("wait for acts")?.1;
+    let tail = tail.split_once("):")?.1;
+    let mut n = tail.split(',').map(|part| {
+        part.split_whitespace()
+            .next()
+            .and_then(|v| v.parse::<f64>().ok())
+    });
+    let (spun, blocked, crowded) = (n.next()??, n.next()??, n.next()??);
+    let waits = (spun + blocked).max(1.0);
+    Some((100.0 * blocked / waits, 100.0 * crowded / waits))
 }
 
 fn rate((steps, s): (u64, f64)) -> f64 {
@@ -315,8 +370,14 @@ fn round_without(
     if !status.success() {
         bail!("the run without pages failed ({status}): {stderr}");
     }
-    let steps = steps_of(&out, options.period)?;
-    Ok(Round::measured(pair, &steps, None, cpu.by_command()))
+    let steps = steps_of(&out, options.period, options.warmup_trials)?;
+    Ok(Round::measured(
+        pair,
+        &steps,
+        None,
+        cpu.by_command(),
+        &stderr,
+    ))
 }
 
 /// The numbers of the study's `pages:` line: step → drawn p50, p99 (ms), steps drawn,
@@ -480,13 +541,14 @@ fn round_with(
     if !status.success() {
         bail!("the study with pages failed ({status}): {}", said(&stderr));
     }
-    let steps = steps_of(&dir.join("res"), options.period)?;
+    let steps = steps_of(&dir.join("res"), options.period, options.warmup_trials)?;
     let line = last.lock().unwrap_or_else(|p| p.into_inner()).clone();
     Ok(Round::measured(
         pair,
         &steps,
         Some(pages_line(&line)),
         cpu.by_command(),
+        &said(&stderr),
     ))
 }
 
@@ -497,6 +559,13 @@ pub fn study_bench(
 ) -> anyhow::Result<StudyBenchReport> {
     if options.rounds == 0 {
         bail!("--rounds 0: nothing to measure");
+    }
+    if options.warmup_trials + 1 >= options.period.0 {
+        bail!(
+            "--warmup-trials {}: leaves no trial before the social period (trial {}) to compare",
+            options.warmup_trials,
+            options.period.0
+        );
     }
     if !(options.period.0 >= 2
         && options.period.0 <= options.period.1
@@ -547,19 +616,23 @@ pub fn study_bench(
         })
         .collect();
     let pre_steps_identical = rounds.iter().all(|r| r.pre_steps == rounds[0].pre_steps);
-    let sum = |pages: bool, unpaced: bool| -> f64 {
+    #[derive(Clone, Copy)]
+    enum Part {
+        Warmup,
+        Unpaced,
+        All,
+    }
+    let sum = |pages: bool, part: Part| -> f64 {
         let (steps, s) = rounds
             .iter()
             .filter(|r| r.pages == pages)
             .map(|r| {
-                if unpaced {
-                    (
-                        r.unpaced_steps as f64,
-                        r.unpaced_steps as f64 / r.unpaced_steps_per_s.max(1e-9),
-                    )
-                } else {
-                    (r.steps as f64, r.steps as f64 / r.steps_per_s.max(1e-9))
-                }
+                let (n, per_s) = match part {
+                    Part::Warmup => (r.warmup_steps, r.warmup_steps_per_s),
+                    Part::Unpaced => (r.unpaced_steps, r.unpaced_steps_per_s),
+                    Part::All => (r.steps, r.steps_per_s),
+                };
+                (n as f64, n as f64 / per_s.max(1e-9))
             })
             .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
         steps / s.max(1e-9)
@@ -570,14 +643,16 @@ pub fn study_bench(
         trials: options.trials,
         max_steps: options.max_steps,
         period: options.period,
+        warmup_trials: options.warmup_trials,
         social_step_s: options.social_step_s,
         experimenter_page: options.experimenter_page,
         client: options.client,
         pre_ratio_median: median(&pre_ratios),
         pre_ratios,
         pre_steps_identical,
-        unpaced_ratio: sum(true, true) / sum(false, true),
-        all_ratio: sum(true, false) / sum(false, false),
+        warmup_ratio: sum(true, Part::Warmup) / sum(false, Part::Warmup),
+        unpaced_ratio: sum(true, Part::Unpaced) / sum(false, Part::Unpaced),
+        all_ratio: sum(true, Part::All) / sum(false, Part::All),
         rounds,
     })
 }
@@ -598,9 +673,12 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     let ms = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.1}"));
     let n = |v: Option<u64>| v.map_or("–".to_string(), |v| v.to_string());
     let mut s = format!(
-        "study of 1 run of setting a: {} trials of at most {} steps, social period trials {}-{} (paced at {} s a social step); pages {}; {} cpus on {}\n",
+        "study of 1 run of setting a: {} trials of at most {} steps, warm-up trials 1-{}, compared (\"pre\") trials {}-{}, social period trials {}-{} (paced at {} s a social step); pages {}; {} cpus on {}\n",
         r.trials,
         r.max_steps,
+        r.warmup_trials,
+        r.warmup_trials + 1,
+        r.period.0 - 1,
         r.period.0,
         r.period.1,
         r.social_step_s,
@@ -612,9 +690,10 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         r.host
     );
     s += &format!(
-        "{:<4} {:<8} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+        "{:<4} {:<8} {:>14} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
         "pair",
         "pages",
+        "warm-up steps/s",
         "pre steps",
         "pre steps/s",
         "steps",
@@ -625,11 +704,12 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         "drawn p99",
         "drawn",
         "preview p50",
-        "frames"
+        "frames",
+        "world blocked"
     );
     for x in &r.rounds {
         s += &format!(
-            "{:<4} {:<8} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7}\n",
+            "{:<4} {:<8} {:>15.0} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
             x.pair + 1,
             match (x.pages, r.experimenter_page, r.client) {
                 (false, _, _) => "none",
@@ -638,6 +718,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
                 (true, true, PageClient::Ws) => "ws both",
                 (true, false, PageClient::Ws) => "ws part.",
             },
+            x.warmup_steps_per_s,
             x.pre_steps,
             x.pre_steps_per_s,
             x.steps,
@@ -649,6 +730,10 @@ pub fn study_table(r: &StudyBenchReport) -> String {
             n(x.steps_drawn),
             ms(x.frame_to_shown_p50_ms),
             n(x.frames_shown),
+            match (x.world_blocked_pct, x.world_crowded_pct) {
+                (Some(b), Some(c)) => format!("{b:.1} % ({c:.1})"),
+                _ => "–".to_string(),
+            },
         );
     }
     for x in &r.rounds {
@@ -677,7 +762,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
             (a.min(*v), b.max(*v))
         });
     s += &format!(
-        "with pages / without, steps/s of the trials before the social period (the same steps in every round: {}): median over {} pairs {:.3} (range {:.3}-{:.3}; pairs: {})\n",
+        "with pages / without, steps/s of the trials after the warm-up before the social period (the same steps in every round: {}): median over {} pairs {:.3} (range {:.3}-{:.3}; pairs: {})\n",
         if r.pre_steps_identical { "yes" } else { "NO" },
         r.pre_ratios.len(),
         r.pre_ratio_median,
@@ -686,9 +771,10 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         ratios.join(", ")
     );
     s += &format!(
-        "with pages / without, summed over the rounds, steps/s of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
-        r.unpaced_ratio, r.all_ratio
+        "with pages / without, summed over the rounds, steps/s of the warm-up trials: {:.3}; of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
+        r.warmup_ratio, r.unpaced_ratio, r.all_ratio
     );
+    s += "world blocked: the share of the world's waits for an act that blocked (in brackets: blocked at once, the machine crowded), over the whole run\n";
     s
 }
 
@@ -701,6 +787,20 @@ mod tests {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
         assert!(median(&[]).is_nan());
+    }
+
+    #[test]
+    fn the_worlds_waits_are_read_from_its_done_line() {
+        let e = "affectrl: something\nworld-proc 0: stopped by a signal; served 1158577 steps of 1 agents, published 7512 views; rejected 0 messages; 3.01 heap allocations per step; wait for acts (auto): 65832 spun, 1095666 blocked (94.3 %), 1095666 crowded, budget 5.5 µs, crowded now\n";
+        let (b, c) = world_waits(e).unwrap();
+        assert!((b - 94.33).abs() < 0.01, "{b}");
+        assert!((c - 94.33).abs() < 0.01, "{c}");
+        let e = "world-proc 0: done; wait for acts (spin): 10 spun, 0 blocked (0.0 %), 0 crowded, budget 5.5 µs\n";
+        assert_eq!(world_waits(e), Some((0.0, 0.0)));
+        assert_eq!(
+            world_waits("agent-proc 0: wait for step answers (auto): 1 spun"),
+            None
+        );
     }
 
     #[test]

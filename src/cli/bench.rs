@@ -91,17 +91,23 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 5)]
         rounds: u32,
         /// Trials of the run.
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, default_value_t = 130)]
         trials: u32,
         /// Step cap of a trial.
         #[arg(long, default_value_t = 5000)]
         max_steps: u32,
-        /// First trial of setting a's social period (the trials before it are compared).
-        #[arg(long, default_value_t = 31)]
+        /// First trial of setting a's social period (the trials before it, after the
+        /// warm-up, are compared).
+        #[arg(long, default_value_t = 121)]
         period_first: u32,
         /// Last trial of setting a's social period.
-        #[arg(long, default_value_t = 35)]
+        #[arg(long, default_value_t = 125)]
         period_last: u32,
+        /// The first trials, left out of the comparison in every round alike (the
+        /// participant's page turns to the task and draws the maze first while they
+        /// play) and reported on their own.
+        #[arg(long, default_value_t = 10)]
+        warmup_trials: u32,
         /// Seconds a paced social step lasts.
         #[arg(long, default_value_t = 0.02)]
         social_step_s: f64,
@@ -323,6 +329,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             max_steps,
             period_first,
             period_last,
+            warmup_trials,
             social_step_s,
             dir,
             participant_page_only,
@@ -334,6 +341,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 trials,
                 max_steps,
                 period: (period_first, period_last),
+                warmup_trials,
                 social_step_s,
                 dir,
                 experimenter_page: !participant_page_only,
@@ -341,9 +349,10 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             };
             let report = study_bench(&opts, |r| {
                 affectrl_ipc::say!(
-                    "measured: pair {}, {} pages: {:.0} steps/s before the social period, {:.0} outside it, {:.0} over all trials",
+                    "measured: pair {}, {} pages: {:.0} steps/s in the warm-up, {:.0} after it before the social period, {:.0} outside it, {:.0} over all trials",
                     r.pair + 1,
                     if r.pages { "with" } else { "no" },
+                    r.warmup_steps_per_s,
                     r.pre_steps_per_s,
                     r.unpaced_steps_per_s,
                     r.steps_per_s
