@@ -40,7 +40,7 @@ function $(id) { return document.getElementById(id); }
 
 // Write an element's text (or HTML) only when it changed: an unchanged page is neither
 // laid out nor painted again, which on the study's own machine leaves the CPU to the
-// session (ten snapshots a second reach each page).
+// session (up to ten snapshots a second reach a page).
 function put(id, text) {
   const e = $(id);
   text = String(text);
