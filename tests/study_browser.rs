@@ -18,7 +18,7 @@
 mod common;
 use affectrl::bench::webdriver;
 use affectrl_ipc::{self as ipc, Session};
-use common::{affectrl, ensure_children, trials_without_wall, ROOT};
+use common::{affectrl, ensure_children, replay_study_run, trials_without_wall, ROOT};
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader};
 use std::os::unix::process::CommandExt;
@@ -697,33 +697,7 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
 
     // The folder's trials are what a replay of its recording gives.
     let replay = dir.join("replay");
-    let o = Command::new(affectrl())
-        .args([
-            "run",
-            "--in-process",
-            "--threads",
-            "1",
-            "--setting",
-            "a",
-            "--runs",
-            "1",
-            "--config",
-        ])
-        .arg(res.join("config.toml"))
-        .arg("--affect")
-        .arg(format!(
-            "replay:{}",
-            res.join("affect/a-run00.jsonl").display()
-        ))
-        .arg("--out")
-        .arg(&replay)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "replay failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    replay_study_run(&res, &replay);
     assert_eq!(trials_without_wall(&replay), trials_without_wall(&res));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -12,7 +12,7 @@
 mod common;
 use affectrl::bench::ws_page::{Role, WsPage};
 use affectrl_shared::config::Config;
-use common::{affectrl, ensure_children, kill, wait_for};
+use common::{affectrl, children_of, ensure_children, kill, replay_study_run, wait_for};
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::CommandExt;
@@ -132,15 +132,12 @@ impl Study {
 
     /// The pid of the study's child `comm` (as /proc names it).
     fn child_pid(&self, comm: &str) -> i32 {
-        let pid = self.child.id();
-        let list =
-            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
-        list.split_whitespace()
-            .filter_map(|p| p.parse::<i32>().ok())
-            .find(|p| {
-                std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == comm)
-            })
-            .unwrap_or_else(|| panic!("no {comm} among the study's children: {list}"))
+        let children = children_of(self.child.id());
+        children
+            .iter()
+            .find(|(_, c)| c == comm)
+            .map(|(p, _)| *p)
+            .unwrap_or_else(|| panic!("no {comm} among the study's children: {children:?}"))
     }
 
     /// Wait for the end: (success, stderr).
@@ -200,33 +197,7 @@ fn assert_replay_equals(dir: &Path, trials: u32) -> u64 {
     let res = dir.join("res");
     let replay = dir.join("replay");
     let _ = std::fs::remove_dir_all(&replay);
-    let o = Command::new(affectrl())
-        .args([
-            "run",
-            "--in-process",
-            "--threads",
-            "1",
-            "--setting",
-            "a",
-            "--runs",
-            "1",
-            "--config",
-        ])
-        .arg(res.join("config.toml"))
-        .arg("--affect")
-        .arg(format!(
-            "replay:{}",
-            res.join("affect/a-run00.jsonl").display()
-        ))
-        .arg("--out")
-        .arg(&replay)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "replay failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    replay_study_run(&res, &replay);
     let (study, missing) = trials_and_missing(&res);
     let (replayed, replay_missing) = trials_and_missing(&replay);
     assert_eq!(study.len() as u32, trials, "{study:?}");

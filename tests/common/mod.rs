@@ -228,17 +228,55 @@ impl Running {
 
     /// The children of the launcher: (pid, command name).
     pub fn children(&self) -> Vec<(i32, String)> {
-        let pid = self.child.id();
-        let list =
-            std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
-        list.split_whitespace()
-            .filter_map(|p| p.parse::<i32>().ok())
-            .map(|p| {
-                let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
-                (p, comm.trim().to_string())
-            })
-            .collect()
+        children_of(self.child.id())
     }
+}
+
+/// The children of process `pid`: (pid, command name as /proc names it).
+#[allow(dead_code)]
+pub fn children_of(pid: u32) -> Vec<(i32, String)> {
+    let list =
+        std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).unwrap_or_default();
+    list.split_whitespace()
+        .filter_map(|p| p.parse::<i32>().ok())
+        .map(|p| {
+            let comm = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+            (p, comm.trim().to_string())
+        })
+        .collect()
+}
+
+/// Replay run 0 of setting a of a study's results folder `res` in-process from its
+/// affect recording into `out`; panics with the command's stderr if it fails.
+#[allow(dead_code)]
+pub fn replay_study_run(res: &Path, out: &Path) {
+    let o = Command::new(affectrl())
+        .args([
+            "run",
+            "--in-process",
+            "--threads",
+            "1",
+            "--setting",
+            "a",
+            "--runs",
+            "1",
+            "--config",
+        ])
+        .arg(res.join("config.toml"))
+        .arg("--affect")
+        .arg(format!(
+            "replay:{}",
+            res.join("affect/a-run00.jsonl").display()
+        ))
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 /// A child stopped by [`Running::pause`]; continued when dropped.
