@@ -16,6 +16,7 @@ pub mod faces;
 pub mod numba;
 pub mod procfs;
 pub mod soak;
+pub mod stats;
 pub mod study;
 pub mod throughput;
 pub mod webdriver;

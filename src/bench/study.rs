@@ -29,6 +29,7 @@
 //! latencies (world step → page drawn, camera frame → preview shown) are the ones the
 //! study prints.
 
+use super::stats::{median, Spread};
 use super::webdriver::Driver;
 use super::ws_page::{Role as WsRole, WsPage};
 use crate::results::trials::{reader, TrialRecord};
@@ -73,6 +74,16 @@ pub enum PageClient {
     /// A plain WebSocket client per page ([`super::ws_page`]) that acknowledges what it
     /// is sent and renders nothing: the gateway's own cost.
     Ws,
+}
+
+/// How the rounds with pages are compared with those without.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Compare {
+    /// Separate sessions, one without pages and one with them, in pairs.
+    Rounds,
+    /// One session, its pages disconnected and connected in alternating windows.
+    Windows,
 }
 
 /// One round.
@@ -127,6 +138,8 @@ pub struct StudyBenchReport {
     pub pre_ratios: Vec<f64>,
     /// Their median: the headline.
     pub pre_ratio_median: f64,
+    /// Their spread: range and a confidence interval of the median.
+    pub pre_ratio_spread: Spread,
     /// Whether every round played the same steps before the social period.
     pub pre_steps_identical: bool,
     /// The warm-up trials' steps/s with pages over without (sums of all rounds of each
@@ -177,6 +190,18 @@ impl CpuSampler {
                 self.seen.insert(p.pid, (p.comm, p.utime + p.stime));
             }
         }
+    }
+
+    /// CPU seconds by command name since `earlier` (a process first seen here counts
+    /// whole), largest first.
+    fn since(&self, earlier: &CpuSampler) -> Vec<(String, f64)> {
+        let mut d = CpuSampler::default();
+        for (pid, (comm, ticks)) in &self.seen {
+            let before = earlier.seen.get(pid).map_or(0, |(_, t)| *t);
+            d.seen
+                .insert(*pid, (comm.clone(), ticks.saturating_sub(before)));
+        }
+        d.by_command()
     }
 
     /// CPU seconds by command name, largest first.
@@ -421,15 +446,18 @@ fn chromium_pages(
     participant: &str,
     experimenter: &str,
     experimenter_page: bool,
-) -> anyhow::Result<Driver> {
+) -> anyhow::Result<(Driver, Vec<(String, String)>)> {
     let d = Driver::start()?;
+    let participant_window = d.window()?;
+    let mut windows = Vec::new();
     if experimenter_page {
-        let participant_window = d.window()?;
         let experimenter_window = d.new_window()?;
         d.switch(&experimenter_window)?;
         d.goto(experimenter)?;
         d.switch(&participant_window)?;
+        windows.push((experimenter_window, experimenter.to_string()));
     }
+    windows.push((participant_window, participant.to_string()));
     d.goto(participant)?;
     let shown =
         |id: &str| format!("return !document.getElementById('{id}').classList.contains('hidden')");
@@ -445,7 +473,121 @@ fn chromium_pages(
         &shown("instructions"),
     )?;
     d.js("document.getElementById('instructions-done').click()")?;
-    Ok(d)
+    Ok((d, windows))
+}
+
+/// A running `affectrl study` of the bench: its group, its page links, its stderr and
+/// the last `pages:` line of its stdout.
+struct StudyProcess {
+    child: Group,
+    participant: String,
+    experimenter: String,
+    stderr: Arc<Mutex<String>>,
+    pages_line: Arc<Mutex<String>>,
+    stdout: std::thread::JoinHandle<()>,
+}
+
+impl StudyProcess {
+    /// `affectrl study FILE`, up to its printed page links.
+    fn start(file: &Path) -> anyhow::Result<StudyProcess> {
+        let mut cmd = affectrl_command()?;
+        cmd.arg("study")
+            .arg(file)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = Group(cmd.spawn().context("starting affectrl study")?);
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let (err, sink) = (child.0.stderr.take().context("its stderr")?, stderr.clone());
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
+                s.push_str(&line);
+                s.push('\n');
+            }
+        });
+        let mut lines = BufReader::new(child.0.stdout.take().context("its stdout")?).lines();
+        let (mut participant, mut experimenter) = (None, None);
+        for line in lines.by_ref() {
+            let line = line?;
+            if let Some(u) = line.strip_prefix("Participant page:") {
+                participant = Some(u.trim().to_string());
+            }
+            if let Some(u) = line.strip_prefix("Experimenter page:") {
+                experimenter = Some(u.trim().to_string());
+                break;
+            }
+        }
+        let (Some(participant), Some(experimenter)) = (participant, experimenter) else {
+            bail!("the study printed no page links: {}", said(&stderr));
+        };
+        let pages_line = Arc::new(Mutex::new(String::new()));
+        let keep = pages_line.clone();
+        let stdout = std::thread::spawn(move || {
+            for line in lines.map_while(Result::ok) {
+                if line.starts_with("pages:") {
+                    *keep.lock().unwrap_or_else(|p| p.into_inner()) = line;
+                }
+            }
+        });
+        Ok(StudyProcess {
+            child,
+            participant,
+            experimenter,
+            stderr,
+            pages_line,
+            stdout,
+        })
+    }
+
+    fn stderr(&self) -> String {
+        said(&self.stderr)
+    }
+}
+
+fn said(stderr: &Arc<Mutex<String>>) -> String {
+    stderr.lock().unwrap_or_else(|p| p.into_inner()).clone()
+}
+
+/// The pages (Chromium's windows or the WebSocket clients), opened past the consent and
+/// the instructions; Chromium's window handles with their pages' links.
+fn open_pages(
+    study: &StudyProcess,
+    options: &StudyBenchOptions,
+) -> anyhow::Result<(Pages, Vec<(String, String)>)> {
+    Ok(match options.client {
+        PageClient::Chromium => {
+            let (d, windows) = chromium_pages(
+                &study.participant,
+                &study.experimenter,
+                options.experimenter_page,
+            )?;
+            (Pages::Chromium(d), windows)
+        }
+        PageClient::Ws => (ws_pages(study, options)?, Vec::new()),
+    })
+}
+
+fn ws_pages(study: &StudyProcess, options: &StudyBenchOptions) -> anyhow::Result<Pages> {
+    let mut v = Vec::new();
+    if options.experimenter_page {
+        v.push(WsPage::open(&study.experimenter, WsRole::Experimenter)?);
+    }
+    v.push(WsPage::open(&study.participant, WsRole::Participant)?);
+    Ok(Pages::Ws(v))
+}
+
+impl Pages {
+    fn close(self) -> anyhow::Result<()> {
+        match self {
+            Pages::Chromium(d) => drop(d),
+            Pages::Ws(v) => {
+                for p in v {
+                    p.close()?;
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// With pages: `affectrl study`, both pages open throughout.
@@ -456,90 +598,40 @@ fn round_with(
     video: &Path,
 ) -> anyhow::Result<Round> {
     let file = prepare(dir, options, video)?;
-    let mut cmd = affectrl_command()?;
-    cmd.arg("study")
-        .arg(&file)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let mut child = Group(cmd.spawn().context("starting affectrl study")?);
-    let stderr = Arc::new(Mutex::new(String::new()));
-    let (err, sink) = (child.0.stderr.take().context("its stderr")?, stderr.clone());
-    std::thread::spawn(move || {
-        for line in BufReader::new(err).lines().map_while(Result::ok) {
-            let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
-            s.push_str(&line);
-            s.push('\n');
-        }
-    });
-    let mut lines = BufReader::new(child.0.stdout.take().context("its stdout")?).lines();
-    let (mut participant, mut experimenter) = (None, None);
-    for line in lines.by_ref() {
-        let line = line?;
-        if let Some(u) = line.strip_prefix("Participant page:") {
-            participant = Some(u.trim().to_string());
-        }
-        if let Some(u) = line.strip_prefix("Experimenter page:") {
-            experimenter = Some(u.trim().to_string());
-            break;
-        }
-    }
-    let said =
-        |stderr: &Arc<Mutex<String>>| stderr.lock().unwrap_or_else(|p| p.into_inner()).clone();
-    let (Some(participant), Some(experimenter)) = (participant, experimenter) else {
-        bail!("the study printed no page links: {}", said(&stderr));
-    };
-    let last = Arc::new(Mutex::new(String::new()));
-    let keep = last.clone();
-    let stdout = std::thread::spawn(move || {
-        for line in lines.map_while(Result::ok) {
-            if line.starts_with("pages:") {
-                *keep.lock().unwrap_or_else(|p| p.into_inner()) = line;
-            }
-        }
-    });
+    let mut study = StudyProcess::start(&file)?;
     // The pages, from the consent to the end of the study: in Chromium, or as plain
     // WebSocket clients (which agree to the consent and read the instructions at once).
     let mut cpu = CpuSampler::default();
-    let mut groups = vec![child.0.id()];
-    let pages = match options.client {
-        PageClient::Chromium => {
-            let d = chromium_pages(&participant, &experimenter, options.experimenter_page)?;
-            groups.push(d.pid());
-            Pages::Chromium(d)
-        }
-        PageClient::Ws => {
-            let mut v = Vec::new();
-            if options.experimenter_page {
-                v.push(WsPage::open(&experimenter, WsRole::Experimenter)?);
-            }
-            v.push(WsPage::open(&participant, WsRole::Participant)?);
-            Pages::Ws(v)
-        }
-    };
+    let mut groups = vec![study.child.0.id()];
+    let (pages, _) = open_pages(&study, options)?;
+    if let Pages::Chromium(d) = &pages {
+        groups.push(d.pid());
+    }
     // The calibration passes by itself with the rehearsal video; then the run plays
     // with the pages open until the study ends.
     let t = Instant::now();
     let status = loop {
         cpu.sample(&groups);
-        if let Some(s) = child.0.try_wait()? {
+        if let Some(s) = study.child.0.try_wait()? {
             break s;
         }
         if t.elapsed() > Duration::from_secs(1800) {
-            bail!("the study did not end within 30 min: {}", said(&stderr));
+            bail!("the study did not end within 30 min: {}", study.stderr());
         }
         std::thread::sleep(Duration::from_millis(200));
     };
-    match pages {
-        Pages::Chromium(d) => drop(d),
-        Pages::Ws(v) => {
-            for p in v {
-                p.close()?;
-            }
-        }
-    }
+    pages.close()?;
+    let StudyProcess {
+        stdout,
+        pages_line: last,
+        ..
+    } = study;
     let _ = stdout.join();
     if !status.success() {
-        bail!("the study with pages failed ({status}): {}", said(&stderr));
+        bail!(
+            "the study with pages failed ({status}): {}",
+            said(&study.stderr)
+        );
     }
     let steps = steps_of(&dir.join("res"), options.period, options.warmup_trials)?;
     let line = last.lock().unwrap_or_else(|p| p.into_inner()).clone();
@@ -548,18 +640,12 @@ fn round_with(
         &steps,
         Some(pages_line(&line)),
         cpu.by_command(),
-        &said(&stderr),
+        &said(&study.stderr),
     ))
 }
 
-/// Play the rounds; `progress` hears of each as it ends.
-pub fn study_bench(
-    options: &StudyBenchOptions,
-    mut progress: impl FnMut(&Round),
-) -> anyhow::Result<StudyBenchReport> {
-    if options.rounds == 0 {
-        bail!("--rounds 0: nothing to measure");
-    }
+/// The warm-up and the social period leave trials to compare.
+fn check_trials(options: &StudyBenchOptions) -> anyhow::Result<()> {
     if options.warmup_trials + 1 >= options.period.0 {
         bail!(
             "--warmup-trials {}: leaves no trial before the social period (trial {}) to compare",
@@ -578,6 +664,18 @@ pub fn study_bench(
             options.trials
         );
     }
+    Ok(())
+}
+
+/// Play the rounds; `progress` hears of each as it ends.
+pub fn study_bench(
+    options: &StudyBenchOptions,
+    mut progress: impl FnMut(&Round),
+) -> anyhow::Result<StudyBenchReport> {
+    if options.rounds == 0 {
+        bail!("--rounds 0: nothing to measure");
+    }
+    check_trials(options)?;
     std::fs::create_dir_all(&options.dir)
         .with_context(|| format!("creating {}", options.dir.display()))?;
     let video = options.dir.join("faces.mp4");
@@ -648,6 +746,7 @@ pub fn study_bench(
         experimenter_page: options.experimenter_page,
         client: options.client,
         pre_ratio_median: median(&pre_ratios),
+        pre_ratio_spread: Spread::of(&pre_ratios),
         pre_ratios,
         pre_steps_identical,
         warmup_ratio: sum(true, Part::Warmup) / sum(false, Part::Warmup),
@@ -655,17 +754,6 @@ pub fn study_bench(
         all_ratio: sum(true, Part::All) / sum(false, Part::All),
         rounds,
     })
-}
-
-/// The median of `v` (NaN if empty).
-fn median(v: &[f64]) -> f64 {
-    let mut v = v.to_vec();
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
-    }
 }
 
 /// The report as a table.
@@ -755,19 +843,10 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         );
     }
     let ratios: Vec<String> = r.pre_ratios.iter().map(|v| format!("{v:.3}")).collect();
-    let (lo, hi) = r
-        .pre_ratios
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
-            (a.min(*v), b.max(*v))
-        });
     s += &format!(
-        "with pages / without, steps/s of the trials after the warm-up before the social period (the same steps in every round: {}): median over {} pairs {:.3} (range {:.3}-{:.3}; pairs: {})\n",
+        "with pages / without, steps/s of the trials after the warm-up before the social period (the same steps in every round: {}): {} (pairs: {})\n",
         if r.pre_steps_identical { "yes" } else { "NO" },
-        r.pre_ratios.len(),
-        r.pre_ratio_median,
-        lo,
-        hi,
+        r.pre_ratio_spread.text("pairs"),
         ratios.join(", ")
     );
     s += &format!(
@@ -778,16 +857,382 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     s
 }
 
+/// The within-session comparison (`--compare windows`): one `affectrl study` whose run
+/// is long enough, its pages opened and then disconnected and connected again in
+/// alternating windows (Chromium's windows sent to `about:blank` and back to their
+/// pages, or the WebSocket clients closed and opened again), in pairs whose order
+/// alternates (without-with, with-without, ...: ABBA, so a linear drift of the
+/// machine's load cancels); each window's steps/s from the trials that end in it after
+/// its first `settle_s` (the reload of a page and its first drawing, and the page's
+/// going, are left out alike). The same processes play throughout, so what differs
+/// between the windows of a pair is only whether pages are open.
+#[derive(Debug, Clone)]
+pub struct WindowsOptions {
+    /// Pairs of windows.
+    pub pairs: u32,
+    /// Measured seconds of a window (after its settling time).
+    pub window_s: f64,
+    /// Seconds at the start of each window that are not measured.
+    pub settle_s: f64,
+}
+
+/// One window of the within-session comparison.
+#[derive(Debug, Clone, Serialize)]
+pub struct Window {
+    /// The pair it belongs to (from 0).
+    pub pair: u32,
+    pub pages: bool,
+    /// Trials that ended in the measured part of the window, their steps and steps/s.
+    pub trials: u32,
+    pub steps: u64,
+    pub steps_per_s: f64,
+    /// The measured part's length (s).
+    pub measured_s: f64,
+    /// CPU seconds of the session's and the browser's processes by command name in the
+    /// measured part.
+    pub cpu_s: Vec<(String, f64)>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WindowsBenchReport {
+    pub host: String,
+    pub cpus: usize,
+    pub trials: u32,
+    pub max_steps: u32,
+    pub period: (u32, u32),
+    pub warmup_trials: u32,
+    pub pairs_asked: u32,
+    pub window_s: f64,
+    pub settle_s: f64,
+    pub experimenter_page: bool,
+    pub client: PageClient,
+    pub windows: Vec<Window>,
+    /// Each pair's steps/s with pages over without, in pair order.
+    pub ratios: Vec<f64>,
+    /// Their median, range and a confidence interval of the median: the headline.
+    pub spread: Spread,
+    /// The same state against itself: each two-pair block's later window without pages
+    /// over its earlier one (three windows apart, as the pages' windows are from each
+    /// other in the worst case): the noise of the comparison itself.
+    pub without_spread: Spread,
+    /// Chromium's CPU seconds per measured second in the windows with pages (all its
+    /// processes).
+    pub chromium_cpu_per_s: f64,
+}
+
+/// The rows appended to a growing trials.csv since the last look.
+struct TrialTail {
+    path: PathBuf,
+    file: Option<std::fs::File>,
+    partial: String,
+}
+
+impl TrialTail {
+    fn new(path: PathBuf) -> TrialTail {
+        TrialTail {
+            path,
+            file: None,
+            partial: String::new(),
+        }
+    }
+
+    fn poll(&mut self) -> anyhow::Result<Vec<TrialRecord>> {
+        let file = match &mut self.file {
+            Some(f) => f,
+            None => match std::fs::File::open(&self.path) {
+                Ok(f) => self.file.insert(f),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+                Err(e) => {
+                    return Err(e).with_context(|| format!("reading {}", self.path.display()))
+                }
+            },
+        };
+        file.read_to_string(&mut self.partial)
+            .with_context(|| format!("reading {}", self.path.display()))?;
+        let Some(end) = self.partial.rfind('\n') else {
+            return Ok(Vec::new());
+        };
+        let complete: String = self.partial.drain(..=end).collect();
+        complete
+            .lines()
+            .filter(|l| !l.is_empty() && *l != TrialRecord::CSV_HEADER)
+            .map(|l| {
+                TrialRecord::from_csv(l)
+                    .with_context(|| format!("a row of {}: {l}", self.path.display()))
+            })
+            .collect()
+    }
+}
+
+/// Disconnect the pages (`on` false) or connect them again.
+fn set_pages(
+    pages: &mut Pages,
+    windows: &[(String, String)],
+    study: &StudyProcess,
+    options: &StudyBenchOptions,
+    on: bool,
+) -> anyhow::Result<()> {
+    match pages {
+        Pages::Chromium(d) => {
+            for (handle, url) in windows {
+                d.switch(handle)?;
+                d.goto(if on { url } else { "about:blank" })?;
+            }
+        }
+        Pages::Ws(v) => {
+            for p in v.drain(..) {
+                p.close()?;
+            }
+            if on {
+                *pages = ws_pages(study, options)?;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Play the within-session comparison; `progress` hears of each window as it ends.
+pub fn study_windows_bench(
+    options: &StudyBenchOptions,
+    w: &WindowsOptions,
+    mut progress: impl FnMut(&Window),
+) -> anyhow::Result<WindowsBenchReport> {
+    if w.pairs == 0 {
+        bail!("--windows 0: nothing to measure");
+    }
+    if !(w.window_s > 0.0 && w.settle_s >= 0.0) {
+        bail!(
+            "--window-s {} / --settle-s {}: a window must last and settle for no negative time",
+            w.window_s,
+            w.settle_s
+        );
+    }
+    check_trials(options)?;
+    std::fs::create_dir_all(&options.dir)
+        .with_context(|| format!("creating {}", options.dir.display()))?;
+    let video = options.dir.join("faces.mp4");
+    make_faces_video(&video, 300)?;
+    let dir = options.dir.join("windows");
+    let _ = std::fs::remove_dir_all(&dir);
+    let file = prepare(&dir, options, &video)?;
+    let mut study = StudyProcess::start(&file)?;
+    let (mut pages, handles) = open_pages(&study, options)?;
+    let mut groups = vec![study.child.0.id()];
+    if let Pages::Chromium(d) = &pages {
+        groups.push(d.pid());
+    }
+    let mut tail = TrialTail::new(dir.join("res/trials.csv"));
+    let alive = |study: &mut StudyProcess| -> anyhow::Result<()> {
+        if let Some(status) = study.child.0.try_wait()? {
+            bail!(
+                "the study ended ({status}) during the bench: {}",
+                study.stderr()
+            );
+        }
+        Ok(())
+    };
+    // The calibration passes by itself with the rehearsal video; the run then plays
+    // its warm-up trials with the pages open.
+    let t = Instant::now();
+    let mut last_trial = 0;
+    while last_trial < options.warmup_trials.max(1) {
+        if let Some(r) = tail.poll()?.last() {
+            last_trial = r.trial;
+        }
+        alive(&mut study)?;
+        if t.elapsed() > Duration::from_secs(600) {
+            bail!(
+                "the run did not pass its warm-up within 10 min: {}",
+                study.stderr()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut on = true;
+    let mut windows: Vec<Window> = Vec::new();
+    'pairs: for pair in 0..w.pairs {
+        let order = if pair % 2 == 0 {
+            [false, true]
+        } else {
+            [true, false]
+        };
+        let mut this: Vec<Window> = Vec::new();
+        for want in order {
+            if want != on {
+                set_pages(&mut pages, &handles, &study, options, want)?;
+                on = want;
+            }
+            let settle_end = Instant::now() + Duration::from_secs_f64(w.settle_s);
+            while Instant::now() < settle_end {
+                if tail.poll()?.iter().any(|r| r.trial >= options.period.0) {
+                    break 'pairs;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let mut cpu0 = CpuSampler::default();
+            cpu0.sample(&groups);
+            let t0 = Instant::now();
+            let (mut trials, mut steps, mut wall) = (0u32, 0u64, 0f64);
+            while t0.elapsed().as_secs_f64() < w.window_s {
+                for r in tail.poll()? {
+                    if r.trial >= options.period.0 {
+                        break 'pairs;
+                    }
+                    trials += 1;
+                    steps += u64::from(r.steps);
+                    wall += r.wall_s;
+                }
+                alive(&mut study)?;
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let measured_s = t0.elapsed().as_secs_f64();
+            let mut cpu1 = CpuSampler::default();
+            cpu1.sample(&groups);
+            if trials == 0 {
+                bail!(
+                    "no trial ended within a window of {} s: raise --window-s",
+                    w.window_s
+                );
+            }
+            let window = Window {
+                pair,
+                pages: want,
+                trials,
+                steps,
+                steps_per_s: rate((steps, wall)),
+                measured_s,
+                cpu_s: cpu1.since(&cpu0),
+            };
+            progress(&window);
+            this.push(window);
+        }
+        windows.extend(this);
+    }
+    pages.close()?;
+    drop(study);
+    Ok(windows_report(options, w, windows))
+}
+
+/// The report of the windows: the pairs' ratios and their spreads.
+fn windows_report(
+    options: &StudyBenchOptions,
+    w: &WindowsOptions,
+    windows: Vec<Window>,
+) -> WindowsBenchReport {
+    let of = |pair: u32, pages: bool| {
+        windows
+            .iter()
+            .find(|x| x.pair == pair && x.pages == pages)
+            .map(|x| x.steps_per_s)
+    };
+    let pairs = windows.iter().map(|x| x.pair + 1).max().unwrap_or(0);
+    let ratios: Vec<f64> = (0..pairs)
+        .filter_map(|p| Some(of(p, true)? / of(p, false)?))
+        .collect();
+    let without: Vec<f64> = (0..pairs / 2)
+        .filter_map(|b| Some(of(2 * b + 1, false)? / of(2 * b, false)?))
+        .collect();
+    let (chromium, seconds) = windows
+        .iter()
+        .filter(|x| x.pages)
+        .map(|x| {
+            let c: f64 = x
+                .cpu_s
+                .iter()
+                .filter(|(c, _)| c.starts_with("chrom"))
+                .map(|(_, s)| s)
+                .sum();
+            (c, x.measured_s)
+        })
+        .fold((0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    WindowsBenchReport {
+        host: crate::results::hostname(),
+        cpus: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        trials: options.trials,
+        max_steps: options.max_steps,
+        period: options.period,
+        warmup_trials: options.warmup_trials,
+        pairs_asked: w.pairs,
+        window_s: w.window_s,
+        settle_s: w.settle_s,
+        experimenter_page: options.experimenter_page,
+        client: options.client,
+        spread: Spread::of(&ratios),
+        without_spread: Spread::of(&without),
+        ratios,
+        chromium_cpu_per_s: chromium / seconds.max(1e-9),
+        windows,
+    }
+}
+
+/// The windows report as a table.
+pub fn windows_table(r: &WindowsBenchReport) -> String {
+    let mut s = format!(
+        "one study of 1 run of setting a ({} trials of at most {} steps, social period trials {}-{}), its pages ({}) disconnected and connected in alternating windows of {} s measured after {} s settling, from trial {}; {} cpus on {}\n",
+        r.trials,
+        r.max_steps,
+        r.period.0,
+        r.period.1,
+        match (r.client, r.experimenter_page) {
+            (PageClient::Chromium, true) => "both, in headless Chromium",
+            (PageClient::Chromium, false) => "the participant's, in headless Chromium",
+            (PageClient::Ws, true) => "both, as plain WebSocket clients",
+            (PageClient::Ws, false) => "the participant's, as a plain WebSocket client",
+        },
+        r.window_s,
+        r.settle_s,
+        r.warmup_trials + 1,
+        r.cpus,
+        r.host
+    );
+    s += &format!(
+        "{:<4} {:<6} {:>7} {:>9} {:>11} {:>10}  cpu s\n",
+        "pair", "pages", "trials", "steps", "steps/s", "measured s"
+    );
+    for x in &r.windows {
+        let cpu: Vec<String> = x
+            .cpu_s
+            .iter()
+            .filter(|(_, s)| *s >= 0.01)
+            .map(|(c, s)| format!("{c} {s:.2}"))
+            .collect();
+        s += &format!(
+            "{:<4} {:<6} {:>7} {:>9} {:>11.0} {:>10.2}  {}\n",
+            x.pair + 1,
+            if x.pages { "open" } else { "none" },
+            x.trials,
+            x.steps,
+            x.steps_per_s,
+            x.measured_s,
+            cpu.join(", ")
+        );
+    }
+    if r.spread.n < r.pairs_asked as usize {
+        s += &format!(
+            "the run reached its social period after {} of the {} pairs asked: raise --trials for more\n",
+            r.spread.n, r.pairs_asked
+        );
+    }
+    let ratios: Vec<String> = r.ratios.iter().map(|v| format!("{v:.3}")).collect();
+    s += &format!(
+        "with pages / without, steps/s of the windows: {} (pairs: {})\n",
+        r.spread.text("pairs"),
+        ratios.join(", ")
+    );
+    s += &format!(
+        "without / without (each two pairs' later window without pages over the earlier): {}\n",
+        r.without_spread.text("blocks")
+    );
+    s += &format!(
+        "Chromium: {:.2} CPU s per measured second of the windows with pages\n",
+        r.chromium_cpu_per_s
+    );
+    s
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn the_median_of_odd_and_even_counts() {
-        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
-        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
-        assert!(median(&[]).is_nan());
-    }
 
     #[test]
     fn the_worlds_waits_are_read_from_its_done_line() {
@@ -812,5 +1257,98 @@ mod tests {
         );
         let l = "pages: step → drawn p50 – ms p99 – ms (0 steps drawn); frame → preview shown p50 – ms (0 frames); 0 page messages rejected";
         assert_eq!(pages_line(l), (None, None, Some(0), None, Some(0)));
+    }
+
+    fn window(pair: u32, pages: bool, steps_per_s: f64) -> Window {
+        Window {
+            pair,
+            pages,
+            trials: 10,
+            steps: 1000,
+            steps_per_s,
+            measured_s: 0.5,
+            cpu_s: if pages {
+                vec![("chromium".into(), 0.1), ("chrome_crashpad".into(), 0.05)]
+            } else {
+                vec![("world-proc".into(), 0.5)]
+            },
+        }
+    }
+
+    #[test]
+    fn the_windows_pair_up_and_the_same_state_is_compared_with_itself() {
+        let options = StudyBenchOptions {
+            rounds: 1,
+            trials: 100,
+            max_steps: 10,
+            period: (91, 95),
+            warmup_trials: 10,
+            social_step_s: 0.02,
+            dir: PathBuf::from("x"),
+            experimenter_page: true,
+            client: PageClient::Chromium,
+        };
+        let w = WindowsOptions {
+            pairs: 5,
+            window_s: 0.5,
+            settle_s: 0.1,
+        };
+        // ABBA: pair 0 without first, pair 1 with first; a third pair cut short (its
+        // window with pages never came) counts in neither figure.
+        let windows = vec![
+            window(0, false, 100.0),
+            window(0, true, 90.0),
+            window(1, true, 120.0),
+            window(1, false, 150.0),
+            window(2, false, 80.0),
+        ];
+        let r = windows_report(&options, &w, windows);
+        assert_eq!(r.ratios, vec![0.9, 0.8]);
+        assert_eq!(r.spread.n, 2);
+        assert!((r.spread.median - 0.85).abs() < 1e-12);
+        // Pair 1's window without pages over pair 0's.
+        assert_eq!(r.without_spread.n, 1);
+        assert!((r.without_spread.median - 1.5).abs() < 1e-12);
+        // Chromium's processes only, over the windows with pages: 0.3 CPU s in 1 s.
+        assert!((r.chromium_cpu_per_s - 0.3).abs() < 1e-12);
+        assert!(windows_table(&r).contains("after 2 of the 5 pairs asked"));
+    }
+
+    #[test]
+    fn the_tail_of_trials_csv_returns_each_whole_row_once() {
+        let dir = std::env::temp_dir().join(format!("affectrl-tail-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("trials.csv");
+        let mut tail = TrialTail::new(path.clone());
+        // Not written yet: nothing, no error.
+        assert!(tail.poll().unwrap().is_empty());
+        let row = |trial: u32| TrialRecord {
+            setting: affectrl_shared::config::Setting::A,
+            run: 0,
+            trial,
+            steps: 100 + trial,
+            censored: false,
+            social_steps: 0,
+            missing_affect: 0,
+            wall_s: 0.001,
+        };
+        use std::io::Write;
+        let mut f = std::fs::File::create(&path).unwrap();
+        write!(f, "{}\n{}\n", TrialRecord::CSV_HEADER, row(1).to_csv()).unwrap();
+        // Half a row: held back until its line ends.
+        let second = row(2).to_csv();
+        write!(f, "{}", &second[..5]).unwrap();
+        let got = tail.poll().unwrap();
+        assert_eq!(got.iter().map(|r| r.trial).collect::<Vec<_>>(), vec![1]);
+        write!(f, "{}\n{}\n", &second[5..], row(3).to_csv()).unwrap();
+        let got = tail.poll().unwrap();
+        assert_eq!(
+            got.iter().map(|r| (r.trial, r.steps)).collect::<Vec<_>>(),
+            vec![(2, 102), (3, 103)]
+        );
+        assert!(tail.poll().unwrap().is_empty());
+        writeln!(f, "not,a,row").unwrap();
+        assert!(tail.poll().is_err());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -5,7 +5,10 @@ use super::ExitStatus;
 use crate::bench::faces::{faces_bench, faces_table, FacesBenchOptions};
 use crate::bench::numba::{numba_bench, numba_table, NumbaOptions};
 use crate::bench::soak::{soak, soak_table, SoakOptions};
-use crate::bench::study::{study_bench, study_table, PageClient, StudyBenchOptions};
+use crate::bench::study::{
+    study_bench, study_table, study_windows_bench, windows_table, Compare, PageClient,
+    StudyBenchOptions, WindowsOptions,
+};
 use crate::bench::throughput::{throughput, throughput_table, Layout, ThroughputOptions};
 use crate::bench::{latency, table, LatencyOptions};
 use affectrl_ipc::{self as ipc, WaitMode};
@@ -78,34 +81,51 @@ pub enum BenchCommand {
         #[arg(long, default_value = "bench-faces.json")]
         json: PathBuf,
     },
-    /// What the study's gateway and pages cost the session: pairs of rounds of one
-    /// short run of setting a, the process trio alone (as `run`) and `affectrl study`
-    /// with both pages open in headless Chromium (chromium and chromium-driver
-    /// installed), the order alternating from pair to pair; the median over the pairs
-    /// of the steps/s with pages over without in the trials before the social period
-    /// (the same steps in every round), the steps/s of the trials outside the period
-    /// and of all, and the pages' latencies. Needs the venv build (the face is a
-    /// rehearsal video made from the test data).
+    /// What the study's gateway and pages cost the session. `--compare rounds` (the
+    /// default): pairs of rounds of one short run of setting a, the process trio alone
+    /// (as `run`) and `affectrl study` with both pages open in headless Chromium
+    /// (chromium and chromium-driver installed), the order alternating from pair to
+    /// pair; the median over the pairs of the steps/s with pages over without in the
+    /// trials before the social period (the same steps in every round), the steps/s of
+    /// the trials outside the period and of all, and the pages' latencies. `--compare
+    /// windows`: one long study whose pages are disconnected and connected again in
+    /// alternating windows (ABBA pairs); the median over the pairs of the windows'
+    /// steps/s with pages over without. Both print a confidence interval of the median.
+    /// Needs the venv build (the face is a rehearsal video made from the test data).
     Study {
-        /// Pairs of rounds (one without pages and one with each).
+        /// Rounds apart (`rounds`) or windows of one session (`windows`).
+        #[arg(long, value_enum, default_value_t = Compare::Rounds)]
+        compare: Compare,
+        /// Pairs of rounds (one without pages and one with each; `--compare rounds`).
         #[arg(long, default_value_t = 5)]
         rounds: u32,
-        /// Trials of the run.
-        #[arg(long, default_value_t = 130)]
-        trials: u32,
+        /// Pairs of windows (one without pages and one with each; `--compare windows`).
+        #[arg(long, default_value_t = 16)]
+        windows: u32,
+        /// Measured seconds of a window (`--compare windows`).
+        #[arg(long, default_value_t = 0.6)]
+        window_s: f64,
+        /// Seconds at the start of each window left unmeasured: a page's reload and first
+        /// drawing, or its going (`--compare windows`).
+        #[arg(long, default_value_t = 0.4)]
+        settle_s: f64,
+        /// Trials of the run (default: 130 for rounds, 6000 for windows).
+        #[arg(long)]
+        trials: Option<u32>,
         /// Step cap of a trial.
         #[arg(long, default_value_t = 5000)]
         max_steps: u32,
         /// First trial of setting a's social period (the trials before it, after the
-        /// warm-up, are compared).
-        #[arg(long, default_value_t = 121)]
-        period_first: u32,
-        /// Last trial of setting a's social period.
-        #[arg(long, default_value_t = 125)]
-        period_last: u32,
+        /// warm-up, are compared; default: the trials' count minus 9).
+        #[arg(long)]
+        period_first: Option<u32>,
+        /// Last trial of setting a's social period (default: the trials' count minus 5).
+        #[arg(long)]
+        period_last: Option<u32>,
         /// The first trials, left out of the comparison in every round alike (the
         /// participant's page turns to the task and draws the maze first while they
-        /// play) and reported on their own.
+        /// play) and reported on their own; with windows, the first window starts after
+        /// them.
         #[arg(long, default_value_t = 10)]
         warmup_trials: u32,
         /// Seconds a paced social step lasts.
@@ -324,7 +344,11 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             )
         }
         BenchCommand::Study {
+            compare,
             rounds,
+            windows,
+            window_s,
+            settle_s,
             trials,
             max_steps,
             period_first,
@@ -336,33 +360,63 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             client,
             json,
         } => {
+            let trials = trials.unwrap_or(match compare {
+                Compare::Rounds => 130,
+                Compare::Windows => 6000,
+            });
+            let first = period_first.unwrap_or(trials.saturating_sub(9));
             let opts = StudyBenchOptions {
                 rounds,
                 trials,
                 max_steps,
-                period: (period_first, period_last),
+                period: (first, period_last.unwrap_or(first + 4)),
                 warmup_trials,
                 social_step_s,
                 dir,
                 experimenter_page: !participant_page_only,
                 client,
             };
-            let report = study_bench(&opts, |r| {
-                affectrl_ipc::say!(
-                    "measured: pair {}, {} pages: {:.0} steps/s in the warm-up, {:.0} after it before the social period, {:.0} outside it, {:.0} over all trials",
-                    r.pair + 1,
-                    if r.pages { "with" } else { "no" },
-                    r.warmup_steps_per_s,
-                    r.pre_steps_per_s,
-                    r.unpaced_steps_per_s,
-                    r.steps_per_s
-                )
-            })?;
-            (
-                study_table(&report),
-                serde_json::to_string_pretty(&report)?,
-                json,
-            )
+            match compare {
+                Compare::Rounds => {
+                    let report = study_bench(&opts, |r| {
+                        affectrl_ipc::say!(
+                            "measured: pair {}, {} pages: {:.0} steps/s in the warm-up, {:.0} after it before the social period, {:.0} outside it, {:.0} over all trials",
+                            r.pair + 1,
+                            if r.pages { "with" } else { "no" },
+                            r.warmup_steps_per_s,
+                            r.pre_steps_per_s,
+                            r.unpaced_steps_per_s,
+                            r.steps_per_s
+                        )
+                    })?;
+                    (
+                        study_table(&report),
+                        serde_json::to_string_pretty(&report)?,
+                        json,
+                    )
+                }
+                Compare::Windows => {
+                    let w = WindowsOptions {
+                        pairs: windows,
+                        window_s,
+                        settle_s,
+                    };
+                    let report = study_windows_bench(&opts, &w, |x| {
+                        affectrl_ipc::say!(
+                            "measured: pair {}, pages {}: {:.0} steps/s over {} trials",
+                            x.pair + 1,
+                            if x.pages { "open" } else { "none" },
+                            x.steps_per_s,
+                            x.trials
+                        )
+                    })?;
+                    (
+                        windows_table(&report),
+                        serde_json::to_string_pretty(&report)?,
+                        json,
+                    )
+                }
+            }
         }
         BenchCommand::Faces {
             set,
