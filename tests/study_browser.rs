@@ -415,7 +415,7 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
 
     let participant_window = d.window();
 
-    // The experimenter page, open from the start: a preview image and the expression
+    // The experimenter page, open from the start: a preview drawn and the expression
     // read (the camera is read from the calibration on).
     let experimenter_window = d.new_window();
     d.switch(&experimenter_window);
@@ -423,7 +423,12 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     d.wait(
         "a preview image",
         Duration::from_secs(30),
-        "const i = document.getElementById('preview'); return i.complete && i.naturalWidth > 0",
+        // Drawn on the preview's canvas: opaque, and a picture (its red channel spans
+        // more than a flat fill would).
+        "const c = document.getElementById('preview'); if (!(window.previewsShown > 0)) return false; \
+         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let lo = 255, hi = 0; \
+         for (let i = 0; i < d.length; i += 4) { lo = Math.min(lo, d[i]); hi = Math.max(hi, d[i]); } \
+         return d[3] === 255 && hi - lo > 40",
     );
     d.wait(
         "the expression read",
