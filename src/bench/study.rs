@@ -105,6 +105,10 @@ pub struct Round {
     /// Steps and steps/s over the trials outside the social period.
     pub unpaced_steps: u64,
     pub unpaced_steps_per_s: f64,
+    /// The social period's social steps and the mean wall time of one (ms; the
+    /// period's wall time less its other steps at the pace of the trials before it).
+    pub social_steps: u64,
+    pub social_step_ms: Option<f64>,
     /// From the study's `pages:` line (with pages only).
     pub step_to_drawn_p50_ms: Option<f64>,
     pub step_to_drawn_p99_ms: Option<f64>,
@@ -235,6 +239,20 @@ struct Steps {
     unpaced: (u64, f64),
     warmup: (u64, f64),
     pre: (u64, f64),
+    /// The social period's steps, its social steps and its wall time.
+    period: (u64, u64, f64),
+}
+
+impl Steps {
+    /// The mean wall time of a social step of the period (ms): the period's wall time
+    /// less its other steps at the pace of the trials before it, over its social steps.
+    fn social_step_ms(&self) -> Option<f64> {
+        let (steps, social, wall) = self.period;
+        (social > 0).then(|| {
+            let others = (steps - social) as f64 / rate(self.pre).max(1e-9);
+            1e3 * (wall - others) / social as f64
+        })
+    }
 }
 
 /// Played steps and their wall time (s) in trials.csv of `out`.
@@ -243,6 +261,7 @@ fn steps_of(out: &Path, period: (u32, u32), warmup: u32) -> anyhow::Result<Steps
     let file = std::fs::File::open(&path).with_context(|| format!("reading {}", path.display()))?;
     let (mut all, mut unpaced, mut pre) = ((0u64, 0f64), (0u64, 0f64), (0u64, 0f64));
     let mut warm = (0u64, 0f64);
+    let mut in_period = (0u64, 0u64, 0f64);
     for row in reader(file, true).deserialize::<TrialRecord>() {
         let r = row.with_context(|| format!("a row of {}", path.display()))?;
         all.0 += u64::from(r.steps);
@@ -250,6 +269,10 @@ fn steps_of(out: &Path, period: (u32, u32), warmup: u32) -> anyhow::Result<Steps
         if r.trial < period.0 || r.trial > period.1 {
             unpaced.0 += u64::from(r.steps);
             unpaced.1 += r.wall_s;
+        } else {
+            in_period.0 += u64::from(r.steps);
+            in_period.1 += u64::from(r.social_steps);
+            in_period.2 += r.wall_s;
         }
         if r.trial <= warmup {
             warm.0 += u64::from(r.steps);
@@ -270,6 +293,7 @@ fn steps_of(out: &Path, period: (u32, u32), warmup: u32) -> anyhow::Result<Steps
         unpaced,
         warmup: warm,
         pre,
+        period: in_period,
     })
 }
 
@@ -296,6 +320,8 @@ impl Round {
             steps_per_s: rate(steps.all),
             unpaced_steps: steps.unpaced.0,
             unpaced_steps_per_s: rate(steps.unpaced),
+            social_steps: steps.period.1,
+            social_step_ms: steps.social_step_ms(),
             step_to_drawn_p50_ms: drawn50,
             step_to_drawn_p99_ms: drawn99,
             steps_drawn: drawn_n,
@@ -778,7 +804,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         r.host
     );
     s += &format!(
-        "{:<4} {:<8} {:>14} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
+        "{:<4} {:<8} {:>14} {:>9} {:>12} {:>9} {:>12} {:>13} {:>15} {:>7} {:>10} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
         "pair",
         "pages",
         "warm-up steps/s",
@@ -788,6 +814,8 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         "steps/s",
         "unpaced steps",
         "unpaced steps/s",
+        "social",
+        "social ms",
         "drawn p50",
         "drawn p99",
         "drawn",
@@ -797,7 +825,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     );
     for x in &r.rounds {
         s += &format!(
-            "{:<4} {:<8} {:>15.0} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
+            "{:<4} {:<8} {:>15.0} {:>9} {:>12.0} {:>9} {:>12.0} {:>13} {:>15.0} {:>7} {:>10} {:>11} {:>11} {:>7} {:>15} {:>7} {:>14}\n",
             x.pair + 1,
             match (x.pages, r.experimenter_page, r.client) {
                 (false, _, _) => "none",
@@ -813,6 +841,8 @@ pub fn study_table(r: &StudyBenchReport) -> String {
             x.steps_per_s,
             x.unpaced_steps,
             x.unpaced_steps_per_s,
+            x.social_steps,
+            ms(x.social_step_ms),
             ms(x.step_to_drawn_p50_ms),
             ms(x.step_to_drawn_p99_ms),
             n(x.steps_drawn),
@@ -853,6 +883,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
         "with pages / without, summed over the rounds, steps/s of the warm-up trials: {:.3}; of the trials outside the social period: {:.3}; of all trials: {:.3}\n",
         r.warmup_ratio, r.unpaced_ratio, r.all_ratio
     );
+    s += "social: the social period's social steps; social ms: the mean wall time of one (the period's wall time less its other steps at the pace of the trials before it)\n";
     s += "world blocked: the share of the world's waits for an act that blocked (in brackets: blocked at once, the machine crowded), over the whole run\n";
     s
 }
