@@ -35,13 +35,17 @@ const WAKE_START: Duration = Duration::from_micros(60);
 const HISTORY: usize = 32;
 /// How often [`WaitMode::Auto`] re-reads how many processes want to run.
 const CROWD_CHECK: Duration = Duration::from_millis(4);
-/// How far above the number of cores the average runnable count must be for a crowd.
-/// The count includes the reader and a peer that answers (or spins): a pair alone on
-/// the cores reads 1-2, now and then 3 (a launcher's timer, the affect process);
-/// beside one busy process it reads 2-3, beside two at least 3. Above the cores by more
-/// than half, some runnable process waits for a core most of the time, and a spinning
-/// waiter would keep its peer from one.
-const CROWD_MARGIN: f32 = 0.5;
+/// How many of the last checks of the runnable count judge a crowd: the machine is
+/// crowded when every one of them saw more runnable processes than cores. The count
+/// includes the reader and a peer that answers (or spins): a pair alone on the cores
+/// reads 1-2; beside one busy process 3 while the pair spins; beside two at least 3
+/// even while the peer sleeps. A process that wakes now and then (a browser drawing a
+/// page, a launcher's timer, the affect process) adds 1-3 to single readings but
+/// leaves readings of 2 between: an average of the readings called that a crowd and
+/// made the pair block beside an idle browser, while a crowd that lasts the whole
+/// window (32 ms) means some runnable process waits for a core all along, and a
+/// spinning waiter would keep its peer from one.
+const CROWD_WINDOW: usize = 8;
 /// A waiter that judged its peer's wake-up too slow to spin through still spins
 /// through it now and then, so it notices when it is fast again.
 const PROBE_EVERY: u32 = 64;
@@ -102,9 +106,9 @@ impl std::fmt::Display for WaitStats {
 ///   this side rang it ([`Waiter::note_ring`]),
 /// - that plus the peer's wake-up when it was asleep, up to [`AUTO_MAX_WAKE_SPIN`],
 /// - nothing (it blocks at once) when more than a quarter of the recent services took
-///   longer than [`AUTO_MAX_SPIN`], or the machine is crowded (on average more
-///   processes runnable than cores + [`CROWD_MARGIN`], read from `/proc/loadavg` every
-///   4 ms).
+///   longer than [`AUTO_MAX_SPIN`], or the machine is crowded (more processes
+///   runnable than cores at each of the last [`CROWD_WINDOW`] reads of
+///   `/proc/loadavg`, one every 4 ms at most).
 ///
 /// A waiter whose peer reports no service (the affect hops, over iceoryx2 listeners)
 /// takes each wait's own time as the service instead.
@@ -129,8 +133,10 @@ pub struct Waiter {
     /// its time (ns) and whether it spun; settled by the service its message reports.
     wake_wait: Option<(u32, bool)>,
     crowded: bool,
-    /// Runnable processes, averaged over the last checks (weight 1/8 each).
-    running_avg: Option<f32>,
+    /// The runnable counts of the last [`CROWD_WINDOW`] checks (a ring).
+    running: [u16; CROWD_WINDOW],
+    /// Checks made so far.
+    running_checks: usize,
     crowd_checked: Option<Instant>,
     cores: u32,
     /// `/proc/loadavg` kept open (read with `pread`, no allocation); `None` if absent.
@@ -153,7 +159,8 @@ impl Waiter {
             peer_asleep: true,
             wake_wait: None,
             crowded: false,
-            running_avg: None,
+            running: [0; CROWD_WINDOW],
+            running_checks: 0,
             crowd_checked: None,
             cores: std::thread::available_parallelism().map_or(1, |n| n.get() as u32),
             loadavg: std::fs::File::open("/proc/loadavg").ok(),
@@ -170,8 +177,8 @@ impl Waiter {
         self.budget
     }
 
-    /// Whether on average more processes wanted to run than the cores (by more than
-    /// [`CROWD_MARGIN`]) at the last checks.
+    /// Whether more processes wanted to run than there are cores at each of the last
+    /// [`CROWD_WINDOW`] checks.
     pub fn crowded(&self) -> bool {
         self.crowded
     }
@@ -321,21 +328,18 @@ impl Waiter {
             return;
         }
         self.crowd_checked = Some(now);
-        // The count includes this process and a peer that is answering; one more now
-        // and then (a launcher's timer, a shell) is no crowd: the average over ~30 ms
-        // must exceed the cores by CROWD_MARGIN.
+        // The count includes this process and a peer that is answering; more now and
+        // then is no crowd: every check of the window must exceed the cores.
         if let Some(running) = self.loadavg.as_ref().and_then(read_running) {
             self.note_running(running);
         }
     }
 
     fn note_running(&mut self, running: u32) {
-        let avg = match self.running_avg {
-            None => running as f32,
-            Some(a) => a + (running as f32 - a) / 8.0,
-        };
-        self.running_avg = Some(avg);
-        self.crowded = avg > self.cores as f32 + CROWD_MARGIN;
+        self.running[self.running_checks % CROWD_WINDOW] = running.min(u16::MAX as u32) as u16;
+        self.running_checks += 1;
+        self.crowded = self.running_checks >= CROWD_WINDOW
+            && self.running.iter().all(|&r| r as u32 > self.cores);
     }
 }
 
@@ -544,29 +548,48 @@ mod tests {
     }
 
     #[test]
-    fn a_crowd_is_more_runnable_processes_than_cores_by_half_a_process_on_average() {
+    fn a_crowd_is_more_runnable_processes_than_cores_at_every_check_of_the_window() {
         let mut w = Waiter::new(WaitMode::Auto);
         w.cores = 2;
         // This process and its peer, now and then one more: no crowd.
         for r in [2, 2, 3, 2, 2, 3, 2, 2, 2, 3, 1, 2, 2, 3, 2] {
             w.note_running(r);
-            assert!(!w.crowded(), "{r} after {:?}", w.running_avg);
+            assert!(!w.crowded(), "{r} after {:?}", w.running);
         }
-        // Two busy processes beside the pair: a crowd within a few checks.
-        for _ in 0..12 {
+        // Two busy processes beside the pair: a crowd once the window has seen them.
+        for i in 0..CROWD_WINDOW {
+            assert!(!w.crowded(), "a crowd after {i} readings of 4");
             w.note_running(4);
         }
         assert!(w.crowded());
-        for _ in 0..30 {
-            w.note_running(2);
-        }
+        // They stop: no crowd at the first reading of the pair alone.
+        w.note_running(2);
         assert!(!w.crowded());
         // Two busy processes and this one, the peer asleep (both sides block there):
         // still a crowd, or the pair would spin again and fight them for the cores.
-        for _ in 0..20 {
+        for _ in 0..CROWD_WINDOW {
             w.note_running(3);
         }
         assert!(w.crowded());
+        for _ in 0..100 {
+            w.note_running(3);
+            assert!(w.crowded());
+        }
+    }
+
+    #[test]
+    fn a_process_that_wakes_often_beside_the_pair_is_no_crowd() {
+        // A browser drawing a page beside the spinning pair: its renderer, compositor
+        // and browser processes wake together every frame, so about one check in three
+        // reads 3-5 runnable processes, even three in a row; the pair alone reads 2
+        // between. The cores are not oversubscribed: the pair must keep spinning.
+        let mut w = Waiter::new(WaitMode::Auto);
+        w.cores = 2;
+        let readings = [2, 4, 2, 2, 5, 3, 2, 2, 3, 4, 5, 2, 2, 2, 4, 2, 3, 2];
+        for r in readings.iter().cycle().take(20 * readings.len()) {
+            w.note_running(*r);
+            assert!(!w.crowded(), "a crowd after {r} in {:?}", w.running);
+        }
     }
 
     #[test]
