@@ -250,3 +250,171 @@ fn a_face_free_video_gives_neutral_judgements_over_the_trio() {
         );
     }
 }
+
+/// trials.csv's rows, sorted, without `missing_affect` and `wall_s` (a replay misses
+/// no judged step).
+fn rows_without_missing(out: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (missing, wall) = (col("missing_affect"), col("wall_s"));
+    let mut rows: Vec<String> = lines
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != missing && *i != wall)
+                .map(|(_, v)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect();
+    rows.sort();
+    rows
+}
+
+/// `affectrl run` with a live source (the rehearsal video of smiling and fearful
+/// faces) recording its affect (`AFFECTRL_AFFECT_RECORD`): the agent process is
+/// SIGKILLed where the run's last checkpoint is behind its last row, the pair restarts
+/// from that checkpoint, the rows after it are dropped and played again with new
+/// frames, and the recording is cut back as those trials come again, so an in-process
+/// `replay:` of it gives the run's trials.
+#[test]
+fn a_killed_pair_leaves_a_recording_that_replays_the_run() {
+    use common::{kill, wait_for, Running};
+    const K: u32 = 3;
+    let t = Scratch::new("pair-record");
+    let video = t.0.join("faces.mp4");
+    affectrl::study::rehearsal::make_faces_video(&video, 300).unwrap();
+    let trials = 24;
+    let mut config = affectrl_shared::config::Config::default();
+    config.experiment.setting = affectrl_shared::config::Setting::A;
+    config.experiment.runs = 1;
+    config.experiment.trials = trials;
+    config.world.max_steps = 600;
+    config.social.a.first = 2;
+    config.social.a.last = trials - 1;
+    config.affect.social_step_s = 0.01;
+    config.checkpoint.every_trials = K;
+    config.validate().unwrap();
+    let cfg = t.0.join("exp.toml");
+    std::fs::write(&cfg, config.to_toml()).unwrap();
+    let (out, record) = (t.0.join("out"), t.0.join("affect.jsonl"));
+    let spec = format!("video:{}", video.display());
+    let session = format!("lk{}", std::process::id() % 100_000);
+    let venv = std::env::var_os("AFFECTRL_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(ROOT).join(".venv"));
+    let mut running = Running::start_with_env(
+        &[
+            "run",
+            "--affect",
+            &spec,
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--session",
+            &session,
+        ],
+        true,
+        &[
+            ("AFFECTRL_VENV", venv.as_path()),
+            ("AFFECTRL_AFFECT_RECORD", record.as_path()),
+        ],
+    );
+    // In the critical period, past a checkpoint; the world held (SIGSTOP) while the
+    // test reads how far the run is, the agent process killed where the last
+    // checkpoint is behind the last row (trials after it to play again).
+    wait_for("four trials", Duration::from_secs(180), || {
+        if let Ok(Some(status)) = running.child.try_wait() {
+            panic!("the run ended ({status}): {}", running.stderr());
+        }
+        common::rows(&out) >= 4
+    });
+    let (agent, behind) = loop {
+        let world = running.child_pid("world-proc");
+        kill(world, libc::SIGSTOP);
+        // The records sent before the stop are in trials.csv by then.
+        std::thread::sleep(Duration::from_millis(500));
+        let r = common::rows(&out) as u32;
+        // The trials after the checkpoint have answers recorded (their judged views are
+        // few: the robot seldom crosses into the social cell).
+        let answered_after = |c: u32| {
+            std::fs::read_to_string(&record)
+                .unwrap_or_default()
+                .lines()
+                .skip(1)
+                .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                .any(|v| v["at"]["trial"].as_u64().is_some_and(|t| t > u64::from(c)))
+        };
+        if !r.is_multiple_of(K) && answered_after(r - r % K) {
+            let agent = running.child_pid("agent-proc");
+            kill(agent, libc::SIGKILL);
+            kill(world, libc::SIGCONT);
+            break (agent, r % K);
+        }
+        kill(world, libc::SIGCONT);
+        wait_for("another trial", Duration::from_secs(120), || {
+            common::rows(&out) as u32 > r
+        });
+    };
+    let (ok, stderr) = running.finish(Duration::from_secs(300));
+    assert!(ok, "the run failed: {stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "agent-proc 0 (pid {agent}) was killed by signal 9 (SIGKILL); restarting its pair"
+        )),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains(&format!(
+            "affectrl: setting a run 0: {behind} rows after trial "
+        )),
+        "{stderr}"
+    );
+    // The recording holds the answer of each judged view once: those of the first play
+    // of the trials played again were cut.
+    let mut keys = std::collections::BTreeMap::new();
+    for line in std::fs::read_to_string(&record).unwrap().lines().skip(1) {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let at = &v["at"];
+        let key = (
+            at["run"].as_u64(),
+            at["trial"].as_u64(),
+            at["step"].as_u64(),
+        );
+        *keys.entry(key).or_insert(0) += 1;
+    }
+    let twice: Vec<_> = keys.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(
+        !keys.is_empty() && twice.is_empty(),
+        "views answered more than once in the recording (run, trial, step): {twice:?}"
+    );
+    // The recording replays the run: every trial once, as the trio played it.
+    let replay = t.0.join("replay");
+    let o = Command::new(affectrl())
+        .args(["run", "--in-process", "--threads", "1", "--config"])
+        .arg(out.join("config.toml"))
+        .arg("--affect")
+        .arg(format!("replay:{}", record.display()))
+        .arg("--out")
+        .arg(&replay)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "replay failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (played, replayed) = (rows_without_missing(&out), rows_without_missing(&replay));
+    assert_eq!(played.len() as u32, trials, "{played:?}");
+    assert_eq!(
+        played, replayed,
+        "the run's trials and its recording's replay"
+    );
+    println!(
+        "the agent process killed {behind} trials after a checkpoint: the pair restarted; {} judged views in the recording, each once; {trials} rows equal to the replay of the recording",
+        keys.len()
+    );
+}

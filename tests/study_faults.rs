@@ -209,6 +209,40 @@ fn assert_replay_equals(dir: &Path, trials: u32) -> u64 {
     missing
 }
 
+/// `affectrl study --resume` that is expected to stop before the participant's page
+/// is needed: (success, stderr); one that is still running after 120 s is ended (its
+/// process group) and its stderr returned as a failure to stop.
+fn refused_resume(dir: &Path) -> (bool, String) {
+    let err_file = dir.join("refused.stderr");
+    let mut child = Command::new(affectrl())
+        .arg("study")
+        .arg("--resume")
+        .arg(dir.join("study.toml"))
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&err_file).unwrap())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break Some(s);
+        }
+        if t.elapsed() > Duration::from_secs(120) {
+            kill(-(child.id() as i32), libc::SIGKILL);
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let err = std::fs::read_to_string(&err_file).unwrap_or_default();
+    match status {
+        Some(s) => (s.success(), err),
+        None => (true, format!("still running after 120 s: {err}")),
+    }
+}
+
 fn meta(res: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(res.join("meta.json")).unwrap()).unwrap()
 }
@@ -224,10 +258,40 @@ fn restart_events(res: &Path) -> Vec<Value> {
         .collect()
 }
 
+/// Trial `t`'s `missing_affect` for every row of trials.csv.
+fn missing_by_trial(res: &Path) -> Vec<(u32, u64)> {
+    let text = std::fs::read_to_string(res.join("trials.csv")).unwrap_or_default();
+    let mut lines = text.lines();
+    let Some(head) = lines.next() else {
+        return Vec::new();
+    };
+    let head: Vec<&str> = head.split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (trial, missing) = (col("trial"), col("missing_affect"));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[trial].parse().unwrap(), f[missing].parse().unwrap())
+        })
+        .collect()
+}
+
+/// The trial of run 0's checkpoint (0 without one).
+fn checkpoint_trial(res: &Path) -> u32 {
+    std::fs::read(res.join("checkpoints").join("a-0.ckpt"))
+        .ok()
+        .and_then(|b| {
+            String::from_utf8_lossy(&b)
+                .lines()
+                .find_map(|l| l.strip_prefix("setting a run 0 trials ")?.parse().ok())
+        })
+        .unwrap_or(0)
+}
+
 #[test]
 fn a_killed_affect_process_is_restarted_and_its_recording_goes_on() {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
-    let trials = 10;
+    let trials = 14;
     let dir = folder("study-affect-kill", trials);
     let res = dir.join("res");
     let study = Study::start(&dir, false);
@@ -235,31 +299,67 @@ fn a_killed_affect_process_is_restarted_and_its_recording_goes_on() {
     wait_for("two trials", Duration::from_secs(120), || rows(&res) >= 2);
     let pid = study.child_pid("affect-proc");
     kill(pid, libc::SIGKILL);
-    let (ok, stderr) = study.finish(Duration::from_secs(240));
-    assert!(ok, "the study failed: {stderr}");
+    // The study is stopped (SIGTERM, as Ctrl-C) once the gap's judged steps without
+    // affect are in rows its checkpoint holds, and resumed: meta.json counts the faults
+    // of both sittings.
+    wait_for(
+        "a row with missing affect behind the checkpoint",
+        Duration::from_secs(120),
+        || {
+            let c = checkpoint_trial(&res);
+            missing_by_trial(&res)
+                .iter()
+                .any(|(t, m)| *m > 0 && *t <= c)
+        },
+    );
+    kill(study.child.id() as i32, libc::SIGTERM);
+    let (ok, first) = study.finish(Duration::from_secs(60));
+    assert!(!ok, "the study was not stopped: {first}");
     assert!(
-        stderr.contains(&format!(
+        first.contains(&format!(
             "affect-proc (pid {pid}) was killed by signal 9 (SIGKILL); restarting it"
         )),
-        "{stderr}"
+        "{first}"
+    );
+    let c = checkpoint_trial(&res);
+    let kept: u64 = missing_by_trial(&res)
+        .iter()
+        .filter(|(t, _)| *t <= c)
+        .map(|(_, m)| *m)
+        .sum();
+    assert!(kept > 0, "{first}");
+    let sitting_line = first
+        .lines()
+        .find(|l| l.starts_with("affectrl study: setting a run 0: 1 affect-process restarts ("))
+        .unwrap_or_else(|| panic!("no restarts line: {first}"))
+        .to_string();
+
+    let study = Study::start(&dir, true);
+    let (ok, second) = study.finish(Duration::from_secs(240));
+    assert!(ok, "the resumed study failed: {second}");
+    assert!(
+        second.contains(&format!(
+            "affectrl study: setting a run 0 goes on after trial {c} (its checkpoint)"
+        )),
+        "{second}"
     );
     let missing = assert_replay_equals(&dir, trials);
-    // Reported: a line, the study's record, meta.json; the gap counted in trials.csv.
+    assert!(missing >= kept, "{missing} < {kept}");
+    // Reported: a line and the study's record in the first sitting; meta.json counts
+    // both sittings' faults: the restart, and the judged steps without affect of every
+    // row (the gap's among them).
     let events = restart_events(&res);
     assert_eq!(events.len(), 1, "{events:?}");
     assert_eq!(events[0]["affect"], 1, "{events:?}");
     assert_eq!(events[0]["pairs"], 0, "{events:?}");
-    assert_eq!(events[0]["missing_affect"], missing, "{events:?}");
     let m = meta(&res);
     assert_eq!(m["affect_restarts"], 1, "{m}");
+    assert_eq!(m["pair_restarts"], 0, "{m}");
     assert_eq!(m["missing_affect"], missing, "{m}");
-    assert!(
-        stderr.contains(&format!(
-            "affectrl study: setting a run 0: 1 affect-process restarts ({missing} judged steps without affect)"
-        )),
-        "{stderr}"
+    println!(
+        "judged steps without affect through the restart: {} in the first sitting ({sitting_line}), {kept} of them in rows up to its checkpoint (trial {c}); meta.json after the resume: {missing}",
+        events[0]["missing_affect"]
     );
-    println!("judged steps without affect through the restart: {missing}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -279,6 +379,55 @@ fn a_killed_study_resumes_and_a_killed_world_restarts_its_pair_from_the_last_che
     std::thread::sleep(Duration::from_secs(1));
     let left = rows(&res);
     assert!(left >= 4, "{first}");
+
+    // A recording made with another source or another experiment config is not
+    // continued: `--resume` refuses it in one line naming the file and what differs,
+    // before anything starts, and leaves it as it was.
+    let recording = res.join("affect").join("a-run00.jsonl");
+    let original = std::fs::read_to_string(&recording).unwrap();
+    let header: Value = serde_json::from_str(original.lines().next().unwrap()).unwrap();
+    let (source, made_in) = (
+        header["source"].as_str().unwrap().to_string(),
+        header["config"].as_str().unwrap().to_string(),
+    );
+    assert!(source.starts_with("video:"), "{header}");
+    let other_source = source.replace("faces.mp4", "other.mp4");
+    let other_config = format!("{:016x}", u64::from_str_radix(&made_in, 16).unwrap() ^ 1);
+    for (from, to, what) in [
+        (
+            format!("\"source\":\"{source}\""),
+            format!("\"source\":\"{other_source}\""),
+            format!("made with source {other_source}, not {source}; not continued"),
+        ),
+        (
+            format!("\"config\":\"{made_in}\""),
+            format!("\"config\":\"{other_config}\""),
+            format!(
+                "made with another experiment config (fingerprint {other_config}, not {made_in}); not continued"
+            ),
+        ),
+    ] {
+        let forged = original.replacen(&from, &to, 1);
+        assert_ne!(forged, original);
+        std::fs::write(&recording, &forged).unwrap();
+        let (ok, err) = refused_resume(&dir);
+        assert!(!ok, "{err}");
+        let line = err
+            .lines()
+            .find(|l| l.contains(&format!("record file {}", recording.display())))
+            .unwrap_or_else(|| panic!("no line naming the recording: {err}"));
+        assert!(line.contains(&what), "{line}");
+        assert!(
+            line.contains(&format!(
+                "remove {} to play setting a run 0 again",
+                res.join("checkpoints").join("a-0.ckpt").display()
+            )),
+            "{line}"
+        );
+        assert_eq!(std::fs::read_to_string(&recording).unwrap(), forged);
+        println!("refused: {line}");
+    }
+    std::fs::write(&recording, &original).unwrap();
 
     // --resume goes on after the run's last checkpoint: at most K trials played again.
     let study = Study::start(&dir, true);

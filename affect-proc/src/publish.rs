@@ -425,15 +425,20 @@ pub fn publish(
         Sources::Live(Box::new(live))
     };
     let social_step = Duration::from_secs_f64(config.affect.social_step_s);
+    // The header names the source and the experiment: a continued recording made with
+    // another is refused.
+    let made_in = crate::record::config_fingerprint(config);
     let mut recorder = match &options.record {
         Some(path) if options.continue_record => Some(RecordWriter::continue_or_create(
             path,
             &spec.to_string(),
+            Some(&made_in),
             &format!("session {}", session.id()),
         )?),
-        Some(path) => Some(RecordWriter::create(
+        Some(path) => Some(RecordWriter::create_in(
             path,
             &spec.to_string(),
+            Some(&made_in),
             &format!("session {}", session.id()),
         )?),
         None => None,
@@ -687,7 +692,8 @@ fn answer_view(
         }
     };
     if let Some(w) = recorder.as_mut() {
-        // A continued recording cuts its run back if the view is not after its last.
+        // The recording cuts its run back if the view is not after its last (a pair
+        // restarted from a checkpoint, a restarted affect process answering again).
         w.view(ViewKey::from(m))?;
         if let Some(a) = answer.as_ref() {
             w.write(a, Some(ViewKey::from(m)))?;

@@ -8,10 +8,15 @@
 //! Line 1, the header:
 //! ```json
 //! {"format":"affectrl-affect","version":2,"source":"noisy-oracle","created_unix_s":1765640000,
-//!  "expressions":["angry","disgust","fear","happy","sad","surprise","neutral"],"note":"..."}
+//!  "expressions":["angry","disgust","fear","happy","sad","surprise","neutral"],"note":"...",
+//!  "config":"3f0c2a9d41b7e655"}
 //! ```
 //! `source` is the spec of the recorded source as given; `expressions` names the
-//! entries of every `intensities` array, in order; `note` is free text (may be empty).
+//! entries of every `intensities` array, in order; `note` is free text (may be empty);
+//! `config`, when the writer knew it (the affect process always does), is the
+//! experiment's config as a results folder records it ([`config_fingerprint`]: 64-bit
+//! FNV-1a of `Config::to_results_toml`, 16 hex digits). A file without it reads as
+//! before.
 //!
 //! Every further line is one published sample, in publication order:
 //! ```json
@@ -38,14 +43,16 @@
 //! # Continuing a recording
 //! [`RecordWriter::continue_or_create`] (`affect-proc --continue-record`: an affect
 //! process restarted by the launcher, a study's run resumed from its checkpoint) goes
-//! on with an existing version-2 file: a torn last line (no line end) is dropped, and
-//! whenever a view of a run comes that is not after the last one recorded for that run
-//! (a world/agent pair restarted from a checkpoint plays its trials again; a restarted
-//! affect process answers again the view its predecessor may not have answered), the
-//! samples of that run from that view on are dropped first ([`cut`]: the file is
-//! rewritten whole, a temporary file, fsync, rename). So the file holds, per run, the
-//! samples of the views the agents were last answered, in order, each once, and a
-//! replay of it gives what they received.
+//! on with an existing version-2 file made with the same source and config
+//! ([`check_made_with`]: one made with another is refused, naming what differs): a torn
+//! last line (no line end) is dropped. Every writer, continuing or not, cuts a run
+//! back whenever a view of it comes that is not after the last one recorded for that
+//! run (a world/agent pair restarted from a checkpoint plays its trials again; a
+//! restarted affect process answers again the view its predecessor may not have
+//! answered): the samples of that run from that view on are dropped first ([`cut`]:
+//! the file is rewritten whole, a temporary file, fsync, rename). So the file holds,
+//! per run, the samples of the views the agents were last answered, in order, each
+//! once, and a replay of it gives what they received.
 //!
 //! # Version 1 (read, no longer written)
 //!
@@ -91,6 +98,8 @@ pub enum RecordError {
         line: usize,
         why: String,
     },
+    #[error("record file {path}: made with {what}; not continued")]
+    Mismatch { path: String, what: String },
 }
 
 /// The header line.
@@ -105,6 +114,22 @@ pub struct RecordHeader {
     pub expressions: Vec<String>,
     #[serde(default)]
     pub note: String,
+    /// [`config_fingerprint`] of the experiment the recording was made in, if known.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub config: Option<String>,
+}
+
+/// The fingerprint of an experiment's config as a results folder records it
+/// (`Config::to_results_toml`, without `[ipc]`, `[supervise]` and `[checkpoint]`):
+/// 64-bit FNV-1a, 16 hex digits (the checkpoints' `config` line names the same number).
+pub fn config_fingerprint(config: &affectrl_shared::config::Config) -> String {
+    let h = config
+        .to_results_toml()
+        .bytes()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+    format!("{h:016x}")
 }
 
 /// The step a sample was published for: the run and the observed `View`'s identity.
@@ -266,6 +291,7 @@ type RunAt = (u32, (u32, u32));
 /// (with its `\n`) and its view's run and (trial, step) (None without `at`).
 struct Lines {
     header: Vec<u8>,
+    made: RecordHeader,
     samples: Vec<(Vec<u8>, Option<RunAt>)>,
 }
 
@@ -322,6 +348,7 @@ fn read_lines(path: &Path) -> Result<Option<Lines>, RecordError> {
     }
     Ok(Some(Lines {
         header: first.to_vec(),
+        made: header,
         samples,
     }))
 }
@@ -354,6 +381,44 @@ fn rewrite(path: &Path, lines: &Lines) -> Result<(), RecordError> {
     Ok(())
 }
 
+/// What differs between the header `made` and a recording of `source_spec` in the
+/// experiment of fingerprint `config` (None: they agree).
+fn differs(made: &RecordHeader, source_spec: &str, config: Option<&str>) -> Option<String> {
+    if made.source != source_spec {
+        return Some(format!("source {}, not {source_spec}", made.source));
+    }
+    match (made.config.as_deref(), config) {
+        (Some(a), Some(b)) if a != b => Some(format!(
+            "another experiment config (fingerprint {a}, not {b})"
+        )),
+        (None, Some(b)) => Some(format!(
+            "no config in its header (written by an older build), not config {b}"
+        )),
+        _ => None,
+    }
+}
+
+/// Check that the record file `path`, if it exists with a whole header, was made with
+/// source `source_spec` in the experiment of fingerprint `config` ([`config_fingerprint`];
+/// None: not checked): [`RecordError::Mismatch`] naming what differs otherwise. A file
+/// that does not exist, or holds no whole header, passes (it is begun again).
+pub fn check_made_with(
+    path: &Path,
+    source_spec: &str,
+    config: Option<&str>,
+) -> Result<(), RecordError> {
+    match read_lines(path)? {
+        Some(lines) => match differs(&lines.made, source_spec, config) {
+            Some(what) => Err(RecordError::Mismatch {
+                path: path.display().to_string(),
+                what,
+            }),
+            None => Ok(()),
+        },
+        None => Ok(()),
+    }
+}
+
 /// Cut the record file `path` back: drop its samples of run `run` whose view is at or
 /// after `from` (trial, step), and a torn last line. Returns the samples dropped (a
 /// file that does not exist, or holds no whole header, is left as it is: 0).
@@ -373,6 +438,17 @@ pub fn cut(path: &Path, run: u32, from: (u32, u32)) -> Result<u64, RecordError> 
 impl RecordWriter {
     /// Create `path` (which must not exist) and write the header naming `source_spec`.
     pub fn create(path: &Path, source_spec: &str, note: &str) -> Result<RecordWriter, RecordError> {
+        RecordWriter::create_in(path, source_spec, None, note)
+    }
+
+    /// [`RecordWriter::create`], the header naming the experiment's config too
+    /// ([`config_fingerprint`]).
+    pub fn create_in(
+        path: &Path,
+        source_spec: &str,
+        config: Option<&str>,
+        note: &str,
+    ) -> Result<RecordWriter, RecordError> {
         let shown = path.display().to_string();
         let file = OpenOptions::new()
             .write(true)
@@ -391,7 +467,7 @@ impl RecordWriter {
             path: path.to_path_buf(),
             out: BufWriter::new(file),
             samples: 0,
-            last: None,
+            last: Some(BTreeMap::new()),
         };
         let header = RecordHeader {
             format: FORMAT_NAME.to_string(),
@@ -405,18 +481,21 @@ impl RecordWriter {
                 .map(|e| e.name().to_string())
                 .collect(),
             note: note.to_string(),
+            config: config.map(str::to_string),
         };
         w.write_line(&header)?;
         Ok(w)
     }
 
-    /// Go on with `path` if it exists (see the module's "Continuing a recording"): a
-    /// torn last line dropped, the rest kept; else [`RecordWriter::create`] it. Either
-    /// way the writer then cuts a run back when a view of it is not after the last one
-    /// recorded ([`RecordWriter::view`]).
+    /// Go on with `path` if it exists (see the module's "Continuing a recording"): made
+    /// with another source or config ([`check_made_with`]) it is refused; else a torn
+    /// last line is dropped and the rest kept. Without it, [`RecordWriter::create_in`]
+    /// it. Either way the writer then cuts a run back when a view of it is not after
+    /// the last one recorded ([`RecordWriter::view`]).
     pub fn continue_or_create(
         path: &Path,
         source_spec: &str,
+        config: Option<&str>,
         note: &str,
     ) -> Result<RecordWriter, RecordError> {
         let mut w = match read_lines(path)? {
@@ -428,9 +507,15 @@ impl RecordWriter {
                         source,
                     })?;
                 }
-                RecordWriter::create(path, source_spec, note)?
+                RecordWriter::create_in(path, source_spec, config, note)?
             }
             Some(lines) => {
+                if let Some(what) = differs(&lines.made, source_spec, config) {
+                    return Err(RecordError::Mismatch {
+                        path: path.display().to_string(),
+                        what,
+                    });
+                }
                 let mut last = BTreeMap::new();
                 for (_, at) in &lines.samples {
                     if let Some((run, key)) = at {
@@ -466,11 +551,10 @@ impl RecordWriter {
         })
     }
 
-    /// A view `at` is being answered: if the writer continues a recording and `at` is
-    /// not after the last view recorded for its run, that run's samples from `at` on
-    /// are dropped first (the file rewritten whole), so the view's answer, if any, is
-    /// recorded once and in order. Does nothing otherwise (nor for a writer from
-    /// [`RecordWriter::create`]).
+    /// A view `at` is being answered: if `at` is not after the last view recorded for
+    /// its run, that run's samples from `at` on are dropped first (the file rewritten
+    /// whole), so the view's answer, if any, is recorded once and in order. Does
+    /// nothing otherwise.
     pub fn view(&mut self, at: ViewKey) -> Result<(), RecordError> {
         let key = (at.trial, at.step);
         let Some(last) = self.last.as_ref().and_then(|l| l.get(&at.run)) else {
@@ -693,6 +777,49 @@ mod tests {
                 "{line}"
             );
         }
+    }
+
+    #[test]
+    fn a_recording_made_with_another_source_or_config_is_not_continued() {
+        let dir = std::env::temp_dir().join(format!("affect-proc-made-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("made.jsonl");
+        let _ = std::fs::remove_file(&path);
+        drop(RecordWriter::create_in(&path, "video:/a.mp4", Some("00000000000000aa"), "").unwrap());
+        let refused = |spec: &str, config: Option<&str>| -> String {
+            let e = check_made_with(&path, spec, config)
+                .unwrap_err()
+                .to_string();
+            let again = RecordWriter::continue_or_create(&path, spec, config, "")
+                .unwrap_err()
+                .to_string();
+            assert_eq!(e, again);
+            e
+        };
+        assert_eq!(
+            refused("video:/b.mp4", Some("00000000000000aa")),
+            format!(
+                "record file {}: made with source video:/a.mp4, not video:/b.mp4; not continued",
+                path.display()
+            )
+        );
+        assert!(refused("video:/a.mp4", Some("00000000000000bb")).ends_with(
+            "made with another experiment config (fingerprint 00000000000000aa, not 00000000000000bb); not continued"
+        ));
+        // The same source and config: continued.
+        check_made_with(&path, "video:/a.mp4", Some("00000000000000aa")).unwrap();
+        drop(
+            RecordWriter::continue_or_create(&path, "video:/a.mp4", Some("00000000000000aa"), "")
+                .unwrap(),
+        );
+        // A header without a config (an older build) is not taken for this experiment's.
+        std::fs::remove_file(&path).unwrap();
+        drop(RecordWriter::create(&path, "video:/a.mp4", "").unwrap());
+        assert!(
+            refused("video:/a.mp4", Some("00000000000000aa")).contains("no config in its header")
+        );
+        check_made_with(&path, "video:/a.mp4", None).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

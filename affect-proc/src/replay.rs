@@ -789,12 +789,15 @@ mod tests {
 
     #[test]
     fn repeated_keys_of_one_run_replay_in_file_order() {
+        // A writer cuts a run back where its views go back, so the file of the two
+        // passes (as a writer before that cut wrote it) is joined from two.
         let path = temp("repeats.jsonl");
+        let second = temp("repeats-second.jsonl");
         let vs = views(1, 100);
-        let mut w = RecordWriter::create(&path, "oracle", "twice").unwrap();
         let mut o = Oracle::new(Map::default_map(), 20.0);
         let mut live = Vec::new();
-        for _ in 0..2 {
+        for (file, note) in [(&path, "twice"), (&second, "")] {
+            let mut w = RecordWriter::create(file, "oracle", note).unwrap();
             for v in &vs {
                 let a = o.observe(v);
                 if let Some(a) = &a {
@@ -803,7 +806,14 @@ mod tests {
                 live.push(a);
             }
         }
-        drop(w);
+        let mut f = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap();
+        for line in sample_lines(&second) {
+            writeln!(f, "{line}").unwrap();
+        }
+        drop(f);
         let mut replay = Replay::open(&path, 4).unwrap();
         assert_eq!(replay.header().note, "twice");
         let mut again = run_all(&mut replay, &vs);
@@ -880,6 +890,40 @@ mod tests {
     }
 
     #[test]
+    fn the_first_recording_of_a_session_is_cut_back_where_views_go_back() {
+        let vs = views(4, 60);
+        let trial = |t: u32| -> Vec<View> { vs.iter().filter(|v| v.trial == t).copied().collect() };
+        let map = || Oracle::new(Map::default_map(), 20.0);
+        let whole = temp("first-whole.jsonl");
+        let mut w = RecordWriter::create(&whole, "oracle", "").unwrap();
+        let mut o = map();
+        for t in 1..=4 {
+            answer_into(&mut w, &mut o, &trial(t), 0);
+        }
+        drop(w);
+        // A plain writer (the affect process of `affectrl run`): trials 1-3, then the
+        // pair restarts from its checkpoint after trial 1 and plays trials 2-4 again.
+        let path = temp("first-cut.jsonl");
+        let mut w = RecordWriter::create(&path, "oracle", "").unwrap();
+        let mut o = map();
+        for t in 1..=3 {
+            answer_into(&mut w, &mut o, &trial(t), 0);
+        }
+        let mut again = map();
+        run_all(&mut again, &trial(1));
+        for t in 2..=4 {
+            answer_into(&mut w, &mut again, &trial(t), 0);
+        }
+        drop(w);
+        let (got, want) = (sample_lines(&path), sample_lines(&whole));
+        assert_eq!(got.len(), want.len(), "samples: cut back or not");
+        assert!(
+            got == want,
+            "the samples differ from the uninterrupted recording's"
+        );
+    }
+
+    #[test]
     fn a_continued_recording_drops_its_torn_line_and_is_cut_back_where_views_go_back() {
         let vs = views(4, 60);
         let trial = |t: u32| -> Vec<View> { vs.iter().filter(|v| v.trial == t).copied().collect() };
@@ -899,7 +943,7 @@ mod tests {
         // Interrupted: trials 1-3 of both runs, then the writer dies in the middle of a
         // line.
         let path = temp("continued.jsonl");
-        let mut w = RecordWriter::continue_or_create(&path, "oracle", "").unwrap();
+        let mut w = RecordWriter::continue_or_create(&path, "oracle", None, "").unwrap();
         let (mut o0, mut o1) = (map(), map());
         for t in 1..=3 {
             answer_into(&mut w, &mut o0, &trial(t), 0);
@@ -916,7 +960,7 @@ mod tests {
         assert!(RecordWriter::create(&path, "oracle", "").is_err());
         assert!(Recording::open(&path).is_err());
         // Continued (a restarted affect process): the torn line is gone, the rest kept.
-        let mut w = RecordWriter::continue_or_create(&path, "oracle", "").unwrap();
+        let mut w = RecordWriter::continue_or_create(&path, "oracle", None, "").unwrap();
         let kept = sample_lines(&path);
         assert!(
             expected.starts_with(&kept) && kept.len() < expected.len(),
@@ -986,7 +1030,7 @@ mod tests {
         // A file cut short in its header is begun again.
         let short = temp("continued-short.jsonl");
         std::fs::write(&short, "{\"format\":\"affectrl-af").unwrap();
-        drop(RecordWriter::continue_or_create(&short, "oracle", "").unwrap());
+        drop(RecordWriter::continue_or_create(&short, "oracle", None, "").unwrap());
         assert!(Recording::open(&short).unwrap().samples().is_empty());
     }
 

@@ -568,6 +568,28 @@ impl ResultsDir {
         *self.meta.replayed_trials.get_or_insert(0) += replayed;
     }
 
+    /// The judged steps without affect in trials.csv's rows (the sum of their
+    /// `missing_affect`), whichever session wrote them.
+    pub fn missing_affect_in_rows(&self) -> anyhow::Result<u64> {
+        Ok(read_trials(&self.trials_path)?
+            .iter()
+            .map(|r| u64::from(r.missing_affect))
+            .sum())
+    }
+
+    /// Set meta.json's fault counts (written at [`ResultsDir::finish`]) instead of
+    /// those of this command's sessions: a study's over all its sittings.
+    pub fn set_fault_counts(
+        &mut self,
+        (affect_restarts, missing_affect): (u32, u64),
+        (pair_restarts, replayed_trials): (u32, u64),
+    ) {
+        self.meta.affect_restarts = Some(affect_restarts);
+        self.meta.missing_affect = Some(missing_affect);
+        self.meta.pair_restarts = Some(pair_restarts);
+        self.meta.replayed_trials = Some(replayed_trials);
+    }
+
     /// Sort trials.csv and record the end of the experiment in meta.json: the steps of
     /// the trials this session wrote, the steps it played (fewer when settings shared
     /// trials) and its wall time, `steps_per_s` being played steps per second (unless

@@ -20,7 +20,7 @@ use crate::runs::sweep::NoProgress;
 use crate::study::budget::{self, Budget};
 use crate::study::file::StudyFile;
 use crate::study::record::StudyRecord;
-use affectrl_shared::config::Setting;
+use affectrl_shared::config::{Config, Setting};
 use anyhow::{bail, Context};
 use serde_json::json;
 use std::io::{BufRead, BufReader, Write};
@@ -291,6 +291,23 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
     }
     let mut results = ResultsDir::open(&out, &config, &study.settings)?;
     std::fs::create_dir_all(out.join(AFFECT_DIR))?;
+    // A run that goes on from its checkpoint goes on with its recording: made with
+    // another source or config, it is refused before anything starts.
+    for (setting, run) in results.resume.keys() {
+        let recording = affect_recording(&out, *setting, *run);
+        let made_in = affect_proc::record::config_fingerprint(&session_config(&config, *setting));
+        if let Err(e) = affect_proc::record::check_made_with(
+            &recording,
+            &config.affect.source.to_string(),
+            Some(&made_in),
+        ) {
+            bail!(
+                "{e} (this study's affect is {}); remove {} to play setting {setting} run {run} again from its first trial",
+                config.affect.source,
+                crate::results::checkpoints::path(&out, *setting, *run).display()
+            );
+        }
+    }
 
     affectrl_ipc::say!(
         "affectrl study: planning participant {}'s time (the runs played with the oracle)…",
@@ -396,10 +413,8 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
         );
         first_of_sitting = false;
         previous_break = planned.break_after;
-        let mut session_config = config.clone();
-        session_config.experiment.setting = setting;
         let launch = LaunchOptions {
-            config: session_config,
+            config: session_config(&config, setting),
             out: out.clone(),
             agents: 1,
             pairs: 1,
@@ -511,6 +526,20 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
             options.file.display()
         );
     }
+    // meta.json counts the faults of the whole study, every sitting: the restarts of
+    // the study's record, the judged steps without affect of its rows.
+    let (mut affect, mut pairs, mut replayed) = (0u32, 0u32, 0u64);
+    {
+        let r = record.lock().unwrap_or_else(|p| p.into_inner());
+        for e in r.events.iter().filter(|e| e.event == "restarts") {
+            let n = |k: &str| e.detail[k].as_u64().unwrap_or(0);
+            affect += n("affect") as u32;
+            pairs += n("pairs") as u32;
+            replayed += n("replayed_trials");
+        }
+    }
+    let missing = results.missing_affect_in_rows()?;
+    results.set_fault_counts((affect, missing), (pairs, replayed));
     results.finish(steps, steps, wall_s)?;
     let report = crate::analysis::report::write_report(&out, &out)?;
     {
@@ -528,6 +557,13 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
         steps,
         wall_s,
     })
+}
+
+/// The config of the session of one of `setting`'s runs.
+fn session_config(config: &Config, setting: Setting) -> Config {
+    let mut c = config.clone();
+    c.experiment.setting = setting;
+    c
 }
 
 fn affectrl_gateway_plan(
