@@ -506,3 +506,71 @@ fn a_killed_study_resumes_and_a_killed_world_restarts_its_pair_from_the_last_che
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A study whose face is a set of labelled stills (`faces:DIR`, built by
+/// `affect-proc/python/make_face_set.py` from the test-data packages' photos): no
+/// camera, so nothing to calibrate and no face to wait for. It plays to its end with
+/// the participant's page open, and its trials equal those of the in-process run of
+/// its config (the source is deterministic) and of a replay of its recording.
+#[test]
+fn a_study_of_face_stills_plays_without_a_camera() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let trials = 8;
+    let dir = folder("study-faces", trials);
+    let venv = affect_proc::live::find_venv(None).unwrap();
+    let o = Command::new(&venv.python)
+        .arg(Path::new(common::ROOT).join("affect-proc/python/make_face_set.py"))
+        .arg(dir.join("set"))
+        .args(["--difficulty", "0.3", "--per-class", "6"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The study file of `folder`, with the face set, waiting for a face (the default).
+    let text = std::fs::read_to_string(dir.join("study.toml"))
+        .unwrap()
+        .replace("affect = \"video:faces.mp4\"", "affect = \"faces:set\"")
+        .replace("wait_for_face = false", "wait_for_face = true");
+    std::fs::write(dir.join("study.toml"), text).unwrap();
+    let res = dir.join("res");
+    let study = Study::start(&dir, false);
+    let (ok, stderr) = study.finish(Duration::from_secs(240));
+    assert!(ok, "the study failed: {stderr}");
+    assert_eq!(rows(&res), trials, "{stderr}");
+    assert_replay_equals(&dir, trials);
+    // The in-process run of the folder's config (faces:set in it).
+    let alone = dir.join("alone");
+    let o = Command::new(affectrl())
+        .args([
+            "run",
+            "--in-process",
+            "--threads",
+            "1",
+            "--setting",
+            "a",
+            "--runs",
+            "1",
+        ])
+        .arg("--config")
+        .arg(res.join("config.toml"))
+        .arg("--out")
+        .arg(&alone)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(
+        trials_and_missing(&res),
+        trials_and_missing(&alone),
+        "the study's trials and the in-process run's"
+    );
+    let events: Vec<Value> = meta(&res)["study"]["events"].as_array().unwrap().clone();
+    let names: Vec<&str> = events.iter().filter_map(|e| e["event"].as_str()).collect();
+    // No calibration (no camera) and no hold (no face to wait for).
+    assert!(
+        names.contains(&"no_calibration")
+            && !names.contains(&"calibrated")
+            && !names.iter().any(|n| n.starts_with("hold")),
+        "{names:?}"
+    );
+    println!("a faces:DIR study: {trials} trials equal to the in-process run's; events {names:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,6 +1,8 @@
 //! Where the participant is: consent → instructions → calibration (a smile, then a
 //! fearful face, each read by the classifier) → the task, with breaks between runs →
 //! the end. Kept in the gateway, not in a page, so a reloaded page shows the same.
+//! Without a camera (`Plan::no_camera`: a set of stills) there is no calibration: the
+//! instructions lead to the task.
 
 use crate::protocol::{emit, Event, Plan};
 use affectrl_shared::messages::{Affect, Expression};
@@ -35,23 +37,28 @@ pub struct Flow {
     /// Time spent in breaks this sitting.
     pub break_time: Duration,
     break_started: Option<Instant>,
+    /// The face comes from frames to calibrate on (not `Plan::no_camera`).
+    calibrate: bool,
 }
 
 impl Flow {
     pub fn new(plan: &Plan) -> Flow {
+        let calibrate = !plan.no_camera;
+        let phase = match (plan.consented, calibrate) {
+            (false, _) => Phase::Consent,
+            (true, true) => Phase::CalibrateSmile,
+            (true, false) => Phase::Task,
+        };
         Flow {
-            phase: if plan.consented {
-                Phase::CalibrateSmile
-            } else {
-                Phase::Consent
-            },
+            phase,
             smile: None,
             fear: None,
             reading: None,
             break_until: None,
-            task_started: None,
+            task_started: (phase == Phase::Task).then(Instant::now),
             break_time: Duration::ZERO,
             break_started: None,
+            calibrate,
         }
     }
 
@@ -65,7 +72,12 @@ impl Flow {
                 true
             }
             (Phase::Instructions, "instructions_done") => {
-                self.phase = Phase::CalibrateSmile;
+                if self.calibrate {
+                    self.phase = Phase::CalibrateSmile;
+                } else {
+                    self.phase = Phase::Task;
+                    self.task_started.get_or_insert(now);
+                }
                 true
             }
             (Phase::Break, "continue") if self.break_until.is_none_or(|t| now >= t) => {
@@ -183,6 +195,27 @@ mod tests {
         assert_eq!(f.phase, Phase::CalibrateFear, "no face, no reading");
         f.reading(&face(Expression::Fear, 0.8), now);
         assert_eq!(f.phase, Phase::Task);
+        assert!(f.ready());
+    }
+
+    #[test]
+    fn without_a_camera_the_instructions_lead_to_the_task() {
+        let stills = Plan {
+            no_camera: true,
+            ..Default::default()
+        };
+        let mut f = Flow::new(&stills);
+        let now = Instant::now();
+        assert!(f.act("consent", now));
+        assert!(f.act("instructions_done", now));
+        assert_eq!(f.phase, Phase::Task);
+        assert!(f.ready());
+        assert!(f.task_started.is_some());
+        // A resumed study of stills: consent given, no calibration.
+        let f = Flow::new(&Plan {
+            consented: true,
+            ..stills
+        });
         assert!(f.ready());
     }
 

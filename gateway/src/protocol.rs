@@ -24,6 +24,11 @@ pub struct Plan {
     pub break_s: f64,
     pub wait_for_face: bool,
     pub no_face_warning_s: f64,
+    /// The face is a set of labelled stills (`faces:DIR`), not a camera or a video: no
+    /// frames to calibrate on or to watch, so the participant goes from the
+    /// instructions to the task and no step waits for a face.
+    #[serde(default)]
+    pub no_camera: bool,
 }
 
 /// A session the study starts (its agents wait for the gateway: the first step comes

@@ -612,10 +612,8 @@ fn poll(
         state.paused.load(Ordering::Relaxed),
         paced,
         state.participants.load(Ordering::Relaxed),
-        state
-            .plan
-            .wait_for_face
-            .then_some(state.plan.no_face_warning_s),
+        // Without a camera (stills) there is no face to wait for.
+        (state.plan.wait_for_face && !state.plan.no_camera).then_some(state.plan.no_face_warning_s),
         no_face_s,
     );
     if live.started.is_some() && live.hold != HoldKind::Release {

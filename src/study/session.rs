@@ -345,6 +345,13 @@ pub fn run_study(options: &StudyOptions) -> anyhow::Result<StudyOutcome> {
         if options.resume { "resumed" } else { "started" },
         json!({"runs_done": done_runs.len(), "planned_s": plan.total_s()}),
     );
+    if !study.affect.is_live() {
+        // `faces:DIR`: stills shown to the classifier, no camera.
+        record.push(
+            "no_calibration",
+            json!({"why": format!("{}: a set of stills, no camera to calibrate", study.affect)}),
+        );
+    }
     record.save(&out)?;
     let consented = record.consent.is_some();
     let record = Arc::new(Mutex::new(record));
@@ -586,6 +593,7 @@ fn affectrl_gateway_plan(
         "break_s": plan.break_s,
         "wait_for_face": study.faults.wait_for_face,
         "no_face_warning_s": study.faults.no_face_warning_s,
+        "no_camera": !study.affect.is_live(),
     })
     .to_string())
 }
