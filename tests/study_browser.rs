@@ -10,7 +10,10 @@
 //! folder's trials equal a replay of its recording. A second study of two runs, in
 //! three sittings, holds for a missing face (the video then shows an empty frame for
 //! a while) and for a closed participant tab, rests in a break, is aborted from the
-//! experimenter page, loses its gateway, and is resumed to its end.
+//! experimenter page, loses its gateway, and is resumed to its end. A third study's
+//! world process, then its agent process, is SIGKILLed: both pages follow the
+//! restarted pair (the same session, the robot drawn where the new world published it,
+//! the trials going on) to the end.
 //!
 //! With `AFFECTRL_STUDY_SCREENSHOTS=DIR` the test also saves both pages as PNG there
 //! (the screenshots of docs/study.md).
@@ -1040,6 +1043,255 @@ fn a_study_waits_for_its_participant_and_a_face_rests_stops_when_aborted_or_its_
             .iter()
             .any(|(e, v)| e == "stopped" && v.to_string().contains("the web gateway")),
         "{events:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The world's published pose (the test's `watch`) is on the participant's canvas: the
+/// study held (paused from the experimenter page) so the pose stays, the canvas red
+/// half a radius behind it and not three radii behind. Returns the held step.
+fn robot_on_canvas(
+    d: &Driver,
+    (participant_window, experimenter_window): (&str, &str),
+    watch: &mut Watch,
+    what: &str,
+) -> affectrl_shared::messages::ViewMsg {
+    d.switch(experimenter_window);
+    d.js("document.getElementById('pause').click()");
+    d.wait(
+        "the pause",
+        Duration::from_secs(10),
+        "return document.getElementById('hold').textContent === 'pause'",
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let held = watch.drain().expect("a step before the pause");
+    std::thread::sleep(Duration::from_millis(700));
+    let still = watch.drain().unwrap();
+    assert_eq!(
+        held.view.seq, still.view.seq,
+        "{what}: a step was taken while paused"
+    );
+    d.switch(participant_window);
+    d.wait(
+        &format!("{what}: the page to draw the held step"),
+        Duration::from_secs(10),
+        &format!(
+            "return !!(window.studyState && window.studyState.step && window.studyState.step.seq === {})",
+            still.view.seq
+        ),
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let (x, y, heading) = (
+        still.view.after.x,
+        still.view.after.y,
+        still.view.after.heading,
+    );
+    let rgb = pixel_at(d, x, y, heading, 0.5);
+    assert!(
+        robot_red(&rgb),
+        "{what}: the canvas half a radius behind the published pose ({x}, {y}) is {rgb:?}, not the robot's red"
+    );
+    assert!(
+        !robot_red(&pixel_at(d, x, y, heading, 3.0)),
+        "{what}: the canvas three radii behind the pose ({x}, {y}) is the robot's red too"
+    );
+    d.switch(experimenter_window);
+    d.js("document.getElementById('resume').click()");
+    d.wait(
+        "the resume",
+        Duration::from_secs(10),
+        "return document.getElementById('hold').textContent !== 'pause'",
+    );
+    still
+}
+
+/// trials.csv's rows without `missing_affect` and `wall_s` (a replay misses no judged
+/// step).
+fn trials_without_missing(out: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("trials.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| head.iter().position(|h| *h == name).unwrap();
+    let (missing, wall) = (col("missing_affect"), col("wall_s"));
+    lines
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != missing && *i != wall)
+                .map(|(_, v)| v)
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn the_pages_follow_the_pair_restarted_after_its_world_then_its_agent_process_was_killed() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    // One run of 14 trials, feedback in trials 2-13, a checkpoint every 3 trials.
+    let k = 3;
+    let trials = 14;
+    let dir = study_folder(
+        "study-browser-pair",
+        trials,
+        (2, trials - 1),
+        1,
+        0.02,
+        "every_minutes = 0",
+        "wait_for_face = false",
+        0,
+    );
+    let exp = dir.join("exp.toml");
+    let mut config = affectrl_shared::config::Config::from_file(&exp).unwrap();
+    config.checkpoint.every_trials = k;
+    std::fs::write(&exp, config.to_toml()).unwrap();
+    let res = dir.join("res");
+    let mut study = start_study(&dir, false);
+    let d = Driver::start();
+    let participant_window = d.window();
+    let experimenter_window = d.new_window();
+    d.switch(&experimenter_window);
+    d.goto(&study.experimenter);
+    d.switch(&participant_window);
+    walk_to_the_task(&d, &study.participant, true, None);
+    let id = newest_session(&study, None);
+    let mut watch = Watch::join(&id);
+    let windows = (participant_window.as_str(), experimenter_window.as_str());
+    let t = Instant::now();
+    while watch.drain().is_none() {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "no step within 30 s of the task"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    robot_on_canvas(&d, windows, &mut watch, "before the kill");
+
+    // The world is killed once a checkpoint is behind the rows (4 rows: the checkpoint
+    // of trial 3), then the agent process of the restarted pair (8 rows).
+    let mut seen = Vec::new();
+    for (comm, name, at_rows) in [
+        ("world-proc", "world-proc 0", k + 1),
+        ("agent-proc", "agent-proc 0", 2 * k + 2),
+    ] {
+        let t = Instant::now();
+        while common::rows(&res) < at_rows as usize {
+            assert!(
+                t.elapsed() < Duration::from_secs(180),
+                "{} rows after 180 s: {}",
+                common::rows(&res),
+                study.stderr.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let pid = child_named(study.child.id(), comm).unwrap_or_else(|| panic!("no {comm}"));
+        let before = watch.drain().expect("steps before the kill");
+        let rows_at_kill = common::rows(&res);
+        // SAFETY: kill(2) on a pid of our own child's child, read just now.
+        assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+        let t = Instant::now();
+        while !study.stderr.lock().unwrap().contains(&format!(
+            "{name} (pid {pid}) was killed by signal 9 (SIGKILL); restarting its pair"
+        )) {
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "no restart line for {name}: {}",
+                study.stderr.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let killed_at = before.view.trial;
+
+        // The restarted world counts its steps from 0 again (`View::seq` on `watch`),
+        // from the trial after the run's last checkpoint: the test's own subscriber
+        // sees its first steps (fewer than the dead pair had taken), in the same
+        // session. Both pages show them, still connected: the robot drawn where the new
+        // world published it.
+        let t = Instant::now();
+        let first = loop {
+            if let Some(v) = watch.drain().filter(|v| v.view.seq < before.view.seq) {
+                break v;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(60),
+                "no step of the pair restarted after {name}'s kill within 60 s: {}",
+                study.stderr.lock().unwrap()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        let first_trial = first.view.trial;
+        // It goes on after the checkpoint, at or before the trial the dead pair was
+        // in: the task went back.
+        assert!(
+            first_trial > 1 && first_trial <= killed_at,
+            "the restarted pair's first step seen {:?} (the dead one's last: {:?})",
+            first.view,
+            before.view
+        );
+        let after = robot_on_canvas(&d, windows, &mut watch, &format!("after {name}'s kill"));
+        d.switch(&participant_window);
+        assert_eq!(
+            d.js("return document.getElementById('conn').textContent"),
+            json!("connected")
+        );
+        assert_eq!(
+            newest_session(&study, None),
+            id,
+            "the restart is in the same session"
+        );
+        // The trials go on, on both pages: the experimenter's shows the trial and step,
+        // the participant's the trial.
+        let next = after.view.trial + 1;
+        d.switch(&experimenter_window);
+        d.wait(
+            &format!("the experimenter page to show trial {next} after {name}'s kill"),
+            Duration::from_secs(120),
+            &format!(
+                "const s = window.studyState; return !!(s && s.step && s.step.trial >= {next}) && document.getElementById('trial').textContent === `${{s.step.trial}} of {trials}` && document.getElementById('step').textContent === String(s.step.step) && document.getElementById('conn').textContent === 'connected'"
+            ),
+        );
+        d.switch(&participant_window);
+        d.wait(
+            &format!("the participant page to show trial {next} after {name}'s kill"),
+            Duration::from_secs(30),
+            &format!(
+                "const s = window.studyState; return !!(s && s.step && s.step.trial >= {next}) && document.getElementById('task-status').textContent.includes(`trial ${{s.step.trial}} of {trials}`)"
+            ),
+        );
+        robot_on_canvas(
+            &d,
+            windows,
+            &mut watch,
+            &format!("trials after {name}'s kill"),
+        );
+        seen.push(format!(
+            "{name} killed at trial {killed_at} ({rows_at_kill} rows), the pages showed the restarted pair from trial {first_trial} on"
+        ));
+    }
+    drop(watch);
+
+    let (status, stderr) = wait_end(&mut study, Duration::from_secs(240));
+    assert!(status.success(), "the study failed: {stderr}");
+    assert_eq!(common::rows(&res), trials as usize, "{stderr}");
+    let events = event_names(&res);
+    let restarts: Vec<&Value> = events
+        .iter()
+        .filter(|(e, _)| e == "restarts")
+        .map(|(_, v)| v)
+        .collect();
+    assert_eq!(restarts.len(), 1, "{events:?}");
+    assert_eq!(restarts[0]["detail"]["pairs"], json!(2), "{events:?}");
+    d.switch(&participant_window);
+    d.wait("the end page", Duration::from_secs(20), &shown("end"));
+    let replay = dir.join("replay");
+    replay_study_run(&res, &replay);
+    assert_eq!(
+        trials_without_missing(&replay),
+        trials_without_missing(&res)
+    );
+    println!(
+        "pages through pair restarts: {}; the robot drawn where the new world published it",
+        seen.join("; ")
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
