@@ -15,14 +15,15 @@ use std::time::{Duration, Instant};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
+/// The venv, found as the affect process finds it (`$AFFECTRL_VENV`, else the
+/// repository's `.venv`).
+fn venv() -> affect_proc::live::Venv {
+    affect_proc::live::find_venv(None)
+        .unwrap_or_else(|e| panic!("the live trio tests need the venv: {e}"))
+}
+
 fn venv_python() -> PathBuf {
-    let py = Path::new(ROOT).join(".venv/bin/python");
-    assert!(
-        py.exists(),
-        "no venv at {}/.venv: the live trio tests need it; run `bash scripts/setup-python.sh`",
-        ROOT
-    );
-    py
+    venv().python
 }
 
 /// The path of a test file shipped in an installed package.
@@ -105,7 +106,7 @@ fn run_live(dir: &Path, affect: &str, session: &str) -> LiveRun {
         .arg("--out")
         .arg(&out)
         .args(["--session", session])
-        .env("AFFECTRL_VENV", Path::new(ROOT).join(".venv"))
+        .env("AFFECTRL_VENV", venv().dir)
         .env("AFFECTRL_AFFECT_RECORD", &record)
         .output()
         .unwrap();
@@ -302,9 +303,7 @@ fn a_killed_pair_leaves_a_recording_that_replays_the_run() {
     let (out, record) = (t.0.join("out"), t.0.join("affect.jsonl"));
     let spec = format!("video:{}", video.display());
     let session = format!("lk{}", std::process::id() % 100_000);
-    let venv = std::env::var_os("AFFECTRL_VENV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(ROOT).join(".venv"));
+    let venv = venv().dir;
     let mut running = Running::start_with_env(
         &[
             "run",
