@@ -7,7 +7,8 @@
 //! checkpoint; a SIGKILLed study is resumed (`--resume`) from that checkpoint, its
 //! recording cut back to it. Each time the study ends well, reports the restart, and
 //! its trials equal `affectrl run --affect replay:RECORDING` of the run's recording
-//! (but for the judged steps without affect, which the replay does not miss).
+//! (but for the judged steps without affect, which the replay does not miss). A
+//! gateway sent SIGTERM ends, and the study stops with a line naming it.
 
 mod common;
 use affectrl::bench::ws_page::{Role, WsPage};
@@ -572,5 +573,54 @@ fn a_study_of_face_stills_plays_without_a_camera() {
         "{names:?}"
     );
     println!("a faces:DIR study: {trials} trials equal to the in-process run's; events {names:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The web gateway ends on SIGTERM, as every process of the project does, and the
+/// study stops with one line naming it and saying how to go on; nothing of its
+/// session is left in shared memory.
+#[test]
+fn a_gateway_sent_sigterm_ends_and_the_study_stops_with_a_line_naming_it() {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|p| p.into_inner());
+    let dir = folder("study-gateway-term", 200);
+    let res = dir.join("res");
+    let study = Study::start(&dir, false);
+    wait_for("a finished trial", Duration::from_secs(120), || {
+        rows(&res) >= 1
+    });
+    let agent = study.child_pid("agent-proc");
+    let cmdline = std::fs::read(format!("/proc/{agent}/cmdline")).unwrap();
+    let args: Vec<String> = cmdline
+        .split(|b| *b == 0)
+        .map(|a| String::from_utf8_lossy(a).into_owned())
+        .collect();
+    let session = args
+        .iter()
+        .position(|a| a == "--session")
+        .map(|i| args[i + 1].clone())
+        .unwrap_or_else(|| panic!("no --session in the agent's arguments {args:?}"));
+    // /proc truncates a command's name to 15 bytes.
+    let gateway = study.child_pid("affectrl-gatewa");
+    kill(gateway, libc::SIGTERM);
+    let (ok, stderr) = study.finish(Duration::from_secs(30));
+    assert!(!ok, "the study went on without its gateway: {stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("the web gateway"))
+        .unwrap_or_else(|| panic!("no line naming the gateway: {stderr}"));
+    assert!(
+        line.contains(&format!("pid {gateway}")) && line.contains("--resume"),
+        "{line}"
+    );
+    assert!(
+        !Path::new(&format!("/proc/{gateway}")).exists(),
+        "the gateway (pid {gateway}) still runs after SIGTERM"
+    );
+    assert!(
+        rows(&res) < 200,
+        "the run ended before the SIGTERM: {stderr}"
+    );
+    common::assert_clean(&session);
+    println!("the gateway sent SIGTERM: {line}");
     let _ = std::fs::remove_dir_all(&dir);
 }
