@@ -392,20 +392,8 @@ fn a_killed_pair_leaves_a_recording_that_replays_the_run() {
     );
     // The recording replays the run: every trial once, as the trio played it.
     let replay = t.0.join("replay");
-    let o = Command::new(affectrl())
-        .args(["run", "--in-process", "--threads", "1", "--config"])
-        .arg(out.join("config.toml"))
-        .arg("--affect")
-        .arg(format!("replay:{}", record.display()))
-        .arg("--out")
-        .arg(&replay)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "replay failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let record = format!("replay:{}", record.display());
+    common::run_in_process_with(&out.join("config.toml"), &replay, &["--affect", &record]);
     let (played, replayed) = (rows_without_missing(&out), rows_without_missing(&replay));
     assert_eq!(played.len() as u32, trials, "{played:?}");
     assert_eq!(

@@ -540,24 +540,11 @@ fn a_study_of_face_stills_plays_without_a_camera() {
     assert_replay_equals(&dir, trials);
     // The in-process run of the folder's config (faces:set in it).
     let alone = dir.join("alone");
-    let o = Command::new(affectrl())
-        .args([
-            "run",
-            "--in-process",
-            "--threads",
-            "1",
-            "--setting",
-            "a",
-            "--runs",
-            "1",
-        ])
-        .arg("--config")
-        .arg(res.join("config.toml"))
-        .arg("--out")
-        .arg(&alone)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    common::run_in_process_with(
+        &res.join("config.toml"),
+        &alone,
+        &["--setting", "a", "--runs", "1"],
+    );
     assert_eq!(
         trials_and_missing(&res),
         trials_and_missing(&alone),

@@ -116,16 +116,24 @@ pub fn rows(out: &Path) -> usize {
 }
 
 pub fn run_in_process(config: &Path, out: &Path) {
+    run_in_process_with(config, out, &[]);
+}
+
+/// `affectrl run --in-process --threads 1 --config CONFIG --out OUT` with `extra`
+/// arguments (a setting, a replayed recording, …); panics with its stderr if it fails.
+#[allow(dead_code)]
+pub fn run_in_process_with(config: &Path, out: &Path, extra: &[&str]) {
     let o = Command::new(affectrl())
         .args(["run", "--in-process", "--threads", "1", "--config"])
         .arg(config)
         .arg("--out")
         .arg(out)
+        .args(extra)
         .output()
         .unwrap();
     assert!(
         o.status.success(),
-        "in-process run failed: {}",
+        "in-process run {extra:?} failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
 }
@@ -250,32 +258,11 @@ pub fn children_of(pid: u32) -> Vec<(i32, String)> {
 /// affect recording into `out`; panics with the command's stderr if it fails.
 #[allow(dead_code)]
 pub fn replay_study_run(res: &Path, out: &Path) {
-    let o = Command::new(affectrl())
-        .args([
-            "run",
-            "--in-process",
-            "--threads",
-            "1",
-            "--setting",
-            "a",
-            "--runs",
-            "1",
-            "--config",
-        ])
-        .arg(res.join("config.toml"))
-        .arg("--affect")
-        .arg(format!(
-            "replay:{}",
-            res.join("affect/a-run00.jsonl").display()
-        ))
-        .arg("--out")
-        .arg(out)
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "replay failed: {}",
-        String::from_utf8_lossy(&o.stderr)
+    let record = format!("replay:{}", res.join("affect/a-run00.jsonl").display());
+    run_in_process_with(
+        &res.join("config.toml"),
+        out,
+        &["--setting", "a", "--runs", "1", "--affect", &record],
     );
 }
 
