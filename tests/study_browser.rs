@@ -1225,10 +1225,12 @@ fn the_pages_follow_the_pair_restarted_after_its_world_then_its_agent_process_wa
             std::thread::sleep(Duration::from_millis(5));
         };
         let first_trial = first.view.trial;
-        // It goes on after the checkpoint, at or before the trial the dead pair was
-        // in: the task went back.
+        // It goes on from the trial after a checkpoint (one every k trials), at most
+        // one trial past the last step the watch saw of the dead pair: a kill just
+        // after a trial's last step (and its checkpoint) restarts at the next trial,
+        // one later inside a trial goes back to the trial after the last checkpoint.
         assert!(
-            first_trial > 1 && first_trial <= killed_at,
+            first_trial > 1 && (first_trial - 1) % k as u32 == 0 && first_trial <= killed_at + 1,
             "the restarted pair's first step seen {:?} (the dead one's last: {:?})",
             first.view,
             before.view
