@@ -1230,7 +1230,7 @@ fn the_pages_follow_the_pair_restarted_after_its_world_then_its_agent_process_wa
         // after a trial's last step (and its checkpoint) restarts at the next trial,
         // one later inside a trial goes back to the trial after the last checkpoint.
         assert!(
-            first_trial > 1 && (first_trial - 1) % k as u32 == 0 && first_trial <= killed_at + 1,
+            first_trial > 1 && (first_trial - 1) % k == 0 && first_trial <= killed_at + 1,
             "the restarted pair's first step seen {:?} (the dead one's last: {:?})",
             first.view,
             before.view
