@@ -132,3 +132,96 @@ fn layouts_name_every_message_with_its_iceoryx2_type_name() {
     }
     assert_eq!(v["iceoryx2"], "0.10.0");
 }
+
+#[test]
+fn session_records_prints_each_finished_trial_as_trials_csv_holds_it_until_the_session_ends() {
+    let scratch = Scratch::new("clients-records");
+    let cfg = scratch.config("b.toml", CFG);
+    let id = session_id("rec");
+    let out = scratch.path("out");
+    // Not running yet: one line, and a failure.
+    let (ok, _, err) = affectrl_out(&["session", "records", &id]);
+    assert!(!ok);
+    assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+    assert!(
+        err.contains(&format!("session {id} is not running")),
+        "{err}"
+    );
+
+    // With --wait it starts before the session (held until one client subscribes to the
+    // results) and follows it to its end by itself.
+    let follower = Command::new(affectrl())
+        .args(["session", "records", &id, "--wait"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = Running::start(
+        &[
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--session",
+            &id,
+            "--agents",
+            "2",
+            "--hold-for-clients",
+            "1",
+        ],
+        false,
+    );
+    let (ok, err) = run.finish(Duration::from_secs(180));
+    assert!(ok, "{err}");
+    let followed = wait_output(follower, Duration::from_secs(30));
+    assert!(followed.status.success(), "{followed:?}");
+    let text = String::from_utf8(followed.stdout).unwrap();
+    let stderr = String::from_utf8_lossy(&followed.stderr).to_string();
+    assert!(stderr.contains(&format!("session {id} ended")), "{stderr}");
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("setting,run,trial,steps,censored,social_steps,missing_affect,wall_s,agent")
+    );
+    // Each printed trial is a row of trials.csv (its first seven columns), once, and
+    // the agents held their first step for it, so every row is there.
+    let rows: std::collections::HashSet<String> = std::fs::read_to_string(out.join("trials.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').take(7).collect::<Vec<_>>().join(","))
+        .collect();
+    let mut printed = std::collections::HashSet::new();
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), 9, "{line}");
+        let agent: u32 = fields[8].parse().unwrap();
+        assert!(agent < 2, "{line}");
+        let row = fields[..7].join(",");
+        assert!(rows.contains(&row), "{line} is no row of trials.csv");
+        assert!(printed.insert(row), "{line} printed twice");
+    }
+    assert_eq!(printed, rows, "the printed trials are trials.csv's");
+    assert!(
+        stderr.contains(&format!("{} records", printed.len())),
+        "{stderr}"
+    );
+    assert_clean(&id);
+}
+
+/// The output of `child` once it ends; killed (and the test failed) after `timeout`.
+fn wait_output(mut child: std::process::Child, timeout: Duration) -> std::process::Output {
+    let deadline = std::time::Instant::now() + timeout;
+    while child.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() >= deadline {
+            let _ = child.kill();
+            panic!(
+                "{:?} did not end within {timeout:?}",
+                child.wait_with_output()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}

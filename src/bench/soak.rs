@@ -1,7 +1,7 @@
 //! `affectrl bench soak`: a long session under the conditions of a study, watched for
 //! leaks. The trio runs several agents with a live source (a video, its judged steps
-//! paced), a terminal viewer (`view --frames`) and a results client (this process, a
-//! subscriber of the session's results) attached, and the affect source is replaced
+//! paced), a terminal viewer (`view --frames`) and a results client (`affectrl session
+//! records ID`, its lines counted here) attached, and the affect source is replaced
 //! every few seconds (`affectrl affect --session ID`). Every `--sample-s` seconds it
 //! reads each process's resident memory (`VmRSS`) and open file descriptors from
 //! `/proc`, and the session's files in `/dev/shm`; at the end it prints, per process,
@@ -18,7 +18,7 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -238,32 +238,35 @@ fn spawn(exe: &Path, args: &[String], log: &Path, grace: Duration) -> anyhow::Re
     Ok(Reaped { child, grace })
 }
 
-/// A results client: subscribes to the session's trial records and counts them until
-/// `stop`.
+/// The results client `affectrl session records ID`, its own process (so its memory is
+/// not this one's sample log): a thread counts the lines it prints, the header aside.
 fn results_client(
-    session: Session,
-    stop: Arc<AtomicBool>,
+    exe: &Path,
+    id: &str,
+    grace: Duration,
     received: Arc<AtomicU64>,
-) -> std::thread::JoinHandle<anyhow::Result<()>> {
-    std::thread::spawn(move || {
-        let node = session.node("soakclient")?;
-        let service = ipc::results_service(&node, &session)?;
-        let subscriber = service
-            .subscriber_builder()
-            .create()
-            .map_err(ipc::err("creating the results subscriber"))?;
-        while !stop.load(Ordering::Relaxed) {
-            while subscriber
-                .receive()
-                .map_err(ipc::err("receiving a trial record"))?
-                .is_some()
-            {
+) -> anyhow::Result<(Reaped, std::thread::JoinHandle<()>)> {
+    let mut child = Command::new(exe)
+        .args(["session", "records", id])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .with_context(|| format!("starting {} session records {id}", exe.display()))?;
+    let stdout = child.stdout.take().context("the results client's output")?;
+    let counter = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut reader = std::io::BufReader::new(stdout);
+        let mut line = String::new();
+        let mut header = true;
+        while reader.read_line(&mut line).is_ok_and(|n| n > 0) {
+            if !std::mem::take(&mut header) {
                 received.fetch_add(1, Ordering::Relaxed);
             }
-            std::thread::sleep(Duration::from_millis(20));
+            line.clear();
         }
-        Ok(())
-    })
+    });
+    Ok((Reaped { child, grace }, counter))
 }
 
 /// Run the soak; `progress` gets a line at every sample.
@@ -339,9 +342,8 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
         Path::new("/dev/null"),
         grace,
     )?;
-    let stop_client = Arc::new(AtomicBool::new(false));
     let received = Arc::new(AtomicU64::new(0));
-    let client = results_client(session.clone(), stop_client.clone(), received.clone());
+    let (mut client, counter) = results_client(&opts.exe, &id, grace, received.clone())?;
 
     let t0 = Instant::now();
     let total = Duration::from_secs_f64(opts.minutes * 60.0);
@@ -353,11 +355,15 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
     let mut swaps = 0u64;
     let mut samples = Vec::new();
     let mut shm = Vec::new();
-    let me = std::process::id();
     let mut failure = None;
     while t0.elapsed() < total {
         if run.exited() {
             failure = Some("the session ended before the soak did");
+            break;
+        }
+        if client.exited() {
+            failure =
+                Some("the results client (`affectrl session records`) ended before the soak did");
             break;
         }
         let now = Instant::now();
@@ -384,7 +390,7 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
             let mut procs: Vec<(String, u32)> = vec![
                 ("launcher".into(), run.pid()),
                 ("viewer".into(), viewer.pid()),
-                ("results client".into(), me),
+                ("results client".into(), client.pid()),
             ];
             // One affect process serves at a time: the newest replacement still
             // running, else the launcher's own. A replaced one still handing over is
@@ -423,8 +429,8 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    stop_client.store(true, Ordering::Relaxed);
-    let client_result = client.join();
+    let client_status = client.stop();
+    let _ = counter.join();
     viewer.stop();
     for r in &mut replacements {
         r.stop();
@@ -444,10 +450,8 @@ pub fn soak(opts: &SoakOptions, mut progress: impl FnMut(&str)) -> anyhow::Resul
             log.trim_end()
         );
     }
-    match client_result {
-        Ok(Ok(())) => {}
-        Ok(Err(e)) => return Err(e.context("bench soak: the results client")),
-        Err(_) => bail!("bench soak: the results client panicked"),
+    if !client_status.is_some_and(|s| s.success()) {
+        bail!("bench soak: the results client (`affectrl session records {id}`) failed: {client_status:?}");
     }
     let _ = std::fs::remove_dir_all(&work);
     let warmup_s = opts.warmup_minutes * 60.0;

@@ -23,6 +23,17 @@ pub enum SessionCommand {
     /// types, iceoryx2 type names) and the values of their kind fields, as JSON: what
     /// clients in other languages check their definitions against.
     Layouts,
+    /// Follow session ID's trial records: a CSV header, then one line per finished
+    /// trial (agent, setting, run, trial, steps, social steps, missing affect, censored,
+    /// wall seconds) as the agents finish them, from the moment it joins until the
+    /// session ends or Ctrl-C. A results client for shells and notebooks.
+    Records {
+        /// The session id.
+        id: String,
+        /// Wait for the session to start instead of failing when it is not running.
+        #[arg(long)]
+        wait: bool,
+    },
 }
 
 /// Print to stdout; a closed pipe (`| head`) ends the output quietly.
@@ -49,6 +60,27 @@ pub fn session(command: SessionCommand) -> anyhow::Result<ExitStatus> {
             }
             session.check_owned()?;
             emit(&std::fs::read_to_string(&path)?)?;
+            Ok(0)
+        }
+        SessionCommand::Records { id, wait } => {
+            ipc::init_iox_logging();
+            let session = Session::new(&id)?;
+            // SIGINT, SIGTERM and SIGHUP end it between two records.
+            ipc::install_stop_handler()?;
+            crate::results::follow::wait_for(&session, wait)?;
+            let followed = crate::results::follow::follow(&session, &mut std::io::stdout().lock())?;
+            let lost = if followed.lost > 0 {
+                format!(
+                    ", {} lost (the subscriber's buffer overflowed)",
+                    followed.lost
+                )
+            } else {
+                String::new()
+            };
+            eprintln!(
+                "affectrl: session records: {} records{lost}; {}",
+                followed.records, followed.ended
+            );
             Ok(0)
         }
         SessionCommand::Layouts => {

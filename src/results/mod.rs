@@ -12,6 +12,7 @@
 
 pub mod checkpoints;
 pub mod disk;
+pub mod follow;
 pub mod merge;
 pub mod shard;
 pub mod trials;
