@@ -288,6 +288,8 @@ impl<const H: usize> Agent<H> {
 impl<const H: usize> Learner for Agent<H> {
     fn save(&self, out: &mut Vec<u8>) {
         let rng = serde_json::to_vec(&self.rng).expect("the random generator serialises");
+        // One allocation of the whole state, not a chain of doublings per checkpoint.
+        out.reserve(16 + rng.len() + 4 * self.nets.params().count());
         for n in [
             H as u32,
             self.nets.used() as u32,

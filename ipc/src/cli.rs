@@ -140,6 +140,24 @@ pub fn init_tracing() {
         .try_init();
 }
 
+/// Buffers at least this large get a mapping of their own (glibc's `M_MMAP_THRESHOLD`).
+pub const OWN_MAPPING_BYTES: i32 = 64 * 1024;
+
+/// Keep a long-lived process's heap from creeping. glibc raises its mmap threshold to
+/// the size of each large buffer freed (up to 32 MiB), after which such buffers come
+/// from the heap: a run's checkpoints (its networks, and the views its source judged,
+/// a list that grows through the run) then leave holes of ever larger sizes, and the
+/// heap's resident part creeps up through a long session (`affectrl bench soak`). Fixing the threshold
+/// (which turns its adjustment off) gives every buffer of [`OWN_MAPPING_BYTES`] or more
+/// its own mapping, returned to the kernel when freed. Call before threads start.
+pub fn steady_heap() {
+    // SAFETY: mallopt sets allocator parameters only; no thread allocates yet.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, OWN_MAPPING_BYTES);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 2 * OWN_MAPPING_BYTES);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

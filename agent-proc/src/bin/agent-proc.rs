@@ -94,6 +94,7 @@ fn parse_alone(text: &str) -> Result<(Setting, Vec<u32>), String> {
 }
 
 fn main() {
+    affectrl_ipc::cli::steady_heap();
     affectrl_ipc::cli::init_tracing();
     let args = Args::parse();
     ipc::init_iox_logging();
