@@ -63,6 +63,8 @@ pub struct StudyBenchOptions {
     pub experimenter_page: bool,
     /// What opens the pages in the rounds with pages.
     pub client: PageClient,
+    /// How the session's processes wait (`ipc.wait`; None: the config's default).
+    pub wait: Option<affectrl_ipc::WaitMode>,
 }
 
 /// What opens the pages in the rounds with pages.
@@ -136,6 +138,8 @@ pub struct StudyBenchReport {
     pub social_step_s: f64,
     pub experimenter_page: bool,
     pub client: PageClient,
+    /// The session's wait (`ipc.wait`).
+    pub wait: String,
     pub rounds: Vec<Round>,
     /// Each pair's steps/s before the social period with pages over without, in pair
     /// order.
@@ -365,6 +369,9 @@ fn prepare(dir: &Path, options: &StudyBenchOptions, video: &Path) -> anyhow::Res
     config.world.max_steps = options.max_steps;
     config.social.a.first = options.period.0;
     config.social.a.last = options.period.1;
+    if let Some(wait) = options.wait {
+        config.ipc.wait = wait;
+    }
     config.validate()?;
     std::fs::write(dir.join("exp.toml"), config.to_toml())?;
     let study = format!(
@@ -771,6 +778,10 @@ pub fn study_bench(
         social_step_s: options.social_step_s,
         experimenter_page: options.experimenter_page,
         client: options.client,
+        wait: options
+            .wait
+            .unwrap_or(Config::default().ipc.wait)
+            .to_string(),
         pre_ratio_median: median(&pre_ratios),
         pre_ratio_spread: Spread::of(&pre_ratios),
         pre_ratios,
@@ -787,7 +798,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
     let ms = |v: Option<f64>| v.map_or("–".to_string(), |v| format!("{v:.1}"));
     let n = |v: Option<u64>| v.map_or("–".to_string(), |v| v.to_string());
     let mut s = format!(
-        "study of 1 run of setting a: {} trials of at most {} steps, warm-up trials 1-{}, compared (\"pre\") trials {}-{}, social period trials {}-{} (paced at {} s a social step); pages {}; {} cpus on {}\n",
+        "study of 1 run of setting a: {} trials of at most {} steps, warm-up trials 1-{}, compared (\"pre\") trials {}-{}, social period trials {}-{} (paced at {} s a social step); pages {}; wait {}; {} cpus on {}\n",
         r.trials,
         r.max_steps,
         r.warmup_trials,
@@ -800,6 +811,7 @@ pub fn study_table(r: &StudyBenchReport) -> String {
             PageClient::Chromium => "in headless Chromium",
             PageClient::Ws => "as plain WebSocket clients (nothing rendered)",
         },
+        r.wait,
         r.cpus,
         r.host
     );
@@ -937,6 +949,8 @@ pub struct WindowsBenchReport {
     pub settle_s: f64,
     pub experimenter_page: bool,
     pub client: PageClient,
+    /// The session's wait (`ipc.wait`).
+    pub wait: String,
     pub windows: Vec<Window>,
     /// Each pair's steps/s with pages over without, in pair order.
     pub ratios: Vec<f64>,
@@ -1188,6 +1202,10 @@ fn windows_report(
         settle_s: w.settle_s,
         experimenter_page: options.experimenter_page,
         client: options.client,
+        wait: options
+            .wait
+            .unwrap_or(Config::default().ipc.wait)
+            .to_string(),
         spread: Spread::of(&ratios),
         without_spread: Spread::of(&without),
         ratios,
@@ -1199,7 +1217,7 @@ fn windows_report(
 /// The windows report as a table.
 pub fn windows_table(r: &WindowsBenchReport) -> String {
     let mut s = format!(
-        "one study of 1 run of setting a ({} trials of at most {} steps, social period trials {}-{}), its pages ({}) disconnected and connected in alternating windows of {} s measured after {} s settling, from trial {}; {} cpus on {}\n",
+        "one study of 1 run of setting a ({} trials of at most {} steps, social period trials {}-{}), its pages ({}) disconnected and connected in alternating windows of {} s measured after {} s settling, from trial {}; wait {}; {} cpus on {}\n",
         r.trials,
         r.max_steps,
         r.period.0,
@@ -1213,6 +1231,7 @@ pub fn windows_table(r: &WindowsBenchReport) -> String {
         r.window_s,
         r.settle_s,
         r.warmup_trials + 1,
+        r.wait,
         r.cpus,
         r.host
     );
@@ -1318,6 +1337,7 @@ mod tests {
             dir: PathBuf::from("x"),
             experimenter_page: true,
             client: PageClient::Chromium,
+            wait: None,
         };
         let w = WindowsOptions {
             pairs: 5,

@@ -143,6 +143,10 @@ pub enum BenchCommand {
         /// nothing (the gateway's own cost).
         #[arg(long, value_enum, default_value_t = PageClient::Chromium)]
         client: PageClient,
+        /// How the session's processes wait (`ipc.wait`: auto, block, spin:N, poll);
+        /// default the config's (auto).
+        #[arg(long, value_name = "MODE")]
+        wait: Option<WaitMode>,
         /// Where to write the JSON report.
         #[arg(long, default_value = "bench-study.json")]
         json: PathBuf,
@@ -358,6 +362,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
             dir,
             participant_page_only,
             client,
+            wait,
             json,
         } => {
             let trials = trials.unwrap_or(match compare {
@@ -375,6 +380,7 @@ pub fn bench(command: BenchCommand) -> anyhow::Result<ExitStatus> {
                 dir,
                 experimenter_page: !participant_page_only,
                 client,
+                wait,
             };
             match compare {
                 Compare::Rounds => {
