@@ -77,9 +77,10 @@ pub fn session(command: SessionCommand) -> anyhow::Result<ExitStatus> {
             } else {
                 String::new()
             };
-            eprintln!(
+            affectrl_ipc::say!(
                 "affectrl: session records: {} records{lost}; {}",
-                followed.records, followed.ended
+                followed.records,
+                followed.ended
             );
             Ok(0)
         }
