@@ -31,26 +31,33 @@ fn affectrl_out(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `affectrl run --config CFG --out OUT --session ID` with `extra` arguments, over IPC.
+fn start_session(
+    cfg: &std::path::Path,
+    out: &std::path::Path,
+    id: &str,
+    extra: &[&str],
+) -> Running {
+    let mut args = vec![
+        "run",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--session",
+        id,
+    ];
+    args.extend_from_slice(extra);
+    Running::start(&args, false)
+}
+
 #[test]
 fn a_running_session_is_listed_with_its_nodes_services_and_iceoryx2_config() {
     let scratch = Scratch::new("clients-list");
     let cfg = scratch.config("b.toml", CFG);
     let id = session_id("ls");
     let out = scratch.path("out");
-    let run = Running::start(
-        &[
-            "run",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--session",
-            &id,
-            "--agents",
-            "1",
-        ],
-        false,
-    );
+    let run = start_session(&cfg, &out, &id, &["--agents", "1"]);
     let session = Session::new(&id).unwrap();
     wait_for("the session to be ready", Duration::from_secs(60), || {
         session.ready_file().exists()
@@ -156,21 +163,11 @@ fn session_records_prints_each_finished_trial_as_trials_csv_holds_it_until_the_s
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let run = Running::start(
-        &[
-            "run",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--session",
-            &id,
-            "--agents",
-            "2",
-            "--hold-for-clients",
-            "1",
-        ],
-        false,
+    let run = start_session(
+        &cfg,
+        &out,
+        &id,
+        &["--agents", "2", "--hold-for-clients", "1"],
     );
     let (ok, err) = run.finish(Duration::from_secs(180));
     assert!(ok, "{err}");

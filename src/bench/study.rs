@@ -67,6 +67,13 @@ pub struct StudyBenchOptions {
     pub wait: Option<affectrl_ipc::WaitMode>,
 }
 
+impl StudyBenchOptions {
+    /// The session's wait as the reports name it (the config's default when unset).
+    fn wait_name(&self) -> String {
+        self.wait.unwrap_or(Config::default().ipc.wait).to_string()
+    }
+}
+
 /// What opens the pages in the rounds with pages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -778,10 +785,7 @@ pub fn study_bench(
         social_step_s: options.social_step_s,
         experimenter_page: options.experimenter_page,
         client: options.client,
-        wait: options
-            .wait
-            .unwrap_or(Config::default().ipc.wait)
-            .to_string(),
+        wait: options.wait_name(),
         pre_ratio_median: median(&pre_ratios),
         pre_ratio_spread: Spread::of(&pre_ratios),
         pre_ratios,
@@ -1202,10 +1206,7 @@ fn windows_report(
         settle_s: w.settle_s,
         experimenter_page: options.experimenter_page,
         client: options.client,
-        wait: options
-            .wait
-            .unwrap_or(Config::default().ipc.wait)
-            .to_string(),
+        wait: options.wait_name(),
         spread: Spread::of(&ratios),
         without_spread: Spread::of(&without),
         ratios,
