@@ -42,11 +42,13 @@ use std::time::{Duration, Instant};
 pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 /// Least time between two snapshots to the participant's page while the robot
 /// explores (steps fast and unpaced): the page then says "the robot is exploring" and
-/// the robot jumps to its newest pose, and nothing the camera reads counts, so four a
-/// second keep it live at a fraction of what a browser on the session's own machine
-/// takes from it. Calibration, paced social steps and holds keep [`SNAPSHOT_EVERY`]
-/// and every preview frame, for both pages.
-pub const EXPLORING_EVERY: Duration = Duration::from_millis(250);
+/// the robot jumps to its newest pose, and nothing the camera reads counts, so one a
+/// second (the clock of time used and left ticks in seconds) keeps it live. Four a
+/// second made a headless Chromium on a 2-core machine take 0.05-0.06 CPU s a second
+/// from the session's pair against 0.03 with one, and cost the session 8-10 % of its
+/// steps/s against 1-3 % (docs/study.md). Calibration, paced social steps and holds
+/// keep [`SNAPSHOT_EVERY`] and every preview frame, for both pages.
+pub const EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// Least time between two snapshots, and between two camera previews, to the
 /// experimenter's page while the robot explores. The preview and the snapshot go out
 /// in the same pass, so the page repaints for both at once; without camera frames the
