@@ -45,9 +45,10 @@ pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 /// the robot jumps to its newest pose, and nothing the camera reads counts, so one a
 /// second (the clock of time used and left ticks in seconds) keeps it live. Four a
 /// second made a headless Chromium on a 2-core machine take 0.05-0.06 CPU s a second
-/// from the session's pair against 0.03 with one, and cost the session 8-10 % of its
-/// steps/s against 1-3 % (docs/study.md). Calibration, paced social steps and holds
-/// keep [`SNAPSHOT_EVERY`] and every preview frame, for both pages.
+/// from the session's pair against 0.03 with one: with pages the session kept 0.91-0.92
+/// of its steps/s with four, 0.93-0.99 with one (docs/study.md). Calibration, paced
+/// social steps and holds keep [`SNAPSHOT_EVERY`] and every preview frame, for both
+/// pages.
 pub const EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// Least time between two snapshots, and between two camera previews, to the
 /// experimenter's page while the robot explores. The preview and the snapshot go out
