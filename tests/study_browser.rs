@@ -185,6 +185,10 @@ fn start_study(dir: &Path, resume: bool) -> Study {
 struct Watch {
     sub: ipc::Subscriber<affectrl_shared::messages::ViewMsg>,
     _service: ipc::PubSub<affectrl_shared::messages::ViewMsg>,
+    /// The gateway's preview paces for the affect process, and every one seen (ms).
+    pace: ipc::Subscriber<affectrl_shared::study_messages::PreviewPaceMsg>,
+    _pace_service: ipc::PubSub<affectrl_shared::study_messages::PreviewPaceMsg>,
+    paces: Vec<u32>,
     _node: ipc::IoxNode,
     newest: Option<affectrl_shared::messages::ViewMsg>,
 }
@@ -203,9 +207,14 @@ impl Watch {
             .buffer_size(64)
             .create()
             .unwrap();
+        let pace_service = ipc::preview_pace_service(&node, &session).unwrap();
+        let pace = pace_service.subscriber_builder().create().unwrap();
         Watch {
             sub,
             _service: service,
+            pace,
+            _pace_service: pace_service,
+            paces: Vec::new(),
             _node: node,
             newest: None,
         }
@@ -213,6 +222,9 @@ impl Watch {
     fn drain(&mut self) -> Option<affectrl_shared::messages::ViewMsg> {
         while let Some(s) = self.sub.receive().unwrap() {
             self.newest = Some(*s);
+        }
+        while let Some(p) = self.pace.receive().unwrap() {
+            self.paces.push(p.every_ms);
         }
         self.newest
     }
@@ -576,6 +588,14 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
         }
         std::thread::sleep(Duration::from_millis(400));
     }
+    watch.drain();
+    // The gateway asked the affect process for a preview every 500 ms while the robot
+    // explored, and for every frame before it and while held.
+    let paces = std::mem::take(&mut watch.paces);
+    assert!(
+        paces.contains(&500) && paces.contains(&0) && paces.iter().all(|&p| p == 0 || p == 500),
+        "the preview paces seen: {paces:?}"
+    );
     drop(watch);
 
     // Held again: a second participant page shows the same state, both are counted;
@@ -652,6 +672,23 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     // The run ends; the record is whole.
     let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
     assert!(status.success(), "the study failed: {stderr}");
+    // While the robot explored, the gateway asked the affect process for fewer previews
+    // (`affect/preview-pace`) and camera frames went without one; the calibration and
+    // the paced steps had every frame's.
+    let (published, skipped) = stderr
+        .lines()
+        .find_map(|l| {
+            let rest = l.strip_prefix("affect-proc: preview: ")?;
+            let (published, rest) = rest.split_once(" frames published, ")?;
+            let (skipped, _) = rest.split_once(" without a preview")?;
+            Some((published.parse::<u64>().ok()?, skipped.parse::<u64>().ok()?))
+        })
+        .unwrap_or_else(|| panic!("no preview line from the affect process: {stderr}"));
+    println!("affect process: {published} previews published, {skipped} frames without one");
+    assert!(
+        published > 0 && skipped > 0,
+        "{published} published, {skipped} skipped"
+    );
     let res = dir.join("res");
     // The steps to the feedback the pages were told are the steps the run played.
     let pre = steps_before(&res, 0, 10);

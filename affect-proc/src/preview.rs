@@ -2,11 +2,15 @@
 //! `affectrl study` does for its affect process) a live source's frame loop encodes each
 //! classified frame ([`crate::live::PreviewSink`]) and this thread, with a node of its
 //! own, publishes it on the session's `preview` service as a [`PreviewMsg`] written
-//! into a loaned shared-memory sample.
+//! into a loaned shared-memory sample. It also reads the gateway's newest
+//! [`PreviewPaceMsg`] (`affect/preview-pace`) and passes its pace to the frame loop,
+//! which then draws and encodes only the frames a page will be shown.
 
-use crate::live::{PreviewFrame, PreviewSink};
+use crate::live::{PreviewFrame, PreviewPace, PreviewSink};
 use affectrl_ipc::{self as ipc, IpcError, Session};
-use affectrl_shared::study_messages::{PreviewMsg, PREVIEW_MAX_BYTES};
+#[cfg(test)]
+use affectrl_shared::study_messages::PREVIEW_PACE_MAX_MS;
+use affectrl_shared::study_messages::{PreviewMsg, PreviewPaceMsg, PREVIEW_MAX_BYTES};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc};
 use std::thread::JoinHandle;
@@ -38,24 +42,37 @@ impl PreviewPublisher {
             })?,
             None => return Err(IpcError::Invalid(format!("{PREVIEW_ENV} is not UTF-8"))),
         };
+        Self::start(session, width).map(Some)
+    }
+
+    /// The sink for the frame loop (images `width` pixels wide) and the thread that
+    /// publishes what it receives on `session`'s `preview` service.
+    pub fn start(
+        session: &Session,
+        width: u32,
+    ) -> Result<(PreviewSink, PreviewPublisher), IpcError> {
         let (sink, rx) = PreviewSink::channel(width, 70);
         let stop = Arc::new(AtomicBool::new(false));
-        let (session, flag) = (session.clone(), stop.clone());
+        let (session, flag, pace) = (session.clone(), stop.clone(), sink.pace().clone());
         let thread = std::thread::Builder::new()
             .name("affectrl-preview".into())
             .spawn(move || {
-                if let Err(e) = serve(&session, &rx, &flag) {
-                    affectrl_ipc::say!("affect-proc: the preview stopped: {e}");
+                match serve(&session, &rx, &pace, &flag) {
+                    Ok(published) => affectrl_ipc::say!(
+                        "affect-proc: preview: {published} frames published, {} without a preview (none was due)",
+                        pace.skipped()
+                    ),
+                    Err(e) => affectrl_ipc::say!("affect-proc: the preview stopped: {e}"),
                 }
             })
             .map_err(|e| IpcError::Invalid(format!("starting the preview thread: {e}")))?;
-        Ok(Some((
+        Ok((
             sink,
             PreviewPublisher {
                 stop,
                 thread: Some(thread),
             },
-        )))
+        ))
     }
 }
 
@@ -68,19 +85,48 @@ impl Drop for PreviewPublisher {
     }
 }
 
+/// Publish what the frame loop hands over until stopped; returns how many previews
+/// were published.
 fn serve(
     session: &Session,
     rx: &mpsc::Receiver<PreviewFrame>,
+    pace: &PreviewPace,
     stop: &AtomicBool,
-) -> Result<(), IpcError> {
+) -> Result<u64, IpcError> {
     let node = session.node("affect-preview")?;
     let service = ipc::preview_service(&node, session)?;
     let publisher = service
         .publisher_builder()
         .create()
         .map_err(ipc::err("creating the preview publisher"))?;
+    let pace_service = ipc::preview_pace_service(&node, session)?;
+    let pace_in = pace_service
+        .subscriber_builder()
+        .create()
+        .map_err(ipc::err("subscribing to the preview pace"))?;
+    let mut published = 0u64;
+    let mut warned = false;
     while !stop.load(Ordering::Relaxed) && !ipc::stop_requested() {
-        let frame = match rx.recv_timeout(Duration::from_millis(100)) {
+        // The newest pace first: a page that is shown every frame again (the robot
+        // stopped exploring) waits at most this loop's timeout for its next preview.
+        while let Some(sample) = pace_in
+            .receive()
+            .map_err(ipc::err("reading the preview pace"))?
+        {
+            let m: PreviewPaceMsg = *sample;
+            match m.validate() {
+                Ok(every) => pace.set_every(every),
+                Err(why) if !warned => {
+                    warned = true;
+                    affectrl_ipc::say!(
+                        "affect-proc: preview pace {}: {why}; ignored (later ones not shown)",
+                        m.seq
+                    );
+                }
+                Err(_) => {}
+            }
+        }
+        let frame = match rx.recv_timeout(Duration::from_millis(50)) {
             Ok(f) => f,
             Err(mpsc::RecvTimeoutError::Timeout) => continue,
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -108,6 +154,76 @@ fn serve(
         m.len = frame.jpeg.len() as u32;
         m.publish_ns = ipc::monotonic_ns();
         sample.send().map_err(ipc::err("publishing a preview"))?;
+        published += 1;
     }
-    Ok(())
+    Ok(published)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::port::update_connections::UpdateConnections;
+    use std::time::Instant;
+
+    /// Wait (at most 5 s) until the sink's pace is `every`, the publisher looking for
+    /// new subscribers meanwhile (as the gateway does every half second).
+    fn wait_for_pace(
+        sink: &PreviewSink,
+        gateway: &impl UpdateConnections,
+        every: Duration,
+    ) -> Duration {
+        let start = Instant::now();
+        while sink.pace().every() != every && start.elapsed() < Duration::from_secs(5) {
+            gateway.update_connections().unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        sink.pace().every()
+    }
+
+    #[test]
+    fn the_gateways_pace_reaches_the_frame_loop_over_iceoryx2_and_a_bad_one_is_ignored() {
+        let session = Session::new(&format!("pace{}", std::process::id() % 100_000)).unwrap();
+        session.create_dir().unwrap();
+        // The gateway's side: a publisher on the pace service, the newest kept.
+        let node = session.node("test-gateway").unwrap();
+        let service = ipc::preview_pace_service(&node, &session).unwrap();
+        let gateway = service.publisher_builder().create().unwrap();
+        let send = |seq: u64, every_ms: u32| {
+            gateway
+                .send_copy(PreviewPaceMsg {
+                    seq,
+                    sent_ns: ipc::monotonic_ns(),
+                    every_ms,
+                    _pad: [0; 4],
+                })
+                .unwrap();
+        };
+        // Sent before the affect process subscribes: read from the history.
+        send(1, 500);
+        let (sink, publisher) = PreviewPublisher::start(&session, 320).unwrap();
+        assert_eq!(
+            sink.pace().every(),
+            Duration::ZERO,
+            "every frame before any pace is read"
+        );
+        assert_eq!(
+            wait_for_pace(&sink, &gateway, Duration::from_millis(500)),
+            Duration::from_millis(500)
+        );
+        // A pace over a minute is refused and the last good one stays.
+        send(2, PREVIEW_PACE_MAX_MS + 1);
+        send(3, 0);
+        assert_eq!(
+            wait_for_pace(&sink, &gateway, Duration::ZERO),
+            Duration::ZERO
+        );
+        send(4, PREVIEW_PACE_MAX_MS + 1);
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(sink.pace().every(), Duration::ZERO);
+        drop(publisher);
+        drop(gateway);
+        drop(service);
+        drop(node);
+        std::fs::remove_dir_all(session.dir()).unwrap();
+    }
 }

@@ -2,7 +2,8 @@
 //! the thread that made them): join the session the study named once its `ready` file
 //! exists, follow agent 0's every step (`watch`), its judged steps and their answers
 //! (`view`, `affect`), the camera preview (`preview`) and the trial records
-//! (`results`), and publish the `hold`. Everything is polled every 2 ms without
+//! (`results`), and publish the `hold` and how often a camera preview is wanted
+//! (`affect/preview-pace`). Everything is polled every 2 ms without
 //! blocking; what the pages need goes out as a JSON snapshot at most every
 //! [`SNAPSHOT_EVERY`] (and at once for a new pose during paced steps), previews as
 //! binary frames; while the robot explores, snapshots to the participant's page go at
@@ -21,10 +22,11 @@ use affectrl_shared::config::{Config, ConfigError};
 use affectrl_shared::messages::{
     AffectKind, AffectMsg, Control, ControlKind, Expression, TrialRecordMsg, ViewMsg, RECORD_DONE,
 };
-use affectrl_shared::study_messages::{HoldKind, HoldMsg, PreviewMsg};
+use affectrl_shared::study_messages::{HoldKind, HoldMsg, PreviewMsg, PreviewPaceMsg};
 use affectrl_shared::CellPos;
 use iceoryx2::port::publisher::PublisherCreateError;
 use iceoryx2::port::subscriber::SubscriberCreateError;
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{ReceiveError, SendError};
 use iceoryx2::prelude::{IceoryxSend, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
@@ -58,6 +60,14 @@ pub const EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// the robot explores nothing the camera reads counts: once a second keeps the
 /// experimenter's step count, times and preview live.
 pub const EXPERIMENTER_EXPLORING_EVERY: Duration = Duration::from_millis(1000);
+/// The least time between two camera previews the affect process draws and encodes
+/// while the robot explores (`affect/preview-pace`), and nothing between them: the
+/// experimenter's page is then sent one a second ([`EXPERIMENTER_EXPLORING_EVERY`]) and
+/// the participant's none, and encoding every camera frame took the affect process
+/// CPU the session's pair could use. Half that interval, so that a preview is always
+/// in hand when the experimenter's is due. Otherwise (calibration, paced social
+/// steps, holds, before the run) every frame.
+pub const PREVIEW_EXPLORING_EVERY: Duration = Duration::from_millis(500);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
@@ -70,6 +80,7 @@ struct Ports {
     control: Subscriber<Control>,
     results: Option<Subscriber<TrialRecordMsg>>,
     hold: Publisher<HoldMsg>,
+    preview_pace: Publisher<PreviewPaceMsg>,
 }
 
 /// The session's services the gateway holds open while it is joined.
@@ -80,6 +91,7 @@ type Services = (
     PubSub<PreviewMsg>,
     PubSub<Control>,
     PubSub<HoldMsg>,
+    PubSub<PreviewPaceMsg>,
 );
 
 /// One joined session. Field order is drop order: ports before services before node.
@@ -139,6 +151,11 @@ struct Live {
     /// A preview went to the experimenter's page while the robot explores: the next
     /// snapshot goes to it too, at once.
     experimenter_due: bool,
+    /// The preview pace last published (`affect/preview-pace`), and its seq.
+    preview_pace: Option<Duration>,
+    preview_pace_seq: u64,
+    /// When the pace's publisher last looked for new subscribers.
+    pace_connected: Option<Instant>,
 }
 
 /// How far the feedback is while the robot explores before the critical period: the
@@ -238,6 +255,12 @@ pub enum ReaderError {
     HoldPort(#[source] PublisherCreateError),
     #[error("publishing the hold: {0:?}")]
     Hold(#[source] SendError),
+    #[error("publishing the preview pace: {0:?}")]
+    PacePort(#[source] PublisherCreateError),
+    #[error("publishing the preview pace: {0:?}")]
+    Pace(#[source] SendError),
+    #[error("publishing the preview pace: {0:?}")]
+    PaceConnections(#[source] iceoryx2::port::update_connections::ConnectionFailure),
     /// Receiving `what` ("a step", "control") failed.
     #[error("receiving {what}: {source:?}")]
     Receive {
@@ -278,6 +301,7 @@ fn join(cmd: &SessionCmd) -> Result<Joined, ReaderError> {
     let results_s = open::<TrialRecordMsg>(&node, session.results_name())?;
     let preview_s = ipc::preview_service(&node, &session)?;
     let hold_s = ipc::hold_service(&node, &session)?;
+    let pace_s = ipc::preview_pace_service(&node, &session)?;
     let ports = Ports {
         watch: watch_s
             .subscriber_builder()
@@ -307,12 +331,18 @@ fn join(cmd: &SessionCmd) -> Result<Joined, ReaderError> {
             .publisher_builder()
             .create()
             .map_err(ReaderError::HoldPort)?,
+        preview_pace: pace_s
+            .publisher_builder()
+            .create()
+            .map_err(ReaderError::PacePort)?,
     };
     Ok(Joined {
         cmd: cmd.clone(),
         ports,
         results_service: results_s,
-        _services: (watch_s, view_s, affect_s, preview_s, control_s, hold_s),
+        _services: (
+            watch_s, view_s, affect_s, preview_s, control_s, hold_s, pace_s,
+        ),
         session,
         _node: node,
     })
@@ -444,6 +474,12 @@ pub fn run(state: Arc<AppState>) {
             .step
             .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
         let exploring = live.exploring(now);
+        if let Some(j) = joined.as_mut() {
+            if let Err(e) = publish_preview_pace(j, &mut live, exploring, now) {
+                ipc::say!("affectrl-gateway: session {}: {e}; leaving it", j.cmd.id);
+                live.ended = true;
+            }
+        }
         let every = if exploring {
             EXPLORING_EVERY
         } else {
@@ -648,6 +684,48 @@ fn poll(
         }
         live.hold = kind;
     }
+    Ok(())
+}
+
+/// Tell the affect process how often a preview is wanted, when that changed: every
+/// frame, or one per [`PREVIEW_EXPLORING_EVERY`] while the robot explores.
+/// An affect process that starts later (a restarted one) is handed the newest from the
+/// history within half a second.
+fn publish_preview_pace(
+    j: &mut Joined,
+    live: &mut Live,
+    exploring: bool,
+    now: Instant,
+) -> Result<(), ReaderError> {
+    let every = if exploring {
+        PREVIEW_EXPLORING_EVERY
+    } else {
+        Duration::ZERO
+    };
+    if live.preview_pace == Some(every) {
+        if live
+            .pace_connected
+            .is_none_or(|t| now.duration_since(t) >= Duration::from_millis(500))
+        {
+            live.pace_connected = Some(now);
+            j.ports
+                .preview_pace
+                .update_connections()
+                .map_err(ReaderError::PaceConnections)?;
+        }
+        return Ok(());
+    }
+    live.preview_pace_seq += 1;
+    j.ports
+        .preview_pace
+        .send_copy(PreviewPaceMsg {
+            seq: live.preview_pace_seq,
+            sent_ns: ipc::monotonic_ns(),
+            every_ms: every.as_millis() as u32,
+            _pad: [0; 4],
+        })
+        .map_err(ReaderError::Pace)?;
+    live.preview_pace = Some(every);
     Ok(())
 }
 

@@ -61,7 +61,7 @@ pub use services::{
     StepService, Subscriber, CLIENT_SLOTS, MAX_AGENTS, MAX_BORROWED_SAMPLES, MAX_STEP_CLIENTS,
     RESULTS_BUFFER,
 };
-pub use services::{hold_service, preview_service};
+pub use services::{hold_service, preview_pace_service, preview_service};
 pub use session::{
     base_dir, check_private_dir, check_session_id, ensure_base_dir, init_iox_logging, load_config,
     new_session_id, process_alive, shm_namespace, Session, SessionInfo, IOX_CONFIG_DIR,

@@ -288,6 +288,9 @@ impl Session {
     pub fn hold_name(&self) -> Result<ServiceName> {
         self.name("hold")
     }
+    pub fn preview_pace_name(&self) -> Result<ServiceName> {
+        self.name("affect/preview-pace")
+    }
 }
 
 /// Annotated, JPEG-encoded camera frames (the affect process publishes while
@@ -325,4 +328,23 @@ pub fn hold_service(
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(err("opening hold service"))
+}
+
+/// How often the affect process need encode a preview (the gateway publishes, the
+/// affect process's preview thread reads the newest, also when it starts later:
+/// history 1).
+pub fn preview_pace_service(
+    node: &IoxNode,
+    s: &Session,
+) -> Result<PubSub<affectrl_shared::study_messages::PreviewPaceMsg>> {
+    node.service_builder(&s.preview_pace_name()?)
+        .publish_subscribe::<affectrl_shared::study_messages::PreviewPaceMsg>()
+        .max_publishers(2)
+        .max_subscribers(2 + CLIENT_SLOTS)
+        .max_nodes(SESSION_NODES)
+        .subscriber_max_buffer_size(4)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err("opening preview pace service"))
 }

@@ -107,6 +107,40 @@ impl HoldMsg {
     }
 }
 
+/// Gateway → affect process (`affect/preview-pace` pub-sub service, with history): the
+/// least time between two preview frames anybody will be shown. While the robot explores
+/// the gateway forwards one preview a second, so encoding every camera frame would only
+/// take CPU from the session; 0 asks for every frame. Without a gateway (no publisher)
+/// the affect process previews every frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("affectrl::PreviewPaceMsg")]
+pub struct PreviewPaceMsg {
+    /// Strictly increasing per sender.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC ns when it was sent.
+    pub sent_ns: u64,
+    /// Least milliseconds between two previews (0: every frame).
+    pub every_ms: u32,
+    pub _pad: [u8; 4],
+}
+
+/// The longest pace a [`PreviewPaceMsg`] may ask for.
+pub const PREVIEW_PACE_MAX_MS: u32 = 60_000;
+
+impl PreviewPaceMsg {
+    /// The pace asked for, or why the message is malformed.
+    pub fn validate(&self) -> Result<std::time::Duration, String> {
+        if self.every_ms > PREVIEW_PACE_MAX_MS {
+            return Err(format!(
+                "preview pace {} ms: at most {PREVIEW_PACE_MAX_MS} ms",
+                self.every_ms
+            ));
+        }
+        Ok(std::time::Duration::from_millis(u64::from(self.every_ms)))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -118,6 +152,7 @@ mod tests {
         assert_eq!(size_of::<PreviewMsg>(), fields);
         assert_eq!(align_of::<PreviewMsg>(), 8);
         assert_eq!(size_of::<HoldMsg>(), 24);
+        assert_eq!(size_of::<PreviewPaceMsg>(), 24);
     }
 
     #[test]
@@ -151,5 +186,16 @@ mod tests {
         for k in HoldKind::ALL {
             assert_eq!(HoldKind::from_u8(k as u8), Some(k));
         }
+    }
+
+    #[test]
+    fn a_preview_pace_over_a_minute_is_refused() {
+        let mut m = PreviewPaceMsg {
+            every_ms: 500,
+            ..Default::default()
+        };
+        assert_eq!(m.validate().unwrap(), std::time::Duration::from_millis(500));
+        m.every_ms = PREVIEW_PACE_MAX_MS + 1;
+        assert!(m.validate().unwrap_err().contains("at most"));
     }
 }

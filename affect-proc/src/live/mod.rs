@@ -65,7 +65,7 @@ mod worker;
 
 pub use check::{intensities as check_intensities, RateLimit, Value, REQUIRED, TOLERANCE};
 pub use env::{find_package_dir, find_venv, Venv, SETUP_HINT};
-pub use preview::{PreviewFrame, PreviewSink};
+pub use preview::{PreviewFrame, PreviewPace, PreviewSink};
 
 use crate::source::AffectSource;
 use affectrl_shared::config::{Config, FaceDetector};

@@ -137,7 +137,12 @@ impl<'py, 'a> FrameLoop<'py, 'a> {
             let frame_ns = monotonic_ns();
             let (outcome, result) = self.classify(&frame);
             let sample = self.publish(frame_number, timestamp_s, read_ms, frame_ns, outcome);
-            if let Some(sink) = &self.options.preview {
+            if let Some(sink) = self
+                .options
+                .preview
+                .as_ref()
+                .filter(|s| s.pace().due(frame_ns))
+            {
                 self.preview(sink, &frame, result.as_ref(), &sample);
             }
             // After publishing: drawing and writing the frame is not part of its latency.
