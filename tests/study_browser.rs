@@ -589,11 +589,11 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
         std::thread::sleep(Duration::from_millis(400));
     }
     watch.drain();
-    // The gateway asked the affect process for a preview every 500 ms while the robot
+    // The gateway asked the affect process for a preview a second while the robot
     // explored, and for every frame before it and while held.
     let paces = std::mem::take(&mut watch.paces);
     assert!(
-        paces.contains(&500) && paces.contains(&0) && paces.iter().all(|&p| p == 0 || p == 500),
+        paces.contains(&1000) && paces.contains(&0) && paces.iter().all(|&p| p == 0 || p == 1000),
         "the preview paces seen: {paces:?}"
     );
     drop(watch);

@@ -61,13 +61,17 @@ pub const EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// experimenter's step count, times and preview live.
 pub const EXPERIMENTER_EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// The least time between two camera previews the affect process draws and encodes
-/// while the robot explores (`affect/preview-pace`), and nothing between them: the
-/// experimenter's page is then sent one a second ([`EXPERIMENTER_EXPLORING_EVERY`]) and
-/// the participant's none, and encoding every camera frame took the affect process
-/// CPU the session's pair could use. Half that interval, so that a preview is always
-/// in hand when the experimenter's is due. Otherwise (calibration, paced social
-/// steps, holds, before the run) every frame.
-pub const PREVIEW_EXPLORING_EVERY: Duration = Duration::from_millis(500);
+/// while the robot explores (`affect/preview-pace`): the experimenter's page is then
+/// sent one a second ([`EXPERIMENTER_EXPLORING_EVERY`]) and the participant's none, and
+/// encoding every camera frame took the affect process CPU the session's pair could
+/// use. Otherwise (calibration, paced social steps, holds, before the run) every frame.
+pub const PREVIEW_EXPLORING_EVERY: Duration = EXPERIMENTER_EXPLORING_EVERY;
+/// How much sooner than [`EXPERIMENTER_EXPLORING_EVERY`] after the last one a preview
+/// still goes to the experimenter's page while the robot explores: the affect process
+/// paces its previews by the frames' times, so one paced a second after the last may
+/// arrive a little sooner than a second after the gateway forwarded that one (and
+/// waiting for the next would leave two seconds between them).
+const PREVIEW_EARLY: Duration = Duration::from_millis(100);
 const POLL: Duration = Duration::from_millis(2);
 /// Judged steps the pages list.
 const JUDGED_SHOWN: usize = 12;
@@ -604,9 +608,9 @@ fn poll(
     if let Some(bytes) = newest_preview {
         let exploring = live.exploring(now);
         let due = !exploring
-            || live
-                .preview_sent
-                .is_none_or(|t| now.duration_since(t) >= EXPERIMENTER_EXPLORING_EVERY);
+            || live.preview_sent.is_none_or(|t| {
+                now.duration_since(t) >= EXPERIMENTER_EXPLORING_EVERY.saturating_sub(PREVIEW_EARLY)
+            });
         if due && state.experimenters.load(Ordering::Relaxed) > 0 {
             live.preview_sent = Some(now);
             live.experimenter_due = exploring;
