@@ -8,7 +8,7 @@
 //! [`SNAPSHOT_EVERY`] (and at once for a new pose during paced steps), previews as
 //! binary frames; while the robot explores, snapshots to the participant's page go at
 //! most every [`EXPLORING_EVERY`], and a snapshot with a preview to the experimenter's
-//! at most every [`EXPERIMENTER_EXPLORING_EVERY`].
+//! about every [`EXPERIMENTER_EXPLORING_EVERY`].
 //!
 //! The session's agents wait (the study starts them with `--hold-for-clients 1`) until
 //! a client subscribes to the results: the gateway does that only when the
@@ -52,13 +52,13 @@ pub const SNAPSHOT_EVERY: Duration = Duration::from_millis(100);
 /// social steps and holds keep [`SNAPSHOT_EVERY`] and every preview frame, for both
 /// pages.
 pub const EXPLORING_EVERY: Duration = Duration::from_millis(1000);
-/// Least time between two snapshots, and between two camera previews, to the
-/// experimenter's page while the robot explores. The preview and the snapshot go out
-/// in the same pass, so the page repaints for both at once; without camera frames the
-/// snapshot goes alone after this and [`EXPLORING_EVERY`]. Rendering each costs a
-/// browser on the session's own machine far more than the gateway spends, and while
-/// the robot explores nothing the camera reads counts: once a second keeps the
-/// experimenter's step count, times and preview live.
+/// Time between two snapshots, and between two camera previews, to the experimenter's
+/// page while the robot explores (a preview may come up to `PREVIEW_EARLY` sooner).
+/// The preview and the snapshot go out in the same pass, so the page repaints for both
+/// at once; without camera frames the snapshot goes alone after this and
+/// [`EXPLORING_EVERY`]. Rendering each costs a browser on the session's own machine far
+/// more than the gateway spends, and while the robot explores nothing the camera reads
+/// counts: once a second keeps the experimenter's step count, times and preview live.
 pub const EXPERIMENTER_EXPLORING_EVERY: Duration = Duration::from_millis(1000);
 /// The least time between two camera previews the affect process draws and encodes
 /// while the robot explores (`affect/preview-pace`): the experimenter's page is then
