@@ -590,10 +590,13 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     }
     watch.drain();
     // The gateway asked the affect process for a preview a second while the robot
-    // explored, and for every frame before it and while held.
+    // explored, and for every frame again when it was held (each moment above pauses
+    // it after it explored or stepped).
     let paces = std::mem::take(&mut watch.paces);
+    let throttled = paces.iter().position(|&p| p == 1000);
     assert!(
-        paces.contains(&1000) && paces.contains(&0) && paces.iter().all(|&p| p == 0 || p == 1000),
+        throttled.is_some_and(|i| paces[i..].contains(&0))
+            && paces.iter().all(|&p| p == 0 || p == 1000),
         "the preview paces seen: {paces:?}"
     );
     drop(watch);

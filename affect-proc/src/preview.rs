@@ -99,20 +99,41 @@ fn serve(
         .publisher_builder()
         .create()
         .map_err(ipc::err("creating the preview publisher"))?;
-    let pace_service = ipc::preview_pace_service(&node, session)?;
-    let pace_in = pace_service
-        .subscriber_builder()
-        .create()
-        .map_err(ipc::err("subscribing to the preview pace"))?;
+    // The pace only saves work: without it (it cannot be read) every frame gets a
+    // preview, and the previews, which the gateway's calibration and face check read,
+    // go on.
+    let pace_port = ipc::preview_pace_service(&node, session).and_then(|service| {
+        let subscriber = service
+            .subscriber_builder()
+            .create()
+            .map_err(ipc::err("subscribing to the preview pace"))?;
+        Ok((subscriber, service))
+    });
+    let mut pace_in = match pace_port {
+        Ok(port) => Some(port),
+        Err(e) => {
+            affectrl_ipc::say!("affect-proc: {e}; a preview for every frame");
+            None
+        }
+    };
     let mut published = 0u64;
     let mut warned = false;
     while !stop.load(Ordering::Relaxed) && !ipc::stop_requested() {
         // The newest pace first: a page that is shown every frame again (the robot
         // stopped exploring) waits at most this loop's timeout for its next preview.
-        while let Some(sample) = pace_in
-            .receive()
-            .map_err(ipc::err("reading the preview pace"))?
-        {
+        while let Some((subscriber, _)) = &pace_in {
+            let sample = match subscriber.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => break,
+                Err(e) => {
+                    affectrl_ipc::say!(
+                        "affect-proc: reading the preview pace: {e:?}; a preview for every frame from now on"
+                    );
+                    pace.set_every(Duration::ZERO);
+                    pace_in = None;
+                    break;
+                }
+            };
             let m: PreviewPaceMsg = *sample;
             match m.validate() {
                 Ok(every) => pace.set_every(every),
@@ -224,6 +245,6 @@ mod tests {
         drop(gateway);
         drop(service);
         drop(node);
-        std::fs::remove_dir_all(session.dir()).unwrap();
+        ipc::remove_session(&session).unwrap();
     }
 }

@@ -160,6 +160,8 @@ struct Live {
     preview_pace_seq: u64,
     /// When the pace's publisher last looked for new subscribers.
     pace_connected: Option<Instant>,
+    /// Publishing the pace failed in this session (told once).
+    pace_failed: bool,
 }
 
 /// How far the feedback is while the robot explores before the critical period: the
@@ -259,11 +261,11 @@ pub enum ReaderError {
     HoldPort(#[source] PublisherCreateError),
     #[error("publishing the hold: {0:?}")]
     Hold(#[source] SendError),
-    #[error("publishing the preview pace: {0:?}")]
+    #[error("creating the preview pace's publisher: {0:?}")]
     PacePort(#[source] PublisherCreateError),
     #[error("publishing the preview pace: {0:?}")]
     Pace(#[source] SendError),
-    #[error("publishing the preview pace: {0:?}")]
+    #[error("handing the preview pace to a new subscriber: {0:?}")]
     PaceConnections(#[source] iceoryx2::port::update_connections::ConnectionFailure),
     /// Receiving `what` ("a step", "control") failed.
     #[error("receiving {what}: {source:?}")]
@@ -479,9 +481,17 @@ pub fn run(state: Arc<AppState>) {
             .is_some_and(|s| s.0 != sent_seq && s.6 == 1 && in_social(&live, s.3, s.4));
         let exploring = live.exploring(now);
         if let Some(j) = joined.as_mut() {
+            // The pace only saves the affect process work: a failure to publish it is
+            // told once a session and the session goes on (the affect process then
+            // keeps the pace it has, every frame by default).
             if let Err(e) = publish_preview_pace(j, &mut live, exploring, now) {
-                ipc::say!("affectrl-gateway: session {}: {e}; leaving it", j.cmd.id);
-                live.ended = true;
+                if !live.pace_failed {
+                    live.pace_failed = true;
+                    ipc::say!(
+                        "affectrl-gateway: session {}: {e}; previews go on unpaced (later failures not shown)",
+                        j.cmd.id
+                    );
+                }
             }
         }
         let every = if exploring {
