@@ -675,9 +675,11 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     // The run ends; the record is whole.
     let (status, stderr) = wait_end(&mut study, Duration::from_secs(120));
     assert!(status.success(), "the study failed: {stderr}");
-    // While the robot explored, the gateway asked the affect process for fewer previews
-    // (`affect/preview-pace`) and camera frames went without one; the calibration and
-    // the paced steps had every frame's.
+    // The affect process published previews and says how many frames went without one
+    // (while the robot explored: the paces the gateway sent are checked above; that the
+    // affect process follows them is affect-proc's `preview` tests. This walk-through's
+    // stretches of exploring are short, a few frames without a preview in all, so
+    // their count is printed, not asserted).
     let (published, skipped) = stderr
         .lines()
         .find_map(|l| {
@@ -688,10 +690,7 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
         })
         .unwrap_or_else(|| panic!("no preview line from the affect process: {stderr}"));
     println!("affect process: {published} previews published, {skipped} frames without one");
-    assert!(
-        published > 0 && skipped > 0,
-        "{published} published, {skipped} skipped"
-    );
+    assert!(published > 0, "{published} published, {skipped} skipped");
     let res = dir.join("res");
     // The steps to the feedback the pages were told are the steps the run played.
     let pre = steps_before(&res, 0, 10);
