@@ -150,6 +150,12 @@ struct Live {
     /// Seconds a step took before the critical period: measured in this run, or carried
     /// over from the sitting's previous run until this one stepped.
     pace_s: Option<f64>,
+    /// `pace_s` was measured from the steps seen in this run (else it is carried over,
+    /// or from the trial records: a run whose steps before the period all came within
+    /// a poll or two has no measure of its own).
+    pace_measured: bool,
+    /// Wall seconds and steps of this run's trials before the period, from their records.
+    pre_record: (f64, u64),
     /// When the last preview went to the experimenter's page.
     preview_sent: Option<Instant>,
     /// A preview went to the experimenter's page while the robot explores: the next
@@ -221,7 +227,25 @@ impl Live {
             .saturating_sub(self.held.saturating_sub(held0));
         if played > played0 && !stepping.is_zero() {
             self.pace_s = Some(stepping.as_secs_f64() / (played - played0) as f64);
+            self.pace_measured = true;
         }
+    }
+
+    /// A trial record of agent 0: one before the period gives the pace (its wall time
+    /// over its steps, holds included) while the steps seen gave none.
+    fn note_record(&mut self, trial: u32, steps: u32, wall_s: f64) {
+        let before_period = self.period.is_some_and(|(first, _)| trial < first);
+        if !before_period
+            || steps == 0
+            || !wall_s.is_finite()
+            || wall_s <= 0.0
+            || self.pace_measured
+        {
+            return;
+        }
+        self.pre_record.0 += wall_s;
+        self.pre_record.1 += u64::from(steps);
+        self.pace_s = Some(self.pre_record.0 / self.pre_record.1 as f64);
     }
 
     fn feedback_ahead(&self) -> Option<FeedbackAhead> {
@@ -651,6 +675,7 @@ fn poll(
             drop(s);
             if m.agent == 0 && m.kind != RECORD_DONE {
                 live.last_trial = Some((m.trial, m.steps, m.censored == 1));
+                live.note_record(m.trial, m.steps, m.wall_s);
             }
         }
     }
@@ -873,6 +898,36 @@ mod tests {
         assert_eq!(f.steps, 49);
         let s = f.seconds.unwrap();
         assert!((s - 49.0 * 0.110 / 7.0).abs() < 1e-9, "{s}");
+    }
+
+    #[test]
+    fn the_pace_comes_from_the_trial_records_when_the_steps_seen_gave_none() {
+        let mut live = Live {
+            pre_trial_steps: vec![600, 400],
+            period: Some((3, 5)),
+            pace_s: Some(1.0),
+            ..Default::default()
+        };
+        // A trial of the period, or a torn record, says nothing of the pace before it.
+        live.note_record(3, 50, 2.0);
+        live.note_record(1, 0, 0.5);
+        live.note_record(1, 600, f64::NAN);
+        assert_eq!(live.pace_s, Some(1.0), "the carried-over pace stays");
+        live.note_record(1, 600, 0.006);
+        assert!((live.pace_s.unwrap() - 1e-5).abs() < 1e-15);
+        live.note_record(2, 400, 0.008);
+        assert!((live.pace_s.unwrap() - 0.014 / 1000.0).abs() < 1e-15);
+        // Measured from the steps seen: the records no longer change it.
+        let t0 = Instant::now();
+        live.started = Some(t0);
+        live.step = Some((1, 1, 1, 0.0, 0.0, 0, 0, t0));
+        live.measure_pace(t0);
+        live.step = Some((2, 1, 11, 0.0, 0.0, 0, 0, t0));
+        live.measure_pace(t0 + Duration::from_millis(10));
+        let measured = live.pace_s.unwrap();
+        assert!((measured - 0.010 / 10.0).abs() < 1e-12, "{measured}");
+        live.note_record(2, 400, 4.0);
+        assert_eq!(live.pace_s, Some(measured));
     }
 
     #[test]
