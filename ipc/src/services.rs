@@ -293,6 +293,27 @@ impl Session {
     }
 }
 
+/// A study's pub-sub service whose newest message a late subscriber still gets
+/// (history 1; a slow reader loses the oldest).
+fn newest_kept<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &IoxNode,
+    name: &ServiceName,
+    subscribers: usize,
+    buffer: usize,
+    what: &'static str,
+) -> Result<PubSub<T>> {
+    node.service_builder(name)
+        .publish_subscribe::<T>()
+        .max_publishers(2)
+        .max_subscribers(subscribers)
+        .max_nodes(SESSION_NODES)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(err(what))
+}
+
 /// Annotated, JPEG-encoded camera frames (the affect process publishes while
 /// `AFFECTRL_AFFECT_PREVIEW` is set; the gateway and clients subscribe). A slow reader
 /// loses the oldest frames.
@@ -300,16 +321,13 @@ pub fn preview_service(
     node: &IoxNode,
     s: &Session,
 ) -> Result<PubSub<affectrl_shared::study_messages::PreviewMsg>> {
-    node.service_builder(&s.preview_name()?)
-        .publish_subscribe::<affectrl_shared::study_messages::PreviewMsg>()
-        .max_publishers(2)
-        .max_subscribers(CLIENT_SLOTS)
-        .max_nodes(SESSION_NODES)
-        .subscriber_max_buffer_size(2)
-        .history_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(err("opening preview service"))
+    newest_kept(
+        node,
+        &s.preview_name()?,
+        CLIENT_SLOTS,
+        2,
+        "opening preview service",
+    )
 }
 
 /// Whether the agents may take their next step (the gateway publishes; every agent
@@ -318,16 +336,13 @@ pub fn hold_service(
     node: &IoxNode,
     s: &Session,
 ) -> Result<PubSub<affectrl_shared::study_messages::HoldMsg>> {
-    node.service_builder(&s.hold_name()?)
-        .publish_subscribe::<affectrl_shared::study_messages::HoldMsg>()
-        .max_publishers(2)
-        .max_subscribers(MAX_AGENTS as usize + CLIENT_SLOTS)
-        .max_nodes(SESSION_NODES)
-        .subscriber_max_buffer_size(4)
-        .history_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(err("opening hold service"))
+    newest_kept(
+        node,
+        &s.hold_name()?,
+        MAX_AGENTS as usize + CLIENT_SLOTS,
+        4,
+        "opening hold service",
+    )
 }
 
 /// How often the affect process need encode a preview (the gateway publishes, the
@@ -337,14 +352,11 @@ pub fn preview_pace_service(
     node: &IoxNode,
     s: &Session,
 ) -> Result<PubSub<affectrl_shared::study_messages::PreviewPaceMsg>> {
-    node.service_builder(&s.preview_pace_name()?)
-        .publish_subscribe::<affectrl_shared::study_messages::PreviewPaceMsg>()
-        .max_publishers(2)
-        .max_subscribers(2 + CLIENT_SLOTS)
-        .max_nodes(SESSION_NODES)
-        .subscriber_max_buffer_size(4)
-        .history_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(err("opening preview pace service"))
+    newest_kept(
+        node,
+        &s.preview_pace_name()?,
+        2 + CLIENT_SLOTS,
+        4,
+        "opening preview pace service",
+    )
 }
