@@ -363,6 +363,87 @@ fn walk_to_the_task(d: &Driver, url: &str, consent: bool, shots: Option<&Path>) 
         "the calibration showed no camera self-view (frames shown: {})",
         d.js("return window.selfViewsShown")
     );
+    // And what a reading must reach: the gateway's least intensity, marked on the bar
+    // (the calibration's elements keep what they showed last).
+    assert_eq!(
+        d.js("return [document.getElementById('calib-mark').style.left, document.getElementById('calib-hint').textContent]"),
+        json!(["50%", "Your fearful face counts once the camera reads fear at 0.50 or more (the line on the bar)."]),
+        "the calibration's mark and hint"
+    );
+}
+
+/// The participant's banner and the calibration's meter, from the page's own functions
+/// given states as the gateway sends them.
+fn check_banner_and_meter(d: &Driver) {
+    let banner = |state: &str| d.js(&format!("return participantBanner({state})"));
+    let exploring = r#"{"social_on": false, "in_social": false}"#;
+    assert_eq!(
+        banner(&format!(
+            r#"{{"hold": "release", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 900, "s": 2.4}}}}"#
+        )),
+        json!([
+            "ready",
+            "Get ready: your feedback counts from trial 10, in 3 s"
+        ])
+    );
+    assert_eq!(
+        banner(
+            r#"{"hold": "release", "step": null, "next_feedback": {"trial": 10, "steps": 50, "s": 0.2}}"#
+        ),
+        json!([
+            "ready",
+            "Get ready: your feedback counts from trial 10, in 1 s"
+        ]),
+        "before the first step too, and never 'in 0 s'"
+    );
+    for far in ["12.0", "5.5", "null"] {
+        assert_eq!(
+            banner(&format!(
+                r#"{{"hold": "release", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 9000, "s": {far}}}}}"#
+            )),
+            json!(["explore", "The robot is exploring"]),
+            "the feedback {far} s ahead"
+        );
+    }
+    assert_eq!(
+        banner(&format!(
+            r#"{{"hold": "pause", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 9, "s": 2}}}}"#
+        )),
+        json!(["held", "Paused by the experimenter"]),
+        "a hold wins over getting ready"
+    );
+    assert_eq!(
+        banner(
+            r#"{"hold": "release", "step": {"social_on": true, "in_social": true}, "next_feedback": null}"#
+        ),
+        json!([
+            "watch",
+            "Watch now: show the robot how you feel about what it does"
+        ])
+    );
+    let meter = |phase: &str, reading: &str| {
+        d.js(&format!(
+            "const m = calibrationMeter('{phase}', {{\"min\": 0.5, \"reading\": {reading}}}); return [m.asked, m.value]"
+        ))
+    };
+    assert_eq!(
+        meter("calibrate_smile", r#"{"name": "happy", "value": 0.3}"#),
+        json!(["happy", 0.3])
+    );
+    assert_eq!(
+        meter("calibrate_smile", r#"{"name": "neutral", "value": 0.8}"#),
+        json!(["happy", 0]),
+        "another expression fills nothing"
+    );
+    assert_eq!(
+        meter("calibrate_fear", r#"{"name": "fear", "value": 0.7}"#),
+        json!(["fear", 0.7])
+    );
+    assert_eq!(
+        meter("calibrate_fear", "null"),
+        json!(["fear", 0]),
+        "no face yet"
+    );
 }
 
 /// Steps of the trials before trial `first` in run `run` of a folder's trials.csv.
@@ -470,6 +551,7 @@ fn a_participant_and_an_experimenter_walk_through_a_study_in_chromium() {
     // Consent, instructions, calibration.
     d.switch(&participant_window);
     walk_to_the_task(&d, &study.participant, true, shots.as_deref());
+    check_banner_and_meter(&d);
 
     // Before the first step the page tells from the plan how far the feedback is (the
     // steps of the trials before it; their time once the robot stepped).

@@ -811,7 +811,7 @@ fn snapshot(live: &Live, state: &AppState, now: Instant, joined: bool) -> String
         let names: Vec<&str> = Expression::ALL.iter().map(|e| e.name()).collect();
         json!({"face": face == 1, "intensities": v, "names": names, "box": b, "frame": frame})
     });
-    let calib = json!({"smile": flow.smile, "fear": flow.fear,
+    let calib = json!({"smile": flow.smile, "fear": flow.fear, "min": crate::flow::CALIBRATION_MIN,
         "reading": flow.reading.map(|(e, v)| json!({"name": e.name(), "value": v}))});
     let break_left = flow
         .break_until

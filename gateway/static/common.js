@@ -51,6 +51,38 @@ function putHtml(id, html) {
   if (written.get(id) !== html) { written.set(id, html); $(id).innerHTML = html; }
 }
 
+// How long before the feedback counts the participant is told to get ready (s).
+const READY_S = 5;
+
+// The participant's banner for a state snapshot, as [class, text]: held, watching (a
+// paced social step), getting ready (the feedback counts within READY_S), exploring.
+function participantBanner(m) {
+  const s = m.step;
+  if (m.hold !== "release") {
+    return ["held", m.hold === "pause" ? "Paused by the experimenter"
+      : m.hold === "no face" ? "Waiting: the camera cannot see your face" : "Waiting for you"];
+  }
+  if (s && s.social_on && s.in_social) {
+    return ["watch", "Watch now: show the robot how you feel about what it does"];
+  }
+  const f = m.next_feedback;
+  if (f && f.s !== null && f.s !== undefined && f.s <= READY_S) {
+    return ["ready", `Get ready: your feedback counts from trial ${f.trial}, in ${Math.max(1, Math.ceil(f.s))} s`];
+  }
+  return ["explore", "The robot is exploring"];
+}
+
+// The calibration's meter: how strongly the camera reads the expression asked for
+// (0 while it reads another one or no face), against the least that counts.
+function calibrationMeter(phase, c) {
+  const asked = phase === "calibrate_smile" ? "happy" : "fear";
+  const r = c.reading;
+  const value = r && r.name === asked ? r.value : 0;
+  const what = asked === "happy" ? "smile" : "fearful face";
+  return { asked, value, min: c.min,
+    hint: `Your ${what} counts once the camera reads ${asked} at ${c.min.toFixed(2)} or more (the line on the bar).` };
+}
+
 // The maze and the robot on a canvas: cells of `px` pixels, the robot's disc and a
 // heading line; the social cells shaded while feedback counts. The maze is drawn once
 // into a canvas of its own (again only when the world or the shading changes); a new
