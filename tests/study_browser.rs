@@ -375,21 +375,22 @@ fn walk_to_the_task(d: &Driver, url: &str, consent: bool, shots: Option<&Path>) 
 /// The participant's banner and the calibration's meter, from the page's own functions
 /// given states as the gateway sends them.
 fn check_banner_and_meter(d: &Driver) {
-    let banner = |state: &str| d.js(&format!("return participantBanner({state})"));
+    // A snapshot's hold, step and seconds to the feedback (of trial 10).
+    let banner = |hold: &str, step: &str, s: &str| {
+        d.js(&format!(
+            r#"return participantBanner({{"hold": "{hold}", "step": {step}, "next_feedback": {{"trial": 10, "steps": 900, "s": {s}}}}})"#
+        ))
+    };
     let exploring = r#"{"social_on": false, "in_social": false}"#;
     assert_eq!(
-        banner(&format!(
-            r#"{{"hold": "release", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 900, "s": 2.4}}}}"#
-        )),
+        banner("release", exploring, "2.4"),
         json!([
             "ready",
             "Get ready: your feedback counts from trial 10, in 3 s"
         ])
     );
     assert_eq!(
-        banner(
-            r#"{"hold": "release", "step": null, "next_feedback": {"trial": 10, "steps": 50, "s": 0.2}}"#
-        ),
+        banner("release", "null", "0.2"),
         json!([
             "ready",
             "Get ready: your feedback counts from trial 10, in 1 s"
@@ -398,23 +399,21 @@ fn check_banner_and_meter(d: &Driver) {
     );
     for far in ["12.0", "5.5", "null"] {
         assert_eq!(
-            banner(&format!(
-                r#"{{"hold": "release", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 9000, "s": {far}}}}}"#
-            )),
+            banner("release", exploring, far),
             json!(["explore", "The robot is exploring"]),
             "the feedback {far} s ahead"
         );
     }
     assert_eq!(
-        banner(&format!(
-            r#"{{"hold": "pause", "step": {exploring}, "next_feedback": {{"trial": 10, "steps": 9, "s": 2}}}}"#
-        )),
+        banner("pause", exploring, "2"),
         json!(["held", "Paused by the experimenter"]),
         "a hold wins over getting ready"
     );
     assert_eq!(
         banner(
-            r#"{"hold": "release", "step": {"social_on": true, "in_social": true}, "next_feedback": null}"#
+            "release",
+            r#"{"social_on": true, "in_social": true}"#,
+            "null"
         ),
         json!([
             "watch",

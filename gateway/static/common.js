@@ -50,6 +50,10 @@ const written = new Map();
 function putHtml(id, html) {
   if (written.get(id) !== html) { written.set(id, html); $(id).innerHTML = html; }
 }
+function putStyle(id, prop, value) {
+  const k = `${id}.${prop}`;
+  if (written.get(k) !== value) { written.set(k, value); $(id).style[prop] = value; }
+}
 
 // How long before the feedback counts the participant is told to get ready (s).
 const READY_S = 5;
